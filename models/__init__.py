@@ -1,0 +1,1 @@
+"""Shipped model bundles (package data)."""

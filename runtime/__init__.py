@@ -1,0 +1,21 @@
+"""steptrack: track animals and estimate their keypoints from one first-frame box (STEP).
+
+The runtime needs only NumPy, onnxruntime and OpenCV; it never imports torch.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .errors import BundleError, ConfigError, InputError, StepError  # noqa: E402
+from .results import FrameResult, TargetResult  # noqa: E402
+
+__all__ = [
+    "__version__",
+    "StepError",
+    "InputError",
+    "BundleError",
+    "ConfigError",
+    "FrameResult",
+    "TargetResult",
+]

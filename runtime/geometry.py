@@ -1,0 +1,143 @@
+"""Pure geometry: box conventions, the square search crop and its exact affine.
+
+Coordinates are (x, y) in OpenCV's pixel convention (integer values at pixel centres)
+everywhere. A crop is described by its image->crop affine; crop coordinates map back
+with the inverse, so points round-trip exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+def xywh_to_xyxy(box: np.ndarray) -> np.ndarray:
+    """(x, y, w, h) -> (x1, y1, x2, y2); works on (..., 4) arrays."""
+    b = np.asarray(box, dtype=np.float64)
+    return np.concatenate([b[..., :2], b[..., :2] + b[..., 2:4]], axis=-1)
+
+
+def xyxy_to_xywh(box: np.ndarray) -> np.ndarray:
+    """(x1, y1, x2, y2) -> (x, y, w, h); works on (..., 4) arrays."""
+    b = np.asarray(box, dtype=np.float64)
+    return np.concatenate([b[..., :2], b[..., 2:4] - b[..., :2]], axis=-1)
+
+
+def xyxy_center_size(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (..., 2) and size (..., 2) of xyxy boxes."""
+    b = np.asarray(box, dtype=np.float64)
+    return (b[..., :2] + b[..., 2:4]) / 2.0, b[..., 2:4] - b[..., :2]
+
+
+def center_size_to_xyxy(center: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`xyxy_center_size`."""
+    c = np.asarray(center, dtype=np.float64)
+    s = np.asarray(size, dtype=np.float64)
+    return np.concatenate([c - s / 2.0, c + s / 2.0], axis=-1)
+
+
+def box_from_keypoints(
+    keypoints: np.ndarray, pad_frac: float = 0.1, min_pad: float = 8.0
+) -> np.ndarray:
+    """Tight xyxy box of the visible (finite) keypoints, padded on each side.
+
+    Each side grows by ``max(pad_frac * extent, min_pad)`` pixels, per axis. This is the
+    box rule used for keypoint-only labels in training, evaluation and auto-init; returns
+    NaNs when no keypoint is visible.
+    """
+    k = np.asarray(keypoints, dtype=np.float64)[..., :2]
+    ok = np.all(np.isfinite(k), axis=-1)
+    if not np.any(ok):
+        return np.full(4, np.nan)
+    p = k[ok]
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    pad = np.maximum(pad_frac * (hi - lo), min_pad)
+    return np.concatenate([lo - pad, hi + pad])
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of xyxy boxes, broadcasting over leading axes; 0 where either box is empty/NaN."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    lt = np.maximum(a[..., :2], b[..., :2])
+    rb = np.minimum(a[..., 2:4], b[..., 2:4])
+    wh = np.clip(rb - lt, 0.0, None)
+    inter = wh[..., 0] * wh[..., 1]
+    area_a = np.clip(a[..., 2] - a[..., 0], 0, None) * np.clip(a[..., 3] - a[..., 1], 0, None)
+    area_b = np.clip(b[..., 2] - b[..., 0], 0, None) * np.clip(b[..., 3] - b[..., 1], 0, None)
+    union = area_a + area_b - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+    return np.nan_to_num(iou, nan=0.0)
+
+
+@dataclass(frozen=True)
+class Crop:
+    """A square search crop: image point p maps to crop point (p - origin) * scale."""
+
+    origin: tuple[float, float]
+    scale: float
+    size: int
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The 2x3 image->crop affine for ``cv2.warpAffine``."""
+        s = self.scale
+        return np.array(
+            [[s, 0.0, -s * self.origin[0]], [0.0, s, -s * self.origin[1]]], dtype=np.float64
+        )
+
+    def to_crop(self, points: np.ndarray) -> np.ndarray:
+        """Image (..., 2) points -> crop coordinates."""
+        p = np.asarray(points, dtype=np.float64)
+        return (p - np.asarray(self.origin)) * self.scale
+
+    def to_image(self, points: np.ndarray) -> np.ndarray:
+        """Crop (..., 2) points -> image coordinates (exact inverse of :meth:`to_crop`)."""
+        p = np.asarray(points, dtype=np.float64)
+        return p / self.scale + np.asarray(self.origin)
+
+    def box_to_crop(self, box_xyxy: np.ndarray) -> np.ndarray:
+        b = np.asarray(box_xyxy, dtype=np.float64)
+        return self.to_crop(b.reshape(*b.shape[:-1], 2, 2)).reshape(b.shape)
+
+    def box_to_image(self, box_xyxy: np.ndarray) -> np.ndarray:
+        b = np.asarray(box_xyxy, dtype=np.float64)
+        return self.to_image(b.reshape(*b.shape[:-1], 2, 2)).reshape(b.shape)
+
+
+def search_crop(
+    center: np.ndarray, size: np.ndarray, search_area_factor: float, crop_size: int
+) -> Crop:
+    """The square crop of side ``search_area_factor * sqrt(w * h)`` centred on ``center``."""
+    w, h = float(size[0]), float(size[1])
+    side = search_area_factor * float(np.sqrt(max(w, 1e-6) * max(h, 1e-6)))
+    side = max(side, 1.0)
+    origin = (float(center[0]) - side / 2.0, float(center[1]) - side / 2.0)
+    return Crop(origin=origin, scale=crop_size / side, size=int(crop_size))
+
+
+def warp_crop(image: np.ndarray, crop: Crop, border_value: float | tuple = 0.0) -> np.ndarray:
+    """Sample ``crop`` from ``image`` (H, W[, C] uint8); outside the image is ``border_value``."""
+    if np.isscalar(border_value):
+        border = (float(border_value),) * 3
+    else:
+        border = tuple(float(v) for v in border_value)
+    return cv2.warpAffine(
+        image,
+        crop.matrix,
+        (crop.size, crop.size),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=border,
+    )
+
+
+def clamp_box_to_image(box_xyxy: np.ndarray, width: int, height: int, min_size: float = 4.0):
+    """Keep a box's centre inside the image and its size at least ``min_size``."""
+    c, s = xyxy_center_size(box_xyxy)
+    c = np.clip(c, 0.0, [width - 1.0, height - 1.0])
+    s = np.clip(s, min_size, [4.0 * width, 4.0 * height])
+    return center_size_to_xyxy(c, s)

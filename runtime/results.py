@@ -1,0 +1,43 @@
+"""Frozen per-frame results returned by the Tracker."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TargetResult:
+    """One target on one frame, in image coordinates."""
+
+    target_id: str
+    box_xyxy: np.ndarray  # (4,) float64
+    box_score: float
+    keypoints: np.ndarray  # (K, 3): x, y, score
+    memory_updated: bool
+    lost: bool
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """All targets on one frame, in the order they were given to ``init``."""
+
+    frame_index: int
+    targets: tuple[TargetResult, ...]
+
+    def __iter__(self) -> Iterator[TargetResult]:
+        return iter(self.targets)
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+    def __getitem__(self, i: int) -> TargetResult:
+        return self.targets[i]
+
+    def by_id(self, target_id: str) -> TargetResult:
+        for t in self.targets:
+            if t.target_id == target_id:
+                return t
+        raise KeyError(target_id)
