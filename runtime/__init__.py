@@ -19,3 +19,8 @@ __all__ = [
     "FrameResult",
     "TargetResult",
 ]
+
+from .bundle import DEFAULT_MODEL, Bundle, list_bundles, load  # noqa: E402
+from .tracker import Tracker, TrackerConfig  # noqa: E402
+
+__all__ += ["DEFAULT_MODEL", "Bundle", "list_bundles", "load", "Tracker", "TrackerConfig"]

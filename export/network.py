@@ -1,0 +1,383 @@
+"""The STEP network: backbone, target-state encoding, GMSP, the transformer model predictor
+with the cache-contract mask, and the four heads (box/keypoint localisers, box regressor, OMRA).
+
+Three entry points share one set of weights:
+
+* :meth:`StepNet.forward` — training: 2 memory crops + 1 test crop per sample.
+* :meth:`StepNet.memory_forward` — the memory graph: memory features + box encodings ->
+  the cache (per-layer memory keys/values and the predicted target-model weights).
+* :meth:`StepNet.frame_forward` — the per-frame graph: test crop + cache -> score maps,
+  box LTRB, keypoint offsets, and the crop's features (reused if it becomes memory).
+
+With ``encoder="masked"`` memory tokens never attend to test tokens and the decoder reads
+memory only, so the cached path equals the full forward exactly (tested).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .backbone import build_backbone, freeze_backbone, set_frozen_bn_eval
+
+
+@dataclass
+class NetConfig:
+    """Architecture of one STEP network (serialised into checkpoints and configs)."""
+
+    num_keypoints: int = 13
+    crop_size: int = 224
+    stride: int = 16
+    d_model: int = 128
+    num_heads: int = 4
+    num_layers: int = 2
+    num_decoder_layers: int = 1
+    ffn_dim: int = 256
+    encoder: str = "masked"  # "masked" (cacheable) or "joint" (the paper's unmasked encoder)
+    backbone: str = "lite0"
+    backbone_weights: str | None = None
+    backbone_train_from: int = 99  # first trainable backbone stage; >= len(stages) = frozen
+    tower_width: int = 64
+    omra_map_width: int = 32
+    gmsp_width: int = 64
+    gmsp_upsample: int = 2
+    num_memory: int = 2
+    norm_mean: float = 127.0
+    norm_std: float = 128.0
+
+    @property
+    def feature_size(self) -> int:
+        return self.crop_size // self.stride
+
+
+def _cnr(cin: int, cout: int) -> list[nn.Module]:
+    return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
+
+
+def _tower(cin: int, width: int, n: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(n):
+        layers += _cnr(cin if i == 0 else width, width)
+    return nn.Sequential(*layers)
+
+
+def sine_position_encoding(d: int, h: int, w: int) -> torch.Tensor:
+    """DETR-style 2D sine encoding, (h*w, d): half the channels for y, half for x."""
+    npf = d // 2
+    y = (torch.arange(h, dtype=torch.float32) + 1) / h * 2 * math.pi
+    x = (torch.arange(w, dtype=torch.float32) + 1) / w * 2 * math.pi
+    dim_t = 10000 ** (2 * (torch.arange(npf) // 2) / npf)
+    py = y[:, None] / dim_t
+    px = x[:, None] / dim_t
+    py = torch.stack([py[:, 0::2].sin(), py[:, 1::2].cos()], dim=2).flatten(1)
+    px = torch.stack([px[:, 0::2].sin(), px[:, 1::2].cos()], dim=2).flatten(1)
+    pos = torch.cat([py[:, None, :].expand(h, w, npf), px[None, :, :].expand(h, w, npf)], dim=2)
+    return pos.reshape(h * w, d)
+
+
+class Attention(nn.Module):
+    """Multi-head attention with separate q/k/v projections so memory keys/values can be cached."""
+
+    def __init__(self, d: int, heads: int) -> None:
+        super().__init__()
+        self.h = heads
+        self.q = nn.Linear(d, d)
+        self.k = nn.Linear(d, d)
+        self.v = nn.Linear(d, d)
+        self.o = nn.Linear(d, d)
+
+    def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask=None) -> torch.Tensor:
+        """q (B,Tq,d), k/v (B,Tk,d) already projected -> (B,Tq,d)."""
+        b, tq, d = q.shape
+        tk = k.shape[1]
+        hd = d // self.h
+        q = q.reshape(b, tq, self.h, hd).transpose(1, 2)
+        k = k.reshape(b, tk, self.h, hd).transpose(1, 2)
+        v = v.reshape(b, tk, self.h, hd).transpose(1, 2)
+        att = (q @ k.transpose(-1, -2)) * (hd**-0.5)
+        if mask is not None:
+            att = att + mask
+        out = att.softmax(-1) @ v
+        return self.o(out.transpose(1, 2).reshape(b, tq, d))
+
+
+class EncoderLayer(nn.Module):
+    """Post-norm transformer encoder layer; positional encodings added to queries and keys."""
+
+    def __init__(self, d: int, heads: int, ffn: int) -> None:
+        super().__init__()
+        self.attn = Attention(d, heads)
+        self.n1 = nn.LayerNorm(d)
+        self.n2 = nn.LayerNorm(d)
+        self.ff = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
+
+    def _post(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        x = self.n1(x + a)
+        return self.n2(x + self.ff(x))
+
+    def memory_kv(self, mem: torch.Tensor, pos_m: torch.Tensor):
+        """The cached keys and values of memory tokens at this layer."""
+        return self.attn.k(mem + pos_m), self.attn.v(mem)
+
+    def forward_memory(self, mem: torch.Tensor, pos_m: torch.Tensor, kv=None) -> torch.Tensor:
+        """Memory tokens attend to memory tokens only."""
+        k, v = kv if kv is not None else self.memory_kv(mem, pos_m)
+        return self._post(mem, self.attn.attend(self.attn.q(mem + pos_m), k, v))
+
+    def forward_test(self, test, pos_t, mem_k, mem_v) -> torch.Tensor:
+        """Test tokens attend to the (cached) memory keys/values and to each other."""
+        qk = test + pos_t
+        k = torch.cat([mem_k, self.attn.k(qk)], dim=1)
+        v = torch.cat([mem_v, self.attn.v(test)], dim=1)
+        return self._post(test, self.attn.attend(self.attn.q(qk), k, v))
+
+    def forward_full(self, x: torch.Tensor, pos: torch.Tensor, mask=None) -> torch.Tensor:
+        """All tokens at once with an optional additive attention mask (reference path)."""
+        qk = x + pos
+        a = self.attn.attend(self.attn.q(qk), self.attn.k(qk), self.attn.v(x), mask)
+        return self._post(x, a)
+
+
+class DecoderLayer(nn.Module):
+    """Query self-attention, cross-attention to the encoded memory, FFN (post-norm)."""
+
+    def __init__(self, d: int, heads: int, ffn: int) -> None:
+        super().__init__()
+        self.self_attn = Attention(d, heads)
+        self.cross = Attention(d, heads)
+        self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.ff = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
+
+    def forward(self, q: torch.Tensor, qpos: torch.Tensor, mem: torch.Tensor, pos_m: torch.Tensor):
+        a = q + qpos
+        q = self.n1(q + self.self_attn.attend(self.self_attn.q(a), self.self_attn.k(a),
+                                              self.self_attn.v(q)))
+        c = self.cross.attend(self.cross.q(q + qpos), self.cross.k(mem + pos_m), self.cross.v(mem))
+        q = self.n2(q + c)
+        return self.n3(q + self.ff(q))
+
+
+class StepNet(nn.Module):
+    """STEP: memory of past frames -> target-model weights -> box + keypoints on the test frame."""
+
+    def __init__(self, cfg: NetConfig, pretrained: bool = True) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.bf16_backbone = False  # training speed option; export and parity run in fp32
+        d, k, hw = cfg.d_model, cfg.num_keypoints, cfg.feature_size
+        self.backbone = build_backbone(cfg.backbone, cfg.backbone_weights, pretrained)
+        freeze_backbone(self.backbone, cfg.backbone_train_from)
+        self.proj = nn.Sequential(
+            nn.Conv2d(self.backbone.out_channels, d, 1, bias=False), nn.BatchNorm2d(d)
+        )
+        # Target-state encoding (paper Eq. 4).
+        self.psi_b = nn.Sequential(
+            nn.Conv2d(4, d // 4, 1), nn.ReLU(), nn.Conv2d(d // 4, d, 1), nn.ReLU(),
+            nn.Conv2d(d, d, 1),
+        )
+        self.phi_loc = nn.Parameter(torch.randn(d) * 0.1)
+        self.phi_kp = nn.Parameter(torch.randn(k, d) * 0.1)
+        self.phi_test = nn.Parameter(torch.randn(d) * 0.1)
+        # GMSP: 2 conv + 2 deconv blocks -> k soft maps at gmsp_upsample x the feature size.
+        g, up = cfg.gmsp_width, cfg.gmsp_upsample
+        self.gmsp = nn.Sequential(
+            *_cnr(d, g), *_cnr(g, g),
+            nn.ConvTranspose2d(g, g, 4 if up >= 2 else 3, 2 if up >= 2 else 1, 1, bias=False),
+            nn.BatchNorm2d(g), nn.ReLU(),
+            nn.ConvTranspose2d(g, g, 4 if up >= 4 else 3, 2 if up >= 4 else 1, 1, bias=False),
+            nn.BatchNorm2d(g), nn.ReLU(),
+            nn.Conv2d(g, k, 1),
+        )
+        self.register_buffer("pos", sine_position_encoding(d, hw, hw), persistent=False)
+        self.encoder = nn.ModuleList(
+            [EncoderLayer(d, cfg.num_heads, cfg.ffn_dim) for _ in range(cfg.num_layers)]
+        )
+        self.decoder = nn.ModuleList(
+            [DecoderLayer(d, cfg.num_heads, cfg.ffn_dim) for _ in range(cfg.num_decoder_layers)]
+        )
+        self.query = nn.Parameter(torch.randn(1, d) * 0.1)
+        self.query_pos = nn.Parameter(torch.randn(1, d) * 0.1)
+        # Per-task projections of the predicted weight vector.
+        self.w_loc = nn.Linear(d, d)
+        self.w_kloc = nn.Linear(d, k * d)
+        self.w_br = nn.Linear(d, d)
+        self.w_kp = nn.Linear(d, d)
+        tw, mw = cfg.tower_width, cfg.omra_map_width
+        self.box_loc = nn.Sequential(*_tower(1, 16, 2), nn.Conv2d(16, 1, 3, padding=1))
+        self.kp_loc = nn.Sequential(*_tower(k, tw, 2), nn.Conv2d(tw, k, 3, padding=1))
+        self.box_reg = nn.Sequential(*_tower(d, tw, 3), nn.Conv2d(tw, 4, 3, padding=1))
+        self.omra_t1 = _tower(d, tw, 3)
+        self.omra_t2 = _tower(k, mw, 4)
+        self.omra_out = nn.Sequential(*_tower(tw + mw, tw, 3), nn.Conv2d(tw, 2 * k, 3, padding=1))
+        with torch.no_grad():  # start LTRB near a quarter of the crop, offsets near zero
+            self.box_reg[-1].bias.fill_(math.log(0.25))
+            self.box_reg[-1].weight.mul_(0.1)
+            self.omra_out[-1].weight.mul_(0.1)
+            self.omra_out[-1].bias.zero_()
+
+    # ----------------------------------------------------------------- pieces
+    def train(self, mode: bool = True) -> StepNet:
+        super().train(mode)
+        set_frozen_bn_eval(self.backbone)
+        return self
+
+    def features(self, crops: torch.Tensor) -> torch.Tensor:
+        """uint8/float (N, S, S, 3) BGR crops -> projected features X (N, d, H, W)."""
+        x = crops.permute(0, 3, 1, 2).float().flip(1)  # NHWC BGR -> NCHW RGB
+        x = (x - self.cfg.norm_mean) / self.cfg.norm_std
+        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16_backbone):
+            y = self.backbone(x, self.cfg.backbone_train_from)
+        return self.proj(y.float())
+
+    def gmsp_maps(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """GMSP soft maps at full resolution (N, k, G, G) and pooled to (N, k, H, W)."""
+        full = self.gmsp(x)
+        up = self.cfg.gmsp_upsample
+        return full, (F.avg_pool2d(full, up) if up > 1 else full)
+
+    def encode_memory(self, x, bom, bgm, kmaps) -> torch.Tensor:
+        """Eq. 4: f = X + Psi_b(B_om) + phi_loc B_gm + sum_j phi_kp[j] K_gmsp_hat[j] -> tokens."""
+        f = x + self.psi_b(bom)
+        f = f + bgm[:, None] * self.phi_loc[None, :, None, None]
+        f = f + torch.einsum("nkhw,kd->ndhw", kmaps, self.phi_kp)
+        return f.flatten(2).transpose(1, 2)  # (N, HW, d)
+
+    def predict_weights(self, mem: torch.Tensor, pos_m: torch.Tensor) -> torch.Tensor:
+        """Decoder over the encoded memory -> (B, 3 + k, d): w_loc, w_br, w_kp, w_kloc[0..k)."""
+        b, d = mem.shape[0], self.cfg.d_model
+        q = self.query.expand(b, -1, -1)
+        qpos = self.query_pos.expand(b, -1, -1)
+        for layer in self.decoder:
+            q = layer(q, qpos, mem, pos_m)
+        w = q[:, 0]
+        kl = self.w_kloc(w).reshape(b, self.cfg.num_keypoints, d)
+        return torch.cat([self.w_loc(w)[:, None], self.w_br(w)[:, None], self.w_kp(w)[:, None], kl], 1)
+
+    def heads(self, z: torch.Tensor, w: torch.Tensor, test_kmaps: torch.Tensor):
+        """Heads on encoded test features z (B, d, H, W) with weights w (B, 3 + k, d)."""
+        scale = self.cfg.d_model**-0.5
+        att = torch.einsum("bdhw,bnd->bnhw", z, w) * scale
+        a_loc, a_br, a_kp, a_kloc = att[:, 0:1], att[:, 1:2], att[:, 2:3], att[:, 3:]
+        bgm = (a_loc + self.box_loc(a_loc))[:, 0]
+        kgm = a_kloc + self.kp_loc(a_kloc)
+        ltrb = torch.exp(self.box_reg(a_br * z).clamp(max=5.0))
+        t = torch.cat([self.omra_t1(a_kp * z), self.omra_t2(test_kmaps)], dim=1)
+        kom = self.omra_out(t)
+        return {"bgm": bgm, "kgm": kgm, "ltrb": ltrb, "kom": kom}
+
+    def _mem_tokens(self, mem_feat, mem_bom, mem_bgm):
+        """Memory features (B, M, d, H, W) + encodings -> tokens (B, M*HW, d), GMSP full maps."""
+        b, m = mem_feat.shape[:2]
+        x = mem_feat.flatten(0, 1)
+        full, pooled = self.gmsp_maps(x)
+        tok = self.encode_memory(x, mem_bom.flatten(0, 1), mem_bgm.flatten(0, 1), pooled)
+        return tok.reshape(b, m * tok.shape[1], -1), full
+
+    def _pos(self, m: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.pos.repeat(m, 1)[None], self.pos[None]
+
+    def _test_tokens(self, x: torch.Tensor) -> torch.Tensor:
+        return (x + self.phi_test[None, :, None, None]).flatten(2).transpose(1, 2)
+
+    def _heads_from_tokens(self, test_tok, w, test_pooled):
+        b, hw = test_tok.shape[0], self.cfg.feature_size
+        z = test_tok.transpose(1, 2).reshape(b, -1, hw, hw)
+        return self.heads(z, w, test_pooled)
+
+    # ------------------------------------------------------------- entry points
+    def forward(self, mem_crops, mem_bom, mem_bgm, test_crop) -> dict[str, torch.Tensor]:
+        """Training forward. mem_crops (B, M, S, S, 3), test_crop (B, S, S, 3) uint8 BGR."""
+        b, m = mem_crops.shape[:2]
+        feats = self.features(torch.cat([mem_crops.flatten(0, 1), test_crop], dim=0))
+        mem_feat = feats[: b * m].reshape(b, m, *feats.shape[1:])
+        test_x = feats[b * m:]
+        mem_tok, mem_gmsp = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
+        _, test_pooled = self.gmsp_maps(test_x)
+        test_tok = self._test_tokens(test_x)
+        pos_m, pos_t = self._pos(m)
+        if self.cfg.encoder == "joint":
+            mem_out, test_tok = self._joint_encode(mem_tok, test_tok, pos_m, pos_t)
+        else:
+            mem_out = mem_tok
+            for layer in self.encoder:
+                k, v = layer.memory_kv(mem_out, pos_m)
+                test_tok = layer.forward_test(test_tok, pos_t, k, v)
+                mem_out = layer.forward_memory(mem_out, pos_m, (k, v))
+        w = self.predict_weights(mem_out, pos_m)
+        out = self._heads_from_tokens(test_tok, w, test_pooled)
+        out["gmsp_mem"] = mem_gmsp.reshape(b, m, *mem_gmsp.shape[1:])
+        return out
+
+    def _joint_encode(self, mem_tok, test_tok, pos_m, pos_t, mask=None):
+        tm = mem_tok.shape[1]
+        x = torch.cat([mem_tok, test_tok], dim=1)
+        pos = torch.cat([pos_m, pos_t], dim=1)
+        for layer in self.encoder:
+            x = layer.forward_full(x, pos, mask)
+        return x[:, :tm], x[:, tm:]
+
+    def block_mask(self, tm: int, tt: int) -> torch.Tensor:
+        """Additive mask of the cache contract: memory rows may not see test columns."""
+        mask = torch.zeros(tm + tt, tm + tt)
+        mask[:tm, tm:] = float("-inf")
+        return mask
+
+    def forward_full_masked(self, mem_feat, mem_bom, mem_bgm, test_x) -> dict[str, torch.Tensor]:
+        """Reference: one concatenated sequence through the encoder with the block mask."""
+        m = mem_feat.shape[1]
+        mem_tok, _ = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
+        test_tok = self._test_tokens(test_x)
+        pos_m, pos_t = self._pos(m)
+        mask = None
+        if self.cfg.encoder == "masked":
+            mask = self.block_mask(mem_tok.shape[1], test_tok.shape[1])
+        mem_out, test_out = self._joint_encode(mem_tok, test_tok, pos_m, pos_t, mask)
+        w = self.predict_weights(mem_out, pos_m)
+        _, test_pooled = self.gmsp_maps(test_x)
+        return self._heads_from_tokens(test_out, w, test_pooled)
+
+    def memory_forward(self, mem_feat, mem_bom, mem_bgm) -> dict[str, torch.Tensor]:
+        """Memory graph: (B, M, d, H, W) features + encodings -> cache.
+
+        masked: mem_k, mem_v (B, L, M*HW, d) per-layer keys/values and weights (B, 3+k, d).
+        joint: the encoded memory tokens mem_tok (B, M*HW, d); the frame graph does the rest.
+        """
+        m = mem_feat.shape[1]
+        mem_tok, _ = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
+        if self.cfg.encoder == "joint":
+            return {"mem_tok": mem_tok}
+        pos_m, _ = self._pos(m)
+        ks, vs = [], []
+        for layer in self.encoder:
+            k, v = layer.memory_kv(mem_tok, pos_m)
+            ks.append(k)
+            vs.append(v)
+            mem_tok = layer.forward_memory(mem_tok, pos_m, (k, v))
+        return {
+            "mem_k": torch.stack(ks, 1),
+            "mem_v": torch.stack(vs, 1),
+            "weights": self.predict_weights(mem_tok, pos_m),
+        }
+
+    def frame_forward(self, crop: torch.Tensor, **cache: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Frame graph: test crop (B, S, S, 3) uint8 BGR + cache -> maps and the crop's features."""
+        x = self.features(crop)
+        _, test_pooled = self.gmsp_maps(x)
+        test_tok = self._test_tokens(x)
+        m = self.cfg.num_memory
+        pos_m, pos_t = self._pos(m)
+        if self.cfg.encoder == "joint":
+            mem_out, test_tok = self._joint_encode(cache["mem_tok"], test_tok, pos_m, pos_t)
+            w = self.predict_weights(mem_out, pos_m)
+        else:
+            for i, layer in enumerate(self.encoder):
+                test_tok = layer.forward_test(test_tok, pos_t, cache["mem_k"][:, i],
+                                              cache["mem_v"][:, i])
+            w = cache["weights"]
+        out = self._heads_from_tokens(test_tok, w, test_pooled)
+        out["feat"] = x
+        return out

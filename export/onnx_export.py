@@ -1,0 +1,186 @@
+"""``steptrack export``: a checkpoint -> a model bundle (memory.onnx, frame.onnx, model.json).
+
+Export verifies itself: onnx.checker on both graphs, then onnxruntime vs PyTorch on real
+crops from the checkpoint's validation data (or given crops); the maximum differences go
+into model.json, and export fails when one exceeds the tolerance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import hashlib
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from steptrack.errors import StepError
+from steptrack.spec import BoxRule, ModelSpec
+
+from .config import TrainConfig
+from .network import StepNet
+from .train import build_samplers, load_checkpoint, net_from_checkpoint, resolve_sigmas
+
+log = logging.getLogger(__name__)
+
+#: Largest |onnxruntime - PyTorch| accepted on any output map (maps are O(1) in size).
+EXPORT_TOLERANCE = 1e-3
+FRAME_OUTPUTS = ["bgm", "kgm", "ltrb", "kom", "feat"]
+
+
+class MemoryGraph(nn.Module):
+    def __init__(self, net: StepNet) -> None:
+        super().__init__()
+        self.net = net
+        self.names = ["mem_tok"] if net.cfg.encoder == "joint" else ["mem_k", "mem_v", "weights"]
+
+    def forward(self, mem_feat, mem_bom, mem_bgm):
+        out = self.net.memory_forward(mem_feat, mem_bom, mem_bgm)
+        return tuple(out[n] for n in self.names)
+
+
+class FrameGraph(nn.Module):
+    def __init__(self, net: StepNet, cache_names: list[str]) -> None:
+        super().__init__()
+        self.net = net
+        self.cache_names = cache_names
+
+    def forward(self, crop, *cache):
+        out = self.net.frame_forward(crop, **dict(zip(self.cache_names, cache)))
+        return tuple(out[n] for n in FRAME_OUTPUTS)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoint", help="checkpoint.pt / best.pt from steptrack train")
+    p.add_argument("bundle_dir", help="output bundle folder")
+    p.add_argument("--opset", type=int, default=17)
+    p.add_argument("--name", default=None, help="bundle name (default: the config's name)")
+    p.add_argument("--quiet", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    spec = export_bundle(args.checkpoint, Path(args.bundle_dir), opset=args.opset,
+                         name=args.name, quiet=args.quiet)
+    if not args.quiet:
+        print(f"wrote {args.bundle_dir}: max |ort - torch| = {spec.export_check['max_abs_diff']:.2e}")
+    return 0
+
+
+def _export_graphs(net: StepNet, out: Path, opset: int) -> None:
+    c = net.cfg
+    hw, m, d = c.feature_size, c.num_memory, c.d_model
+    mg = MemoryGraph(net).eval()
+    feat = torch.randn(1, m, d, hw, hw)
+    bom = torch.rand(1, m, 4, hw, hw)
+    bgm = torch.rand(1, m, hw, hw)
+    dyn = {n: {0: "targets"} for n in ["mem_feat", "mem_bom", "mem_bgm", *mg.names]}
+    torch.onnx.export(mg, (feat, bom, bgm), str(out / "memory.onnx"), opset_version=opset,
+                      input_names=["mem_feat", "mem_bom", "mem_bgm"], output_names=mg.names,
+                      dynamic_axes=dyn, dynamo=False, do_constant_folding=True)
+    with torch.no_grad():
+        cache = mg(feat, bom, bgm)
+    fg = FrameGraph(net, mg.names).eval()
+    crop = torch.randint(0, 255, (1, c.crop_size, c.crop_size, 3), dtype=torch.uint8)
+    names = ["crop", *mg.names]
+    dyn = {n: {0: "targets"} for n in names + FRAME_OUTPUTS}
+    torch.onnx.export(fg, (crop, *cache), str(out / "frame.onnx"), opset_version=opset,
+                      input_names=names, output_names=FRAME_OUTPUTS, dynamic_axes=dyn,
+                      dynamo=False, do_constant_folding=True)
+
+
+def verify(bundle_dir: Path, net: StepNet, spec: ModelSpec, samples: list[dict]) -> dict[str, Any]:
+    """onnx.checker + onnxruntime vs PyTorch on the given samples' crops (2 targets batched)."""
+    from steptrack.bundle import Bundle
+    from steptrack.session import OrtRunner
+
+    from .reference import TorchRunner
+
+    for g in ("memory.onnx", "frame.onnx"):
+        onnx.checker.check_model(onnx.load(str(bundle_dir / g)))
+    ort_r = OrtRunner(Bundle(bundle_dir, spec), threads=2)
+    ref = TorchRunner(net, spec)
+    worst: dict[str, float] = {}
+    for s in samples:
+        crops = np.ascontiguousarray(s["mem_crops"][:, 0])  # (N, S, S, 3): one target per sample
+        feats_t = ref.frame(crops, ref.zero_cache(len(crops)))["feat"]
+        mem_feat = np.repeat(feats_t[:, None], spec.num_memory, axis=1).astype(np.float32)
+        bom = np.ascontiguousarray(s["mem_bom"]).astype(np.float32)
+        bgm = np.ascontiguousarray(s["mem_bgm"]).astype(np.float32)
+        c_t, c_o = ref.memory(mem_feat, bom, bgm), ort_r.memory(mem_feat, bom, bgm)
+        test = np.ascontiguousarray(s["test_crop"])
+        f_t, f_o = ref.frame(test, c_t), ort_r.frame(test, c_t)
+        for k in c_t:
+            worst[f"memory.{k}"] = max(worst.get(f"memory.{k}", 0.0),
+                                       float(np.abs(c_t[k] - c_o[k]).max()))
+        for k in f_t:
+            worst[f"frame.{k}"] = max(worst.get(f"frame.{k}", 0.0),
+                                      float(np.abs(f_t[k] - f_o[k]).max()))
+    return {"max_abs_diff": max(worst.values()), "per_output": worst,
+            "tolerance": EXPORT_TOLERANCE, "samples": int(sum(len(s["test_crop"]) for s in samples))}
+
+
+def spec_from(cfg: TrainConfig, name: str, keypoints, skeleton, sigmas, provenance,
+              metrics) -> ModelSpec:
+    m, s = cfg.model, cfg.sampler
+    return ModelSpec(
+        name=name, keypoints=tuple(keypoints), skeleton=tuple(tuple(e) for e in skeleton),
+        oks_sigmas=tuple(float(v) for v in sigmas), crop_size=m.crop_size, stride=m.stride,
+        search_area_factor=s.search_area_factor, norm_mean=m.norm_mean, norm_std=m.norm_std,
+        sigma_cells=s.sigma_cells, num_memory=m.num_memory, d_model=m.d_model, encoder=m.encoder,
+        box_rule=BoxRule(s.pad_frac, s.min_pad_px), provenance=provenance, metrics=metrics,
+    )
+
+
+def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
+                  name: str | None = None, quiet: bool = False,
+                  verify_samples: int = 4) -> ModelSpec:
+    """Export, verify and write a bundle atomically (temp folder, then rename)."""
+    ckpt = load_checkpoint(checkpoint)
+    net, cfg = net_from_checkpoint(ckpt)
+    steps = tqdm(total=3, desc="export", disable=quiet)
+    data, _, val_s = build_samplers(cfg)
+    sha = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()[:16]
+    provenance = {
+        "labels": cfg.data.labels, "train_frames": cfg.data.train_frames,
+        "val_frames": cfg.data.val_frames, "val_every": cfg.data.val_every,
+        "steps": int(ckpt["step"]), "checkpoint_sha256_16": sha,
+        "exported": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "torch": torch.__version__, "onnx": onnx.__version__, "opset": opset,
+        "config": ckpt["config"],
+    }
+    spec = spec_from(cfg, name or cfg.name, data.keypoint_names, data.skeleton,
+                     resolve_sigmas(cfg), provenance, dict(ckpt.get("extra", {})))
+    bundle_dir = Path(bundle_dir)
+    bundle_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=bundle_dir.parent))
+    try:
+        _export_graphs(net, tmp, opset)
+        steps.update(1)
+        (tmp / "model.json").write_text(spec.to_json())
+        rng = np.random.default_rng(7)
+        samples = [val_s.sample_batch(rng, 2) for _ in range(verify_samples)]
+        check = verify(tmp, net, spec, samples)
+        steps.update(1)
+        if check["max_abs_diff"] > EXPORT_TOLERANCE:
+            raise StepError(f"export check failed: max |onnxruntime - torch| = "
+                            f"{check['max_abs_diff']:.2e} > {EXPORT_TOLERANCE:g}")
+        spec = ModelSpec.from_dict({**spec.__dict__, "box_rule": spec.box_rule.__dict__,
+                                    "export_check": check})
+        (tmp / "model.json").write_text(spec.to_json())
+        if bundle_dir.exists():
+            shutil.rmtree(bundle_dir)
+        tmp.rename(bundle_dir)
+        steps.update(1)
+    finally:
+        steps.close()
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return spec

@@ -1,0 +1,147 @@
+"""DeepLabCut multi-animal output (``.csv`` without pandas, ``.h5`` via pandas).
+
+The layout is DLC's ``analyze_videos`` output: columns are a MultiIndex
+``(scorer, individuals, bodyparts, coords)`` with coords ``x, y, likelihood``, the index is
+the frame number, and the ``.h5`` is written with
+``df.to_hdf(path, key="df_with_missing", format="table", mode="w")``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, MissingDependencyError
+
+log = logging.getLogger(__name__)
+
+COORDS = ("x", "y", "likelihood")
+H5_KEY = "df_with_missing"
+SUFFIXES = (".h5", ".csv")
+
+
+def scorer_name(bundle_name: str) -> str:
+    """The DLC scorer label for a bundle, e.g. ``steptrack_flies``."""
+    return f"steptrack_{bundle_name}"
+
+
+def temp_path(path: str | Path) -> Path:
+    """A sibling temp name with the same suffix (``out.h5`` -> ``out.partial.h5``)."""
+    p = Path(path)
+    return p.with_name(f"{p.stem}.partial{p.suffix}")
+
+
+def check_dlc_path(path: str | Path) -> None:
+    """Fail early on a suffix we cannot write or a missing optional dependency.
+
+    Raises:
+        InputError: suffix is not ``.h5`` / ``.csv``.
+        MissingDependencyError: ``.h5`` requested without pandas + PyTables.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in SUFFIXES:
+        raise InputError(f"{path}: DeepLabCut output must end in .h5 or .csv")
+    if suffix == ".h5":
+        _require_pandas()
+
+
+def _require_pandas():
+    try:
+        import pandas as pd
+    except ImportError:
+        raise MissingDependencyError("pandas", "dlc", "DeepLabCut .h5 output") from None
+    try:
+        import tables  # noqa: F401
+    except ImportError:
+        raise MissingDependencyError("tables", "dlc", "DeepLabCut .h5 output") from None
+    return pd
+
+
+def _columns(
+    scorer: str, target_ids: Sequence[str], keypoint_names: Sequence[str]
+) -> list[tuple[str, str, str, str]]:
+    return [(scorer, t, k, c) for t in target_ids for k in keypoint_names for c in COORDS]
+
+
+def _values(keypoints: np.ndarray) -> np.ndarray:
+    """(F, T, K, 3) -> (F, T*K*3) in column order."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    return kp.reshape(kp.shape[0], -1)
+
+
+def write_dlc(
+    path: str | Path,
+    frames: np.ndarray,
+    keypoints: np.ndarray,
+    target_ids: Sequence[str],
+    keypoint_names: Sequence[str],
+    scorer: str,
+) -> Path:
+    """Write DLC multi-animal predictions; the format follows the suffix (.h5 / .csv).
+
+    Args:
+        path: output file, ``.h5`` or ``.csv``.
+        frames: (F,) frame indices (the index column).
+        keypoints: (F, T, K, 3) x, y, likelihood; NaN where missing.
+        target_ids: T individual names.
+        keypoint_names: K body-part names.
+        scorer: the scorer label (see :func:`scorer_name`).
+
+    Returns:
+        The written path.
+    """
+    p = Path(path)
+    check_dlc_path(p)
+    kp = np.asarray(keypoints, dtype=np.float64)
+    if kp.shape[1:] != (len(target_ids), len(keypoint_names), 3):
+        raise ValueError(f"keypoints shape {kp.shape} does not match targets/keypoints")
+    tmp = temp_path(p)
+    try:
+        if p.suffix.lower() == ".h5":
+            _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer)
+        else:
+            _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer)
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    log.info("wrote DeepLabCut predictions to %s", p)
+    return p
+
+
+def _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer) -> None:
+    pd = _require_pandas()
+    cols = pd.MultiIndex.from_tuples(
+        _columns(scorer, target_ids, keypoint_names),
+        names=["scorer", "individuals", "bodyparts", "coords"],
+    )
+    df = pd.DataFrame(_values(kp), columns=cols, index=np.asarray(frames, dtype=np.int64))
+    df.to_hdf(tmp, key=H5_KEY, format="table", mode="w")
+
+
+def _fmt(v: float, fmt: str) -> str:
+    return "" if not math.isfinite(v) else fmt % v
+
+
+def _csv_field(text: str) -> str:
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer) -> None:
+    cols = _columns(scorer, target_ids, keypoint_names)
+    fmts = ["%.3f", "%.3f", "%.4f"] * (len(cols) // 3)
+    vals = _values(kp)
+    with open(tmp, "w", encoding="utf-8", newline="") as f:
+        for level, name in enumerate(("scorer", "individuals", "bodyparts", "coords")):
+            f.write(",".join([name] + [_csv_field(c[level]) for c in cols]) + "\n")
+        for fr, row in zip(frames, vals):
+            f.write(
+                ",".join([str(int(fr))] + [_fmt(v, fm) for v, fm in zip(row, fmts)]) + "\n"
+            )

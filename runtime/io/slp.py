@@ -1,0 +1,132 @@
+"""SLEAP ``.slp`` output via sleap-io (optional: ``pip install 'steptrack[sleap]'``).
+
+One ``Track`` per target and one ``PredictedInstance`` per target and frame, with point
+scores and the box score as instance score; NaN points stay NaN (SLEAP's "not visible").
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, MissingDependencyError
+
+log = logging.getLogger(__name__)
+
+
+def _require_sleap_io():
+    try:
+        import sleap_io as sio
+    except ImportError:
+        raise MissingDependencyError("sleap-io", "sleap", "SLEAP .slp output") from None
+    return sio
+
+
+def check_slp_path(path: str | Path) -> None:
+    """Fail early on a wrong suffix or a missing sleap-io.
+
+    Raises:
+        InputError: the path does not end in ``.slp``.
+        MissingDependencyError: sleap-io is not installed.
+    """
+    if Path(path).suffix.lower() != ".slp":
+        raise InputError(f"{path}: SLEAP output must end in .slp")
+    _require_sleap_io()
+
+
+def temp_path(path: str | Path) -> Path:
+    """Sibling temp name still ending in ``.slp`` (``out.slp`` -> ``out.partial.slp``)."""
+    p = Path(path)
+    return p.with_name(f"{p.stem}.partial{p.suffix}")
+
+
+def _video(sio, video_path: str | Path):
+    """A sleap-io Video for a file or an image folder; no decoding needed to save."""
+    vp = Path(video_path).resolve()
+    if vp.is_dir():
+        from .video import list_images
+
+        filename: str | list[str] = [str(p) for p in list_images(vp)]
+    else:
+        filename = str(vp)
+    try:
+        return sio.Video.from_filename(filename, keep_open=False)
+    except Exception as e:  # noqa: BLE001 - any backend failure: store the path only
+        log.debug("sleap-io cannot open %s (%s); storing the path only", vp, e)
+        return sio.Video(filename=filename, open_backend=False)
+
+
+def write_slp(
+    path: str | Path,
+    frames: np.ndarray,
+    keypoints: np.ndarray,
+    instance_scores: np.ndarray,
+    target_ids: Sequence[str],
+    keypoint_names: Sequence[str],
+    edges: Sequence[tuple[int, int]],
+    video_path: str | Path,
+    skeleton_name: str | None = None,
+) -> Path:
+    """Write predictions as a SLEAP labels file.
+
+    Args:
+        path: output ``.slp`` file.
+        frames: (F,) frame indices.
+        keypoints: (F, T, K, 3) x, y, score; NaN x, y where missing.
+        instance_scores: (F, T) instance scores (the box score).
+        target_ids: T track names.
+        keypoint_names: K node names.
+        edges: skeleton edges as keypoint index pairs.
+        video_path: the tracked video (or image folder).
+        skeleton_name: name stored with the skeleton.
+
+    Returns:
+        The written path. Instances whose points are all NaN (e.g. frames that failed to
+        decode) are left out.
+    """
+    sio = _require_sleap_io()
+    p = Path(path)
+    check_slp_path(p)
+    names = list(keypoint_names)
+    skeleton = sio.Skeleton(
+        nodes=names, edges=[(names[a], names[b]) for a, b in edges], name=skeleton_name
+    )
+    tracks = [sio.Track(name=str(t)) for t in target_ids]
+    video = _video(sio, video_path)
+    kp = np.asarray(keypoints, dtype=np.float64)
+    scores = np.asarray(instance_scores, dtype=np.float64)
+    lfs = []
+    for fi, frame in enumerate(frames):
+        instances = []
+        for ti, track in enumerate(tracks):
+            pts = kp[fi, ti]
+            if not np.isfinite(pts[:, :2]).any():
+                continue
+            s = float(scores[fi, ti])
+            instances.append(
+                sio.PredictedInstance.from_numpy(
+                    pts[:, :2].copy(),
+                    skeleton=skeleton,
+                    point_scores=np.nan_to_num(pts[:, 2], nan=0.0),
+                    score=s if np.isfinite(s) else 0.0,
+                    track=track,
+                    tracking_score=s if np.isfinite(s) else 0.0,
+                )
+            )
+        if instances:
+            lfs.append(sio.LabeledFrame(video=video, frame_idx=int(frame), instances=instances))
+    labels = sio.Labels(labeled_frames=lfs, videos=[video], skeletons=[skeleton], tracks=tracks)
+    labels.provenance["source"] = "steptrack"
+    tmp = temp_path(p)
+    try:
+        sio.save_slp(labels, str(tmp), verbose=False)
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    log.info("wrote SLEAP predictions to %s", p)
+    return p

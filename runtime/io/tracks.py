@@ -1,0 +1,412 @@
+"""The tidy tracks CSV: one row per frame and target (see notes/CONTRACTS.md).
+
+Columns: ``frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed`` then
+``<kp>_x,<kp>_y,<kp>_score`` per keypoint. Missing values are written as ``nan`` (the
+reader also accepts empty fields and ``NaN``). ``TracksWriter`` writes ``<path>.partial``
+and renames it to ``path`` only when the run finished, so a final file is never partial.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..results import FrameResult
+
+log = logging.getLogger(__name__)
+
+BASE_COLUMNS = (
+    "frame",
+    "target",
+    "x1",
+    "y1",
+    "x2",
+    "y2",
+    "box_score",
+    "lost",
+    "memory_update",
+    "decode_failed",
+)
+PARTIAL_SUFFIX = ".partial"
+NAN_TEXT = "nan"
+_NAN_TOKENS = {"", "nan", "NaN", "NAN", "-nan"}
+
+
+def header(keypoint_names: Sequence[str]) -> list[str]:
+    """The column names for these keypoints, in file order."""
+    cols = list(BASE_COLUMNS)
+    for k in keypoint_names:
+        cols += [f"{k}_x", f"{k}_y", f"{k}_score"]
+    return cols
+
+
+def partial_path(path: str | Path) -> Path:
+    """Where a run in progress writes ``path``."""
+    p = Path(path)
+    return p.with_name(p.name + PARTIAL_SUFFIX)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One numeric row before formatting; NaN marks missing values."""
+
+    frame: int
+    target: str
+    box_xyxy: np.ndarray  # (4,)
+    box_score: float
+    lost: bool
+    memory_update: bool
+    decode_failed: bool
+    keypoints: np.ndarray  # (K, 3)
+
+
+def rows_for(
+    frame_index: int,
+    result: FrameResult | None,
+    target_ids: Sequence[str],
+    num_keypoints: int,
+    pcutoff: float | None = None,
+) -> list[Row]:
+    """The rows of one frame, one per target in ``target_ids`` order.
+
+    ``result=None`` means the frame failed to decode: every target gets NaN values and
+    ``decode_failed``. With ``pcutoff``, keypoints scoring below it get NaN x, y (the score
+    is kept). A target missing from ``result`` gets a NaN row.
+    """
+    rows: list[Row] = []
+    by_id = {} if result is None else {t.target_id: t for t in result.targets}
+    for tid in target_ids:
+        t = by_id.get(tid)
+        if t is None:
+            rows.append(
+                Row(
+                    frame=int(frame_index),
+                    target=str(tid),
+                    box_xyxy=np.full(4, np.nan),
+                    box_score=math.nan,
+                    lost=False,
+                    memory_update=False,
+                    decode_failed=result is None,
+                    keypoints=np.full((num_keypoints, 3), np.nan),
+                )
+            )
+            continue
+        kp = np.array(t.keypoints, dtype=np.float64).reshape(-1, 3)
+        if kp.shape[0] != num_keypoints:
+            raise ValueError(
+                f"target {tid} has {kp.shape[0]} keypoints, expected {num_keypoints}"
+            )
+        if pcutoff is not None:
+            with np.errstate(invalid="ignore"):
+                low = ~(kp[:, 2] >= pcutoff)
+            kp[low, :2] = np.nan
+        rows.append(
+            Row(
+                frame=int(frame_index),
+                target=str(tid),
+                box_xyxy=np.asarray(t.box_xyxy, dtype=np.float64).reshape(4),
+                box_score=float(t.box_score),
+                lost=bool(t.lost),
+                memory_update=bool(t.memory_updated),
+                decode_failed=False,
+                keypoints=kp,
+            )
+        )
+    return rows
+
+
+def _f(value: float, fmt: str) -> str:
+    return NAN_TEXT if not math.isfinite(value) else fmt % value
+
+
+def format_row(row: Row) -> str:
+    """One CSV line (with newline) for ``row``; coordinates '%.3f', scores '%.4f'."""
+    b = row.box_xyxy
+    parts = [
+        str(row.frame),
+        _csv_field(row.target),
+        _f(b[0], "%.3f"),
+        _f(b[1], "%.3f"),
+        _f(b[2], "%.3f"),
+        _f(b[3], "%.3f"),
+        _f(row.box_score, "%.4f"),
+        "1" if row.lost else "0",
+        "1" if row.memory_update else "0",
+        "1" if row.decode_failed else "0",
+    ]
+    for x, y, s in row.keypoints:
+        parts += [_f(x, "%.3f"), _f(y, "%.3f"), _f(s, "%.4f")]
+    return ",".join(parts) + "\n"
+
+
+def _csv_field(text: str) -> str:
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+class TracksWriter:
+    """Stream rows to ``<path>.partial``; ``close(success=True)`` renames it to ``path``.
+
+    Args:
+        path: the final CSV path.
+        keypoint_names: keypoint order of the columns.
+        resume: append to an existing ``.partial`` (already truncated to whole frames by
+            :func:`last_complete_frame`) instead of starting a new one.
+        pcutoff: mask keypoints scoring below this (x, y -> NaN).
+        flush_every: write buffered rows to disk every this many frames.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        keypoint_names: Sequence[str],
+        resume: bool = False,
+        pcutoff: float | None = None,
+        flush_every: int = 25,
+    ) -> None:
+        self.path = Path(path)
+        self.partial = partial_path(self.path)
+        self.keypoint_names = tuple(keypoint_names)
+        self.pcutoff = pcutoff
+        self.flush_every = max(1, int(flush_every))
+        self._buffer: list[str] = []
+        self._frames_buffered = 0
+        self.frames_written = 0
+        head = ",".join(header(self.keypoint_names)) + "\n"
+        if resume and self.partial.exists():
+            with open(self.partial, encoding="utf-8", newline="") as f:
+                first = f.readline()
+            if first != head:
+                raise InputError(
+                    f"{self.partial}: columns differ from this run's (other model or "
+                    "keypoints?); delete it or run without --resume"
+                )
+            self._file = open(self.partial, "a", encoding="utf-8", newline="")
+        else:
+            self._file = open(self.partial, "w", encoding="utf-8", newline="")
+            self._file.write(head)
+            self._file.flush()
+        self.closed = False
+
+    def write(
+        self, frame_index: int, result: FrameResult | None, target_ids: Sequence[str]
+    ) -> None:
+        """Add one frame's rows (``result=None``: the frame failed to decode)."""
+        for row in rows_for(
+            frame_index, result, target_ids, len(self.keypoint_names), self.pcutoff
+        ):
+            self._buffer.append(format_row(row))
+        self._frames_buffered += 1
+        self.frames_written += 1
+        if self._frames_buffered >= self.flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write buffered rows and flush them to the OS."""
+        if self._buffer:
+            self._file.write("".join(self._buffer))
+            self._buffer.clear()
+        self._frames_buffered = 0
+        self._file.flush()
+
+    def close(self, success: bool = True) -> Path:
+        """Finish: on success rename to the final path, else keep the ``.partial``.
+
+        Returns:
+            The path that now holds the rows.
+        """
+        if self.closed:
+            return self.path if success else self.partial
+        self.closed = True
+        try:
+            self.flush()
+            if success:
+                os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+        if success:
+            os.replace(self.partial, self.path)
+            return self.path
+        return self.partial
+
+    def __enter__(self) -> TracksWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(success=exc_type is None)
+
+
+def last_complete_frame(partial: str | Path, n_targets: int) -> int | None:
+    """Truncate a ``.partial`` tracks file to its last whole frame and return that frame.
+
+    A frame is whole when all ``n_targets`` rows are present and every line is complete
+    (newline-terminated, right number of fields). Anything after the last whole frame is
+    cut off the file. Returns ``None`` when no frame is whole (the file keeps its header).
+
+    Raises:
+        InputError: the file has no valid header.
+    """
+    p = Path(partial)
+    with open(p, "rb") as f:
+        data = f.read()
+    lines = data.split(b"\n")
+    # The last element is b"" when the file ends with a newline, else a torn line.
+    complete = lines[:-1]
+    if not complete:
+        raise InputError(f"{p}: not a steptrack tracks file (no header)")
+    head = complete[0].decode("utf-8", errors="replace").split(",")
+    if tuple(head[: len(BASE_COLUMNS)]) != BASE_COLUMNS:
+        raise InputError(f"{p}: not a steptrack tracks file")
+    n_fields = len(head)
+    offset = len(complete[0]) + 1
+    keep_until = offset  # byte offset after the last whole frame
+    last_whole: int | None = None
+    cur_frame: int | None = None
+    cur_rows = 0
+    for raw in complete[1:]:
+        fields = next(csv.reader([raw.decode("utf-8", errors="replace")]), [])
+        if len(fields) != n_fields:
+            break
+        try:
+            frame = int(fields[0])
+        except ValueError:
+            break
+        if frame != cur_frame:
+            if cur_frame is not None and cur_rows != n_targets:
+                break
+            cur_frame, cur_rows = frame, 0
+        cur_rows += 1
+        offset += len(raw) + 1
+        if cur_rows == n_targets:
+            last_whole = cur_frame
+            keep_until = offset
+        elif cur_rows > n_targets:
+            raise InputError(f"{p}: frame {frame} has more than {n_targets} rows")
+    if keep_until < len(data):
+        log.info("%s: dropping %d bytes after frame %s", p, len(data) - keep_until, last_whole)
+        with open(p, "r+b") as f:
+            f.truncate(keep_until)
+    return last_whole
+
+
+@dataclass
+class Tracks:
+    """A tracks CSV as arrays: F frames, T targets, K keypoints."""
+
+    frames: np.ndarray  # (F,) int64
+    target_ids: list[str]  # (T,)
+    boxes: np.ndarray  # (F, T, 4) xyxy, NaN where missing
+    box_score: np.ndarray  # (F, T)
+    lost: np.ndarray  # (F, T) bool
+    memory_update: np.ndarray  # (F, T) bool
+    decode_failed: np.ndarray  # (F, T) bool
+    keypoints: np.ndarray  # (F, T, K, 3) x, y, score
+    keypoint_names: tuple[str, ...]
+
+    @property
+    def targets(self) -> list[str]:
+        """Alias of ``target_ids``."""
+        return self.target_ids
+
+
+def _num(text: str) -> float:
+    if text in _NAN_TOKENS:
+        return math.nan
+    return float(text)
+
+
+def read_tracks(path: str | Path) -> Tracks:
+    """Read a tidy tracks CSV into arrays (frames sorted, targets in first-seen order).
+
+    Raises:
+        InputError: missing file or not a tracks CSV.
+    """
+    p = Path(path)
+    try:
+        f = open(p, encoding="utf-8", newline="")
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    with f:
+        reader = csv.reader(f)
+        try:
+            head = next(reader)
+        except StopIteration:
+            raise InputError(f"{p}: empty file, not a tracks CSV") from None
+        base = list(BASE_COLUMNS)
+        has_df = "decode_failed" in head
+        if not has_df:
+            base.remove("decode_failed")
+        if head[: len(base)] != base:
+            raise InputError(f"{p}: not a steptrack tracks CSV (columns {head[:4]}...)")
+        kp_cols = head[len(base) :]
+        if len(kp_cols) % 3:
+            raise InputError(f"{p}: keypoint columns do not come in x, y, score triples")
+        names: list[str] = []
+        for i in range(0, len(kp_cols), 3):
+            name = kp_cols[i][:-2]
+            if kp_cols[i : i + 3] != [f"{name}_x", f"{name}_y", f"{name}_score"]:
+                raise InputError(f"{p}: unexpected keypoint columns {kp_cols[i:i + 3]}")
+            names.append(name)
+        rows = []
+        for lineno, fields in enumerate(reader, start=2):
+            if not fields:
+                continue
+            if len(fields) != len(head):
+                raise InputError(f"{p}:{lineno}: expected {len(head)} fields, got {len(fields)}")
+            rows.append(fields)
+    nb = len(base)
+    k = len(names)
+    frame_list: list[int] = []
+    tid_list: list[str] = []
+    try:
+        frame_list = [int(r[0]) for r in rows]
+        tid_list = [r[1] for r in rows]
+        values = np.array(
+            [[_num(v) for v in (r[2:7] + r[nb:])] for r in rows], dtype=np.float64
+        ).reshape(len(rows), 5 + 3 * k)
+        flags = np.array(
+            [[int(v or 0) for v in r[7:nb]] for r in rows], dtype=np.int64
+        ).reshape(len(rows), nb - 7)
+    except ValueError as e:
+        raise InputError(f"{p}: bad value in tracks CSV ({e})") from None
+    frames = np.array(sorted(set(frame_list)), dtype=np.int64)
+    target_ids = list(dict.fromkeys(tid_list))
+    fpos = {int(fr): i for i, fr in enumerate(frames)}
+    tpos = {t: j for j, t in enumerate(target_ids)}
+    nf, nt = len(frames), len(target_ids)
+    boxes = np.full((nf, nt, 4), np.nan)
+    box_score = np.full((nf, nt), np.nan)
+    lost = np.zeros((nf, nt), dtype=bool)
+    mem = np.zeros((nf, nt), dtype=bool)
+    dfail = np.zeros((nf, nt), dtype=bool)
+    kps = np.full((nf, nt, k, 3), np.nan)
+    if rows:
+        fi = np.array([fpos[fr] for fr in frame_list])
+        ti = np.array([tpos[t] for t in tid_list])
+        boxes[fi, ti] = values[:, 0:4]
+        box_score[fi, ti] = values[:, 4]
+        lost[fi, ti] = flags[:, 0] != 0
+        mem[fi, ti] = flags[:, 1] != 0
+        if has_df:
+            dfail[fi, ti] = flags[:, 2] != 0
+        kps[fi, ti] = values[:, 5:].reshape(len(rows), k, 3)
+    return Tracks(
+        frames=frames,
+        target_ids=target_ids,
+        boxes=boxes,
+        box_score=box_score,
+        lost=lost,
+        memory_update=mem,
+        decode_failed=dfail,
+        keypoints=kps,
+        keypoint_names=tuple(names),
+    )

@@ -1,0 +1,372 @@
+"""Frame sources: a video file or a folder of images, decoded ahead on a background thread.
+
+``VideoReader`` yields ``(frame_index, frame)`` where ``frame`` is a BGR uint8 array, or
+``None`` when that frame failed to decode (never a substitute black frame). A failed read
+before the end given by the file header is retried on the following frames, so one corrupt
+frame in the middle of a file does not end the video early.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import re
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+# FFmpeg prints container errors ("moov atom not found") straight to stderr; keep the
+# one-line error contract unless the user asked for FFmpeg's logs explicitly. Must be set
+# before the first capture is opened.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..errors import InputError  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+# After a failed read inside the header's frame count, try this many more frames before
+# deciding the stream has really ended.
+MAX_CONSECUTIVE_FAILURES = 100
+
+_END = object()
+
+
+def _natural_key(name: str) -> list:
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
+def list_images(folder: str | Path) -> list[Path]:
+    """Image files in ``folder`` in natural order (img2 before img10)."""
+    folder = Path(folder)
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    return sorted(files, key=lambda p: _natural_key(p.name))
+
+
+def _quiet_opencv():
+    """Context manager silencing OpenCV's own log while probing files."""
+
+    class _Quiet:
+        def __enter__(self):
+            self.level = cv2.utils.logging.getLogLevel()
+            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+        def __exit__(self, *exc):
+            cv2.utils.logging.setLogLevel(self.level)
+
+    return _Quiet()
+
+
+class VideoReader:
+    """Read frames from a video file or an image folder, prefetching on a thread.
+
+    Args:
+        path: a video file OpenCV can decode, or a folder of images.
+        start_frame: first frame index to yield.
+        max_frames: yield at most this many frames (``None``: to the end).
+        prefetch: size of the decoded-frame queue; 0 decodes in the caller's thread.
+        fps: frame rate to report for an image folder (files use their header).
+
+    Raises:
+        InputError: missing path, unreadable file, empty folder, ``start_frame`` past the end.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        start_frame: int = 0,
+        max_frames: int | None = None,
+        prefetch: int = 2,
+        fps: float | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.start_frame = int(start_frame)
+        self.max_frames = None if max_frames is None else int(max_frames)
+        self.prefetch = int(prefetch)
+        if self.start_frame < 0:
+            raise InputError(f"start frame must be >= 0, got {self.start_frame}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise InputError(f"max frames must be >= 1, got {self.max_frames}")
+        self._cap: cv2.VideoCapture | None = None
+        self._files: list[Path] = []
+        self._thread: threading.Thread | None = None
+        self._queue: queue.Queue | None = None
+        self._stop = threading.Event()
+        self._iterated = False
+        self.failed_frames: list[int] = []
+        self.frames_read = 0
+        if not self.path.exists():
+            raise InputError(f"{self.path}: no such file or folder")
+        if self.path.is_dir():
+            self._open_folder(fps)
+        else:
+            self._open_file()
+
+    # -- opening ------------------------------------------------------------------------
+
+    def _open_folder(self, fps: float | None) -> None:
+        try:
+            self._files = list_images(self.path)
+        except OSError as e:
+            raise InputError(f"{self.path}: cannot list folder ({e.strerror})") from None
+        if not self._files:
+            raise InputError(
+                f"{self.path}: folder has no images ({', '.join(IMAGE_SUFFIXES)})"
+            )
+        self.frame_count = len(self._files)
+        self.fps = None if fps is None else float(fps)
+        if self.start_frame >= self.frame_count:
+            raise InputError(
+                f"{self.path}: start frame {self.start_frame} is past the end "
+                f"({self.frame_count} images)"
+            )
+        first = self._read_image(self.start_frame)
+        if first is None:
+            raise InputError(f"{self._files[self.start_frame]}: cannot decode image")
+        self.height, self.width = first.shape[:2]
+        self.first_frame: np.ndarray | None = first
+        self.frame_count_exact = True
+
+    def _open_file(self) -> None:
+        if not os.access(self.path, os.R_OK):
+            raise InputError(f"{self.path}: permission denied")
+        with _quiet_opencv():
+            cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            cap.release()
+            raise InputError(f"{self.path}: not a readable video (OpenCV cannot open it)")
+        self.width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+        self.height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        fps = float(cap.get(cv2.CAP_PROP_FPS))
+        self.fps = fps if np.isfinite(fps) and fps > 0 else None
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.frame_count = count if count > 0 else 0
+        self.frame_count_exact = False
+        if self.frame_count and self.start_frame >= self.frame_count:
+            cap.release()
+            raise InputError(
+                f"{self.path}: start frame {self.start_frame} is past the end "
+                f"({self.frame_count} frames)"
+            )
+        if self.start_frame > 0:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, self.start_frame)
+            pos = int(cap.get(cv2.CAP_PROP_POS_FRAMES))
+            if pos != self.start_frame:
+                # Seeking not supported/inexact: decode forward from the start instead.
+                log.debug("seek landed on %d, not %d; grabbing forward", pos, self.start_frame)
+                cap.release()
+                cap = cv2.VideoCapture(str(self.path))
+                for _ in range(self.start_frame):
+                    if not cap.grab():
+                        cap.release()
+                        raise InputError(
+                            f"{self.path}: start frame {self.start_frame} is past the end"
+                        )
+        ok, first = cap.read()
+        if not ok or first is None:
+            cap.release()
+            if self.start_frame == 0:
+                raise InputError(f"{self.path}: not a readable video (no frame decodes)")
+            raise InputError(
+                f"{self.path}: cannot decode start frame {self.start_frame} (past the end?)"
+            )
+        self.height, self.width = first.shape[:2]
+        self.first_frame = first
+        self._cap = cap
+
+    # -- decoding ------------------------------------------------------------------------
+
+    def _read_image(self, index: int) -> np.ndarray | None:
+        p = self._files[index]
+        try:
+            data = np.fromfile(str(p), dtype=np.uint8)
+        except OSError:
+            return None
+        img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+        return img
+
+    def _limit(self) -> int | None:
+        """One past the last index to yield, when known."""
+        end = None
+        if self.max_frames is not None:
+            end = self.start_frame + self.max_frames
+        if self._files:
+            end = self.frame_count if end is None else min(end, self.frame_count)
+        return end
+
+    def _generate(self) -> Iterator[tuple[int, np.ndarray | None]]:
+        """Yield frames in order (runs on the reader thread)."""
+        end = self._limit()
+        index = self.start_frame
+        first = self.first_frame
+        self.first_frame = None  # the reader owns it now; free the reference
+        if self._files:
+            while end is None or index < end:
+                if self._stop.is_set():
+                    return
+                frame = first if index == self.start_frame else self._read_image(index)
+                if frame is None:
+                    log.warning("%s: could not decode image", self._files[index])
+                    self.failed_frames.append(index)
+                yield index, frame
+                index += 1
+            return
+        cap = self._cap
+        assert cap is not None
+        yield index, first
+        index += 1
+        pending: list[int] = []  # failed reads not yet known to be mid-file
+        while end is None or index < end:
+            if self._stop.is_set():
+                return
+            ok, frame = cap.read()
+            if ok and frame is not None:
+                for i in pending:
+                    self.failed_frames.append(i)
+                    yield i, None
+                if pending:
+                    log.warning(
+                        "%s: frame(s) %s failed to decode; marked as decode failures",
+                        self.path,
+                        _ranges(pending),
+                    )
+                pending = []
+                yield index, frame
+                index += 1
+                continue
+            # A failed read: the end of the stream, or a corrupt frame if the header says
+            # more frames follow. Keep trying, but only report the failures once a later
+            # frame decodes (the header's count is often a little too large).
+            if index >= self.frame_count or len(pending) >= MAX_CONSECUTIVE_FAILURES:
+                break
+            pending.append(index)
+            index += 1
+        stop_at = pending[0] if pending else index
+        if self.frame_count and stop_at < self.frame_count and (end is None or stop_at < end):
+            msg = (
+                f"{self.path}: video ended at frame {stop_at}, "
+                f"header says {self.frame_count} frames"
+            )
+            if self.frame_count - stop_at > 2:
+                log.warning(msg)
+            else:
+                log.debug(msg)
+
+    def _worker(self) -> None:
+        q = self._queue
+        assert q is not None
+        try:
+            for item in self._generate():
+                while not self._stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self._stop.is_set():
+                    return
+        except Exception as e:  # forwarded to the consumer thread
+            self._put_final(e)
+            return
+        self._put_final(_END)
+
+    def _put_final(self, item: object) -> None:
+        q = self._queue
+        assert q is not None
+        while not self._stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
+        if self._iterated:
+            raise RuntimeError("a VideoReader can be iterated only once")
+        self._iterated = True
+        if self.prefetch <= 0:
+            for item in self._generate():
+                self.frames_read += 1
+                yield item
+            return
+        self._queue = queue.Queue(maxsize=self.prefetch)
+        self._thread = threading.Thread(target=self._worker, name="steptrack-video", daemon=True)
+        self._thread.start()
+        while True:
+            item = self._queue.get()
+            if item is _END:
+                return
+            if isinstance(item, Exception):
+                raise item
+            self.frames_read += 1
+            yield item  # type: ignore[misc]
+
+    # -- lifetime -------------------------------------------------------------------------
+
+    @property
+    def expected_frames(self) -> int | None:
+        """Number of frames iteration should yield, when the header gives a count."""
+        end = self._limit()
+        if end is None and self.frame_count:
+            end = self.frame_count
+        return None if end is None else max(end - self.start_frame, 0)
+
+    def close(self) -> None:
+        """Stop the reader thread and release the file."""
+        self._stop.set()
+        if self._thread is not None:
+            if self._queue is not None:
+                try:
+                    while True:
+                        self._queue.get_nowait()
+                except queue.Empty:
+                    pass
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+    def __enter__(self) -> VideoReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - never raise from a finaliser
+            pass
+
+
+def _ranges(indices: list[int]) -> str:
+    """'3, 7-9' style summary of sorted frame indices."""
+    out: list[str] = []
+    start = prev = indices[0]
+    for i in indices[1:] + [None]:  # type: ignore[list-item]
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        out.append(str(start) if start == prev else f"{start}-{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(out)
+
+
+def read_frame(path: str | Path, index: int = 0) -> np.ndarray:
+    """Decode one frame of a video or image folder.
+
+    Raises:
+        InputError: the path cannot be read or that frame does not decode.
+    """
+    with VideoReader(path, start_frame=index, max_frames=1, prefetch=0) as r:
+        frame = r.first_frame
+    if frame is None:
+        raise InputError(f"{path}: cannot decode frame {index}")
+    return frame
