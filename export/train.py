@@ -234,12 +234,31 @@ def load_checkpoint(path: str | Path) -> dict:
         raise StepError(f"checkpoint not found: {path}") from None
 
 
-def net_from_checkpoint(ckpt: dict, pretrained: bool = False) -> tuple[StepNet, TrainConfig]:
+def net_from_checkpoint(ckpt: dict) -> tuple[StepNet, TrainConfig]:
+    """Rebuild the network from a checkpoint (full, or compact without the frozen trunk)."""
     cfg = config_from_dict(ckpt["config"])
-    net = StepNet(cfg.model, pretrained=pretrained)
-    net.load_state_dict(ckpt["model"])
+    state = ckpt["model"]
+    compact = not any(k.startswith("backbone.") for k in state)
+    net = StepNet(cfg.model, pretrained=compact)  # a compact one takes the PyPI trunk weights
+    missing, unexpected = net.load_state_dict(state, strict=False)
+    bad = [k for k in missing if not (compact and k.startswith("backbone."))] + list(unexpected)
+    if bad:
+        raise StepError(f"checkpoint does not match its config: {bad[:3]} ...")
     net.eval()
     return net, cfg
+
+
+def compact_checkpoint(ckpt: dict) -> dict:
+    """Config + weights without the frozen, pretrained trunk (it comes from the PyPI package).
+
+    Only valid when no backbone stage trained; small enough to keep as a test reference.
+    """
+    cfg = config_from_dict(ckpt["config"])
+    if cfg.model.backbone != "lite0" or cfg.model.backbone_train_from <= 11:
+        raise StepError("only a frozen, pretrained Lite0 trunk can be left out of a checkpoint")
+    model = {k: v for k, v in ckpt["model"].items() if not k.startswith("backbone.")}
+    return {"config": ckpt["config"], "model": model, "step": ckpt["step"],
+            "extra": ckpt.get("extra", {})}
 
 
 def _append_jsonl(path: Path, row: dict) -> None:

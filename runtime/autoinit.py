@@ -32,24 +32,28 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from .errors import InputError
-from .geometry import xyxy_to_xywh
+from .geometry import box_from_keypoints, box_iou, xyxy_to_xywh
 from .spec import BoxRule
 
 log = logging.getLogger(__name__)
 
 #: Blob box -> tight keypoint-extent box, as one scale of width and height about the blob
 #: centre (the box rule's padding is applied after it). Measured with
-#: ``benchmarks/measure_autoinit_scale.py``-style code on the fly video: blobs found on
-#: training frames 0-2399 (every 20th frame, 240 fly instances) against the unpadded
-#: keypoint extent of the .slp labels; the geometric mean of extent/blob over width and
-#: height was 1.00 (MEASURED: see below).
-BLOB_TO_KEYPOINT_SCALE: float = 1.0
+#: :func:`measure_blob_scale` on the fly video (20190128_113421.120s.mp4, bright flies with
+#: legs and wings, 13 keypoints up to the leg tips): training frames 0-2399, every 20th,
+#: 224 fly instances (112 frames; frames where the flies touch skipped) against the
+#: unpadded keypoint extent of the .slp labels gave a geometric-mean extent/blob ratio of
+#: 0.957 over widths and heights (log-sd 0.070): the blob, legs and wing tips included,
+#: is about the keypoint extent. Animals whose keypoints stop short of the blob (a mouse's
+#: tail base vs. its tail) get boxes somewhat too large.
+BLOB_TO_KEYPOINT_SCALE: float = 0.957
 
 #: Pixels per side of the working resolution (larger frames are downscaled for the search).
 WORK_MAX_SIDE: int = 1280
@@ -61,7 +65,7 @@ _NOISE_K: float = 8.0
 #: Fraction of Otsu's threshold used as a lower bound of the threshold.
 _OTSU_FRAC: float = 0.25
 #: Opening size for the body, as a fraction of sqrt(blob area) (0 disables it).
-BODY_OPEN_FRAC: float = 0.2
+BODY_OPEN_FRAC: float = 0.3
 #: Appendages are kept up to this fraction of sqrt(body area) from the body.
 BODY_REACH_FRAC: float = 0.5
 
@@ -73,6 +77,7 @@ class Blob:
     box_xyxy: np.ndarray
     area: float
     centroid: np.ndarray
+    pixels: np.ndarray  # (M, 2) x, y of the component's pixels
 
 
 def _gray(frame: np.ndarray) -> np.ndarray:
@@ -205,87 +210,113 @@ def foreground_mask(frame: np.ndarray, background: np.ndarray, polarity: int) ->
     return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
 
 
-def _body(component: np.ndarray) -> tuple[np.ndarray, float, np.ndarray] | None:
-    """Box, area and centroid of a component's body: thin parts (tails, tethers, legs)
-    removed by an opening whose size scales with the component."""
-    area = float(component.sum())
-    k = max(3, int(round(BODY_OPEN_FRAC * np.sqrt(area))) | 1)
+def _body(component: np.ndarray) -> np.ndarray | None:
+    """Box (xyxy, component pixels) of a component's body and the appendages near it.
+
+    An opening of size ``BODY_OPEN_FRAC * sqrt(area)`` finds the body (the largest part that
+    survives); component pixels within ``BODY_REACH_FRAC * sqrt(body area)`` of it are kept,
+    so legs and wings stay while long thin parts (tails, tethers) are cut. None when the
+    opening leaves nothing (a thin blob) or is disabled.
+    """
     if BODY_OPEN_FRAC <= 0:
         return None
+    area = float(component.sum())
+    k = max(3, int(round(BODY_OPEN_FRAC * np.sqrt(area))) | 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    pad = k
-    opened = cv2.morphologyEx(
-        cv2.copyMakeBorder(component, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0),
-        cv2.MORPH_OPEN,
-        kernel,
-    )[pad:-pad, pad:-pad]
-    n, lab, stats, cents = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    padded = cv2.copyMakeBorder(component, k, k, k, k, cv2.BORDER_CONSTANT, value=0)
+    opened = cv2.morphologyEx(padded, cv2.MORPH_OPEN, kernel)[k:-k, k:-k]
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
     if n < 2:
         return None
     i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     body = (lab == i).astype(np.uint8)
     r = max(1, int(round(BODY_REACH_FRAC * np.sqrt(float(stats[i, cv2.CC_STAT_AREA])))))
     reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    near = cv2.dilate(
-        cv2.copyMakeBorder(body, r, r, r, r, cv2.BORDER_CONSTANT, value=0), reach
-    )[r:-r, r:-r] & component
-    x, y, w, h = cv2.boundingRect(near)
-    return np.array([x, y, x + w, y + h], dtype=np.float64), float(near.sum()), cents[i]
+    grown = cv2.dilate(cv2.copyMakeBorder(body, r, r, r, r, cv2.BORDER_CONSTANT, value=0), reach)
+    x, y, w, h = cv2.boundingRect(grown[r:-r, r:-r] & component)
+    return np.array([x, y, x + w, y + h], dtype=np.float64)
 
 
-def _components(mask: np.ndarray, min_area: float, max_area: float) -> list[Blob]:
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    out = []
-    for i in range(1, n):
-        x, y, w, h, area = stats[i]
-        if not min_area <= area <= max_area:
-            continue
-        box = np.array([x, y, x + w, y + h], dtype=np.float64)
-        c = cents[i]
-        body = _body((labels[y : y + h, x : x + w] == i).astype(np.uint8))
+def _blob(pixels_xy: np.ndarray, component: np.ndarray | None, origin: np.ndarray) -> Blob:
+    """A Blob from its pixel coordinates (and its cropped mask, for the body box)."""
+    lo, hi = pixels_xy.min(axis=0), pixels_xy.max(axis=0) + 1
+    box = np.concatenate([lo, hi]).astype(np.float64)
+    if component is not None:
+        body = _body(component)
         if body is not None:
-            box = body[0] + np.array([x, y, x, y], dtype=np.float64)
-            c = body[2] + np.array([x, y])
-        out.append(Blob(box, float(area), c))
+            box = body + np.concatenate([origin, origin])
+    return Blob(box, float(len(pixels_xy)), pixels_xy.mean(axis=0), pixels_xy)
+
+
+def _components(mask: np.ndarray) -> list[Blob]:
+    """Plausible blobs of a mask, largest first (see :func:`find_blobs`)."""
+    h, w = mask.shape
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    keep = [i for i in range(1, n) if 25 <= stats[i, cv2.CC_STAT_AREA] <= 0.25 * h * w]
+    if not keep:
+        return []
+    largest = max(stats[i, cv2.CC_STAT_AREA] for i in keep)
+    out = []
+    for i in keep:
+        if stats[i, cv2.CC_STAT_AREA] < largest / 20.0:
+            continue
+        x, y, bw, bh = stats[i, :4]
+        comp = (labels[y : y + bh, x : x + bw] == i).astype(np.uint8)
+        ys, xs = np.nonzero(comp)
+        pix = np.stack([xs + x, ys + y], axis=1)
+        out.append(_blob(pix, comp, np.array([x, y])))
     return sorted(out, key=lambda b: -b.area)
 
 
-def find_blobs(mask: np.ndarray, n_targets: int) -> list[Blob]:
-    """Plausible animal blobs of a foreground mask, largest first.
+def find_blobs(mask: np.ndarray, n_targets: int, typical_area: float | None = None) -> list[Blob]:
+    """Plausible animal blobs of a foreground mask (working pixels), largest first.
 
     A blob is plausible when it is larger than a speck (25 px, and 1/20 of the largest
-    candidate) and smaller than a quarter of the frame. When fewer than ``n_targets`` remain
-    the mask is eroded step by step (up to 6 times) to split touching animals; the parts are
-    grown back by the erosion depth.
+    candidate) and smaller than a quarter of the frame. When fewer than ``n_targets`` are
+    found and ``typical_area`` (one animal's blob area) is known, blobs of at least 1.6
+    typical areas are taken to be touching animals and split by k-means on their pixel
+    coordinates into ``round(area / typical_area)`` parts (never more than are missing).
     """
-    h, w = mask.shape
-    max_area = 0.25 * h * w
-    blobs = _components(mask, 25.0, max_area)
-    if blobs:
-        blobs = [b for b in blobs if b.area >= blobs[0].area / 20.0]
-    if len(blobs) >= n_targets or not blobs:
+    blobs = _components(mask)
+    if not typical_area:
         return blobs
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
-    eroded = mask
-    for depth in range(1, 7):
-        eroded = cv2.erode(eroded, kernel)
-        parts = _components(eroded, 10.0, max_area)
-        if parts:
-            parts = [b for b in parts if b.area >= parts[0].area / 20.0]
-        if len(parts) >= n_targets:
-            grown = []
-            for b in parts:
-                box = b.box_xyxy + np.array([-depth, -depth, depth, depth], dtype=np.float64)
-                grown.append(Blob(box, b.area, b.centroid))
-            log.info("split touching animals by eroding the foreground %d px", depth)
-            return grown
+    while len(blobs) < n_targets:
+        big = max(blobs, key=lambda b: b.area, default=None)
+        if big is None or big.area < 1.6 * typical_area:
+            break
+        k = int(min(max(round(big.area / typical_area), 2), n_targets - len(blobs) + 1))
+        pts = big.pixels.astype(np.float32)
+        criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.5)
+        cv2.setRNGSeed(0)
+        _, lab, _ = cv2.kmeans(pts, k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+        lab = lab.ravel()
+        parts = [_blob(big.pixels[lab == j], None, np.zeros(2)) for j in range(k)]
+        blobs = sorted([b for b in blobs if b is not big] + parts, key=lambda b: -b.area)
+        log.info("auto-init: split a blob of %.1f animals' area into %d", big.area / typical_area, k)
     return blobs
+
+
+def typical_blob_area(
+    stack: np.ndarray, background: np.ndarray, polarity: int, n_targets: int
+) -> float | None:
+    """Median blob area over the sampled frames in which exactly ``n_targets`` blobs show."""
+    areas: list[float] = []
+    for img in stack:
+        blobs = _components(foreground_mask(img, background, polarity))
+        if len(blobs) == n_targets:
+            areas.extend(b.area for b in blobs)
+    return float(np.median(areas)) if areas else None
 
 
 def blob_to_box(
     box_xyxy: np.ndarray, box_rule: BoxRule | None = None, scale: float = BLOB_TO_KEYPOINT_SCALE
 ) -> np.ndarray:
-    """A blob's xyxy box -> the padded keypoint-extent xyxy box of training labels."""
+    """A blob's xyxy box -> the padded keypoint-extent xyxy box of training labels.
+
+    The blob box is scaled by ``scale`` about its centre (the estimated tight keypoint
+    extent), then each side grows by ``max(pad_frac * extent, min_pad_px)`` as in
+    :func:`steptrack.geometry.box_from_keypoints`.
+    """
     rule = box_rule or BoxRule()
     b = np.asarray(box_xyxy, dtype=np.float64)
     c = (b[..., :2] + b[..., 2:]) / 2.0
@@ -295,24 +326,121 @@ def blob_to_box(
     return np.concatenate([c - half, c + half], axis=-1)
 
 
+@dataclass
+class Scene:
+    """What the video sampling learned: working-resolution background and polarity."""
+
+    background: np.ndarray
+    polarity: int
+    scale: float
+    stack: np.ndarray
+
+
+def learn_scene(video_path: str | Path, init_frame: int = 0, sample_frames: int = 60) -> Scene:
+    """Sample a video and estimate its polarity and background (steps 1-3)."""
+    stack, _, scale = sample_video_frames(video_path, sample_frames, init_frame)
+    polarity = estimate_polarity(stack)
+    return Scene(estimate_background(stack, polarity), polarity, scale, stack)
+
+
+def blobs_in_frame(scene: Scene, frame: np.ndarray, n_targets: int) -> list[Blob]:
+    """Animal blobs of one frame (BGR or gray, original size) in original pixels."""
+    g = _gray(frame)
+    if scene.scale != 1.0:
+        h, w = scene.background.shape
+        g = cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA)
+    mask = foreground_mask(g, scene.background, scene.polarity)
+    blobs = find_blobs(mask, n_targets)
+    if len(blobs) < n_targets and n_targets > 1:
+        typical = typical_blob_area(scene.stack, scene.background, scene.polarity, n_targets)
+        blobs = find_blobs(mask, n_targets, typical)
+    s = scene.scale
+    if s != 1.0:
+        blobs = [Blob(b.box_xyxy / s, b.area / s**2, b.centroid / s, b.pixels / s) for b in blobs]
+    return blobs
+
+
 def detect_blobs(
     video_path: str | Path, n_targets: int, init_frame: int = 0, sample_frames: int = 60
-) -> tuple[list[Blob], np.ndarray]:
-    """Blobs on the init frame in original pixels, and the init frame's foreground mask."""
-    stack, init, scale = sample_video_frames(video_path, sample_frames, init_frame)
-    polarity = estimate_polarity(stack)
-    bg = estimate_background(stack, polarity)
-    mask = foreground_mask(init, bg, polarity)
-    blobs = find_blobs(mask, n_targets)
-    if scale != 1.0:
-        blobs = [Blob(b.box_xyxy / scale, b.area / scale**2, b.centroid / scale) for b in blobs]
+) -> list[Blob]:
+    """Animal blobs on the init frame, in original pixels, largest first."""
+    scene = learn_scene(video_path, init_frame, sample_frames)
+    frame = _read_frame(video_path, init_frame)
+    blobs = blobs_in_frame(scene, frame, n_targets)
     log.info(
-        "auto-init: polarity %s, %d blobs (areas %s)",
-        "bright" if polarity > 0 else "dark",
+        "auto-init: animals %s than the background, %d blob(s) on frame %d (areas %s)",
+        "brighter" if scene.polarity > 0 else "darker",
         len(blobs),
+        init_frame,
         [round(b.area) for b in blobs[:8]],
     )
-    return blobs, mask
+    return blobs
+
+
+def _read_frame(video_path: str | Path, index: int) -> np.ndarray:
+    cap = cv2.VideoCapture(str(video_path))
+    try:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, int(index))
+        ok, img = cap.read()
+    finally:
+        cap.release()
+    if not ok or img is None:
+        raise InputError(f"cannot read frame {index} of {Path(video_path).name}")
+    return img
+
+
+def measure_blob_scale(
+    video_path: str | Path,
+    keypoints: Mapping[int, np.ndarray],
+    sample_frames: int = 60,
+) -> tuple[float, float, int]:
+    """Fit :data:`BLOB_TO_KEYPOINT_SCALE` from labelled frames of a video.
+
+    Each labelled instance is matched to the blob whose box overlaps its tight keypoint
+    extent most (frames whose blob count differs from the instance count, e.g. touching
+    animals, are skipped, as are matches with IoU < 0.3); the scale is the geometric mean of
+    extent / blob over widths and heights.
+
+    Args:
+        video_path: the video.
+        keypoints: frame index -> ``(N, K, 2)`` keypoints of the animals in that frame.
+        sample_frames: frames sampled for the background.
+
+    Returns:
+        ``(scale, log_sd, n_instances)``; the log-sd is the spread of the log ratios.
+    """
+    scene = learn_scene(video_path, min(keypoints), sample_frames)
+    logs: list[float] = []
+    n_inst = 0
+    cap = cv2.VideoCapture(str(video_path))
+    try:
+        for f in sorted(keypoints):
+            kp = np.asarray(keypoints[f], dtype=np.float64)
+            cap.set(cv2.CAP_PROP_POS_FRAMES, int(f))
+            ok, img = cap.read()
+            if not ok:
+                continue
+            blobs = blobs_in_frame(scene, img, 0)  # no splitting
+            if len(blobs) != len(kp):
+                continue
+            for inst in kp:
+                ext = box_from_keypoints(inst, 0.0, 0.0)
+                if not np.all(np.isfinite(ext)):
+                    continue
+                ious = [float(box_iou(b.box_xyxy, ext)) for b in blobs]
+                j = int(np.argmax(ious))
+                if ious[j] < 0.3:
+                    continue
+                b = blobs[j].box_xyxy
+                ratio = (ext[2:] - ext[:2]) / np.maximum(b[2:] - b[:2], 1e-6)
+                logs.extend(np.log(ratio).tolist())
+                n_inst += 1
+    finally:
+        cap.release()
+    if not logs:
+        raise InputError("no labelled instance matched a blob")
+    v = np.asarray(logs)
+    return float(np.exp(v.mean())), float(v.std()), n_inst
 
 
 def find_targets(
@@ -339,7 +467,7 @@ def find_targets(
     """
     if n_targets < 1:
         raise InputError("auto-init needs at least one target")
-    blobs, _ = detect_blobs(video_path, n_targets, init_frame, sample_frames)
+    blobs = detect_blobs(video_path, n_targets, init_frame, sample_frames)
     if len(blobs) < n_targets:
         raise InputError(
             f"auto-init found {len(blobs)} animal(s) on frame {init_frame}, not {n_targets}: "

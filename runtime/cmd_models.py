@@ -70,10 +70,14 @@ def _info(b, as_json: bool = False) -> int:
     if s.skeleton:
         edges = ", ".join(f"{s.keypoints[a]}-{s.keypoints[c]}" for a, c in s.skeleton)
         _out(f"skeleton:      {edges}")
-    _out(f"crop size:     {s.crop_size} px (stride {s.stride}, {s.feature_size}x{s.feature_size} cells)")
+    _out(
+        f"crop size:     {s.crop_size} px (stride {s.stride}, {s.feature_size}x{s.feature_size} cells)"
+    )
     _out(f"search area:   {s.search_area_factor:g} x box size")
     _out(f"memory:        {s.num_memory} frames, update threshold tau {s.tau:g}")
-    _out(f"box rule:      pad {s.box_rule.pad_frac:g} of extent, at least {s.box_rule.min_pad_px:g} px")
+    _out(
+        f"box rule:      pad {s.box_rule.pad_frac:g} of extent, at least {s.box_rule.min_pad_px:g} px"
+    )
     precs = [p + (" (default)" if p == s.default_precision else "") for p in s.files]
     _out(f"precisions:    {', '.join(precs)}")
     for title, section in (

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from .bundle import DEFAULT_MODEL
 from .errors import InputError
 from .results import FrameResult
 
@@ -47,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--box",
         action="append",
         metavar="X,Y,W,H",
-        help="a target's box on the start frame (repeat for more targets; ids 0, 1, ...)",
+        help="a target's box on the start frame (repeat for more targets; ids 0, 1, ...); "
+        "write --box=-5,10,40,40 when x is negative",
     )
     init.add_argument(
         "--boxes",
@@ -61,7 +63,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     init.add_argument(
         "--init-frame", type=int, metavar="F", help="frame to auto-initialise on (default: start)"
     )
-    parser.add_argument("--model", metavar="NAME|DIR", help="shipped model name or bundle folder")
+    parser.add_argument(
+        "--model",
+        metavar="NAME|DIR",
+        help=f"shipped model name or bundle folder (default: {DEFAULT_MODEL})",
+    )
     parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
     out = parser.add_argument_group("outputs")
     out.add_argument(
@@ -69,7 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     out.add_argument("--dlc", metavar="FILE", help="also write DeepLabCut .h5 or .csv")
     out.add_argument("--slp", metavar="FILE", help="also write a SLEAP .slp")
-    out.add_argument("--video-out", metavar="FILE", help="also write an overlay video")
+    out.add_argument(
+        "--video-out",
+        metavar="FILE",
+        help=f"also write an overlay video (keypoints under --pcutoff, default {OVERLAY_PCUTOFF}, hollow)",
+    )
     parser.add_argument("--start-frame", type=int, metavar="N", help="first frame (default 0)")
     parser.add_argument("--max-frames", type=int, metavar="N", help="track at most N frames")
     parser.add_argument(
@@ -170,7 +180,9 @@ def load_boxes_file(path: str | Path) -> list[BoxSpec]:
         head = [c.strip().lower() for c in rows[0]]
         need = ["id", "x", "y", "w", "h"]
         if any(c not in head for c in need):
-            raise InputError(f"{p}: boxes CSV header must be id,x,y,w,h[,frame], got {','.join(head)}")
+            raise InputError(
+                f"{p}: boxes CSV header must be id,x,y,w,h[,frame], got {','.join(head)}"
+            )
         if len(rows) < 2:
             raise InputError(f"{p}: boxes CSV has no boxes")
         col = {c: head.index(c) for c in head}
@@ -186,8 +198,10 @@ def load_boxes_file(path: str | Path) -> list[BoxSpec]:
             where = f"{p}: entry {n}"
             if isinstance(item, dict):
                 if "box" not in item:
-                    raise InputError(f"{where}: missing \"box\": [x, y, w, h]")
-                box = _floats(item["box"] if isinstance(item["box"], list) else [item["box"]], where)
+                    raise InputError(f'{where}: missing "box": [x, y, w, h]')
+                box = _floats(
+                    item["box"] if isinstance(item["box"], list) else [item["box"]], where
+                )
                 tid = str(item.get("id", n))
                 frame = _frame_value(item.get("frame"), where)
             elif isinstance(item, list):
@@ -283,7 +297,9 @@ def _validate_numbers(args: argparse.Namespace) -> None:
         raise InputError(f"--threads must be >= 1, got {args.threads}")
     if args.tau is not None and not 0.0 <= args.tau <= 1.0:
         raise InputError(f"--tau must be between 0 and 1, got {args.tau}")
-    given = [n for n, v in (("--box", args.box), ("--boxes", args.boxes), ("--init", args.init)) if v]
+    given = [
+        n for n, v in (("--box", args.box), ("--boxes", args.boxes), ("--init", args.init)) if v
+    ]
     if len(given) != 1:
         raise InputError(
             "give the targets with exactly one of --box, --boxes or --init auto"
@@ -324,9 +340,7 @@ def prepare(args: argparse.Namespace) -> Plan:
                 )
     if args.init and args.init_frame is not None:
         if start is not None and start != args.init_frame:
-            raise InputError(
-                f"--init-frame {args.init_frame} and --start-frame {start} differ"
-            )
+            raise InputError(f"--init-frame {args.init_frame} and --start-frame {start} differ")
         start = args.init_frame
     start = 0 if start is None else int(start)
 
@@ -335,6 +349,12 @@ def prepare(args: argparse.Namespace) -> Plan:
         if specs is not None:
             for s in specs:
                 check_box(s, reader.width, reader.height, start)
+        out = Path(args.out) if args.out else default_out(video)
+        dlc = Path(args.dlc) if args.dlc else None
+        slp = Path(args.slp) if args.slp else None
+        video_out = Path(args.video_out) if args.video_out else None
+        _check_outputs(video, out, dlc, slp, video_out)
+
         bundle = bundles.load(args.model or bundles.DEFAULT_MODEL)
         precision = args.precision or bundle.spec.default_precision
         if precision not in bundle.spec.files:
@@ -346,8 +366,9 @@ def prepare(args: argparse.Namespace) -> Plan:
             from .autoinit import find_targets
 
             boxes = np.asarray(
-                find_targets(str(video), int(args.targets), init_frame=start,
-                             box_rule=bundle.spec.box_rule),
+                find_targets(
+                    str(video), int(args.targets), init_frame=start, box_rule=bundle.spec.box_rule
+                ),
                 dtype=np.float64,
             ).reshape(-1, 4)
             specs = [BoxSpec(str(i), b) for i, b in enumerate(boxes)]
@@ -369,12 +390,6 @@ def prepare(args: argparse.Namespace) -> Plan:
                             f"{args.reinit}: unknown target id {tid!r} (targets: {', '.join(ids)})"
                         )
                     check_box(BoxSpec(tid, b), reader.width, reader.height, frame)
-
-        out = Path(args.out) if args.out else default_out(video)
-        dlc = Path(args.dlc) if args.dlc else None
-        slp = Path(args.slp) if args.slp else None
-        video_out = Path(args.video_out) if args.video_out else None
-        _check_outputs(video, out, dlc, slp, video_out)
 
         from .io.tracks import partial_path
 
@@ -410,15 +425,20 @@ def prepare(args: argparse.Namespace) -> Plan:
     )
 
 
-def _check_outputs(video: Path, out: Path, dlc: Path | None, slp: Path | None,
-                   video_out: Path | None) -> None:
+def _check_outputs(
+    video: Path, out: Path, dlc: Path | None, slp: Path | None, video_out: Path | None
+) -> None:
     from .io.dlc import check_dlc_path
     from .io.slp import check_slp_path
 
     if out.suffix.lower() != ".csv":
         raise InputError(f"{out}: the tracks output must end in .csv")
-    named = [("tracks CSV", out), ("DeepLabCut output", dlc), ("SLEAP output", slp),
-             ("overlay video", video_out)]
+    named = [
+        ("tracks CSV", out),
+        ("DeepLabCut output", dlc),
+        ("SLEAP output", slp),
+        ("overlay video", video_out),
+    ]
     seen: dict[Path, str] = {video.resolve(): "input video"}
     for what, p in named:
         if p is None:
@@ -527,21 +547,38 @@ def execute(plan: Plan) -> int:
             resume_after,
             resume_after - plan.start + 1,
         )
-    writer = TracksWriter(plan.out, spec.keypoints, resume=resume_after is not None,
-                          pcutoff=plan.pcutoff)
     overlay = None
+    if plan.video_out is not None:
+        try:
+            overlay = OverlayWriter(plan.video_out, reader.fps, (reader.width, reader.height))
+        except BaseException:
+            reader.close()
+            raise
+    try:
+        writer = TracksWriter(
+            plan.out, spec.keypoints, resume=resume_after is not None, pcutoff=plan.pcutoff
+        )
+    except BaseException:
+        reader.close()
+        if overlay is not None:
+            overlay.close(success=False)
+        raise
     success = False
     stats = Summary()
     pending: dict[str, np.ndarray] = {}
     reinit = dict(plan.reinit)
     draw_cut = plan.pcutoff if plan.pcutoff is not None else OVERLAY_PCUTOFF
-    bar = tqdm(total=reader.expected_frames, disable=plan.quiet, unit="frame",
-               file=sys.stderr, mininterval=0.5, dynamic_ncols=True)
+    bar = tqdm(
+        total=reader.expected_frames,
+        disable=plan.quiet,
+        unit="frame",
+        file=sys.stderr,
+        mininterval=0.5,
+        dynamic_ncols=True,
+    )
     t0 = time.perf_counter()
     last_index = None
     try:
-        if plan.video_out is not None:
-            overlay = OverlayWriter(plan.video_out, reader.fps, (reader.width, reader.height))
         with _sigterm_as_interrupt():
             for index, frame in reader:
                 last_index = index
@@ -561,8 +598,11 @@ def execute(plan: Plan) -> int:
                 if resume_after is None or index > resume_after:
                     writer.write(index, res, plan.ids)
                 if overlay is not None:
-                    img = (placeholder_frame(reader.width, reader.height, index) if frame is None
-                           else draw_frame(frame, res, index, spec.skeleton, draw_cut))
+                    img = (
+                        placeholder_frame(reader.width, reader.height, index)
+                        if frame is None
+                        else draw_frame(frame, res, index, spec.skeleton, draw_cut)
+                    )
                     overlay.write(img)
                 stats.add(res)
                 bar.update(1)
@@ -603,15 +643,29 @@ def _write_extras(plan: Plan) -> list[str]:
     if plan.dlc is not None:
         from .io.dlc import scorer_name, write_dlc
 
-        write_dlc(plan.dlc, t.frames, t.keypoints, t.target_ids, t.keypoint_names,
-                  scorer_name(plan.bundle.name))
+        write_dlc(
+            plan.dlc,
+            t.frames,
+            t.keypoints,
+            t.target_ids,
+            t.keypoint_names,
+            scorer_name(plan.bundle.name),
+        )
         done.append(str(plan.dlc))
     if plan.slp is not None:
         from .io.slp import write_slp
 
-        write_slp(plan.slp, t.frames, t.keypoints, t.box_score, t.target_ids,
-                  t.keypoint_names, plan.bundle.spec.skeleton, plan.reader.path,
-                  skeleton_name=plan.bundle.name)
+        write_slp(
+            plan.slp,
+            t.frames,
+            t.keypoints,
+            t.box_score,
+            t.target_ids,
+            t.keypoint_names,
+            plan.bundle.spec.skeleton,
+            plan.reader.path,
+            skeleton_name=plan.bundle.name,
+        )
         done.append(str(plan.slp))
     return done
 

@@ -45,7 +45,12 @@ def color_for(index: int) -> tuple[int, int, int]:
 def _dashed_rect(img: np.ndarray, p1, p2, color, thickness: int, dash: int = 8) -> None:
     x1, y1 = p1
     x2, y2 = p2
-    for a, b in (((x1, y1), (x2, y1)), ((x2, y1), (x2, y2)), ((x2, y2), (x1, y2)), ((x1, y2), (x1, y1))):
+    for a, b in (
+        ((x1, y1), (x2, y1)),
+        ((x2, y1), (x2, y2)),
+        ((x2, y2), (x1, y2)),
+        ((x1, y2), (x1, y1)),
+    ):
         length = float(np.hypot(b[0] - a[0], b[1] - a[1]))
         n = max(int(length // dash), 1)
         for i in range(0, n, 2):
@@ -171,7 +176,7 @@ class OverlayWriter:
         if self.path != self.requested:
             log.warning("mp4 codecs unavailable; writing the overlay as MJPG to %s", self.path)
         else:
-            log.info("overlay codec %s -> %s", self.fourcc, self.path)
+            log.debug("overlay codec %s -> %s", self.fourcc, self.path)
 
     def write(self, frame: np.ndarray) -> None:
         """Append one BGR uint8 frame (resized if its size differs)."""

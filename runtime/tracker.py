@@ -91,8 +91,9 @@ class Stats:
         "crop": 0.0, "frame_graph": 0.0, "memory_graph": 0.0, "postprocess": 0.0})
     frames: int = 0
     target_frames: int = 0
-    memory_runs: int = 0
-    memory_target_updates: int = 0
+    memory_runs: int = 0  # memory-graph calls
+    memory_target_runs: int = 0  # target rows through the memory graph
+    memory_target_updates: int = 0  # memory updates decided by the confidence rule
 
     def add(self, key: str, t0: float) -> float:
         t = time.perf_counter()
@@ -192,7 +193,7 @@ class Tracker:
         for k, v in out.items():
             self.cache[k][list(idx)] = v
         self.stats.memory_runs += 1
-        self.stats.memory_target_updates += len(idx)
+        self.stats.memory_target_runs += len(idx)
         self.stats.add("memory_graph", t0)
 
     def _frame(self, frame: np.ndarray, crops: list[Crop]) -> dict[str, np.ndarray]:
@@ -323,7 +324,9 @@ class Tracker:
                 to_update.append(i)
             results.append(TargetResult(st.target_id, box, float(score), kps, update, st.lost))
         self.stats.add("postprocess", t0)
-        self._run_memory(to_update)
+        self.stats.memory_target_updates += len(to_update)
+        if not cfg.full_recompute:
+            self._run_memory(to_update)
         self.stats.frames += 1
         self.stats.target_frames += len(self.states)
         return FrameResult(self.frame_index, tuple(results))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from steptrack.encoding import (
     box_ltrb_map,
     cell_centers,

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-
 from steptrack.overlay import OverlayWriter, draw_frame, placeholder_frame
 from steptrack.results import FrameResult, TargetResult
 
 
 def _result(lost: bool = False) -> FrameResult:
     kp = np.array([[40.0, 40.0, 0.9], [60.0, 50.0, 0.95], [80.0, 60.0, 0.1]])
-    return FrameResult(0, (TargetResult("a", np.array([20.0, 20.0, 100.0, 90.0]), 0.8, kp,
-                                        True, lost),))
+    return FrameResult(
+        0, (TargetResult("a", np.array([20.0, 20.0, 100.0, 90.0]), 0.8, kp, True, lost),)
+    )
 
 
 def test_draw_frame_marks_targets():

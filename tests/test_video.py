@@ -7,7 +7,6 @@ import re
 import cv2
 import numpy as np
 import pytest
-
 from steptrack.errors import InputError
 from steptrack.io.video import VideoReader, list_images, read_frame
 
@@ -79,7 +78,11 @@ def test_close_early_stops_thread(avi):
 
 def test_folder_natural_order_and_bad_image(folder):
     assert [p.name for p in list_images(folder)] == [
-        "img0.png", "img1.png", "img2.png", "img10.png", "img11.png"
+        "img0.png",
+        "img1.png",
+        "img2.png",
+        "img10.png",
+        "img11.png",
     ]
     (folder / "img11.png").write_bytes(b"corrupt")
     with VideoReader(folder, fps=30) as r:

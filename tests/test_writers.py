@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from steptrack.errors import InputError
 from steptrack.io.dlc import scorer_name, write_dlc
 from steptrack.io.tracks import (
@@ -27,11 +26,20 @@ def _result(frame: int, rng: np.random.Generator) -> FrameResult:
     targets = []
     for j, tid in enumerate(IDS):
         x, y = 100.0 * j + frame, 50.0 + frame
-        kp = np.column_stack([x + rng.uniform(0, 20, 3), y + rng.uniform(0, 20, 3),
-                              rng.uniform(0, 1, 3)])
+        kp = np.column_stack(
+            [x + rng.uniform(0, 20, 3), y + rng.uniform(0, 20, 3), rng.uniform(0, 1, 3)]
+        )
         kp[2, 2] = 0.05  # always below the cutoff
-        targets.append(TargetResult(tid, np.array([x, y, x + 30.5, y + 20.25]),
-                                    0.9 - 0.01 * frame, kp, frame % 2 == 0, frame == 3))
+        targets.append(
+            TargetResult(
+                tid,
+                np.array([x, y, x + 30.5, y + 20.25]),
+                0.9 - 0.01 * frame,
+                kp,
+                frame % 2 == 0,
+                frame == 3,
+            )
+        )
     return FrameResult(frame, tuple(targets))
 
 
@@ -144,10 +152,22 @@ def test_dlc_csv_and_h5(tmp_path, tracks):
     pd = pytest.importorskip("pandas")
     pytest.importorskip("tables")
     scorer = scorer_name("flies")
-    csv_path = write_dlc(tmp_path / "o.csv", tracks.frames, tracks.keypoints,
-                         tracks.target_ids, tracks.keypoint_names, scorer)
-    h5_path = write_dlc(tmp_path / "o.h5", tracks.frames, tracks.keypoints,
-                        tracks.target_ids, tracks.keypoint_names, scorer)
+    csv_path = write_dlc(
+        tmp_path / "o.csv",
+        tracks.frames,
+        tracks.keypoints,
+        tracks.target_ids,
+        tracks.keypoint_names,
+        scorer,
+    )
+    h5_path = write_dlc(
+        tmp_path / "o.h5",
+        tracks.frames,
+        tracks.keypoints,
+        tracks.target_ids,
+        tracks.keypoint_names,
+        scorer,
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.csv", "o.h5", "t.csv"]
     a = pd.read_csv(csv_path, header=[0, 1, 2, 3], index_col=0)
     b = pd.read_hdf(h5_path, key="df_with_missing")
@@ -160,14 +180,19 @@ def test_dlc_csv_and_h5(tmp_path, tracks):
     np.testing.assert_allclose(b.to_numpy(), tracks.keypoints.reshape(5, -1), equal_nan=True)
     assert b.loc[2].isna().all()
     with pytest.raises(InputError):
-        write_dlc(tmp_path / "o.txt", tracks.frames, tracks.keypoints, tracks.target_ids,
-                  tracks.keypoint_names, scorer)
+        write_dlc(
+            tmp_path / "o.txt",
+            tracks.frames,
+            tracks.keypoints,
+            tracks.target_ids,
+            tracks.keypoint_names,
+            scorer,
+        )
 
 
 def test_slp(tmp_path, tracks):
     sio = pytest.importorskip("sleap_io")
     import cv2
-
     from steptrack.io.slp import write_slp
 
     video = tmp_path / "v.avi"
@@ -175,8 +200,16 @@ def test_slp(tmp_path, tracks):
     for _ in range(5):
         w.write(np.zeros((240, 320, 3), np.uint8) + 50)
     w.release()
-    out = write_slp(tmp_path / "o.slp", tracks.frames, tracks.keypoints, tracks.box_score,
-                    tracks.target_ids, tracks.keypoint_names, [(0, 1), (1, 2)], video)
+    out = write_slp(
+        tmp_path / "o.slp",
+        tracks.frames,
+        tracks.keypoints,
+        tracks.box_score,
+        tracks.target_ids,
+        tracks.keypoint_names,
+        [(0, 1), (1, 2)],
+        video,
+    )
     assert not (tmp_path / "o.partial.slp").exists()
     labels = sio.load_slp(str(out))
     assert labels.skeleton.node_names == list(KP)

@@ -110,7 +110,7 @@ def write_dlc(
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    log.info("wrote DeepLabCut predictions to %s", p)
+    log.debug("wrote DeepLabCut predictions to %s", p)
     return p
 
 
@@ -142,6 +142,4 @@ def _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer) -> None:
         for level, name in enumerate(("scorer", "individuals", "bodyparts", "coords")):
             f.write(",".join([name] + [_csv_field(c[level]) for c in cols]) + "\n")
         for fr, row in zip(frames, vals):
-            f.write(
-                ",".join([str(int(fr))] + [_fmt(v, fm) for v, fm in zip(row, fmts)]) + "\n"
-            )
+            f.write(",".join([str(int(fr))] + [_fmt(v, fm) for v, fm in zip(row, fmts)]) + "\n")

@@ -128,5 +128,5 @@ def write_slp(
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    log.info("wrote SLEAP predictions to %s", p)
+    log.debug("wrote SLEAP predictions to %s", p)
     return p

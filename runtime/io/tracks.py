@@ -38,6 +38,7 @@ BASE_COLUMNS = (
 PARTIAL_SUFFIX = ".partial"
 NAN_TEXT = "nan"
 _NAN_TOKENS = {"", "nan", "NaN", "NAN", "-nan"}
+_CHUNK_ROWS = 10_000
 
 
 def header(keypoint_names: Sequence[str]) -> list[str]:
@@ -72,17 +73,22 @@ def rows_for(
     frame_index: int,
     result: FrameResult | None,
     target_ids: Sequence[str],
-    num_keypoints: int,
+    num_keypoints: int | None = None,
     pcutoff: float | None = None,
 ) -> list[Row]:
     """The rows of one frame, one per target in ``target_ids`` order.
 
     ``result=None`` means the frame failed to decode: every target gets NaN values and
     ``decode_failed``. With ``pcutoff``, keypoints scoring below it get NaN x, y (the score
-    is kept). A target missing from ``result`` gets a NaN row.
+    is kept). A target missing from ``result`` gets a NaN row. ``num_keypoints`` defaults
+    to the result's; it is needed when ``result`` is None.
     """
     rows: list[Row] = []
     by_id = {} if result is None else {t.target_id: t for t in result.targets}
+    if num_keypoints is None:
+        if not by_id:
+            raise ValueError("num_keypoints is needed for a frame without results")
+        num_keypoints = len(next(iter(by_id.values())).keypoints)
     for tid in target_ids:
         t = by_id.get(tid)
         if t is None:
@@ -101,9 +107,7 @@ def rows_for(
             continue
         kp = np.array(t.keypoints, dtype=np.float64).reshape(-1, 3)
         if kp.shape[0] != num_keypoints:
-            raise ValueError(
-                f"target {tid} has {kp.shape[0]} keypoints, expected {num_keypoints}"
-            )
+            raise ValueError(f"target {tid} has {kp.shape[0]} keypoints, expected {num_keypoints}")
         if pcutoff is not None:
             with np.errstate(invalid="ignore"):
                 low = ~(kp[:, 2] >= pcutoff)
@@ -354,30 +358,37 @@ def read_tracks(path: str | Path) -> Tracks:
         for i in range(0, len(kp_cols), 3):
             name = kp_cols[i][:-2]
             if kp_cols[i : i + 3] != [f"{name}_x", f"{name}_y", f"{name}_score"]:
-                raise InputError(f"{p}: unexpected keypoint columns {kp_cols[i:i + 3]}")
+                raise InputError(f"{p}: unexpected keypoint columns {kp_cols[i : i + 3]}")
             names.append(name)
-        rows = []
+        nb = len(base)
+        k = len(names)
+        frame_list: list[int] = []
+        tid_list: list[str] = []
+        chunks_v: list[np.ndarray] = []
+        chunks_f: list[np.ndarray] = []
+        buf_v: list[list[float]] = []
+        buf_f: list[list[int]] = []
         for lineno, fields in enumerate(reader, start=2):
             if not fields:
                 continue
             if len(fields) != len(head):
                 raise InputError(f"{p}:{lineno}: expected {len(head)} fields, got {len(fields)}")
-            rows.append(fields)
-    nb = len(base)
-    k = len(names)
-    frame_list: list[int] = []
-    tid_list: list[str] = []
-    try:
-        frame_list = [int(r[0]) for r in rows]
-        tid_list = [r[1] for r in rows]
-        values = np.array(
-            [[_num(v) for v in (r[2:7] + r[nb:])] for r in rows], dtype=np.float64
-        ).reshape(len(rows), 5 + 3 * k)
-        flags = np.array(
-            [[int(v or 0) for v in r[7:nb]] for r in rows], dtype=np.int64
-        ).reshape(len(rows), nb - 7)
-    except ValueError as e:
-        raise InputError(f"{p}: bad value in tracks CSV ({e})") from None
+            try:
+                frame_list.append(int(fields[0]))
+                buf_v.append([_num(v) for v in fields[2:7]] + [_num(v) for v in fields[nb:]])
+                buf_f.append([int(v or 0) for v in fields[7:nb]])
+            except ValueError as e:
+                raise InputError(f"{p}:{lineno}: bad value ({e})") from None
+            tid_list.append(fields[1])
+            if len(buf_v) >= _CHUNK_ROWS:  # keep memory at numbers, not strings
+                chunks_v.append(np.array(buf_v, dtype=np.float64))
+                chunks_f.append(np.array(buf_f, dtype=np.int8))
+                buf_v, buf_f = [], []
+    chunks_v.append(np.array(buf_v, dtype=np.float64).reshape(-1, 5 + 3 * k))
+    chunks_f.append(np.array(buf_f, dtype=np.int8).reshape(-1, nb - 7))
+    values = np.concatenate(chunks_v)
+    flags = np.concatenate(chunks_f)
+    n_rows = len(frame_list)
     frames = np.array(sorted(set(frame_list)), dtype=np.int64)
     target_ids = list(dict.fromkeys(tid_list))
     fpos = {int(fr): i for i, fr in enumerate(frames)}
@@ -389,7 +400,7 @@ def read_tracks(path: str | Path) -> Tracks:
     mem = np.zeros((nf, nt), dtype=bool)
     dfail = np.zeros((nf, nt), dtype=bool)
     kps = np.full((nf, nt, k, 3), np.nan)
-    if rows:
+    if n_rows:
         fi = np.array([fpos[fr] for fr in frame_list])
         ti = np.array([tpos[t] for t in tid_list])
         boxes[fi, ti] = values[:, 0:4]
@@ -398,7 +409,7 @@ def read_tracks(path: str | Path) -> Tracks:
         mem[fi, ti] = flags[:, 1] != 0
         if has_df:
             dfail[fi, ti] = flags[:, 2] != 0
-        kps[fi, ti] = values[:, 5:].reshape(len(rows), k, 3)
+        kps[fi, ti] = values[:, 5:].reshape(n_rows, k, 3)
     return Tracks(
         frames=frames,
         target_ids=target_ids,

@@ -115,9 +115,7 @@ class VideoReader:
         except OSError as e:
             raise InputError(f"{self.path}: cannot list folder ({e.strerror})") from None
         if not self._files:
-            raise InputError(
-                f"{self.path}: folder has no images ({', '.join(IMAGE_SUFFIXES)})"
-            )
+            raise InputError(f"{self.path}: folder has no images ({', '.join(IMAGE_SUFFIXES)})")
         self.frame_count = len(self._files)
         self.fps = None if fps is None else float(fps)
         if self.start_frame >= self.frame_count:

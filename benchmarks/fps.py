@@ -1,0 +1,205 @@
+"""What tracking speed to expect on this machine: FPS and T_100 for a steptrack bundle.
+
+    python benchmarks/fps.py [--model NAME_OR_DIR] [--video PATH] [--frames N] [--targets N]
+                             [--threads N] [--precision fp32 [int8]] [--repeats R] [--json OUT]
+
+Frames are decoded up front (decode is timed separately), the tracker is warmed up, and each
+variant runs --repeats times; reported numbers are medians over repeats. Variants, all in
+one process run so they can be compared as ratios:
+  cached     one target, memory graph only on memory updates (the shipped path)
+  full       one target, memory graph rerun on every frame (the same results, slower)
+  batched    N targets through one batched tracker (frames/s; per-target = x N)
+  sequential N targets as N single-target trackers stepped one after another
+Without --video, synthetic 1024x1024 frames with moving bright ellipses are used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+import steptrack
+from steptrack.tracker import Tracker, TrackerConfig
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def synthetic_frames(n: int, targets: int, size: int = 1024, seed: int = 0):
+    """Dark frames with bright ellipses drifting smoothly; returns frames and first boxes."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(200, size - 200, (targets, 2))
+    vel = rng.normal(0, 2.0, (targets, 2))
+    frames = []
+    for t in range(n):
+        f = np.full((size, size, 3), 8, np.uint8)
+        for c in start + vel * t:
+            cv2.ellipse(f, (int(c[0]), int(c[1])), (40, 22), (t * 2) % 360, 0, 360,
+                        (200, 200, 200), -1)
+        frames.append(f)
+    boxes = np.array([[c[0] - 50, c[1] - 50, 100, 100] for c in start])
+    return frames, boxes
+
+
+def video_frames(path: str, n: int, start: int = 0):
+    cap = cv2.VideoCapture(path)
+    if not cap.isOpened():
+        sys.exit(f"fps.py: cannot open video {path}")
+    cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+    frames, times = [], []
+    for _ in range(n):
+        t = time.perf_counter()
+        ok, f = cap.read()
+        if not ok:
+            break
+        times.append(time.perf_counter() - t)
+        frames.append(f)
+    cap.release()
+    return frames, float(np.median(times)) if times else float("nan")
+
+
+def run_tracker(bundle, frames, boxes, threads, precision, full=False):
+    """One pass: init on frame 0, step through the rest; returns (seconds for steps, stats)."""
+    tr = Tracker(bundle, threads=threads, precision=precision,
+                 config=TrackerConfig(tau=bundle.spec.tau, full_recompute=full))
+    tr.init(frames[0], boxes)
+    t = time.perf_counter()
+    for f in frames[1:]:
+        tr.step(f)
+    return time.perf_counter() - t, tr.stats
+
+
+def median_fps(bundle, frames, boxes, threads, precision, repeats, full=False):
+    """Median FPS over repeats (after one warm-up pass) and the last pass's stats."""
+    run_tracker(bundle, frames[: min(len(frames), 10)], boxes, threads, precision, full)
+    fps, stats = [], None
+    for _ in range(repeats):
+        dt, stats = run_tracker(bundle, frames, boxes, threads, precision, full)
+        fps.append((len(frames) - 1) / dt)
+    return statistics.median(fps), stats
+
+
+def sequential_fps(bundle, frames, boxes, threads, precision, repeats):
+    """N single-target trackers stepped one after another on each frame."""
+    res = []
+    for _ in range(repeats + 1):
+        trs = [Tracker(bundle, threads=threads, precision=precision) for _ in boxes]
+        for tr, b in zip(trs, boxes):
+            tr.init(frames[0], b[None])
+        t = time.perf_counter()
+        for f in frames[1:]:
+            for tr in trs:
+                tr.step(f)
+        res.append((len(frames) - 1) / (time.perf_counter() - t))
+    return statistics.median(res[1:])
+
+
+def stage_ms(stats, n_frames: int) -> dict[str, float]:
+    return {k: 1000 * v / max(1, n_frames) for k, v in stats.times.items()}
+
+
+def bench_precision(bundle, frames, boxes, args) -> dict:
+    one = boxes[:1]
+    cached, st = median_fps(bundle, frames, one, args.threads, args.prec, args.repeats)
+    full, _ = median_fps(bundle, frames, one, args.threads, args.prec, args.repeats, full=True)
+    out = {
+        "cached": cached,
+        "full": full,
+        "cached_over_full": cached / full,
+        "t100_s": 100.0 / cached,
+        "stages_ms_per_frame": stage_ms(st, st.frames),
+        "memory_update_rate": st.memory_target_updates / max(1, st.target_frames),
+    }
+    if len(boxes) > 1:
+        batched, stb = median_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
+        seq = sequential_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
+        out.update({
+            "batched": batched,
+            "batched_per_target": batched * len(boxes),
+            "sequential": seq,
+            "batched_over_sequential": batched / seq,
+            "batched_cost_vs_one_target": cached / batched,
+            "batched_stages_ms_per_frame": stage_ms(stb, stb.frames),
+        })
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", default=steptrack.DEFAULT_MODEL)
+    p.add_argument("--video", default=None)
+    p.add_argument("--box", action="append", default=None, help="x,y,w,h (repeat per target)")
+    p.add_argument("--start-frame", type=int, default=0)
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--targets", type=int, default=2)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--precision", nargs="+", default=None)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    bundle = steptrack.load(args.model)
+    decode_ms = None
+    if args.video:
+        frames, dec = video_frames(args.video, args.frames, args.start_frame)
+        decode_ms = 1000 * dec
+        if args.box:
+            boxes = np.array([[float(v) for v in b.split(",")] for b in args.box])
+        else:
+            from steptrack.autoinit import find_targets
+
+            boxes = find_targets(args.video, args.targets, init_frame=args.start_frame)
+    else:
+        frames, boxes = synthetic_frames(args.frames, args.targets)
+    boxes = np.asarray(boxes, dtype=np.float64)[: args.targets]
+    precisions = args.precision or [bundle.spec.default_precision]
+    report = {
+        "model": str(bundle.path), "video": args.video or "synthetic", "frames": len(frames),
+        "targets": len(boxes), "threads": args.threads, "repeats": args.repeats,
+        "cpu": cpu_model(), "cpu_count": os.cpu_count(), "decode_ms_per_frame": decode_ms,
+        "onnxruntime": __import__("onnxruntime").__version__, "precision": {},
+    }
+    for prec in precisions:
+        args.prec = prec
+        report["precision"][prec] = bench_precision(bundle, frames, boxes, args)
+    main_p = report["precision"][precisions[0]]
+    report["fps"] = {k: main_p[k] for k in ("cached", "full", "batched_per_target") if k in main_p}
+    report["t100_s"] = main_p["t100_s"]
+    for prec, r in report["precision"].items():
+        print(f"[{prec}] cached {r['cached']:.1f} FPS (T_100 {r['t100_s']:.2f} s), "
+              f"full recompute {r['full']:.1f} FPS, cached/full {r['cached_over_full']:.2f}x, "
+              f"memory updates {100 * r['memory_update_rate']:.0f}% of frames")
+        if "batched" in r:
+            print(f"[{prec}] {len(boxes)} targets: batched {r['batched']:.1f} FPS "
+                  f"({r['batched_per_target']:.1f} target-frames/s), one after another "
+                  f"{r['sequential']:.1f} FPS, batched/sequential {r['batched_over_sequential']:.2f}x, "
+                  f"cost vs one target {r['batched_cost_vs_one_target']:.2f}x")
+        print(f"[{prec}] per frame (ms): " + ", ".join(
+            f"{k} {v:.2f}" for k, v in r["stages_ms_per_frame"].items()))
+    if decode_ms is not None:
+        print(f"video decode: {decode_ms:.2f} ms per frame")
+    print(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} repeats")
+    if args.json:
+        tmp = Path(args.json + ".tmp")
+        tmp.write_text(json.dumps(report, indent=2))
+        tmp.replace(args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,406 @@
+"""``steptrack track`` end to end: bad inputs fail cleanly, good runs and --resume.
+
+Two layers: in-process runs with a small fake tracker on a synthetic video (always run),
+and subprocess runs of the real CLI on the fly video with the shipped 'flies' bundle
+(skipped until that bundle exists).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import steptrack.bundle
+import steptrack.tracker
+from steptrack import cli
+from steptrack.geometry import xywh_to_xyxy
+from steptrack.io.tracks import last_complete_frame, partial_path, read_tracks
+from steptrack.results import FrameResult, TargetResult
+from steptrack.spec import ModelSpec
+
+FLY_DIR = Path("/work/shared/data/flies")
+FLY_VIDEO = FLY_DIR / "20190128_113421.120s.mp4"
+FLY_SLP = FLY_DIR / "20190128_113421.120s.predictions.slp"
+
+
+# -- a fake tracker: stateful, deterministic, so a wrong replay shows up ---------------------
+
+
+class FakeTracker:
+    """Moves each box by the frame's mean level; keypoints at box corners."""
+
+    def __init__(self, bundle, threads=None, tau=None, precision=None):
+        self.k = len(bundle.spec.keypoints)
+        self.calls: list[tuple[str, int]] = []
+
+    def _result(self) -> FrameResult:
+        out = []
+        for i, tid in enumerate(self.ids):
+            b = self.boxes[i]
+            kp = np.array(
+                [
+                    [b[0] + j, b[1] + 2 * j, 0.1 + 0.8 * ((self.n + j + i) % 5) / 4]
+                    for j in range(self.k)
+                ]
+            )
+            out.append(
+                TargetResult(
+                    tid, b.copy(), 0.5 + 0.05 * (self.n % 10), kp, self.n % 3 == 0, self.n % 7 == 6
+                )
+            )
+        return FrameResult(self.n, tuple(out))
+
+    def init(self, frame, boxes, ids=None):
+        self.ids = list(ids)
+        self.boxes = xywh_to_xyxy(np.asarray(boxes, float))
+        self.n = 0
+        self.calls.append(("init", int(frame.mean())))
+        return self._result()
+
+    def step(self, frame):
+        self.n += 1
+        self.boxes = self.boxes + frame.mean() / 100.0 + 0.01 * self.n
+        self.calls.append(("step", int(frame.mean())))
+        return self._result()
+
+    def reinit(self, frame, boxes):
+        for tid, b in boxes.items():
+            self.boxes[self.ids.index(tid)] = xywh_to_xyxy(np.asarray(b, float))
+        self.calls.append(("reinit", int(frame.mean())))
+
+
+@pytest.fixture()
+def fake(monkeypatch, tmp_path):
+    """Patch in a fake bundle and tracker; returns the list of trackers made."""
+    spec = ModelSpec(name="fake", keypoints=("a", "b", "c"), skeleton=((0, 1), (1, 2)))
+    bundle = steptrack.bundle.Bundle(path=tmp_path, spec=spec)
+    made: list[FakeTracker] = []
+
+    def load(name):
+        if name != "fake":
+            raise steptrack.bundle.BundleError(f"unknown model {name!r}")
+        return bundle
+
+    def tracker(*a, **kw):
+        made.append(FakeTracker(*a, **kw))
+        return made[-1]
+
+    monkeypatch.setattr(steptrack.bundle, "load", load)
+    monkeypatch.setattr(steptrack.tracker, "Tracker", tracker)
+    monkeypatch.chdir(tmp_path)
+    return made
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("v") / "syn.avi"
+    w = cv2.VideoWriter(str(p), cv2.VideoWriter_fourcc(*"MJPG"), 25, (160, 120))
+    for i in range(20):
+        f = np.full((120, 160, 3), 40 + 5 * i, np.uint8)
+        w.write(f)
+    w.release()
+    return p
+
+
+def _track(*args: str) -> int:
+    return cli.main(["track", *map(str, args)])
+
+
+def test_fake_run_writes_all_outputs(fake, video, tmp_path):
+    pytest.importorskip("pandas")
+    pytest.importorskip("sleap_io")
+    rc = _track(
+        video,
+        "--model",
+        "fake",
+        "--box",
+        "10,10,30,20",
+        "--box",
+        "80,60,20,20",
+        "--max-frames",
+        "12",
+        "--dlc",
+        "o.h5",
+        "--slp",
+        "o.slp",
+        "--video-out",
+        "o.mp4",
+        "--pcutoff",
+        "0.3",
+        "--quiet",
+    )
+    assert rc == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "o.h5",
+        "o.mp4",
+        "o.slp",
+        "syn.tracks.csv",
+    ]
+    t = read_tracks(tmp_path / "syn.tracks.csv")
+    assert t.frames.tolist() == list(range(12)) and t.target_ids == ["0", "1"]
+    assert t.keypoint_names == ("a", "b", "c")
+    low = t.keypoints[..., 2] < 0.3
+    assert low.any() and np.isnan(t.keypoints[..., :2][low]).all()
+    cap = cv2.VideoCapture(str(tmp_path / "o.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
+
+
+def test_fake_boxes_file_frame_and_reinit(fake, video, tmp_path):
+    (tmp_path / "b.json").write_text(
+        json.dumps(
+            [
+                {"id": "m", "box": [10, 10, 30, 20], "frame": 3},
+                {"id": "f", "box": [80, 60, 20, 20], "frame": 3},
+            ]
+        )
+    )
+    (tmp_path / "r.json").write_text(json.dumps([{"id": "f", "frame": 6, "box": [5, 5, 9, 9]}]))
+    assert (
+        _track(
+            video,
+            "--model",
+            "fake",
+            "--boxes",
+            "b.json",
+            "--reinit",
+            "r.json",
+            "--max-frames",
+            "5",
+            "--out",
+            "x.csv",
+            "--quiet",
+        )
+        == 0
+    )
+    t = read_tracks(tmp_path / "x.csv")
+    assert t.frames.tolist() == [3, 4, 5, 6, 7] and t.target_ids == ["m", "f"]
+    assert [c[0] for c in fake[0].calls] == ["init", "step", "step", "reinit", "step", "step"]
+    np.testing.assert_allclose(t.boxes[3, 1, :2], [5.75, 5.75], atol=0.1)  # box + one step
+
+
+def test_fake_boxes_csv(fake, video, tmp_path):
+    (tmp_path / "b.csv").write_text("id,x,y,w,h\nmale,10,10,30,20\nfemale,80,60,20,20\n")
+    assert (
+        _track(
+            video,
+            "--model",
+            "fake",
+            "--boxes",
+            "b.csv",
+            "--max-frames",
+            "3",
+            "--out",
+            "x.csv",
+            "--quiet",
+        )
+        == 0
+    )
+    assert read_tracks(tmp_path / "x.csv").target_ids == ["male", "female"]
+
+
+def test_fake_resume_equals_uninterrupted(fake, video, tmp_path):
+    common = ["--model", "fake", "--box", "10,10,30,20", "--box", "80,60,20,20", "--quiet"]
+    assert _track(video, *common, "--out", "full.csv") == 0
+    full = (tmp_path / "full.csv").read_text()
+    lines = full.splitlines(keepends=True)
+    part = partial_path(tmp_path / "res.csv")
+    part.write_text("".join(lines[: 1 + 2 * 9 + 1]) + lines[20][:11])  # killed in frame 9
+    assert _track(video, *common, "--out", "res.csv", "--resume") == 0
+    assert (tmp_path / "res.csv").read_text() == full
+    assert not part.exists()
+    # replay went through the tracker for every frame, once
+    assert len(fake[-1].calls) == 20
+
+
+def test_fake_interrupt_leaves_partial(fake, video, tmp_path, monkeypatch):
+    orig = FakeTracker.step
+
+    def boom(self, frame):
+        if self.n == 14:
+            raise KeyboardInterrupt
+        return orig(self, frame)
+
+    monkeypatch.setattr(FakeTracker, "step", boom)
+    rc = _track(video, "--model", "fake", "--box", "10,10,30,20", "--out", "k.csv", "--quiet")
+    assert rc == 130
+    assert not (tmp_path / "k.csv").exists()
+    part = partial_path(tmp_path / "k.csv")
+    assert last_complete_frame(part, 1) == 14
+
+
+def test_fake_decode_failure_rows(fake, video, tmp_path):
+    data = bytearray(video.read_bytes())
+    import re
+
+    soi = [m.start() for m in re.finditer(b"\xff\xd8\xff", bytes(data))]
+    data[soi[5] + 100 : soi[5] + 200] = b"\x55" * 100
+    bad = tmp_path / "bad.avi"
+    bad.write_bytes(bytes(data))
+    assert (
+        _track(bad, "--model", "fake", "--box", "10,10,30,20", "--max-frames", "10", "--quiet") == 0
+    )
+    t = read_tracks(tmp_path / "bad.tracks.csv")
+    assert t.frames.tolist() == list(range(10))
+    assert t.decode_failed[:, 0].tolist() == [i == 5 for i in range(10)]
+    assert [c[0] for c in fake[0].calls].count("step") == 8  # not stepped on frame 5
+
+
+# -- the real CLI on the fly video ---------------------------------------------------------
+
+
+def _have_flies() -> bool:
+    try:
+        steptrack.bundle.load("flies")
+    except steptrack.bundle.BundleError:
+        return False
+    return FLY_VIDEO.exists()
+
+
+needs_flies = pytest.mark.skipif(not _have_flies(), reason="shipped 'flies' bundle not built yet")
+
+
+@pytest.fixture(scope="module")
+def fly_boxes() -> list[list[float]]:
+    """xywh boxes of the two flies on frame 0, from the SLEAP labels."""
+    sio = pytest.importorskip("sleap_io")
+    from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
+
+    labels = sio.load_slp(str(FLY_SLP))
+    lf = next(lf for lf in labels.labeled_frames if lf.frame_idx == 0)
+    insts = sorted(lf.instances, key=lambda i: i.track.name)
+    return [xyxy_to_xywh(box_from_keypoints(i.numpy())).round(1).tolist() for i in insts]
+
+
+def _cli(*args, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "steptrack.cli", "track", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def _box_args(boxes) -> list[str]:
+    out = []
+    for b in boxes:
+        out += ["--box", ",".join(f"{v:g}" for v in b)]
+    return out
+
+
+def _assert_clean_error(r: subprocess.CompletedProcess, cwd: Path, before: set[str]) -> None:
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("steptrack: error:"), r.stderr
+    assert "Traceback" not in r.stderr
+    assert {p.name for p in cwd.iterdir()} == before  # no output file created
+
+
+def _bad_cases(tmp: Path, boxes) -> dict[str, list[str]]:
+    good = _box_args(boxes)
+    (tmp / "notvideo.mp4").write_text("this is a text file\n")
+    (tmp / "bad.json").write_text('[{"id": "a", "box": [1, 2, 3]')
+    (tmp / "bad.csv").write_text("id,x,y\na,1,2\n")
+    (tmp / "notbundle").mkdir()
+    (tmp / "afile").write_text("x")
+    return {
+        "missing_video": [tmp / "missing.mp4", *good],
+        "not_a_video": [tmp / "notvideo.mp4", *good],
+        "box_outside": [FLY_VIDEO, "--box", "2000,2000,50,50"],
+        "zero_size_box": [FLY_VIDEO, "--box", "700,200,0,100"],
+        "malformed_json": [FLY_VIDEO, "--boxes", tmp / "bad.json"],
+        "malformed_csv": [FLY_VIDEO, "--boxes", tmp / "bad.csv"],
+        "unknown_model": [FLY_VIDEO, *good, "--model", "no_such_model"],
+        "not_a_bundle": [FLY_VIDEO, *good, "--model", tmp / "notbundle"],
+        "unwritable_out": [FLY_VIDEO, *good, "--out", tmp / "afile" / "t.csv"],
+        "missing_out_dir": [FLY_VIDEO, *good, "--out", tmp / "nodir" / "t.csv"],
+    }
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        "missing_video",
+        "not_a_video",
+        "box_outside",
+        "zero_size_box",
+        "malformed_json",
+        "malformed_csv",
+        "unknown_model",
+        "not_a_bundle",
+        "unwritable_out",
+        "missing_out_dir",
+    ],
+)
+def test_bad_input_fails_cleanly(case, tmp_path, fly_boxes):
+    args = _bad_cases(tmp_path, fly_boxes)[case]
+    before = {p.name for p in tmp_path.iterdir()}
+    r = _cli(*args, "--max-frames", "30", cwd=tmp_path)
+    _assert_clean_error(r, tmp_path, before)
+
+
+@pytest.fixture(scope="module")
+def fly_run(tmp_path_factory, fly_boxes) -> tuple[Path, str]:
+    d = tmp_path_factory.mktemp("fly")
+    r = _cli(
+        FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "30", "--threads", "2", "--quiet", cwd=d
+    )
+    assert r.returncode == 0, r.stderr
+    out = d / "20190128_113421.120s.tracks.csv"
+    return out, out.read_text()
+
+
+@needs_flies
+def test_good_run(fly_run, fly_boxes):
+    out, _ = fly_run
+    t = read_tracks(out)
+    assert t.frames.tolist() == list(range(30)) and t.target_ids == ["0", "1"]
+    assert t.keypoints.shape == (30, 2, 13, 3)
+    frames = [int(line.split(",", 1)[0]) for line in out.read_text().splitlines()[1:]]
+    assert frames == [f for f in range(30) for _ in range(2)]  # rows in frame order
+    assert not t.decode_failed.any()
+    # the flies barely move in 30 frames: boxes stay near their start
+    start = np.array(fly_boxes)[:, :2] + np.array(fly_boxes)[:, 2:] / 2
+    centre = (t.boxes[-1, :, :2] + t.boxes[-1, :, 2:]) / 2
+    assert np.all(np.linalg.norm(centre - start, axis=1) < 60)
+
+
+@needs_flies
+def test_resume_equals_uninterrupted(fly_run, fly_boxes, tmp_path):
+    _, full = fly_run
+    lines = full.splitlines(keepends=True)
+    out = tmp_path / "20190128_113421.120s.tracks.csv"
+    # A run killed in frame 17: whole frames 0-16, one row of 17, a torn line.
+    partial_path(out).write_text("".join(lines[: 1 + 2 * 17 + 1]) + lines[36][:25])
+    r = _cli(
+        FLY_VIDEO,
+        *_box_args(fly_boxes),
+        "--max-frames",
+        "30",
+        "--threads",
+        "2",
+        "--quiet",
+        "--resume",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    assert out.read_text() == full
+    assert not partial_path(out).exists()
+
+
+def test_models_and_info(fake, monkeypatch, capsys):
+    monkeypatch.setattr(steptrack.bundle, "list_bundles", lambda: ["fake"])
+    assert cli.main(["models"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("fake") and "3 keypoints" in out and "fp32" in out
+    assert cli.main(["info", "fake"]) == 0
+    out = capsys.readouterr().out
+    assert "keypoints:     3: a, b, c" in out and "a-b, b-c" in out
+    assert "precisions:    fp32 (default)" in out and "search area:   2 x" in out
+    assert cli.main(["info", "nope"]) == 2
+    assert capsys.readouterr().err.startswith("steptrack: error: unknown model")
