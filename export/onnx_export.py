@@ -63,12 +63,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bundle_dir", help="output bundle folder")
     p.add_argument("--opset", type=int, default=17)
     p.add_argument("--name", default=None, help="bundle name (default: the config's name)")
+    p.add_argument("--reference", default=None,
+                   help="also write a compact PyTorch checkpoint (no frozen trunk) for parity tests")
     p.add_argument("--quiet", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     spec = export_bundle(args.checkpoint, Path(args.bundle_dir), opset=args.opset,
                          name=args.name, quiet=args.quiet)
+    if args.reference:
+        from .train import compact_checkpoint, load_checkpoint
+
+        torch.save(compact_checkpoint(load_checkpoint(args.checkpoint)), args.reference)
     if not args.quiet:
         print(f"wrote {args.bundle_dir}: max |ort - torch| = {spec.export_check['max_abs_diff']:.2e}")
     return 0
@@ -177,6 +183,7 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
         (tmp / "model.json").write_text(spec.to_json())
         if bundle_dir.exists():
             shutil.rmtree(bundle_dir)
+        tmp.chmod(0o755)
         tmp.rename(bundle_dir)
         steps.update(1)
     finally:

@@ -31,8 +31,8 @@ boxes. The steps:
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -292,7 +292,9 @@ def find_blobs(mask: np.ndarray, n_targets: int, typical_area: float | None = No
         lab = lab.ravel()
         parts = [_blob(big.pixels[lab == j], None, np.zeros(2)) for j in range(k)]
         blobs = sorted([b for b in blobs if b is not big] + parts, key=lambda b: -b.area)
-        log.info("auto-init: split a blob of %.1f animals' area into %d", big.area / typical_area, k)
+        log.info(
+            "auto-init: split a blob of %.1f animals' area into %d", big.area / typical_area, k
+        )
     return blobs
 
 
