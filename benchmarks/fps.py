@@ -26,7 +26,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
 import steptrack
 from steptrack.tracker import Tracker, TrackerConfig
 

@@ -19,11 +19,10 @@ from typing import Any
 import numpy as np
 import onnx
 import torch
-from torch import nn
-from tqdm import tqdm
-
 from steptrack.errors import StepError
 from steptrack.spec import BoxRule, ModelSpec
+from torch import nn
+from tqdm import tqdm
 
 from .config import TrainConfig
 from .network import StepNet
@@ -158,7 +157,7 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
         "labels": cfg.data.labels, "train_frames": cfg.data.train_frames,
         "val_frames": cfg.data.val_frames, "val_every": cfg.data.val_every,
         "steps": int(ckpt["step"]), "checkpoint_sha256_16": sha,
-        "exported": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "exported": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "torch": torch.__version__, "onnx": onnx.__version__, "opset": opset,
         "config": ckpt["config"],
     }

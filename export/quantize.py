@@ -16,13 +16,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
-
 from steptrack.bundle import load
 from steptrack.geometry import xyxy_to_xywh
 from steptrack.io.labels import read_labels
 from steptrack.spec import ModelSpec
 from steptrack.tracker import Tracker
+from tqdm import tqdm
 
 from .data import FrameStore, instance_box
 from .data import SamplerConfig as _SC

@@ -18,13 +18,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
-
 from steptrack.encoding import decode
 from steptrack.errors import ConfigError, StepError
 from steptrack.geometry import box_iou
 from steptrack.io.labels import PoseData, read_labels
 from steptrack.metrics import DEFAULT_OKS_SIGMA, oks, pdj
+from tqdm import tqdm
 
 from .config import TrainConfig, config_from_dict, config_to_dict, load_config
 from .data import FrameStore, SequenceSampler
@@ -82,7 +81,11 @@ def build_samplers(cfg: TrainConfig):
             f"[model] num_keypoints = {cfg.model.num_keypoints} but {cfg.data.labels} has "
             f"{len(data.keypoint_names)} keypoints"
         )
-    frames = FrameStore(cache_dir=cfg.data.cache_dir)
+    d = cfg.data
+    span = None  # decode only the video frames the splits use
+    if d.train_frames is not None and d.val_frames is not None:
+        span = (min(d.train_frames[0], d.val_frames[0]), max(d.train_frames[1], d.val_frames[1]))
+    frames = FrameStore(cache_dir=d.cache_dir, frame_range=span)
     tr_f, va_f = split_filters(cfg, data)
     train_s = SequenceSampler(data, frames, cfg.sampler, frame_filter=tr_f, mode=cfg.data.mode)
     val_s = SequenceSampler(data, frames, cfg.sampler, frame_filter=va_f, mode=cfg.data.mode)
@@ -329,7 +332,7 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
             bar.update(1)
             if step % cfg.optim.log_every == 0 or step == max_steps:
                 dt = time.perf_counter() - t_log
-                row = {"step": step, **{k: float(v) for k, v in parts.items()},
+                row = {"step": step, **{k: float(v.detach()) for k, v in parts.items()},
                        "samples_per_s": n_log * cfg.optim.batch_size / dt,
                        "lr": opt.param_groups[0]["lr"]}
                 _append_jsonl(metrics, row)

@@ -17,15 +17,22 @@ boxes. The steps:
    median of only the samples in which the pixel is not foreground against the first
    estimate.
 4. Foreground on the init frame: the polarity-flipped difference to the background,
-   median-blurred, thresholded at the larger of a noise level (median + k * MAD) and a
-   fraction of Otsu's threshold; then a morphological close to join body, wings and legs.
-5. Connected components, filtered by plausibility (not specks, not a large part of the
-   frame) and ranked by area; the N largest are the targets. Touching animals that make
-   one blob are split by eroding the mask until it has N parts.
-6. Blob boxes -> keypoint-extent boxes: a blob is the body, smaller than the extent of its
-   keypoints (leg and wing tips), so its box is scaled about its centre by
-   :data:`BLOB_TO_KEYPOINT_SCALE` (measured on the fly data) and then padded by the box rule
-   (10% of the extent, at least 8 px, per side) like training labels.
+   median-blurred, thresholded at the larger of a noise level (median + 8 MAD-sigmas) and a
+   quarter of Otsu's threshold; then a morphological close to join body, wings and legs.
+5. Connected components, filtered by plausibility (not specks, not a quarter of the
+   frame) and ranked by area; the N largest are the targets. Each blob's box is that of
+   its body and nearby appendages: an opening sized to the blob finds the body, and blob
+   pixels within half a body size of it are kept, so legs and wings count but a tail or a
+   tether does not stretch the box. When fewer than N blobs show, blobs of at least 1.6
+   times the typical single-animal area (the median blob area of sampled frames that show
+   exactly N blobs) are split by k-means on their pixels (touching animals).
+6. Blob boxes -> keypoint-extent boxes: the blob box is scaled about its centre by
+   :data:`BLOB_TO_KEYPOINT_SCALE` (measured on the fly data: the blob box with legs and
+   wings is about the extent of the keypoints) and then padded by the box rule (10% of the
+   extent, at least 8 px, per side) like training labels.
+
+Limits: the camera must be static and the animals must differ from the background in
+brightness; an animal that never moves in the sampled frames is part of the background.
 """
 
 from __future__ import annotations
@@ -45,7 +52,7 @@ from .spec import BoxRule
 log = logging.getLogger(__name__)
 
 #: Blob box -> tight keypoint-extent box, as one scale of width and height about the blob
-#: centre (the box rule's padding is applied after it). Measured with
+#: centre (the box rule's padding is applied after it). MEASURED with
 #: :func:`measure_blob_scale` on the fly video (20190128_113421.120s.mp4, bright flies with
 #: legs and wings, 13 keypoints up to the leg tips): training frames 0-2399, every 20th,
 #: 224 fly instances (112 frames; frames where the flies touch skipped) against the
@@ -148,9 +155,18 @@ def sample_video_frames(
     return stack, frames[init_frame], scale
 
 
-def estimate_polarity(stack: np.ndarray, min_excursion: float = 15.0) -> int:
+def _quantile(sorted_stack: np.ndarray, q: float) -> np.ndarray:
+    """Per-pixel q-th percentile (nearest rank) of a stack sorted along axis 0."""
+    i = int(round(q / 100.0 * (sorted_stack.shape[0] - 1)))
+    return sorted_stack[i].astype(np.float32)
+
+
+def estimate_polarity(
+    stack: np.ndarray, min_excursion: float = 15.0, sorted_stack: np.ndarray | None = None
+) -> int:
     """+1 when animals are brighter than the background, -1 when darker (see module doc)."""
-    q05, q50, q95 = np.percentile(stack, [5, 50, 95], axis=0)
+    ss = np.sort(stack, axis=0) if sorted_stack is None else sorted_stack
+    q05, q50, q95 = (_quantile(ss, q) for q in (5, 50, 95))
     bright = int(np.count_nonzero(q95 - q50 > min_excursion))
     dark = int(np.count_nonzero(q50 - q05 > min_excursion))
     log.debug("polarity votes: bright %d, dark %d", bright, dark)
@@ -177,21 +193,31 @@ def _masked_median(values: np.ndarray, keep: np.ndarray, fallback: np.ndarray) -
     return np.where(n > 0, med, fallback).astype(np.float32)
 
 
+def _hist_median(hist: np.ndarray) -> int:
+    c = np.cumsum(hist)
+    return int(np.searchsorted(c, c[-1] / 2.0))
+
+
 def _threshold(diff: np.ndarray) -> float:
-    """Foreground threshold of a non-negative difference image (see module doc)."""
-    d = diff.ravel()
-    med = float(np.median(d))
-    sigma = max(1.4826 * float(np.median(np.abs(d - med))), 1.0)
-    noise_thr = med + _NOISE_K * sigma
-    d8 = np.clip(diff, 0, 255).astype(np.uint8)
-    otsu, _ = cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    return max(noise_thr, _OTSU_FRAC * float(otsu))
+    """Foreground threshold of a uint8 difference image (see module doc)."""
+    hist = np.bincount(diff.ravel(), minlength=256).astype(np.float64)
+    med = _hist_median(hist)
+    dev = np.bincount(np.abs(np.arange(256) - med), weights=hist, minlength=256)
+    sigma = max(1.4826 * _hist_median(dev), 1.0)
+    otsu, _ = cv2.threshold(diff, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return max(med + _NOISE_K * sigma, _OTSU_FRAC * float(otsu))
 
 
-def estimate_background(stack: np.ndarray, polarity: int) -> np.ndarray:
+def estimate_background(
+    stack: np.ndarray, polarity: int, sorted_stack: np.ndarray | None = None
+) -> np.ndarray:
     """Background of the polarity-flipped samples, robust to resting animals (float32)."""
     a = _flip(stack, polarity)
-    first = np.percentile(a, _BG_QUANTILE, axis=0).astype(np.float32)
+    ss = np.sort(stack, axis=0) if sorted_stack is None else sorted_stack
+    if polarity > 0:
+        first = _quantile(ss, _BG_QUANTILE)
+    else:  # the low quantile of 255 - x is 255 - the high quantile of x
+        first = 255.0 - _quantile(ss, 100.0 - _BG_QUANTILE)
     keep = np.empty(a.shape, dtype=bool)
     for i in range(a.shape[0]):
         d = cv2.medianBlur(np.clip(a[i] - first, 0, 255).astype(np.uint8), 5)
@@ -341,8 +367,9 @@ class Scene:
 def learn_scene(video_path: str | Path, init_frame: int = 0, sample_frames: int = 60) -> Scene:
     """Sample a video and estimate its polarity and background (steps 1-3)."""
     stack, _, scale = sample_video_frames(video_path, sample_frames, init_frame)
-    polarity = estimate_polarity(stack)
-    return Scene(estimate_background(stack, polarity), polarity, scale, stack)
+    ss = np.sort(stack, axis=0)
+    polarity = estimate_polarity(stack, sorted_stack=ss)
+    return Scene(estimate_background(stack, polarity, ss), polarity, scale, stack)
 
 
 def blobs_in_frame(scene: Scene, frame: np.ndarray, n_targets: int) -> list[Blob]:

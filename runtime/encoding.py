@@ -110,8 +110,8 @@ def decode(
     s2 = stride // 2
     iy, ix = _argmax2d(bgm)
     cx, cy = s2 + stride * ix, s2 + stride * iy
-    l, t, r, b = (ltrb[:, iy, ix].astype(np.float64) * crop_size).tolist()
-    box = np.array([cx - l, cy - t, cx + r, cy + b])
+    left, top, right, bottom = (ltrb[:, iy, ix].astype(np.float64) * crop_size).tolist()
+    box = np.array([cx - left, cy - top, cx + right, cy + bottom])
     k = kgm.shape[0]
     kps = np.zeros((k, 3))
     flat = kgm.reshape(k, -1)

@@ -258,7 +258,7 @@ class Tracker:
         idx = [index[str(k)] for k in boxes]
         xyxy = xywh_to_xyxy(validate_boxes(np.array([boxes[k] for k in boxes]), w, h))
         crops = []
-        for i, b in zip(idx, xyxy):
+        for b in xyxy:
             c, sz = xyxy_center_size(b)
             crops.append(self._crop_for(c, sz))
         batch = np.stack([warp_crop(frame, c, self._border) for c in crops])

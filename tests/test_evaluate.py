@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from steptrack import evaluate as E
 from steptrack.cli import main
 from steptrack.errors import InputError

@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from steptrack import metrics as M
 
 NAN = np.nan

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 import steptrack
 from steptrack.tracker import Tracker, TrackerConfig
 

@@ -1,0 +1,85 @@
+"""Training on the real fly data: the CLI runs, the loss goes down, resume continues."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from .support import ROOT
+
+torch = pytest.importorskip("torch")
+
+FLIES_TOML = ROOT / "export" / "configs" / "flies.toml"
+
+
+def _small_config(tmp_path: Path, steps: int) -> Path:
+    """The flies config on a short frame span, validating on a few samples."""
+    text = FLIES_TOML.read_text()
+    text = text.replace("train_frames = [0, 2400]", "train_frames = [0, 240]")
+    text = text.replace("val_frames = [2400, 3000]", "val_frames = [240, 300]")
+    text = text.replace("[optim]", "[optim]\nwarmup_steps = 1\nlog_every = 1\n"
+                                   "checkpoint_every = 2\n")
+    text = text.replace("val_samples = 64", "val_samples = 8")
+    text = text.replace(f"max_steps = {_steps(text)}", f"max_steps = {steps}")
+    labels = (ROOT.parent / "shared/data/flies/20190128_113421.120s.predictions.slp").as_posix()
+    text = text.replace('labels = "../shared/data/flies/20190128_113421.120s.predictions.slp"',
+                        f'labels = "{labels}"\ncache_dir = "{(tmp_path / "cache").as_posix()}"')
+    p = tmp_path / "flies_small.toml"
+    p.write_text(text)
+    return p
+
+
+def _steps(text: str) -> int:
+    for line in text.splitlines():
+        if line.startswith("max_steps"):
+            return int(line.split("=")[1].split("#")[0])
+    raise AssertionError("no max_steps")
+
+
+def _rows(run: Path) -> list[dict]:
+    return [json.loads(r) for r in (run / "metrics.jsonl").read_text().splitlines() if r]
+
+
+def test_cli_train_five_steps(shared_data, tmp_path):
+    cfg = _small_config(tmp_path, 5)
+    run = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "steptrack.cli", "train", str(cfg), "--out",
+                        str(run), "--max-steps", "5", "--quiet"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = _rows(run)
+    assert [x["step"] for x in rows if "loss" in x] == [1, 2, 3, 4, 5]
+    val = [x for x in rows if x.get("split") == "val"]
+    assert val and {"pdj05", "oks", "iou"} <= set(val[-1])
+    state = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert state["step"] == 5 and (run / "best.pt").is_file()
+
+
+def test_loss_goes_down_and_resume(shared_data, tmp_path):
+    from steptrack.export.config import load_config
+    from steptrack.export.train import train
+
+    torch.set_num_threads(1)
+    cfg = load_config(_small_config(tmp_path, 20))
+    run = tmp_path / "run"
+    train(cfg, run, max_steps=12, quiet=True)
+    train(cfg, run, max_steps=20, resume=True, quiet=True)
+    rows = [x for x in _rows(run) if "loss" in x]
+    assert [x["step"] for x in rows] == list(range(1, 21))
+    loss = np.array([x["loss"] for x in rows])
+    assert loss[-5:].mean() < 0.7 * loss[:5].mean(), loss
+
+
+def test_bad_config_is_one_line_error(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model]\nnot_a_field = 3\n")
+    r = subprocess.run([sys.executable, "-m", "steptrack.cli", "train", str(bad), "--out",
+                        str(tmp_path / "r")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not_a_field" in lines[0] and "Traceback" not in r.stderr
