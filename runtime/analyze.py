@@ -475,6 +475,7 @@ def run(args: argparse.Namespace) -> int:
     if not (args.fps > 0 and math.isfinite(args.fps)):
         raise InputError(f"--fps must be a positive number, got {args.fps}")
     unit = (args.unit or "unit") if args.px_per_unit else "px"
+    _pyplot()  # fail before writing anything when matplotlib is missing
     tracks = read_tracks(args.tracks)
     events = read_events(args.events, args.fps) if args.events else []
     series, summary = analyze_tracks(

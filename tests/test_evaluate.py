@@ -141,6 +141,23 @@ def test_files_image_folder_frames_by_position(tmp_path: Path):
     assert res["frames_evaluated"] == 1 and res["first_frame"] == 3
 
 
+def test_files_model_sigmas_and_box_rule(tmp_path: Path):
+    from steptrack.spec import BoxRule, ModelSpec
+
+    gt = _dlc_folder(tmp_path)
+    bundle = tmp_path / "bundle"
+    bundle.mkdir()
+    spec = ModelSpec(
+        name="m", keypoints=("tail", "nose"), oks_sigmas=(0.2, 0.1), box_rule=BoxRule(0.0, 1.0)
+    )
+    (bundle / "model.json").write_text(spec.to_json())
+    kp = np.array([[10.0, 10.0], [50.0, 30.0]])
+    tr = _write_tracks(tmp_path / "t.csv", ["nose", "tail"], [(1, "a", [9, 9, 51, 31], 0, kp)])
+    res = E.evaluate_files(tr, gt, model=str(bundle))
+    assert res["sigmas"] == [0.1, 0.2]  # matched by name
+    assert res["overall"]["mean_iou"] == pytest.approx(1.0)  # gt box: extent + 1 px
+
+
 def test_files_errors(tmp_path: Path):
     gt = _dlc_folder(tmp_path)
     kp = np.array([[10.0, 10.0], [50.0, 30.0]])
