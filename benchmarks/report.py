@@ -170,6 +170,8 @@ def main(argv=None) -> int:
     p.add_argument("--precision", nargs="+", default=["fp32"])
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--work", default=str(ROOT / "runs"))
+    p.add_argument("--write-metrics", action="store_true",
+                   help="record the results in the bundle's model.json")
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -194,7 +196,24 @@ def main(argv=None) -> int:
                     f"{k} {o[k]:.3f}" for k in ("pdj@0.05", "pdj@0.08", "oks", "mean_iou")))
     plot_op(curves, out / f"{a.bundle}_op_curve.png", f"{a.bundle}: OP_T on validation")
     write_json(summary, out / f"{a.bundle}_summary.json")
+    if a.write_metrics:
+        record_metrics(bundle.path / "model.json", summary)
     return 0
+
+
+def record_metrics(manifest: Path, summary: dict) -> None:
+    """Copy the headline validation numbers into the bundle's model.json (metrics.tracking)."""
+    keys = ("pdj@0.05", "pdj@0.08", "oks", "mse", "mean_iou", "op_auc", "swap_frames",
+            "lost_frames", "frames")
+    d = json.loads(manifest.read_text())
+    d.setdefault("metrics", {})["tracking"] = {
+        prec: {mode: {k: r[mode].get(k) for k in keys if k in r[mode]} for mode in r}
+        for prec, r in summary["results"].items()
+    }
+    d["metrics"]["tracking_command"] = f"python benchmarks/report.py {summary['bundle']}"
+    tmp = manifest.with_suffix(".tmp")
+    tmp.write_text(json.dumps(d, indent=2))
+    tmp.replace(manifest)
 
 
 if __name__ == "__main__":

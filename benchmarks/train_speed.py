@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from steptrack.export.config import load_config
 from steptrack.export.losses import step_loss
 from steptrack.export.network import StepNet

@@ -30,20 +30,23 @@ log = logging.getLogger(__name__)
 
 
 def calibration_feeds(bundle_dir: Path, labels: str, frames: tuple[int, int] | None,
-                      max_calls: int = 64, seq_len: int = 16, quiet: bool = False) -> list[dict]:
+                      max_calls: int = 64, seq_len: int = 16, quiet: bool = False,
+                      skip_every: int = 0) -> list[dict]:
     """Frame-graph inputs recorded while the fp32 tracker follows labelled targets."""
     bundle = load(bundle_dir)
     data = read_labels(labels)
     store = FrameStore()
-    lfs = [lf for lf in data.frames if lf.instances and
-           (frames is None or frames[0] <= lf.frame_index < frames[1])]
+    lfs = [lf for i, lf in enumerate(data.frames) if lf.instances
+           and (frames is None or frames[0] <= lf.frame_index < frames[1])
+           and not (skip_every and i % skip_every == 0)]  # keep validation images out
     rng = np.random.default_rng(0)
     feeds: list[dict] = []
     tr = Tracker(bundle, threads=2)
     record = tr.runner.frame
 
     def frame_and_record(crops, cache):
-        feeds.append({"crop": crops.copy(), **{k: v.copy() for k, v in cache.items()}})
+        if any(np.any(v) for v in cache.values()):  # not the init pass with an empty cache
+            feeds.append({"crop": crops.copy(), **{k: v.copy() for k, v in cache.items()}})
         return record(crops, cache)
 
     tr.runner.frame = frame_and_record  # type: ignore[method-assign]
@@ -56,11 +59,11 @@ def calibration_feeds(bundle_dir: Path, labels: str, frames: tuple[int, int] | N
         if not len(boxes):
             continue
         tr.init(store.get(start.source, start.frame_index), boxes)
-        if data.is_video:
-            for k in range(1, seq_len):
-                if len(feeds) >= max_calls:
-                    break
-                tr.step(store.get(start.source, start.frame_index + k))
+        for k in range(1, seq_len if data.is_video else 3):
+            if len(feeds) >= max_calls:
+                break
+            idx = start.frame_index + k if data.is_video else start.frame_index
+            tr.step(store.get(start.source, idx))
         bar.n = min(len(feeds), max_calls)
         bar.refresh()
     bar.close()
@@ -82,7 +85,7 @@ class _Reader:
 
 
 def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | None = None,
-                    calls: int = 64, quiet: bool = False) -> ModelSpec:
+                    calls: int = 64, quiet: bool = False, skip_every: int = 0) -> ModelSpec:
     """Write frame_int8.onnx beside frame.onnx and list precision 'int8' in model.json."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -90,7 +93,8 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
     bundle_dir = Path(bundle_dir)
     spec = ModelSpec.load(bundle_dir / "model.json")
     fp32 = bundle_dir / spec.files["fp32"]["frame"]
-    feeds = calibration_feeds(bundle_dir, labels, frames, calls, quiet=quiet)
+    feeds = calibration_feeds(bundle_dir, labels, frames, calls, quiet=quiet,
+                              skip_every=skip_every)
     with tempfile.TemporaryDirectory() as td:
         pre = Path(td) / "pre.onnx"
         quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
@@ -106,7 +110,8 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
     d = json.loads((bundle_dir / "model.json").read_text())
     d["files"]["int8"] = {"memory": spec.files["fp32"]["memory"], "frame": "frame_int8.onnx"}
     d.setdefault("provenance", {})["int8"] = {
-        "calibration": {"labels": labels, "frames": frames, "frame_graph_calls": len(feeds)},
+        "calibration": {"labels": labels, "frames": frames, "skip_every": skip_every,
+                        "frame_graph_calls": len(feeds)},
         "scheme": "static QDQ, per-channel int8 weights, uint8 activations, MinMax; "
                   "Conv/MatMul/Gemm only; memory graph fp32",
     }
@@ -122,10 +127,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--labels", required=True, help="labels whose frames calibrate (training split)")
     p.add_argument("--frames", default=None, help="A:B video frame range for calibration")
     p.add_argument("--calls", type=int, default=64)
+    p.add_argument("--skip-every", type=int, default=0,
+                   help="image labels: leave out every n-th image (the validation split)")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
     fr = tuple(int(v) for v in a.frames.split(":")) if a.frames else None
-    quantize_bundle(Path(a.bundle_dir), a.labels, fr, a.calls, a.quiet)
+    quantize_bundle(Path(a.bundle_dir), a.labels, fr, a.calls, a.quiet, a.skip_every)
     return 0
 
 
