@@ -109,8 +109,37 @@ def sequential_fps(bundle, frames, boxes, threads, precision, repeats):
     return statistics.median(res[1:])
 
 
+def end_to_end_fps(bundle, video, start, n, boxes, threads, precision, prefetch) -> float:
+    """Decode + track straight from the video, with (prefetch > 0) or without a reader thread."""
+    from steptrack.io.video import VideoReader
+
+    tr = Tracker(bundle, threads=threads, precision=precision)
+    with VideoReader(video, start_frame=start, max_frames=n, prefetch=prefetch) as reader:
+        it = iter(reader)
+        _, first = next(it)
+        tr.init(first, boxes)
+        t, k = time.perf_counter(), 0
+        for _, f in it:
+            tr.step(f)
+            k += 1
+    return k / (time.perf_counter() - t)
+
+
 def stage_ms(stats, n_frames: int) -> dict[str, float]:
     return {k: 1000 * v / max(1, n_frames) for k, v in stats.times.items()}
+
+
+def graph_flops_or_none(bundle, precision: str) -> dict | None:
+    """GFLOP per single-target call of each graph (needs the onnx package; else None)."""
+    try:
+        from flops import graph_flops
+    except ImportError:
+        return None
+    try:
+        return {k: graph_flops(bundle.graph(k, precision))["total"] / 1e9
+                for k in ("frame", "memory")}
+    except ImportError:
+        return None
 
 
 def bench_precision(bundle, frames, boxes, args) -> dict:
@@ -125,6 +154,18 @@ def bench_precision(bundle, frames, boxes, args) -> dict:
         "stages_ms_per_frame": stage_ms(st, st.frames),
         "memory_update_rate": st.memory_target_updates / max(1, st.target_frames),
     }
+    if args.video:
+        for name, pf in (("end_to_end_reader_thread", 4), ("end_to_end_same_thread", 0)):
+            out[name] = statistics.median(
+                end_to_end_fps(bundle, args.video, args.start_frame, args.frames, one,
+                               args.threads, args.prec, pf) for _ in range(args.repeats))
+        out["reader_thread_speedup"] = (out["end_to_end_reader_thread"]
+                                        / out["end_to_end_same_thread"])
+    flops = graph_flops_or_none(bundle, args.prec)
+    if flops:
+        out["gflop_per_call"] = flops
+        fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000
+        out["frame_graph_gflops_per_s"] = flops["frame"] / fg_s if fg_s else None
     if len(boxes) > 1:
         batched, stb = median_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
         seq = sequential_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
@@ -190,6 +231,15 @@ def main(argv=None) -> int:
                   f"cost vs one target {r['batched_cost_vs_one_target']:.2f}x")
         print(f"[{prec}] per frame (ms): " + ", ".join(
             f"{k} {v:.2f}" for k, v in r["stages_ms_per_frame"].items()))
+        if "end_to_end_reader_thread" in r:
+            print(f"[{prec}] decode + track: {r['end_to_end_reader_thread']:.1f} FPS with a reader "
+                  f"thread, {r['end_to_end_same_thread']:.1f} FPS without "
+                  f"({r['reader_thread_speedup']:.2f}x)")
+        if r.get("gflop_per_call"):
+            g = r["gflop_per_call"]
+            print(f"[{prec}] frame graph {g['frame']:.2f} GFLOP/call "
+                  f"({r['frame_graph_gflops_per_s']:.0f} GFLOP/s achieved), "
+                  f"memory graph {g['memory']:.2f} GFLOP/call")
     if decode_ms is not None:
         print(f"video decode: {decode_ms:.2f} ms per frame")
     print(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} repeats")

@@ -1,0 +1,46 @@
+"""benchmarks/fps.py works out of the box and writes the documented JSON (speed not asserted)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from .support import ROOT
+
+
+def test_fps_json_fields(tmp_path):
+    out = tmp_path / "fps.json"
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "fps.py"), "--frames", "6",
+                        "--repeats", "1", "--targets", "2", "--precision", "fp32",
+                        "--json", str(out)], capture_output=True, text=True, cwd=ROOT,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = json.loads(out.read_text())
+    assert {"cached", "full", "batched_per_target"} <= set(d["fps"])
+    assert d["t100_s"] > 0 and d["threads"] == 2 and d["cpu"]
+    p = d["precision"]["fp32"]
+    assert set(p["stages_ms_per_frame"]) == {"crop", "frame_graph", "memory_graph", "postprocess"}
+    assert p["gflop_per_call"]["frame"] > 0.1
+
+
+def test_flops_counts_a_known_conv(tmp_path):
+    """A single 3x3 conv 8->16 on 10x10 (same padding): 2 * 16*10*10 * 8*3*3 FLOPs."""
+    import numpy as np
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from flops import graph_flops
+
+    w = numpy_helper.from_array(np.zeros((16, 8, 3, 3), np.float32), "w")
+    node = helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1])
+    g = helper.make_graph([node], "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT,
+                                                                      ["n", 8, 10, 10])],
+                          [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], [w])
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    p = tmp_path / "conv.onnx"
+    onnx.save(m, str(p))
+    f = graph_flops(p, targets=2)
+    assert f["Conv"] == 2 * 2 * 16 * 10 * 10 * 8 * 3 * 3
