@@ -114,7 +114,7 @@ def _fly_label_boxes() -> dict[int, list[np.ndarray]]:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not FLY_VIDEO.exists(), reason="fly data not available")
+@pytest.mark.usefixtures("shared_data")
 @pytest.mark.parametrize("frame", [0, 500, 1500, 2700])
 def test_flies_found_on_init_frames(frame: int):
     labels = _fly_label_boxes()[frame]
@@ -124,7 +124,7 @@ def test_flies_found_on_init_frames(frame: int):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not FLY_VIDEO.exists(), reason="fly data not available")
+@pytest.mark.usefixtures("shared_data")
 def test_blob_scale_measurement_matches_constant():
     from steptrack.io.labels import read_slp
 
@@ -138,7 +138,7 @@ def test_blob_scale_measurement_matches_constant():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not OPENFIELD.exists(), reason="openfield data not available")
+@pytest.mark.usefixtures("shared_data")
 def test_openfield_mouse():
     (box,) = xywh_to_xyxy(ai.find_targets(str(OPENFIELD), 1, init_frame=0))
     # checked by eye on frame 0: head near (80, 95), tail base near (165, 165)

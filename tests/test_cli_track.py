@@ -253,19 +253,8 @@ def test_fake_decode_failure_rows(fake, video, tmp_path):
 # -- the real CLI on the fly video ---------------------------------------------------------
 
 
-def _have_flies() -> bool:
-    try:
-        steptrack.bundle.load("flies")
-    except steptrack.bundle.BundleError:
-        return False
-    return FLY_VIDEO.exists()
-
-
-needs_flies = pytest.mark.skipif(not _have_flies(), reason="shipped 'flies' bundle not built yet")
-
-
 @pytest.fixture(scope="module")
-def fly_boxes() -> list[list[float]]:
+def fly_boxes(shared_data) -> list[list[float]]:
     """xywh boxes of the two flies on frame 0, from the SLEAP labels."""
     sio = pytest.importorskip("sleap_io")
     from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
@@ -348,14 +337,14 @@ def test_bad_input_fails_cleanly(case, tmp_path, fly_boxes):
 def fly_run(tmp_path_factory, fly_boxes) -> tuple[Path, str]:
     d = tmp_path_factory.mktemp("fly")
     r = _cli(
-        FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "30", "--threads", "2", "--quiet", cwd=d
+        FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "30", "--threads", "2", "--quiet",
+        "--dlc", d / "dlc.h5", "--slp", d / "out.slp", cwd=d
     )
     assert r.returncode == 0, r.stderr
     out = d / "20190128_113421.120s.tracks.csv"
     return out, out.read_text()
 
 
-@needs_flies
 def test_good_run(fly_run, fly_boxes):
     out, _ = fly_run
     t = read_tracks(out)
@@ -371,7 +360,6 @@ def test_good_run(fly_run, fly_boxes):
     np.testing.assert_allclose(t.boxes[0, :, :2], np.array(fly_boxes)[:, :2], atol=0.06)
 
 
-@needs_flies
 def test_resume_equals_uninterrupted(fly_run, fly_boxes, tmp_path):
     _, full = fly_run
     lines = full.splitlines(keepends=True)
@@ -392,6 +380,61 @@ def test_resume_equals_uninterrupted(fly_run, fly_boxes, tmp_path):
     assert r.returncode == 0, r.stderr
     assert out.read_text() == full
     assert not partial_path(out).exists()
+
+
+def test_real_run_dlc_and_slp_read_back(fly_run):
+    """The DLC .h5 has DLC's multi-animal layout and the .slp the CSV's coordinates."""
+    pd = pytest.importorskip("pandas")
+    sio = pytest.importorskip("sleap_io")
+    out, _ = fly_run
+    t = read_tracks(out)
+    df = pd.read_hdf(out.parent / "dlc.h5")
+    assert list(df.columns.names) == ["scorer", "individuals", "bodyparts", "coords"]
+    assert list(df.columns.get_level_values("individuals").unique()) == t.target_ids
+    assert list(df.columns.get_level_values("coords").unique()) == ["x", "y", "likelihood"]
+    assert df.index.tolist() == t.frames.tolist()
+    scorer = df.columns.get_level_values("scorer")[0]
+    for ti, tid in enumerate(t.target_ids):
+        for ki, kp in enumerate(t.keypoint_names):
+            for ci, coord in enumerate(("x", "y", "likelihood")):
+                np.testing.assert_allclose(df[(scorer, tid, kp, coord)].to_numpy(),
+                                           t.keypoints[:, ti, ki, ci], atol=1e-3)
+    labels = sio.load_slp(str(out.parent / "out.slp"))
+    assert [n.name for n in labels.skeleton.nodes] == list(t.keypoint_names)
+    pts = labels.numpy()[t.frames]  # (video frames, tracks, nodes, 2) -> the tracked frames
+    assert len(labels.labeled_frames) == len(t.frames)
+    names = [tr.name for tr in labels.tracks]
+    for ti, tid in enumerate(t.target_ids):
+        np.testing.assert_allclose(pts[:, names.index(tid)], t.keypoints[:, ti, :, :2], atol=1e-3)
+
+
+def test_resume_after_a_real_kill(fly_boxes, tmp_path):
+    """SIGKILL a run mid-way, resume it, and get exactly the uninterrupted CSV."""
+    import signal
+    import time
+
+    args = [FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "80", "--threads", "1",
+            "--quiet"]
+    ref_dir = tmp_path / "ref"
+    ref_dir.mkdir()
+    assert _cli(*args, cwd=ref_dir).returncode == 0
+    ref = (ref_dir / "20190128_113421.120s.tracks.csv").read_text()
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    out = run_dir / "20190128_113421.120s.tracks.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "steptrack.cli", "track", *map(str, args)],
+                            cwd=run_dir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        p = partial_path(out)
+        if p.exists() and p.read_text().count("\n") > 2 * 30:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert partial_path(out).exists() and not out.exists()
+    assert _cli(*args, "--resume", cwd=run_dir).returncode == 0
+    assert out.read_text() == ref
 
 
 def test_models_and_info(fake, monkeypatch, capsys):

@@ -29,7 +29,7 @@ FLY_MP4 = DATA / "flies" / "20190128_113421.120s.mp4"
 OPENFIELD = DATA / "openfield"
 N_FLY = 60  # decoded fly frames (keeps the cache small and the test fast)
 
-needs_data = pytest.mark.skipif(not DATA.exists(), reason="shared data not available")
+needs_data = pytest.mark.usefixtures("shared_data")  # missing data fails, never skips
 
 M, S = 2, 224
 H = S // 16

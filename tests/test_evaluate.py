@@ -179,7 +179,7 @@ def test_files_errors(tmp_path: Path):
     assert E.parse_targets("a=b, c=d") == {"a": "b", "c": "d"}
 
 
-@pytest.mark.skipif(not SLP.exists(), reason="fly data not available")
+@pytest.mark.usefixtures("shared_data")
 def test_cli_on_sleap_labels(tmp_path: Path, capsys):
     from steptrack.io.labels import read_slp
 

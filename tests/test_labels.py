@@ -27,7 +27,7 @@ OPENFIELD = DATA / "openfield"
 OF_CSV = OPENFIELD / "labeled-data" / "m4s1" / "CollectedData_Pranav.csv"
 OF_H5 = OPENFIELD / "labeled-data" / "m4s1" / "CollectedData_Pranav.h5"
 
-needs_data = pytest.mark.skipif(not DATA.exists(), reason="shared data not available")
+needs_data = pytest.mark.usefixtures("shared_data")  # missing data fails, never skips
 
 
 @pytest.fixture(scope="module")
