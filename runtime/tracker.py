@@ -45,6 +45,7 @@ class TrackerConfig:
     lost_search_scale: float = 1.25
     size_smoothing: float = 0.5  # weight of the new box size in the search-region size
     overlap_block_iou: float = 0.5  # refuse a memory update onto another target
+    hold_on_overlap: bool = True  # of two overlapping targets, the one that jumped holds still
     full_recompute: bool = False  # rerun the memory graph every frame (benchmark / parity)
 
 
@@ -57,6 +58,25 @@ def should_update_memory(
         return False
     k = np.asarray(kp_scores, dtype=np.float64)
     return bool(box_score > tau and k.size > 0 and np.mean(k > tau) >= 0.5)
+
+
+def overlap_movers(boxes_xyxy: np.ndarray, prev_centers: np.ndarray, thr: float) -> np.ndarray:
+    """(N,) bool: targets whose box overlaps another's (IoU > thr) and moved further than it.
+
+    When two targets collapse onto one animal, the one that jumped is the likely mistake.
+    """
+    n = len(boxes_xyxy)
+    hold = np.zeros(n, dtype=bool)
+    if n < 2:
+        return hold
+    centers = (boxes_xyxy[:, :2] + boxes_xyxy[:, 2:]) / 2
+    moved = np.linalg.norm(centers - prev_centers, axis=1)
+    ious = box_iou(boxes_xyxy[:, None], boxes_xyxy[None])
+    for i in range(n):
+        for j in range(n):
+            if i != j and ious[i, j] > thr and moved[i] > moved[j]:
+                hold[i] = True
+    return hold
 
 
 def overlap_blocked(boxes_xyxy: np.ndarray, i: int, thr: float) -> bool:
@@ -300,6 +320,10 @@ class Tracker:
         t0 = time.perf_counter()
         decoded = [self._decode(out, i, c) for i, c in enumerate(crops)]
         boxes = np.stack([d[0] for d in decoded])
+        hold = np.zeros(len(boxes), dtype=bool)
+        if cfg.hold_on_overlap and given is None:
+            hold = overlap_movers(boxes, np.stack([st.center for st in self.states]),
+                                  cfg.overlap_block_iou)
         to_update = []
         results = []
         for i, (st, crop, (box, score, kps)) in enumerate(zip(self.states, crops, decoded)):
@@ -309,7 +333,7 @@ class Tracker:
             update = should_update_memory(score, kps[:, 2], cfg.tau, st.frames_since_update,
                                           cfg.min_update_interval, blocked)
             st.lost = score < cfg.lost_threshold
-            if not st.lost:
+            if not st.lost and not hold[i]:
                 c, sz = xyxy_center_size(mem_box)
                 a = cfg.size_smoothing
                 st.center = c

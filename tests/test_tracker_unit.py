@@ -303,3 +303,15 @@ def test_tracker_input_errors(runner):
     # grayscale frames are accepted
     res = tr.init(f[:, :, 0], BOXES)
     _check_result(res, 0)
+
+
+def test_overlap_movers_holds_the_target_that_jumped():
+    from steptrack.tracker import overlap_movers
+
+    boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [50, 50, 60, 60]], dtype=float)
+    prev = np.array([[5, 5], [30, 5], [55, 55]], dtype=float)  # target 1 came from far away
+    np.testing.assert_array_equal(overlap_movers(boxes, prev, 0.5), [False, True, False])
+    # Apart (IoU below the threshold), nobody holds.
+    boxes[1] = [6, 0, 16, 10]
+    np.testing.assert_array_equal(overlap_movers(boxes, prev, 0.5), [False, False, False])
+    assert not overlap_movers(boxes[:1], prev[:1], 0.5).any()
