@@ -52,7 +52,7 @@ def export_frame(cfg: NetConfig, path: Path) -> None:
     with torch.no_grad():
         cache = mg(torch.randn(1, m, d, hw, hw), torch.rand(1, m, 4, hw, hw),
                    torch.rand(1, m, hw, hw))
-    crop = torch.randint(0, 255, (1, cfg.crop_size, cfg.crop_size, 3), dtype=torch.uint8)
+    crop = torch.randint(0, 255, (1, cfg.crop_size, cfg.crop_size, 3)).float()
     names = ["crop", *mg.names]
     torch.onnx.export(FrameGraph(net, mg.names).eval(), (crop, *cache), str(path),
                       opset_version=17, input_names=names, output_names=FRAME_OUTPUTS,

@@ -226,7 +226,7 @@ class StepNet(nn.Module):
         return self
 
     def features(self, crops: torch.Tensor) -> torch.Tensor:
-        """uint8/float (N, S, S, 3) BGR crops -> projected features X (N, d, H, W)."""
+        """uint8 or float32 (N, S, S, 3) BGR crops (pixel values) -> features X (N, d, H, W)."""
         x = crops.permute(0, 3, 1, 2).float().flip(1)  # NHWC BGR -> NCHW RGB
         x = (x - self.cfg.norm_mean) / self.cfg.norm_std
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16_backbone):

@@ -93,7 +93,8 @@ def _export_graphs(net: StepNet, out: Path, opset: int) -> None:
     with torch.no_grad():
         cache = mg(feat, bom, bgm)
     fg = FrameGraph(net, mg.names).eval()
-    crop = torch.randint(0, 255, (1, c.crop_size, c.crop_size, 3), dtype=torch.uint8)
+    # Crops arrive as float32 BGR pixel values (resampled in float, see geometry.warp_crop).
+    crop = torch.randint(0, 255, (1, c.crop_size, c.crop_size, 3)).float()
     names = ["crop", *mg.names]
     dyn = {n: {0: "targets"} for n in names + FRAME_OUTPUTS}
     torch.onnx.export(fg, (crop, *cache), str(out / "frame.onnx"), opset_version=opset,
@@ -114,13 +115,13 @@ def verify(bundle_dir: Path, net: StepNet, spec: ModelSpec, samples: list[dict])
     ref = TorchRunner(net, spec)
     worst: dict[str, float] = {}
     for s in samples:
-        crops = np.ascontiguousarray(s["mem_crops"][:, 0])  # (N, S, S, 3): one target per sample
+        crops = np.ascontiguousarray(s["mem_crops"][:, 0], dtype=np.float32)  # one per target
         feats_t = ref.frame(crops, ref.zero_cache(len(crops)))["feat"]
         mem_feat = np.repeat(feats_t[:, None], spec.num_memory, axis=1).astype(np.float32)
         bom = np.ascontiguousarray(s["mem_bom"]).astype(np.float32)
         bgm = np.ascontiguousarray(s["mem_bgm"]).astype(np.float32)
         c_t, c_o = ref.memory(mem_feat, bom, bgm), ort_r.memory(mem_feat, bom, bgm)
-        test = np.ascontiguousarray(s["test_crop"])
+        test = np.ascontiguousarray(s["test_crop"], dtype=np.float32)
         f_t, f_o = ref.frame(test, c_t), ort_r.frame(test, c_t)
         for k in c_t:
             worst[f"memory.{k}"] = max(worst.get(f"memory.{k}", 0.0),

@@ -120,17 +120,32 @@ def search_crop(
 
 
 def warp_crop(image: np.ndarray, crop: Crop, border_value: float | tuple = 0.0) -> np.ndarray:
-    """Sample ``crop`` from ``image`` (H, W[, C] uint8); outside the image is ``border_value``."""
+    """Sample ``crop`` from ``image`` (H, W[, C] uint8) as float32; outside is ``border_value``.
+
+    The crop is resampled in float, not rounded back to uint8: a sub-pixel change of the
+    crop then changes the pixels continuously, which keeps the tracking loop numerically
+    stable (tiny differences between two runtimes do not grow into different tracks).
+    Only the image patch under the crop is converted to float, so this stays cheap.
+    """
     if np.isscalar(border_value):
         border = (float(border_value),) * 3
     else:
         border = tuple(float(v) for v in border_value)
+    s, (ox, oy), n = crop.scale, crop.origin, crop.size
+    h, w = image.shape[:2]
+    x0 = max(int(np.floor(ox)) - 2, 0)
+    y0 = max(int(np.floor(oy)) - 2, 0)
+    x1 = min(int(np.ceil(ox + n / s)) + 3, w)
+    y1 = min(int(np.ceil(oy + n / s)) + 3, h)
+    shape = (n, n) + image.shape[2:]
+    if x0 >= x1 or y0 >= y1:  # the crop lies wholly outside the image
+        out = np.empty(shape, np.float32)
+        out[...] = border[: out.shape[-1]] if out.ndim == 3 else border[0]
+        return out
+    patch = image[y0:y1, x0:x1].astype(np.float32)
+    m = np.array([[s, 0.0, s * (x0 - ox)], [0.0, s, s * (y0 - oy)]], dtype=np.float64)
     return cv2.warpAffine(
-        image,
-        crop.matrix,
-        (crop.size, crop.size),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
+        patch, m, (n, n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
         borderValue=border,
     )
 

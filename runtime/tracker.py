@@ -11,7 +11,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .bundle import Bundle
-from .encoding import box_ltrb_map, decode, gaussian_map
+from .encoding import box_ltrb_map, cell_centers, decode, gaussian_map
 from .errors import InputError
 from .geometry import (
     Crop,
@@ -47,6 +47,7 @@ class TrackerConfig:
     overlap_block_iou: float = 0.5  # refuse a memory update onto another target
     hold_on_overlap: bool = True  # of two overlapping targets, the one that jumped holds still
     full_recompute: bool = False  # rerun the memory graph every frame (benchmark / parity)
+    snap_crops: bool = True  # search-region centre to whole pixels, side to a 1% log grid
 
 
 def should_update_memory(
@@ -77,6 +78,22 @@ def overlap_movers(boxes_xyxy: np.ndarray, prev_centers: np.ndarray, thr: float)
             if i != j and ious[i, j] > thr and moved[i] > moved[j]:
                 hold[i] = True
     return hold
+
+
+def snap_region(center: np.ndarray, size: np.ndarray, step: float = 0.01):
+    """Centre to whole pixels; sqrt(w*h) to a log grid of ``step`` (aspect kept)."""
+    c = np.round(np.asarray(center, dtype=np.float64))
+    sz = np.maximum(np.asarray(size, dtype=np.float64), 1e-6)
+    g = float(np.sqrt(sz[0] * sz[1]))
+    q = float(np.exp(np.round(np.log(g) / np.log1p(step)) * np.log1p(step)))
+    return c, sz * (q / g)
+
+
+def cells_inside(crop: Crop, box_xyxy: np.ndarray, feature_size: int, stride: int) -> np.ndarray:
+    """(H, W) bool: feature cells of ``crop`` whose centres fall inside an image-space box."""
+    b = crop.box_to_crop(box_xyxy)
+    c = cell_centers(feature_size, stride)
+    return (c[..., 0] >= b[0]) & (c[..., 0] <= b[2]) & (c[..., 1] >= b[1]) & (c[..., 1] <= b[3])
 
 
 def overlap_blocked(boxes_xyxy: np.ndarray, i: int, thr: float) -> bool:
@@ -191,6 +208,10 @@ class Tracker:
     # ------------------------------------------------------------- helpers
     def _crop_for(self, center, size, scale: float = 1.0) -> Crop:
         s = self.spec
+        if self.config.snap_crops:
+            # Snapping absorbs sub-pixel noise between runs (ONNX vs PyTorch, threads), so
+            # tiny numerical differences cannot grow through the loop into different tracks.
+            center, size = snap_region(center, size)
         return search_crop(center, size, s.search_area_factor * scale, s.crop_size)
 
     def _encode_box(self, crop: Crop, box_xyxy: np.ndarray):
@@ -224,10 +245,17 @@ class Tracker:
         self.stats.add("frame_graph", t0)
         return out
 
-    def _decode(self, out: dict[str, np.ndarray], i: int, crop: Crop):
+    def _decode(self, out: dict[str, np.ndarray], i: int, crop: Crop,
+                exclude: np.ndarray | None = None):
+        """Decode target i; ``exclude`` (image xyxy) masks the cells of another target's box."""
         s = self.spec
-        d = decode(out["bgm"][i], out["ltrb"][i], out["kgm"][i], out["kom"][i], s.stride,
-                   s.crop_size)
+        bgm, kgm = out["bgm"][i], out["kgm"][i]
+        if exclude is not None:
+            inside = cells_inside(crop, exclude, s.feature_size, s.stride)
+            if not inside.all():
+                bgm = np.where(inside, -np.inf, bgm)
+                kgm = np.where(inside[None], -np.inf, kgm)
+        d = decode(bgm, out["ltrb"][i], kgm, out["kom"][i], s.stride, s.crop_size)
         box = crop.box_to_image(d.box_xyxy)
         kps = d.keypoints.copy()
         kps[:, :2] = crop.to_image(kps[:, :2])
@@ -324,6 +352,11 @@ class Tracker:
         if cfg.hold_on_overlap and given is None:
             hold = overlap_movers(boxes, np.stack([st.center for st in self.states]),
                                   cfg.overlap_block_iou)
+            for i in np.flatnonzero(hold):
+                # Look again outside the target it collapsed onto (the one that stayed).
+                ious = box_iou(boxes[i][None], boxes)
+                ious[i] = -1.0
+                decoded[i] = self._decode(out, i, crops[i], exclude=boxes[int(np.argmax(ious))])
         to_update = []
         results = []
         for i, (st, crop, (box, score, kps)) in enumerate(zip(self.states, crops, decoded)):

@@ -100,8 +100,25 @@ def test_warp_crop_integer_translation_is_exact():
     img = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
     crop = Crop(origin=(3.0, 5.0), scale=1.0, size=16)
     out = warp_crop(img, crop)
-    assert out.shape == (16, 16, 3) and out.dtype == np.uint8
+    assert out.shape == (16, 16, 3) and out.dtype == np.float32
     np.testing.assert_array_equal(out, img[5:21, 3:19])
+
+
+def test_warp_crop_matches_full_image_warp_and_is_continuous():
+    """The patch-based float crop equals OpenCV's whole-image warp (up to uint8 rounding),
+    also across the border, and a tiny shift of the crop changes it only a tiny bit."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3), dtype=np.uint8), (7, 7), 2)
+    for origin, scale in (((10.3, 20.7), 1.37), ((-15.2, 80.1), 0.61), ((140.5, -9.9), 2.2)):
+        crop = Crop(origin=origin, scale=scale, size=48)
+        ref = cv2.warpAffine(img, crop.matrix, (48, 48), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=(9, 9, 9))
+        out = warp_crop(img, crop, 9.0)
+        assert np.abs(out - ref.astype(np.float32)).max() <= 1.0
+        nudged = warp_crop(img, Crop((origin[0] + 1e-4, origin[1]), scale, 48), 9.0)
+        assert np.abs(nudged - out).max() < 0.05
 
 
 def _bright_point_image(h, w, x, y, value=255):

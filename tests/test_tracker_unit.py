@@ -234,6 +234,8 @@ class _Recorder:
 
 
 def test_top_down_crops_from_given_boxes(runner):
+    from steptrack.tracker import snap_region
+
     frames = _frames(4)
     rec = _Recorder(runner)
     tr = Tracker(runner=rec, config=TrackerConfig(tau=-1.0))
@@ -243,13 +245,13 @@ def test_top_down_crops_from_given_boxes(runner):
     _check_result(res, 1, ids=("a", "b"))
     spec = runner.spec
     for i, b in enumerate(xywh_to_xyxy(given)):
-        c, s = (b[:2] + b[2:]) / 2, b[2:] - b[:2]
+        c, s = snap_region((b[:2] + b[2:]) / 2, b[2:] - b[:2])  # the tracker snaps crops
         crop = search_crop(c, s, spec.search_area_factor, spec.crop_size)
         np.testing.assert_array_equal(rec.crops[-1][i], warp_crop(frames[1], crop, tr._border))
     # the memory update (tau < 0: always) encodes the given box, not the decoded one
     assert all(t.memory_updated for t in res)
     for st, b in zip(tr.states, xywh_to_xyxy(given)):
-        c, s = (b[:2] + b[2:]) / 2, b[2:] - b[:2]
+        c, s = snap_region((b[:2] + b[2:]) / 2, b[2:] - b[:2])  # the tracker snaps crops
         crop = search_crop(c, s, spec.search_area_factor, spec.crop_size)
         cb = crop.box_to_crop(b)
         bom = box_ltrb_map(cb, spec.feature_size, spec.stride, spec.crop_size)
@@ -315,3 +317,15 @@ def test_overlap_movers_holds_the_target_that_jumped():
     boxes[1] = [6, 0, 16, 10]
     np.testing.assert_array_equal(overlap_movers(boxes, prev, 0.5), [False, False, False])
     assert not overlap_movers(boxes[:1], prev[:1], 0.5).any()
+
+
+def test_snap_region_rounds_centre_and_log_size():
+    from steptrack.tracker import snap_region
+
+    c, s = snap_region(np.array([10.4, 20.6]), np.array([100.0, 100.0]))
+    np.testing.assert_array_equal(c, [10.0, 21.0])
+    np.testing.assert_allclose(s, [100.0, 100.0], rtol=0.005)  # within half a 1% step
+    # Tiny perturbations land on the same grid point; the aspect ratio is kept.
+    c2, s2 = snap_region(np.array([10.4001, 20.5999]), np.array([100.001, 50.0]))
+    np.testing.assert_array_equal(c2, c)
+    assert abs(s2[0] / s2[1] - 100.001 / 50.0) < 1e-9
