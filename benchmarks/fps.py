@@ -76,7 +76,8 @@ def video_frames(path: str, n: int, start: int = 0):
 def run_tracker(bundle, frames, boxes, threads, precision, full=False):
     """One pass: init on frame 0, step through the rest; returns (seconds for steps, stats)."""
     tr = Tracker(bundle, threads=threads, precision=precision,
-                 config=TrackerConfig(tau=bundle.spec.tau, full_recompute=full))
+                 config=TrackerConfig(tau=bundle.spec.tau, full_recompute=full,
+                                      min_update_interval=bundle.spec.min_update_interval))
     tr.init(frames[0], boxes)
     t = time.perf_counter()
     for f in frames[1:]:

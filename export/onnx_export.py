@@ -8,6 +8,7 @@ into model.json, and export fails when one exceeds the tolerance.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as _dt
 import hashlib
 import logging
@@ -62,6 +63,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bundle_dir", help="output bundle folder")
     p.add_argument("--opset", type=int, default=17)
     p.add_argument("--name", default=None, help="bundle name (default: the config's name)")
+    p.add_argument("--min-update-interval", type=int, default=1,
+                   help="the bundle's default frames between memory updates (1: paper's rule)")
     p.add_argument("--reference", default=None,
                    help="also write a compact PyTorch checkpoint (no frozen trunk) for parity tests")
     p.add_argument("--quiet", action="store_true")
@@ -69,7 +72,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     spec = export_bundle(args.checkpoint, Path(args.bundle_dir), opset=args.opset,
-                         name=args.name, quiet=args.quiet)
+                         name=args.name, quiet=args.quiet,
+                         min_update_interval=args.min_update_interval)
     if args.reference:
         from .train import compact_checkpoint, load_checkpoint
 
@@ -147,7 +151,7 @@ def spec_from(cfg: TrainConfig, name: str, keypoints, skeleton, sigmas, provenan
 
 def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
                   name: str | None = None, quiet: bool = False,
-                  verify_samples: int = 4) -> ModelSpec:
+                  verify_samples: int = 4, min_update_interval: int = 1) -> ModelSpec:
     """Export, verify and write a bundle atomically (temp folder, then rename)."""
     ckpt = load_checkpoint(checkpoint)
     net, cfg = net_from_checkpoint(ckpt)
@@ -164,6 +168,7 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
     }
     spec = spec_from(cfg, name or cfg.name, data.keypoint_names, data.skeleton,
                      resolve_sigmas(cfg), provenance, dict(ckpt.get("extra", {})))
+    spec = dataclasses.replace(spec, min_update_interval=int(min_update_interval))
     bundle_dir = Path(bundle_dir)
     bundle_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=bundle_dir.parent))

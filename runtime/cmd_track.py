@@ -91,6 +91,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads")
     parser.add_argument("--tau", type=float, metavar="T", help="memory-update threshold")
     parser.add_argument(
+        "--min-update-interval",
+        type=int,
+        metavar="N",
+        help="at most one memory update every N frames (default: the bundle's)",
+    )
+    parser.add_argument(
         "--reinit",
         metavar="FILE",
         help='JSON [{"id": ..., "frame": F, "box": [x, y, w, h]}]: restart targets there',
@@ -403,7 +409,8 @@ def prepare(args: argparse.Namespace) -> Plan:
 
         from .tracker import Tracker
 
-        tracker = Tracker(bundle, threads=args.threads, tau=args.tau, precision=precision)
+        tracker = Tracker(bundle, threads=args.threads, tau=args.tau, precision=precision,
+                          min_update_interval=args.min_update_interval)
     except BaseException:
         reader.close()
         raise

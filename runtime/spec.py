@@ -36,6 +36,7 @@ class ModelSpec:
     norm_std: float = 128.0
     sigma_cells: float = 0.7
     tau: float = 0.6
+    min_update_interval: int = 1  # frames between memory updates (1: the paper's rule)
     num_memory: int = 2
     d_model: int = 128
     encoder: str = "masked"

@@ -178,7 +178,7 @@ class Tracker:
         bundle: Bundle | None = None,
         threads: int | None = None,
         tau: float | None = None,
-        min_update_interval: int = 1,
+        min_update_interval: int | None = None,
         precision: str | None = None,
         runner: Runner | None = None,
         config: TrackerConfig | None = None,
@@ -191,10 +191,11 @@ class Tracker:
             runner = OrtRunner(bundle, threads=threads, precision=precision)
         self.runner = runner
         self.spec = runner.spec
-        base = config or TrackerConfig(tau=self.spec.tau)
+        base = config or TrackerConfig(tau=self.spec.tau,
+                                       min_update_interval=self.spec.min_update_interval)
         if tau is not None:
             base = _replace(base, tau=float(tau))
-        if min_update_interval != 1:
+        if min_update_interval is not None:
             base = _replace(base, min_update_interval=int(min_update_interval))
         if base.min_update_interval < 1:
             raise ValueError("min_update_interval must be >= 1")

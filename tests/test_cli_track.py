@@ -34,7 +34,7 @@ FLY_SLP = FLY_DIR / "20190128_113421.120s.predictions.slp"
 class FakeTracker:
     """Moves each box by the frame's mean level; keypoints at box corners."""
 
-    def __init__(self, bundle, threads=None, tau=None, precision=None):
+    def __init__(self, bundle, threads=None, tau=None, precision=None, min_update_interval=None):
         self.k = len(bundle.spec.keypoints)
         self.calls: list[tuple[str, int]] = []
 

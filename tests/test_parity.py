@@ -61,8 +61,9 @@ def test_onnx_matches_pytorch_reference(sequence, ort_results):
 def test_cached_equals_full_recompute(sequence, ort_results):
     frames, boxes = sequence
     bundle = steptrack.load("flies")
-    full = _run(Tracker(bundle, threads=2, config=TrackerConfig(tau=bundle.spec.tau,
-                                                                full_recompute=True)),
+    full = _run(Tracker(bundle, threads=2, config=TrackerConfig(
+        tau=bundle.spec.tau, min_update_interval=bundle.spec.min_update_interval,
+        full_recompute=True)),
                 frames, boxes)
     b_c, k_c, u_c = _arrays(ort_results)
     b_f, k_f, u_f = _arrays(full)
