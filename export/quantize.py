@@ -85,7 +85,8 @@ class _Reader:
 
 
 def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | None = None,
-                    calls: int = 64, quiet: bool = False, skip_every: int = 0) -> ModelSpec:
+                    calls: int = 64, quiet: bool = False, skip_every: int = 0,
+                    scope: str = "all") -> ModelSpec:
     """Write frame_int8.onnx beside frame.onnx and list precision 'int8' in model.json."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -99,10 +100,16 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
         pre = Path(td) / "pre.onnx"
         quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
         out = Path(td) / "frame_int8.onnx"
+        nodes = None
+        if scope == "backbone":  # the trunk only; heads and attention stay fp32
+            import onnx
+
+            nodes = [n.name for n in onnx.load(str(pre)).graph.node
+                     if n.name.startswith("/backbone/") and n.op_type == "Conv"]
         quantize_static(
             str(pre), str(out), _Reader(feeds), quant_format=QuantFormat.QDQ,
             per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-            op_types_to_quantize=["Conv", "MatMul", "Gemm"],
+            op_types_to_quantize=["Conv", "MatMul", "Gemm"], nodes_to_quantize=nodes,
             calibrate_method=CalibrationMethod.MinMax,
             extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
         )
@@ -113,7 +120,8 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
         "calibration": {"labels": labels, "frames": frames, "skip_every": skip_every,
                         "frame_graph_calls": len(feeds)},
         "scheme": "static QDQ, per-channel int8 weights, uint8 activations, MinMax; "
-                  "Conv/MatMul/Gemm only; memory graph fp32",
+                  + ("backbone convolutions only" if scope == "backbone" else "Conv/MatMul/Gemm")
+                  + "; memory graph fp32",
     }
     tmp = bundle_dir / "model.json.tmp"
     tmp.write_text(json.dumps(d, indent=2))
@@ -129,10 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--calls", type=int, default=64)
     p.add_argument("--skip-every", type=int, default=0,
                    help="image labels: leave out every n-th image (the validation split)")
+    p.add_argument("--scope", choices=["all", "backbone"], default="all",
+                   help="quantise every Conv/MatMul/Gemm, or the backbone convolutions only")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
     fr = tuple(int(v) for v in a.frames.split(":")) if a.frames else None
-    quantize_bundle(Path(a.bundle_dir), a.labels, fr, a.calls, a.quiet, a.skip_every)
+    quantize_bundle(Path(a.bundle_dir), a.labels, fr, a.calls, a.quiet, a.skip_every, a.scope)
     return 0
 
 
