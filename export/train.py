@@ -241,7 +241,7 @@ def net_from_checkpoint(ckpt: dict) -> tuple[StepNet, TrainConfig]:
     """Rebuild the network from a checkpoint (full, or compact without the frozen trunk)."""
     cfg = config_from_dict(ckpt["config"])
     state = ckpt["model"]
-    compact = not any(k.startswith("backbone.") for k in state)
+    compact = not any(k.startswith("backbone.stem.") for k in state)
     net = StepNet(cfg.model, pretrained=compact)  # a compact one takes the PyPI trunk weights
     missing, unexpected = net.load_state_dict(state, strict=False)
     bad = [k for k in missing if not (compact and k.startswith("backbone."))] + list(unexpected)
@@ -252,14 +252,20 @@ def net_from_checkpoint(ckpt: dict) -> tuple[StepNet, TrainConfig]:
 
 
 def compact_checkpoint(ckpt: dict) -> dict:
-    """Config + weights without the frozen, pretrained trunk (it comes from the PyPI package).
+    """Config + weights without the frozen, pretrained trunk stages (they come from PyPI).
 
-    Only valid when no backbone stage trained; small enough to keep as a test reference.
+    Trunk stages from ``backbone_train_from`` on were trained and are kept. Small enough to
+    keep as a test reference for the shipped bundle.
     """
     cfg = config_from_dict(ckpt["config"])
-    if cfg.model.backbone != "lite0" or cfg.model.backbone_train_from <= 11:
-        raise StepError("only a frozen, pretrained Lite0 trunk can be left out of a checkpoint")
-    model = {k: v for k, v in ckpt["model"].items() if not k.startswith("backbone.")}
+    if cfg.model.backbone != "lite0":
+        raise StepError("only a pretrained Lite0 trunk can be left out of a checkpoint")
+    first = cfg.model.backbone_train_from  # stage i: 0 = stem, i >= 1 = block i - 1
+    kept = tuple(f"backbone.blocks.{b}." for b in range(max(first - 1, 0), 11))
+    if first <= 0:
+        kept += ("backbone.stem.",)
+    model = {k: v for k, v in ckpt["model"].items()
+             if not k.startswith("backbone.") or k.startswith(kept)}
     return {"config": ckpt["config"], "model": model, "step": ckpt["step"],
             "extra": ckpt.get("extra", {})}
 
