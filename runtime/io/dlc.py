@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
+from .atomic import atomic_output
 
 log = logging.getLogger(__name__)
 
@@ -29,11 +29,6 @@ def scorer_name(bundle_name: str) -> str:
     """The DLC scorer label for a bundle, e.g. ``steptrack_flies``."""
     return f"steptrack_{bundle_name}"
 
-
-def temp_path(path: str | Path) -> Path:
-    """A sibling temp name with the same suffix (``out.h5`` -> ``out.partial.h5``)."""
-    p = Path(path)
-    return p.with_name(f"{p.stem}.partial{p.suffix}")
 
 
 def check_dlc_path(path: str | Path) -> None:
@@ -100,16 +95,11 @@ def write_dlc(
     kp = np.asarray(keypoints, dtype=np.float64)
     if kp.shape[1:] != (len(target_ids), len(keypoint_names), 3):
         raise ValueError(f"keypoints shape {kp.shape} does not match targets/keypoints")
-    tmp = temp_path(p)
-    try:
+    with atomic_output(p) as tmp:
         if p.suffix.lower() == ".h5":
             _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer)
         else:
             _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer)
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     log.debug("wrote DeepLabCut predictions to %s", p)
     return p
 

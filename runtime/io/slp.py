@@ -7,13 +7,13 @@ scores and the box score as instance score; NaN points stay NaN (SLEAP's "not vi
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
+from .atomic import atomic_output
 
 log = logging.getLogger(__name__)
 
@@ -37,11 +37,6 @@ def check_slp_path(path: str | Path) -> None:
         raise InputError(f"{path}: SLEAP output must end in .slp")
     _require_sleap_io()
 
-
-def temp_path(path: str | Path) -> Path:
-    """Sibling temp name still ending in ``.slp`` (``out.slp`` -> ``out.partial.slp``)."""
-    p = Path(path)
-    return p.with_name(f"{p.stem}.partial{p.suffix}")
 
 
 def _video(sio, video_path: str | Path):
@@ -121,12 +116,7 @@ def write_slp(
             lfs.append(sio.LabeledFrame(video=video, frame_idx=int(frame), instances=instances))
     labels = sio.Labels(labeled_frames=lfs, videos=[video], skeletons=[skeleton], tracks=tracks)
     labels.provenance["source"] = "steptrack"
-    tmp = temp_path(p)
-    try:
+    with atomic_output(p) as tmp:
         sio.save_slp(labels, str(tmp), verbose=False)
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     log.debug("wrote SLEAP predictions to %s", p)
     return p
