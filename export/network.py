@@ -80,13 +80,17 @@ def sine_position_encoding(d: int, h: int, w: int) -> torch.Tensor:
 
 
 class Attention(nn.Module):
-    """Multi-head attention with separate q/k/v projections so memory keys/values can be cached."""
+    """Multi-head attention with separate q/k/v projections so memory keys/values can be cached.
+
+    The key projection has no bias: it would shift every logit of a query equally, which
+    softmax ignores, so it could never learn (and would be a dead parameter).
+    """
 
     def __init__(self, d: int, heads: int) -> None:
         super().__init__()
         self.h = heads
         self.q = nn.Linear(d, d)
-        self.k = nn.Linear(d, d)
+        self.k = nn.Linear(d, d, bias=False)
         self.v = nn.Linear(d, d)
         self.o = nn.Linear(d, d)
 
@@ -142,20 +146,34 @@ class EncoderLayer(nn.Module):
         return self._post(x, a)
 
 
+class SingleQuerySelfAttention(nn.Module):
+    """Self-attention of one query: the softmax over its single key is 1, so it reduces to
+    o(v(q)); query/key projections would never receive a gradient and are left out."""
+
+    def __init__(self, d: int) -> None:
+        super().__init__()
+        self.v = nn.Linear(d, d)
+        self.o = nn.Linear(d, d)
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        return self.o(self.v(q))
+
+
 class DecoderLayer(nn.Module):
-    """Query self-attention, cross-attention to the encoded memory, FFN (post-norm)."""
+    """Query self-attention, cross-attention to the encoded memory, FFN (post-norm).
+
+    One learned query predicts the target-model weights (per-task projections follow).
+    """
 
     def __init__(self, d: int, heads: int, ffn: int) -> None:
         super().__init__()
-        self.self_attn = Attention(d, heads)
+        self.self_attn = SingleQuerySelfAttention(d)
         self.cross = Attention(d, heads)
         self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
         self.ff = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
 
     def forward(self, q: torch.Tensor, qpos: torch.Tensor, mem: torch.Tensor, pos_m: torch.Tensor):
-        a = q + qpos
-        q = self.n1(q + self.self_attn.attend(self.self_attn.q(a), self.self_attn.k(a),
-                                              self.self_attn.v(q)))
+        q = self.n1(q + self.self_attn(q))
         c = self.cross.attend(self.cross.q(q + qpos), self.cross.k(mem + pos_m), self.cross.v(mem))
         q = self.n2(q + c)
         return self.n3(q + self.ff(q))

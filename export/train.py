@@ -237,10 +237,20 @@ def load_checkpoint(path: str | Path) -> dict:
         raise StepError(f"checkpoint not found: {path}") from None
 
 
+def upgrade_state_dict(state: dict) -> dict:
+    """Drop parameters older checkpoints had that never affected the outputs.
+
+    Attention key biases (softmax-invariant) and the decoder's single-query self-attention
+    q/k projections; removing them leaves every output unchanged.
+    """
+    return {k: v for k, v in state.items()
+            if not (k.endswith(".k.bias") or ".self_attn.q." in k or ".self_attn.k." in k)}
+
+
 def net_from_checkpoint(ckpt: dict) -> tuple[StepNet, TrainConfig]:
     """Rebuild the network from a checkpoint (full, or compact without the frozen trunk)."""
     cfg = config_from_dict(ckpt["config"])
-    state = ckpt["model"]
+    state = upgrade_state_dict(ckpt["model"])
     compact = not any(k.startswith("backbone.stem.") for k in state)
     net = StepNet(cfg.model, pretrained=compact)  # a compact one takes the PyPI trunk weights
     missing, unexpected = net.load_state_dict(state, strict=False)

@@ -185,19 +185,6 @@ def _grad_check(net: StepNet, batch) -> dict[str, float]:
             for n, p in net.named_parameters() if p.requires_grad}
 
 
-def _mathematically_dead(name: str, cfg: NetConfig) -> bool:
-    """Parameters whose gradient is identically zero by construction (not a training bug).
-
-    * attention key biases: q.(k + b) shifts every logit of a query by the same amount,
-      which softmax ignores;
-    * with a single decoder query, decoder self-attention is a softmax over one key
-      (always 1), so its query/key projections never matter.
-    """
-    if name.endswith("attn.k.bias") or name.endswith("cross.k.bias"):
-        return True
-    return ".self_attn.q." in name or ".self_attn.k." in name
-
-
 @pytest.mark.parametrize("encoder", ["masked", "joint"])
 def test_every_trainable_parameter_gets_gradient(encoder):
     # the last backbone stage trains too, so gradients must reach through the trunk
@@ -205,12 +192,9 @@ def test_every_trainable_parameter_gets_gradient(encoder):
     net = _net(cfg, seed=1)
     grads = _grad_check(net, _batch(cfg, 2, seed=7))
     assert any(n.startswith("backbone.") for n in grads)
-    dead = [n for n, g in grads.items() if g <= 1e-9 and not _mathematically_dead(n, cfg)]
-    assert not dead, dead
-    # and the excluded ones really are (numerically) dead, as the docstring claims
-    big = max(grads.values())
-    assert all(grads[n] < 1e-5 * big for n in grads if _mathematically_dead(n, cfg))
-    assert len(grads) - sum(_mathematically_dead(n, cfg) for n in grads) > 100
+    dead = [n for n, g in grads.items() if g <= 1e-9]
+    assert not dead, dead  # no exceptions: the architecture has no dead parameters
+    assert len(grads) > 100
     # frozen parts stay frozen
     for n, p in net.named_parameters():
         if n.startswith("backbone.stem"):
