@@ -27,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import steptrack
+from steptrack.io.atomic import write_text
 from steptrack.tracker import Tracker, TrackerConfig
 
 
@@ -245,9 +246,7 @@ def main(argv=None) -> int:
         print(f"video decode: {decode_ms:.2f} ms per frame")
     print(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} repeats")
     if args.json:
-        tmp = Path(args.json + ".tmp")
-        tmp.write_text(json.dumps(report, indent=2))
-        tmp.replace(args.json)
+        write_text(args.json, json.dumps(report, indent=2))
     return 0
 
 

@@ -24,6 +24,7 @@ import numpy as np
 import steptrack
 from steptrack.evaluate import evaluate_files, format_table, write_json
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
+from steptrack.io.atomic import write_text
 from steptrack.io.labels import PoseData, read_labels
 from steptrack.io.tracks import TracksWriter
 from steptrack.tracker import Tracker
@@ -211,9 +212,7 @@ def record_metrics(manifest: Path, summary: dict) -> None:
         for prec, r in summary["results"].items()
     }
     d["metrics"]["tracking_command"] = f"python benchmarks/report.py {summary['bundle']}"
-    tmp = manifest.with_suffix(".tmp")
-    tmp.write_text(json.dumps(d, indent=2))
-    tmp.replace(manifest)
+    write_text(manifest, json.dumps(d, indent=2))
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from steptrack.bundle import load
 from steptrack.geometry import xyxy_to_xywh
+from steptrack.io.atomic import write_text
 from steptrack.io.labels import read_labels
 from steptrack.spec import ModelSpec
 from steptrack.tracker import Tracker
@@ -123,9 +124,7 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
                   + ("backbone convolutions only" if scope == "backbone" else "Conv/MatMul/Gemm")
                   + "; memory graph fp32",
     }
-    tmp = bundle_dir / "model.json.tmp"
-    tmp.write_text(json.dumps(d, indent=2))
-    tmp.replace(bundle_dir / "model.json")
+    write_text(bundle_dir / "model.json", json.dumps(d, indent=2))
     return ModelSpec.from_dict(d)
 
 

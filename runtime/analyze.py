@@ -22,7 +22,6 @@ import logging
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError, MissingDependencyError
+from .io.atomic import write_text
 
 log = logging.getLogger(__name__)
 
@@ -259,17 +259,6 @@ def read_events(path: str | os.PathLike, fps: float) -> list[Event]:
     return out
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _num(v: float, fmt: str = "%.4f") -> str:
     return "nan" if not math.isfinite(v) else fmt % v
 
@@ -286,7 +275,7 @@ def write_speed_csv(path: Path, series: Sequence[TargetSeries], fps: float, thre
                     f"{int(f)},{f / fps:.4f},{s.target},{_num(s.xy[i, 0])},{_num(s.xy[i, 1])},"
                     f"{_num(sp)},{moving}"
                 )
-    _atomic_write(path, "\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def write_summary_csv(path: Path, summary: Sequence[dict[str, Any]], unit: str) -> None:
@@ -299,7 +288,7 @@ def write_summary_csv(path: Path, summary: Sequence[dict[str, Any]], unit: str) 
             v = d[k]
             vals.append(_num(v, "%.6g") if isinstance(v, float) else str(v))
         lines.append(",".join(vals + [unit]))
-    _atomic_write(path, "\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 # --------------------------------------------------------------------------- plots

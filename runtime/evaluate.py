@@ -27,7 +27,6 @@ import logging
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ import numpy as np
 from . import metrics as M
 from .errors import BundleError, InputError
 from .geometry import box_from_keypoints
+from .io.atomic import write_text
 from .spec import BoxRule, ModelSpec
 
 log = logging.getLogger(__name__)
@@ -543,16 +543,7 @@ def write_json(result: Mapping[str, Any], path: str | os.PathLike) -> Path:
     """Write ``result`` as JSON (NaN -> null) atomically: a temp file renamed into place."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(_json_clean(dict(result)), f, indent=2)
-            f.write("\n")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+    return write_text(p, json.dumps(_json_clean(dict(result)), indent=2) + "\n")
 
 
 def _fmt(v: Any, pct: bool = False) -> str:

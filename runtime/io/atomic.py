@@ -27,3 +27,11 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write a whole text file atomically (UTF-8, newlines as given)."""
+    p = Path(path)
+    with atomic_output(p) as tmp, open(tmp, "w", encoding="utf-8", newline="") as f:
+        f.write(text)
+    return p
