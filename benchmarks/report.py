@@ -22,7 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import steptrack
-from steptrack.evaluate import evaluate_files, format_table, write_json
+from steptrack.analysis.evaluation import evaluate_files
+from steptrack.analysis.report import format_table, write_json
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
 from steptrack.io.atomic import write_text
 from steptrack.io.labels import PoseData, read_labels

@@ -22,6 +22,8 @@ class Lite0Trunk(nn.Module):
     """EfficientNet-Lite0 stem + blocks 0-10 (stride 16, 112 channels)."""
 
     out_channels = 112
+    fine_channels = 40  # block 4's output, stride 8
+    fine_block = 4
 
     def __init__(self, pretrained: bool = True) -> None:
         super().__init__()
@@ -44,12 +46,19 @@ class Lite0Trunk(nn.Module):
         return [self.stem, *self.blocks]
 
     def forward(self, x: torch.Tensor, grad_from: int = 0) -> torch.Tensor:
+        return self.forward_multi(x, grad_from)[1]
+
+    def forward_multi(self, x: torch.Tensor, grad_from: int = 0):
+        """(stride-8 features (N, 40, S/8, S/8), stride-16 features (N, 112, S/16, S/16))."""
         with torch.set_grad_enabled(torch.is_grad_enabled() and grad_from <= 0):
             x = self.act(self.stem(x))
+        fine = x
         for i, block in enumerate(self.blocks, start=1):
             with torch.set_grad_enabled(torch.is_grad_enabled() and grad_from <= i):
                 x = block(x)
-        return x
+            if i - 1 == self.fine_block:
+                fine = x
+        return fine, x
 
 
 class _Bottleneck(nn.Module):
@@ -77,6 +86,7 @@ class ResNetTrunk(nn.Module):
     """torchvision-compatible ResNet-50/101 up to layer3 (stride 16, 1024 channels)."""
 
     out_channels = 1024
+    fine_channels = 512  # layer2, stride 8
 
     def __init__(self, depth: int = 50, weights: str | None = None) -> None:
         super().__init__()
@@ -104,12 +114,19 @@ class ResNetTrunk(nn.Module):
         return [nn.ModuleList([self.conv1, self.bn1]), self.layer1, self.layer2, self.layer3]
 
     def forward(self, x: torch.Tensor, grad_from: int = 0) -> torch.Tensor:
+        return self.forward_multi(x, grad_from)[1]
+
+    def forward_multi(self, x: torch.Tensor, grad_from: int = 0):
+        """(layer2 features at stride 8, layer3 features at stride 16)."""
         with torch.set_grad_enabled(torch.is_grad_enabled() and grad_from <= 0):
             x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        fine = x
         for i, layer in enumerate((self.layer1, self.layer2, self.layer3), start=1):
             with torch.set_grad_enabled(torch.is_grad_enabled() and grad_from <= i):
                 x = layer(x)
-        return x
+            if i == 2:
+                fine = x
+        return fine, x
 
 
 def build_backbone(name: str, weights: str | None = None, pretrained: bool = True) -> nn.Module:

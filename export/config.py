@@ -47,6 +47,7 @@ class OptimConfig:
     photometric: bool = True
     threads: int = 0  # 0: torch default
     bf16_backbone: bool = True  # frozen-trunk forward under bf16 autocast (AVX-512 BF16 / AMX)
+    init_from: str = ""  # a checkpoint (.pt) to start from; tensors whose shapes differ stay new
 
 
 @dataclass
@@ -77,10 +78,46 @@ def _build(cls, d: dict[str, Any], where: str):
         raise ConfigError(f"[{where}]: {e}") from None
 
 
+#: Crop geometry keys of a ``[geometry]`` table and the sections that use each one.
+GEOMETRY_KEYS = {
+    "crop_size": ("model", "sampler"),
+    "stride": ("model", "sampler"),
+    "kp_stride": ("model", "sampler"),
+    "gmsp_upsample": ("model", "sampler"),
+    "search_area_factor": ("sampler",),
+    "sigma_cells": ("sampler",),
+    "pad_frac": ("sampler",),
+    "min_pad_px": ("sampler",),
+}
+
+
+def _spread_geometry(d: dict[str, Any]) -> dict[str, Any]:
+    """Copy a ``[geometry]`` table into the sections that need it (declared once per config).
+
+    Old configs that repeat the keys in [model] and [sampler] still load; a key given both in
+    [geometry] and in another table with a different value is an error.
+    """
+    geo = d.get("geometry")
+    if geo is None:
+        return d
+    unknown = set(geo) - set(GEOMETRY_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown key(s) in [geometry]: {', '.join(sorted(unknown))}")
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in d.items() if k != "geometry"}
+    for key, value in geo.items():
+        for sec in GEOMETRY_KEYS[key]:
+            table = out.setdefault(sec, {})
+            if key in table and table[key] != value:
+                raise ConfigError(f"[geometry] {key} = {value} but [{sec}] {key} = {table[key]}")
+            table[key] = value
+    return out
+
+
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """Build a TrainConfig from nested dicts (TOML tables or a checkpoint's copy)."""
     sections = {"model": NetConfig, "data": DataConfig, "sampler": SamplerConfig,
                 "loss": LossWeights, "optim": OptimConfig}
+    d = _spread_geometry(d)
     unknown = set(d) - set(sections) - {"name"}
     if unknown:
         raise ConfigError(f"unknown section(s): {', '.join(sorted(unknown))}")
@@ -89,6 +126,10 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     m, s = cfg.model, cfg.sampler
     if (m.crop_size, m.stride, m.gmsp_upsample) != (s.crop_size, s.stride, s.gmsp_upsample):
         raise ConfigError("[model] and [sampler] disagree on crop_size/stride/gmsp_upsample")
+    if m.kp_stride != s.kp_grid_stride:
+        raise ConfigError("[model] kp_stride and [sampler] kp_stride disagree")
+    if m.kp_stride not in (m.stride, m.stride // 2):
+        raise ConfigError(f"kp_stride must be the stride ({m.stride}) or half of it")
     if m.encoder not in ("masked", "joint"):
         raise ConfigError(f"[model] encoder must be 'masked' or 'joint', not {m.encoder!r}")
     return cfg

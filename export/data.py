@@ -12,6 +12,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -272,6 +273,10 @@ class SamplerConfig:
     search_area_factor: float = 2.0
     sigma_cells: float = 0.7
     gmsp_upsample: int = 2
+    kp_stride: int = 0  # grid of the keypoint maps/offsets; 0: the feature stride
+    flip_prob: float = 0.0  # mirror whole samples left-right, swapping paired keypoints
+    rotate_deg: float = 0.0  # natural samples: rotate all three views by U(-r, r) degrees
+    spike_frac: float = 0.0  # >0: drop one-frame label excursions > frac x box diagonal
     mem_center_jitter: float = 0.4
     mem_scale_jitter: float = 0.1
     test_center_jitter: float = 0.8
@@ -292,9 +297,71 @@ class SamplerConfig:
         return self.crop_size // self.stride
 
     @property
+    def kp_grid_stride(self) -> int:
+        return self.kp_stride or self.stride
+
+    @property
+    def kp_size(self) -> int:
+        """Side of the keypoint score/offset target maps."""
+        return self.crop_size // self.kp_grid_stride
+
+    @property
     def gmsp_size(self) -> int:
         """G, the side of the upsampled keypoint maps."""
         return self.feature_size * self.gmsp_upsample
+
+
+def _mirror_name(name: str) -> str | None:
+    m = re.match(r"^(.*?)(L|R)(\d*)$", name)
+    if m and m.group(1) and not m.group(1)[-1].isupper():
+        return m.group(1) + {"L": "R", "R": "L"}[m.group(2)] + m.group(3)
+    for word, other in (("left", "right"), ("right", "left")):
+        i = name.lower().find(word)
+        if i >= 0:
+            orig = name[i:i + len(word)]
+            rep_ = other.capitalize() if orig[0].isupper() else other
+            if orig.isupper():
+                rep_ = other.upper()
+            return name[:i] + rep_ + name[i + len(word):]
+    return None
+
+
+def infer_flip_pairs(names: Sequence[str]) -> tuple[tuple[int, int], ...]:
+    """Left/right keypoint pairs from names (wingL/wingR, left_ear/right_ear, LeftPaw/RightPaw)."""
+    index = {n: i for i, n in enumerate(names)}
+    pairs = set()
+    for i, n in enumerate(names):
+        j = index.get(_mirror_name(n) or "")
+        if j is not None and j != i:
+            pairs.add((min(i, j), max(i, j)))
+    return tuple(sorted(pairs))
+
+
+def flip_permutation(k: int, pairs: Sequence[tuple[int, int]]) -> np.ndarray:
+    """Index array that swaps each pair (applied to a mirrored sample's keypoint axis)."""
+    perm = np.arange(k)
+    for a, b in pairs:
+        perm[a], perm[b] = b, a
+    return perm
+
+
+def label_spikes(kps: np.ndarray, diag: np.ndarray, frac: float) -> np.ndarray:
+    """(T, K) bool: one-frame excursions of a track's keypoints (T, K, 2), frames in order.
+
+    A point is a spike when it is more than ``frac`` x the box diagonal from both its
+    neighbours while the neighbours agree with each other within half that: the label jumps
+    away and straight back, which real legs do not do at video rates.
+    """
+    out = np.zeros(kps.shape[:2], dtype=bool)
+    if len(kps) < 3:
+        return out
+    thr = frac * diag[1:-1, None]
+    d_prev = np.linalg.norm(kps[1:-1] - kps[:-2], axis=-1)
+    d_next = np.linalg.norm(kps[1:-1] - kps[2:], axis=-1)
+    d_nb = np.linalg.norm(kps[2:] - kps[:-2], axis=-1)
+    with np.errstate(invalid="ignore"):
+        out[1:-1] = (d_prev > thr) & (d_next > thr) & (d_nb < 0.5 * thr)
+    return out
 
 
 def instance_box(inst: Instance, cfg: SamplerConfig) -> np.ndarray:
@@ -414,6 +481,9 @@ class SequenceSampler:
             raise ConfigError("natural sampling needs tracked video labels")
         self.mode = mode
         k = data.num_keypoints
+        self.flip_pairs = infer_flip_pairs(data.keypoint_names)
+        self._flip_perm = flip_permutation(k, self.flip_pairs)
+        self.spike_count = 0
         self._frames: list[_Frame] = []
         ent_f, ent_i = [], []
         for lf in data.frames:
@@ -450,6 +520,8 @@ class SequenceSampler:
         self._ent_i = np.asarray(ent_i)
         if mode == "natural":
             self._build_tracks()
+            if self.cfg.spike_frac > 0:
+                self._mask_spikes()
         log.info("%s sampler over %d targets in %d frames", mode, len(ent_f), len(self._frames))
 
     def __len__(self) -> int:
@@ -475,6 +547,48 @@ class SequenceSampler:
             self._group_ents.append(ents)
             self._ent_group[ents] = g
             self._ent_pos[ents] = np.arange(len(ents))
+
+    def _mask_spikes(self) -> None:
+        """Mark one-frame label excursions invisible (NaN) so no loss is taken on them."""
+        for ents in self._group_ents:
+            fis = self._ent_f[ents]
+            iis = self._ent_i[ents]
+            kps = np.stack([self._frames[f].kps[i] for f, i in zip(fis, iis)])
+            box = np.stack([self._frames[f].boxes[i] for f, i in zip(fis, iis)])
+            diag = np.hypot(box[:, 2] - box[:, 0], box[:, 3] - box[:, 1])
+            spikes = label_spikes(kps, diag, self.cfg.spike_frac)
+            for t in np.nonzero(spikes.any(axis=1))[0]:
+                fr = self._frames[int(fis[t])]
+                fr.kps = fr.kps.copy()
+                fr.kps[int(iis[t]), spikes[t]] = np.nan
+            self.spike_count += int(spikes.sum())
+
+    def _augment(self, views: list, rng: np.random.Generator) -> list:
+        """Mirror (swapping paired keypoints) and/or rotate all views of a sample alike."""
+        cfg = self.cfg
+        flip = cfg.flip_prob > 0 and rng.random() < cfg.flip_prob
+        rot = cfg.rotate_deg if self.mode == "natural" else 0.0
+        ang = float(rng.uniform(-rot, rot)) if rot > 0 else 0.0
+        if not flip and ang == 0.0:
+            return views
+        c, _ = xyxy_center_size(views[2][3])
+        m = np.eye(3)
+        if ang:
+            r = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), ang, 1.0)
+            m = np.vstack([r, [0.0, 0.0, 1.0]])
+        if flip:
+            m = np.array([[-1.0, 0.0, 2.0 * c[0]], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ m
+        out = []
+        for f, ii, m_img, box, kps in views:
+            kps2 = _affine_points(m, kps)
+            if flip:
+                kps2 = kps2[:, self._flip_perm]
+            if f.has_box[ii]:
+                box2 = _warp_box(box, m, np.deg2rad(ang), 1.0)
+            else:
+                box2 = box_from_keypoints(kps2[ii], cfg.pad_frac, cfg.min_pad_px)
+            out.append((f, ii, m @ m_img, box2, kps2))
+        return out
 
     # -- jitter and rendering
     def _jittered_crop(self, box: np.ndarray, cj: float, sj: float, rng: np.random.Generator):
@@ -588,6 +702,7 @@ class SequenceSampler:
         """One sample: memory crops/boxes/maps and the test crop with its targets."""
         cfg = self.cfg
         views = self._natural_views(rng) if self.mode == "natural" else self._synthetic_views(rng)
+        views = self._augment(views, rng)
         out_mem = {"crops": [], "box": [], "bom": [], "bgm": [], "kgmsp": []}
         for v, (f, ii, m_img, box, kps) in enumerate(views):
             raw = self.store.get_raw(f.source, f.frame_index)
@@ -611,14 +726,15 @@ class SequenceSampler:
             s = cfg.crop_size
             vis = np.all(np.isfinite(tk), axis=1) & np.all((tk >= 0) & (tk < s), axis=1)
             tk = np.where(vis[:, None], tk, np.nan)
-            h = cfg.feature_size
+            ks = cfg.kp_grid_stride
             test = {
                 "test_crop": img,
                 "test_box": box_c.astype(np.float32),
                 "test_bom": bom,
                 "test_bgm": bgm,
-                "test_kgm": _kp_gaussians(tk[None], h, cfg.stride, cfg.sigma_cells),
-                "test_kom": keypoint_offset_map(tk, h, cfg.stride, s),
+                "test_kgm": _kp_gaussians(tk[None], cfg.kp_size, ks,
+                                          cfg.sigma_cells * cfg.stride / ks),
+                "test_kom": keypoint_offset_map(tk, cfg.kp_size, ks, s),
                 "test_kps": tk.astype(np.float32),
                 "test_vis": vis,
                 "test_kgmsp": gmsp,

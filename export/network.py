@@ -45,6 +45,7 @@ class NetConfig:
     omra_map_width: int = 32
     gmsp_width: int = 64
     gmsp_upsample: int = 2
+    kp_stride: int = 16  # 8: keypoint maps/offsets from stride-8 trunk features fused in (FPN)
     num_memory: int = 2
     norm_mean: float = 127.0
     norm_std: float = 128.0
@@ -52,6 +53,15 @@ class NetConfig:
     @property
     def feature_size(self) -> int:
         return self.crop_size // self.stride
+
+    @property
+    def kp_size(self) -> int:
+        """Side of the keypoint score/offset maps (finer than the feature grid when fused)."""
+        return self.crop_size // self.kp_stride
+
+    @property
+    def fine(self) -> bool:
+        return self.kp_stride < self.stride
 
 
 def _cnr(cin: int, cout: int) -> list[nn.Module]:
@@ -231,11 +241,22 @@ class StepNet(nn.Module):
         self.omra_t1 = _tower(d, tw, 3)
         self.omra_t2 = _tower(k, mw, 4)
         self.omra_out = nn.Sequential(*_tower(tw + mw, tw, 3), nn.Conv2d(tw, 2 * k, 3, padding=1))
+        if cfg.fine:
+            if cfg.stride // cfg.kp_stride != 2 or not hasattr(self.backbone, "fine_channels"):
+                raise ValueError("kp_stride must be stride / 2 (8 with the stride-16 trunks)")
+            # FPN-style lateral path: stride-8 trunk features added to the upsampled encoded
+            # test features; BatchNorm starts at zero so the fused map starts as the upsample.
+            self.lateral = nn.Sequential(
+                nn.Conv2d(self.backbone.fine_channels, d, 3, padding=1, bias=False),
+                nn.BatchNorm2d(d),
+            )
         with torch.no_grad():  # start LTRB near a quarter of the crop, offsets near zero
             self.box_reg[-1].bias.fill_(math.log(0.25))
             self.box_reg[-1].weight.mul_(0.1)
             self.omra_out[-1].weight.mul_(0.1)
             self.omra_out[-1].bias.zero_()
+            if cfg.fine:
+                self.lateral[1].weight.zero_()
 
     # ----------------------------------------------------------------- pieces
     def train(self, mode: bool = True) -> StepNet:
@@ -245,11 +266,15 @@ class StepNet(nn.Module):
 
     def features(self, crops: torch.Tensor) -> torch.Tensor:
         """uint8 or float32 (N, S, S, 3) BGR crops (pixel values) -> features X (N, d, H, W)."""
+        return self.features_multi(crops)[0]
+
+    def features_multi(self, crops: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Crops -> (X (N, d, H, W), raw stride-8 trunk features (N, C8, 2H, 2W))."""
         x = crops.permute(0, 3, 1, 2).float().flip(1)  # NHWC BGR -> NCHW RGB
         x = (x - self.cfg.norm_mean) / self.cfg.norm_std
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16_backbone):
-            y = self.backbone(x, self.cfg.backbone_train_from)
-        return self.proj(y.float())
+            fine, y = self.backbone.forward_multi(x, self.cfg.backbone_train_from)
+        return self.proj(y.float()), fine.float()
 
     def gmsp_maps(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """GMSP soft maps at full resolution (N, k, G, G) and pooled to (N, k, H, W)."""
@@ -275,15 +300,32 @@ class StepNet(nn.Module):
         kl = self.w_kloc(w).reshape(b, self.cfg.num_keypoints, d)
         return torch.cat([self.w_loc(w)[:, None], self.w_br(w)[:, None], self.w_kp(w)[:, None], kl], 1)
 
-    def heads(self, z: torch.Tensor, w: torch.Tensor, test_kmaps: torch.Tensor):
-        """Heads on encoded test features z (B, d, H, W) with weights w (B, 3 + k, d)."""
+    def heads(self, z: torch.Tensor, w: torch.Tensor, test_kmaps: torch.Tensor,
+              fine: torch.Tensor | None = None, test_full: torch.Tensor | None = None):
+        """Heads on encoded test features z (B, d, H, W) with weights w (B, 3 + k, d).
+
+        With the fine branch, the keypoint localiser and OMRA run on z upsampled to the
+        keypoint grid plus the lateral stride-8 features, and OMRA's second tower reads the
+        full-resolution GMSP maps; the box heads stay on z.
+        """
         scale = self.cfg.d_model**-0.5
         att = torch.einsum("bdhw,bnd->bnhw", z, w) * scale
-        a_loc, a_br, a_kp, a_kloc = att[:, 0:1], att[:, 1:2], att[:, 2:3], att[:, 3:]
+        a_loc, a_br = att[:, 0:1], att[:, 1:2]
         bgm = (a_loc + self.box_loc(a_loc))[:, 0]
-        kgm = a_kloc + self.kp_loc(a_kloc)
         ltrb = torch.exp(self.box_reg(a_br * z).clamp(max=5.0))
-        t = torch.cat([self.omra_t1(a_kp * z), self.omra_t2(test_kmaps)], dim=1)
+        zk, kmaps = z, test_kmaps
+        if self.cfg.fine:
+            n = self.cfg.kp_size
+            zk = F.interpolate(z, size=(n, n), mode="bilinear", align_corners=False)
+            zk = zk + self.lateral(fine)
+            kmaps = test_full if test_full.shape[-1] == n else F.interpolate(
+                test_full, size=(n, n), mode="bilinear", align_corners=False)
+            att_k = torch.einsum("bdhw,bnd->bnhw", zk, w[:, 2:]) * scale
+            a_kp, a_kloc = att_k[:, 0:1], att_k[:, 1:]
+        else:
+            a_kp, a_kloc = att[:, 2:3], att[:, 3:]
+        kgm = a_kloc + self.kp_loc(a_kloc)
+        t = torch.cat([self.omra_t1(a_kp * zk), self.omra_t2(kmaps)], dim=1)
         kom = self.omra_out(t)
         return {"bgm": bgm, "kgm": kgm, "ltrb": ltrb, "kom": kom}
 
@@ -301,20 +343,21 @@ class StepNet(nn.Module):
     def _test_tokens(self, x: torch.Tensor) -> torch.Tensor:
         return (x + self.phi_test[None, :, None, None]).flatten(2).transpose(1, 2)
 
-    def _heads_from_tokens(self, test_tok, w, test_pooled):
+    def _heads_from_tokens(self, test_tok, w, test_gmsp, test_fine=None):
         b, hw = test_tok.shape[0], self.cfg.feature_size
         z = test_tok.transpose(1, 2).reshape(b, -1, hw, hw)
-        return self.heads(z, w, test_pooled)
+        full, pooled = test_gmsp
+        return self.heads(z, w, pooled, test_fine, full)
 
     # ------------------------------------------------------------- entry points
     def forward(self, mem_crops, mem_bom, mem_bgm, test_crop) -> dict[str, torch.Tensor]:
         """Training forward. mem_crops (B, M, S, S, 3), test_crop (B, S, S, 3) uint8 BGR."""
         b, m = mem_crops.shape[:2]
-        feats = self.features(torch.cat([mem_crops.flatten(0, 1), test_crop], dim=0))
+        feats, fine = self.features_multi(torch.cat([mem_crops.flatten(0, 1), test_crop], dim=0))
         mem_feat = feats[: b * m].reshape(b, m, *feats.shape[1:])
-        test_x = feats[b * m:]
+        test_x, test_fine = feats[b * m:], fine[b * m:]
         mem_tok, mem_gmsp = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
-        _, test_pooled = self.gmsp_maps(test_x)
+        test_gmsp = self.gmsp_maps(test_x)
         test_tok = self._test_tokens(test_x)
         pos_m, pos_t = self._pos(m)
         if self.cfg.encoder == "joint":
@@ -326,7 +369,7 @@ class StepNet(nn.Module):
                 test_tok = layer.forward_test(test_tok, pos_t, k, v)
                 mem_out = layer.forward_memory(mem_out, pos_m, (k, v))
         w = self.predict_weights(mem_out, pos_m)
-        out = self._heads_from_tokens(test_tok, w, test_pooled)
+        out = self._heads_from_tokens(test_tok, w, test_gmsp, test_fine)
         out["gmsp_mem"] = mem_gmsp.reshape(b, m, *mem_gmsp.shape[1:])
         return out
 
@@ -344,7 +387,8 @@ class StepNet(nn.Module):
         mask[:tm, tm:] = float("-inf")
         return mask
 
-    def forward_full_masked(self, mem_feat, mem_bom, mem_bgm, test_x) -> dict[str, torch.Tensor]:
+    def forward_full_masked(self, mem_feat, mem_bom, mem_bgm, test_x,
+                            test_fine=None) -> dict[str, torch.Tensor]:
         """Reference: one concatenated sequence through the encoder with the block mask."""
         m = mem_feat.shape[1]
         mem_tok, _ = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
@@ -355,8 +399,7 @@ class StepNet(nn.Module):
             mask = self.block_mask(mem_tok.shape[1], test_tok.shape[1])
         mem_out, test_out = self._joint_encode(mem_tok, test_tok, pos_m, pos_t, mask)
         w = self.predict_weights(mem_out, pos_m)
-        _, test_pooled = self.gmsp_maps(test_x)
-        return self._heads_from_tokens(test_out, w, test_pooled)
+        return self._heads_from_tokens(test_out, w, self.gmsp_maps(test_x), test_fine)
 
     def memory_forward(self, mem_feat, mem_bom, mem_bgm) -> dict[str, torch.Tensor]:
         """Memory graph: (B, M, d, H, W) features + encodings -> cache.
@@ -383,8 +426,8 @@ class StepNet(nn.Module):
 
     def frame_forward(self, crop: torch.Tensor, **cache: torch.Tensor) -> dict[str, torch.Tensor]:
         """Frame graph: test crop (B, S, S, 3) uint8 BGR + cache -> maps and the crop's features."""
-        x = self.features(crop)
-        _, test_pooled = self.gmsp_maps(x)
+        x, fine = self.features_multi(crop)
+        test_gmsp = self.gmsp_maps(x)
         test_tok = self._test_tokens(x)
         m = self.cfg.num_memory
         pos_m, pos_t = self._pos(m)
@@ -396,6 +439,6 @@ class StepNet(nn.Module):
                 test_tok = layer.forward_test(test_tok, pos_t, cache["mem_k"][:, i],
                                               cache["mem_v"][:, i])
             w = cache["weights"]
-        out = self._heads_from_tokens(test_tok, w, test_pooled)
+        out = self._heads_from_tokens(test_tok, w, test_gmsp, fine)
         out["feat"] = x
         return out

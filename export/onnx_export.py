@@ -7,7 +7,6 @@ into model.json, and export fails when one exceeds the tolerance.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import datetime as _dt
 import hashlib
@@ -56,31 +55,6 @@ class FrameGraph(nn.Module):
     def forward(self, crop, *cache):
         out = self.net.frame_forward(crop, **dict(zip(self.cache_names, cache)))
         return tuple(out[n] for n in FRAME_OUTPUTS)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("checkpoint", help="checkpoint.pt / best.pt from steptrack train")
-    p.add_argument("bundle_dir", help="output bundle folder")
-    p.add_argument("--opset", type=int, default=17)
-    p.add_argument("--name", default=None, help="bundle name (default: the config's name)")
-    p.add_argument("--min-update-interval", type=int, default=1,
-                   help="the bundle's default frames between memory updates (1: paper's rule)")
-    p.add_argument("--reference", default=None,
-                   help="also write a compact PyTorch checkpoint (no frozen trunk) for parity tests")
-    p.add_argument("--quiet", action="store_true")
-
-
-def run(args: argparse.Namespace) -> int:
-    spec = export_bundle(args.checkpoint, Path(args.bundle_dir), opset=args.opset,
-                         name=args.name, quiet=args.quiet,
-                         min_update_interval=args.min_update_interval)
-    if args.reference:
-        from .train import compact_checkpoint, load_checkpoint
-
-        torch.save(compact_checkpoint(load_checkpoint(args.checkpoint)), args.reference)
-    if not args.quiet:
-        print(f"wrote {args.bundle_dir}: max |ort - torch| = {spec.export_check['max_abs_diff']:.2e}")
-    return 0
 
 
 def _export_graphs(net: StepNet, out: Path, opset: int) -> None:

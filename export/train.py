@@ -7,7 +7,6 @@ RUN_DIR/best.pt (best validation score). Checkpoints are plain state dicts plus 
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import queue
@@ -18,36 +17,19 @@ from typing import Any
 
 import numpy as np
 import torch
+from steptrack.analysis.metrics import DEFAULT_OKS_SIGMA, oks, pdj
 from steptrack.encoding import decode
 from steptrack.errors import ConfigError, StepError
 from steptrack.geometry import box_iou
 from steptrack.io.labels import PoseData, read_labels
-from steptrack.metrics import DEFAULT_OKS_SIGMA, oks, pdj
 from tqdm import tqdm
 
-from .config import TrainConfig, config_from_dict, config_to_dict, load_config
+from .config import TrainConfig, config_from_dict, config_to_dict
 from .data import FrameStore, SequenceSampler
 from .losses import LossWeights, step_loss
 from .network import StepNet
 
 log = logging.getLogger(__name__)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", help="training config (TOML)")
-    p.add_argument("--out", required=True, help="run directory (checkpoints, metrics.jsonl)")
-    p.add_argument("--max-steps", type=int, default=None, help="override optim.max_steps")
-    p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
-    train(cfg, Path(args.out), max_steps=args.max_steps, resume=args.resume, seed=args.seed,
-          device=args.device, quiet=args.quiet)
-    return 0
 
 
 # ------------------------------------------------------------------------ data
@@ -106,18 +88,36 @@ def to_torch(batch: dict, device: torch.device) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in batch.items()}
 
 
-class Prefetcher:
-    """Makes batches in a background thread (OpenCV releases the GIL) in a fixed order."""
+def step_rng(seed: int, step: int) -> np.random.Generator:
+    """The randomness of one training step: a function of (seed, step) only, so a resumed
+    run draws exactly the batches an uninterrupted one would have drawn."""
+    return np.random.default_rng([seed, step])
 
-    def __init__(self, sampler, rng, batch_size: int, photo: bool, depth: int = 3) -> None:
+
+def make_batch(sampler, seed: int, step: int, batch_size: int, photo: bool) -> dict:
+    """The training batch of ``step`` (1-based)."""
+    rng = step_rng(seed, step)
+    batch = sampler.sample_batch(rng, batch_size)
+    if photo:
+        photometric(batch, rng)
+    return batch
+
+
+class Prefetcher:
+    """Makes the batches of steps ``first, first + 1, ...`` in a background thread (OpenCV
+    releases the GIL); each batch depends only on (seed, step), never on how far ahead the
+    thread ran."""
+
+    def __init__(self, sampler, seed: int, first: int, batch_size: int, photo: bool,
+                 depth: int = 3) -> None:
         self.q: queue.Queue = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
 
         def work():
+            step = first
             while not self._stop.is_set():
-                batch = sampler.sample_batch(rng, batch_size)
-                if photo:
-                    photometric(batch, rng)
+                batch = make_batch(sampler, seed, step, batch_size, photo)
+                step += 1
                 while not self._stop.is_set():
                     try:
                         self.q.put(batch, timeout=0.2)
@@ -156,6 +156,8 @@ def evaluate(net: StepNet, batches: list[dict], device, sigmas: np.ndarray,
     bf16, net.bf16_backbone = net.bf16_backbone, False  # validate as exported: fp32
     s, st = net.cfg.crop_size, net.cfg.stride
     pdjs, okss, ious, losses = [], [], [], []
+    hits = np.zeros(net.cfg.num_keypoints)
+    seen = np.zeros(net.cfg.num_keypoints)
     for b in batches:
         tb = to_torch(b, device)
         out = net(tb["mem_crops"], tb["mem_bom"], tb["mem_bgm"], tb["test_crop"])
@@ -169,12 +171,19 @@ def evaluate(net: StepNet, batches: list[dict], device, sigmas: np.ndarray,
             area = float((box[2] - box[0]) * (box[3] - box[1]))
             if np.isfinite(gt).any():
                 pdjs.append(pdj(dec.keypoints[None, :, :2], gt[None], box[None], 0.05))
+                err = np.linalg.norm(dec.keypoints[:, :2] - gt, axis=1)
+                ok = np.isfinite(err)
+                diag = float(np.hypot(box[2] - box[0], box[3] - box[1]))
+                seen += ok
+                hits += ok & (np.where(ok, err, np.inf) <= 0.05 * diag)
                 okss.append(oks(dec.keypoints[None, :, :2], gt[None], np.array([area]), sigmas))
             ious.append(float(box_iou(dec.box_xyxy, box)))
     net.train()
     net.bf16_backbone = bf16
     return {"pdj05": float(np.nanmean(pdjs)), "oks": float(np.nanmean(okss)),
-            "iou": float(np.mean(ious)), "val_loss": float(np.mean(losses))}
+            "iou": float(np.mean(ious)), "val_loss": float(np.mean(losses)),
+            "pdj05_per_keypoint": [round(float(h / n), 4) if n else None
+                                   for h, n in zip(hits, seen)]}
 
 
 def resolve_sigmas(cfg: TrainConfig) -> np.ndarray:
@@ -212,7 +221,7 @@ def lr_factor(step: int, cfg: TrainConfig, max_steps: int) -> float:
 
 
 def save_checkpoint(path: Path, net, opt, step: int, cfg: TrainConfig, best: float,
-                    rng: np.random.Generator, extra: dict | None = None) -> None:
+                    rng: np.random.Generator, extra: dict | None = None, seed: int = 0) -> None:
     """Plain state dicts + the config as a dict; written to a temp file then renamed."""
     state = {
         "model": net.state_dict(),
@@ -221,6 +230,7 @@ def save_checkpoint(path: Path, net, opt, step: int, cfg: TrainConfig, best: flo
         "config": config_to_dict(cfg),
         "best": best,
         "rng": json.dumps(rng.bit_generator.state),
+        "seed": seed,
         "torch_rng": torch.get_rng_state(),
         "extra": extra or {},
     }
@@ -245,6 +255,19 @@ def upgrade_state_dict(state: dict) -> dict:
     """
     return {k: v for k, v in state.items()
             if not (k.endswith(".k.bias") or ".self_attn.q." in k or ".self_attn.k." in k)}
+
+
+def init_weights(net: StepNet, path: str | Path) -> dict[str, int]:
+    """Start ``net`` from a checkpoint's weights: tensors of the same name and shape are
+    copied, the rest (new layers, heads whose shape depends on the keypoint count) stay as
+    initialised. Returns counts of copied and skipped tensors."""
+    state = upgrade_state_dict(load_checkpoint(path)["model"])
+    own = net.state_dict()
+    take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    net.load_state_dict(take, strict=False)
+    counts = {"copied": len(take), "new": len(own) - len(take)}
+    log.info("initialised from %s: %d tensors copied, %d new", path, *counts.values())
+    return counts
 
 
 def net_from_checkpoint(ckpt: dict) -> tuple[StepNet, TrainConfig]:
@@ -306,6 +329,8 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
     data, train_s, val_s = build_samplers(cfg)
     sigmas = resolve_sigmas(cfg)
     net = StepNet(cfg.model).to(dev)
+    if cfg.optim.init_from and not (resume and (out / "checkpoint.pt").exists()):
+        init_weights(net, cfg.optim.init_from)
     net.bf16_backbone = cfg.optim.bf16_backbone
     opt = make_optimizer(net, cfg)
     step, best = 0, -1.0
@@ -316,6 +341,7 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         step, best = int(state["step"]), float(state["best"])
+        seed = int(state.get("seed", seed))  # the batches of a step depend on the run's seed
         rng.bit_generator.state = json.loads(state["rng"])
         torch.set_rng_state(state["torch_rng"])
         _truncate_jsonl(metrics, step)
@@ -326,7 +352,7 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
     val = validation_batches(val_s, cfg.optim.val_samples, cfg.optim.batch_size)
     scale = cfg.model.crop_size / cfg.model.stride
     net.train()
-    pre = Prefetcher(train_s, rng, cfg.optim.batch_size, cfg.optim.photometric)
+    pre = Prefetcher(train_s, seed, step + 1, cfg.optim.batch_size, cfg.optim.photometric)
     bar = tqdm(total=max_steps, initial=step, disable=quiet, desc="train", unit="step",
                dynamic_ncols=True)
     last_val: dict[str, Any] = {}
@@ -360,11 +386,12 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
                 score = (last_val["pdj05"] + last_val["oks"] + last_val["iou"]) / 3
                 if score > best:
                     best = score
-                    save_checkpoint(out / "best.pt", net, opt, step, cfg, best, rng, last_val)
+                    save_checkpoint(out / "best.pt", net, opt, step, cfg, best, rng, last_val,
+                                    seed=seed)
                 log.info("step %d val %s", step, last_val)
                 t_log = time.perf_counter()
             if step % cfg.optim.checkpoint_every == 0 or step == max_steps:
-                save_checkpoint(ck, net, opt, step, cfg, best, rng)
+                save_checkpoint(ck, net, opt, step, cfg, best, rng, seed=seed)
     finally:
         bar.close()
         pre.close()

@@ -93,6 +93,56 @@ def _argmax2d(m: np.ndarray) -> tuple[int, int]:
     return idx // m.shape[1], idx % m.shape[1]
 
 
+def refine_peak(m: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
+    """Sub-cell peak position (y, x) of map ``m`` around its maximum at (iy, ix).
+
+    A separable quadratic fit to the log of the 3-cell neighbourhood in each direction:
+    exact for a Gaussian peak, clipped to half a cell; a border or non-positive neighbour
+    keeps the whole-cell position on that axis.
+    """
+    pos = []
+    for axis, i in ((0, iy), (1, ix)):
+        n = m.shape[axis]
+        if i <= 0 or i >= n - 1:
+            pos.append(float(i))
+            continue
+        idx = [iy, ix]
+        vals = []
+        for d in (-1, 0, 1):
+            idx[axis] = i + d
+            vals.append(float(m[tuple(idx)]))
+        if min(vals) <= 0 or not np.all(np.isfinite(vals)):
+            pos.append(float(i))
+            continue
+        lm, l0, lp = np.log(vals)
+        den = lm - 2.0 * l0 + lp
+        delta = 0.5 * (lm - lp) / den if den < 0 else 0.0
+        pos.append(i + float(np.clip(delta, -0.5, 0.5)))
+    return pos[0], pos[1]
+
+
+#: How keypoints are read from the maps (recorded per bundle in model.json ``decode``):
+#: ``offset``: cell centre of the map maximum + the offset there (the paper);
+#: ``vote``: the positions predicted by the maximum and its 8 neighbours (centre + own
+#: offset) averaged with the map values as weights: less noise from any single offset.
+KP_DECODERS = ("offset", "vote")
+
+
+def _vote(kgm_j: np.ndarray, off_j: np.ndarray, iy: int, ix: int, stride: int,
+          crop_size: int) -> tuple[float, float]:
+    h, w = kgm_j.shape
+    y0, y1, x0, x1 = max(iy - 1, 0), min(iy + 2, h), max(ix - 1, 0), min(ix + 2, w)
+    wts = np.clip(kgm_j[y0:y1, x0:x1].astype(np.float64), 0.0, None)
+    if not np.isfinite(wts).all() or wts.sum() <= 0:
+        wts = np.zeros_like(wts)
+        wts[iy - y0, ix - x0] = 1.0
+    gy, gx = np.mgrid[y0:y1, x0:x1]
+    px = stride // 2 + stride * gx + off_j[0, y0:y1, x0:x1] * crop_size
+    py = stride // 2 + stride * gy + off_j[1, y0:y1, x0:x1] * crop_size
+    tot = wts.sum()
+    return float((wts * px).sum() / tot), float((wts * py).sum() / tot)
+
+
 def decode(
     bgm: np.ndarray,
     ltrb: np.ndarray,
@@ -100,26 +150,38 @@ def decode(
     kom: np.ndarray,
     stride: int,
     crop_size: int,
+    kp_decoder: str = "offset",
 ) -> Decoded:
-    """Decode one target: box LTRB at argmax(bgm); keypoint j = cell centre + offset at argmax(kgm[j]).
+    """Decode one target: box LTRB at argmax(bgm); keypoint j from kgm[j] and its offsets.
+
+    The keypoint maps may lie on a finer grid than the box map (the fine keypoint branch);
+    their stride is ``crop_size // kgm.shape[-1]``.
 
     Args:
         bgm: (H, W) box score map. ltrb: (4, H, W) normalised LTRB.
-        kgm: (K, H, W) keypoint score maps. kom: (2K, H, W) normalised offsets.
+        kgm: (K, H2, W2) keypoint score maps. kom: (2K, H2, W2) normalised offsets.
+        kp_decoder: one of :data:`KP_DECODERS`.
     """
+    if kp_decoder not in KP_DECODERS:
+        raise ValueError(f"unknown keypoint decoder {kp_decoder!r}")
     s2 = stride // 2
     iy, ix = _argmax2d(bgm)
     cx, cy = s2 + stride * ix, s2 + stride * iy
     left, top, right, bottom = (ltrb[:, iy, ix].astype(np.float64) * crop_size).tolist()
     box = np.array([cx - left, cy - top, cx + right, cy + bottom])
     k = kgm.shape[0]
+    ks = crop_size // kgm.shape[-1]
     kps = np.zeros((k, 3))
     flat = kgm.reshape(k, -1)
     am = np.argmax(flat, axis=1)
     ky, kx = am // kgm.shape[2], am % kgm.shape[2]
     off = kom.reshape(k, 2, *kom.shape[1:])
     j = np.arange(k)
-    kps[:, 0] = s2 + stride * kx + off[j, 0, ky, kx] * crop_size
-    kps[:, 1] = s2 + stride * ky + off[j, 1, ky, kx] * crop_size
+    if kp_decoder == "vote":
+        for i in range(k):
+            kps[i, 0], kps[i, 1] = _vote(kgm[i], off[i], int(ky[i]), int(kx[i]), ks, crop_size)
+    else:
+        kps[:, 0] = ks // 2 + ks * kx + off[j, 0, ky, kx] * crop_size
+        kps[:, 1] = ks // 2 + ks * ky + off[j, 1, ky, kx] * crop_size
     kps[:, 2] = np.clip(flat[j, am], 0.0, 1.0)
     return Decoded(box, float(np.clip(bgm[iy, ix], 0.0, 1.0)), kps)

@@ -19,6 +19,27 @@ class ConfigError(StepError):
     """A configuration file or option that is invalid."""
 
 
+class ParameterError(InputError):
+    """A bad value of one named parameter of a library call.
+
+    The message is a template in which ``{name}`` stands for the parameter: ``str()`` names
+    the Python parameter, and a front end names its own option instead with :meth:`named`.
+
+    Args:
+        parameter: the keyword parameter whose value is wrong (e.g. ``"fps"``).
+        template: the message, with ``{name}`` where the parameter is named.
+    """
+
+    def __init__(self, parameter: str, template: str) -> None:
+        self.parameter = parameter
+        self.template = template
+        super().__init__(self.named(parameter))
+
+    def named(self, name: str) -> str:
+        """The message with ``name`` (e.g. a command-line option) for the parameter."""
+        return self.template.replace("{name}", name)
+
+
 class MissingDependencyError(StepError):
     """An optional dependency is needed for the requested feature."""
 

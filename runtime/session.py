@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
+import onnxruntime as ort  # type: ignore[import-untyped]
 
 from .bundle import Bundle
 from .errors import BundleError
@@ -45,7 +45,8 @@ class Graph:
 class OrtRunner:
     """The two bundle graphs behind the runner interface the Tracker uses."""
 
-    def __init__(self, bundle: Bundle, threads: int | None = None, precision: str | None = None):
+    def __init__(self, bundle: Bundle, threads: int | None = None,
+                 precision: str | None = None) -> None:
         self.spec = bundle.spec
         self.threads = threads or default_threads()
         self.precision = precision or bundle.spec.default_precision
@@ -56,7 +57,8 @@ class OrtRunner:
         if missing:
             raise BundleError(f"bundle graphs do not fit together: frame graph needs {missing}")
 
-    def memory(self, mem_feat, mem_bom, mem_bgm) -> dict[str, np.ndarray]:
+    def memory(self, mem_feat: np.ndarray, mem_bom: np.ndarray,
+               mem_bgm: np.ndarray) -> dict[str, np.ndarray]:
         out = self.memory_graph({"mem_feat": mem_feat, "mem_bom": mem_bom, "mem_bgm": mem_bgm})
         return {k: out[k] for k in self.cache_names}
 
@@ -64,7 +66,7 @@ class OrtRunner:
         return self.frame_graph({"crop": crops, **cache})
 
     def zero_cache(self, n: int) -> dict[str, np.ndarray]:
-        out = {}
+        out: dict[str, np.ndarray] = {}
         for name in self.cache_names:
             shape = [n] + [int(d) for d in self.frame_graph.inputs[name].shape[1:]]
             out[name] = np.zeros(shape, dtype=np.float32)

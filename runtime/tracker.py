@@ -1,8 +1,14 @@
 """The STEP tracking loop (design.md §5): memory {s0, s0} at init, confidence-rolling-2
-updates, cached memory between updates, a lost state, batched targets, top-down mode."""
+updates, cached memory between updates, a lost state, batched targets, top-down mode.
+
+The :class:`Tracker` is the facade: it validates input, runs the two graphs (batched over
+targets) and keeps one :class:`~steptrack.step.TargetState` per target; what happens in
+one step between the graph calls is the pure functions of :mod:`steptrack.step`.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -11,118 +17,61 @@ from typing import Any, Protocol
 import numpy as np
 
 from .bundle import Bundle
-from .encoding import box_ltrb_map, cell_centers, decode, gaussian_map
 from .errors import InputError
-from .geometry import (
-    Crop,
-    box_iou,
-    search_crop,
-    warp_crop,
-    xywh_to_xyxy,
-    xyxy_center_size,
-)
+from .geometry import Crop, warp_crop, xywh_to_xyxy, xyxy_center_size
 from .results import FrameResult, TargetResult
 from .spec import ModelSpec
+from .step import (
+    MemorySlot,
+    TargetState,
+    TrackerConfig,
+    advance,
+    cells_inside,
+    decode_target,
+    memory_slot,
+    overlap_blocked,
+    overlap_movers,
+    plan_crop,
+    region_crop,
+    resolve_collisions,
+    should_update_memory,
+    snap_region,
+    start_state,
+    update_due,
+)
+
+__all__ = [
+    "MemorySlot", "Runner", "Stats", "TargetState", "Tracker", "TrackerConfig",
+    "cells_inside", "overlap_blocked", "overlap_movers", "should_update_memory",
+    "snap_region", "validate_boxes",
+]
+
+Arrays = dict[str, np.ndarray]
 
 
 class Runner(Protocol):
-    """What the tracker needs from a network: the two graphs (ONNX or PyTorch)."""
+    """What the tracker needs from a network: the two graphs (ONNX or PyTorch).
+
+    ``memory`` takes (N, M, C, H, W) features, (N, M, 4, H, W) box maps and (N, M, H, W)
+    box Gaussians of M memory frames and returns the cache rows; ``frame`` takes (N, S, S, 3)
+    float32 crops and the cache and returns at least feat, bgm, ltrb, kgm and kom.
+    """
 
     spec: ModelSpec
 
-    def memory(self, mem_feat, mem_bom, mem_bgm) -> dict[str, np.ndarray]: ...
-    def frame(self, crops: np.ndarray, cache: dict[str, np.ndarray]) -> dict[str, np.ndarray]: ...
-    def zero_cache(self, n: int) -> dict[str, np.ndarray]: ...
-
-
-@dataclass(frozen=True)
-class TrackerConfig:
-    """Tracking-loop settings (all have the paper's or a measured default)."""
-
-    tau: float = 0.6
-    min_update_interval: int = 1
-    lost_threshold: float = 0.25
-    lost_search_scale: float = 1.25
-    size_smoothing: float = 0.5  # weight of the new box size in the search-region size
-    overlap_block_iou: float = 0.5  # refuse a memory update onto another target
-    hold_on_overlap: bool = True  # of two overlapping targets, the one that jumped holds still
-    full_recompute: bool = False  # rerun the memory graph every frame (benchmark / parity)
-    snap_crops: bool = True  # search-region centre to whole pixels, side to a 1% log grid
-
-
-def should_update_memory(
-    box_score: float, kp_scores: np.ndarray, tau: float, frames_since_update: int,
-    min_interval: int, blocked: bool = False,
-) -> bool:
-    """Paper rule: box score > tau and at least half the keypoint scores > tau (and spacing)."""
-    if blocked or frames_since_update < min_interval:
-        return False
-    k = np.asarray(kp_scores, dtype=np.float64)
-    return bool(box_score > tau and k.size > 0 and np.mean(k > tau) >= 0.5)
-
-
-def overlap_movers(boxes_xyxy: np.ndarray, prev_centers: np.ndarray, thr: float) -> np.ndarray:
-    """(N,) bool: targets whose box overlaps another's (IoU > thr) and moved further than it.
-
-    When two targets collapse onto one animal, the one that jumped is the likely mistake.
-    """
-    n = len(boxes_xyxy)
-    hold = np.zeros(n, dtype=bool)
-    if n < 2:
-        return hold
-    centers = (boxes_xyxy[:, :2] + boxes_xyxy[:, 2:]) / 2
-    moved = np.linalg.norm(centers - prev_centers, axis=1)
-    ious = box_iou(boxes_xyxy[:, None], boxes_xyxy[None])
-    for i in range(n):
-        for j in range(n):
-            if i != j and ious[i, j] > thr and moved[i] > moved[j]:
-                hold[i] = True
-    return hold
-
-
-def snap_region(center: np.ndarray, size: np.ndarray, step: float = 0.01):
-    """Centre to whole pixels; sqrt(w*h) to a log grid of ``step`` (aspect kept)."""
-    c = np.round(np.asarray(center, dtype=np.float64))
-    sz = np.maximum(np.asarray(size, dtype=np.float64), 1e-6)
-    g = float(np.sqrt(sz[0] * sz[1]))
-    q = float(np.exp(np.round(np.log(g) / np.log1p(step)) * np.log1p(step)))
-    return c, sz * (q / g)
-
-
-def cells_inside(crop: Crop, box_xyxy: np.ndarray, feature_size: int, stride: int) -> np.ndarray:
-    """(H, W) bool: feature cells of ``crop`` whose centres fall inside an image-space box."""
-    b = crop.box_to_crop(box_xyxy)
-    c = cell_centers(feature_size, stride)
-    return (c[..., 0] >= b[0]) & (c[..., 0] <= b[2]) & (c[..., 1] >= b[1]) & (c[..., 1] <= b[3])
-
-
-def overlap_blocked(boxes_xyxy: np.ndarray, i: int, thr: float) -> bool:
-    """True when target i's box overlaps another target's box by IoU > thr."""
-    if len(boxes_xyxy) < 2:
-        return False
-    ious = box_iou(boxes_xyxy[i][None], boxes_xyxy)
-    ious[i] = 0.0
-    return bool(np.max(ious) > thr)
-
-
-@dataclass
-class TargetState:
-    """Everything the tracker keeps for one target."""
-
-    target_id: str
-    center: np.ndarray  # search-region centre (image)
-    size: np.ndarray  # smoothed target size for the search region
-    last_good_center: np.ndarray
-    last_good_size: np.ndarray
-    memory: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (feat, bom, bgm) per slot
-    lost: bool = False
-    frames_since_update: int = 0
-    updates: int = 0
+    def memory(self, mem_feat: np.ndarray, mem_bom: np.ndarray,
+               mem_bgm: np.ndarray) -> Arrays: ...
+    def frame(self, crops: np.ndarray, cache: Arrays) -> Arrays: ...
+    def zero_cache(self, n: int) -> Arrays: ...
 
 
 @dataclass
 class Stats:
-    """Per-stage times (seconds, summed) and counters, for benchmarks and summaries."""
+    """Per-stage times (seconds, summed) and counters, for benchmarks and summaries.
+
+    Times include the frame and memory passes of ``init`` and ``reinit``; ``frames`` and
+    ``target_frames`` count ``step`` calls only.
+    """
 
     times: dict[str, float] = field(default_factory=lambda: {
         "crop": 0.0, "frame_graph": 0.0, "memory_graph": 0.0, "postprocess": 0.0})
@@ -131,8 +80,10 @@ class Stats:
     memory_runs: int = 0  # memory-graph calls
     memory_target_runs: int = 0  # target rows through the memory graph
     memory_target_updates: int = 0  # memory updates decided by the confidence rule
+    reinit_targets: int = 0  # targets restarted by reinit
 
     def add(self, key: str, t0: float) -> float:
+        """Add the time since ``t0`` to ``key``; returns now (the next stage's start)."""
         t = time.perf_counter()
         self.times[key] += t - t0
         return t
@@ -149,7 +100,7 @@ def _validate_frame(frame: Any) -> np.ndarray:
     return frame
 
 
-def validate_boxes(boxes_xywh: np.ndarray, width: int, height: int) -> np.ndarray:
+def validate_boxes(boxes_xywh: Any, width: int, height: int) -> np.ndarray:
     """(N, 4) float boxes with positive size that overlap the frame, else InputError."""
     b = np.asarray(boxes_xywh, dtype=np.float64)
     if b.ndim == 1:
@@ -189,48 +140,30 @@ class Tracker:
             from .session import OrtRunner
 
             runner = OrtRunner(bundle, threads=threads, precision=precision)
-        self.runner = runner
+        self.runner: Runner = runner
         self.spec = runner.spec
-        base = config or TrackerConfig(tau=self.spec.tau,
-                                       min_update_interval=self.spec.min_update_interval)
+        overrides: dict[str, Any] = {}
         if tau is not None:
-            base = _replace(base, tau=float(tau))
+            overrides["tau"] = float(tau)
         if min_update_interval is not None:
-            base = _replace(base, min_update_interval=int(min_update_interval))
-        if base.min_update_interval < 1:
-            raise ValueError("min_update_interval must be >= 1")
-        self.config = base
+            overrides["min_update_interval"] = int(min_update_interval)
+        self.config = (dataclasses.replace(config, **overrides) if config is not None
+                       else TrackerConfig.from_spec(self.spec, **overrides))
         self.states: list[TargetState] = []
-        self.cache: dict[str, np.ndarray] = {}
+        self.cache: Arrays = {}
         self.stats = Stats()
         self.frame_index = -1
-        self._border = 0.0
+        self._border: float | tuple[float, ...] = 0.0
 
-    # ------------------------------------------------------------- helpers
-    def _crop_for(self, center, size, scale: float = 1.0) -> Crop:
-        s = self.spec
-        if self.config.snap_crops:
-            # Snapping absorbs sub-pixel noise between runs (ONNX vs PyTorch, threads), so
-            # tiny numerical differences cannot grow through the loop into different tracks.
-            center, size = snap_region(center, size)
-        return search_crop(center, size, s.search_area_factor * scale, s.crop_size)
-
-    def _encode_box(self, crop: Crop, box_xyxy: np.ndarray):
-        s = self.spec
-        b = crop.box_to_crop(box_xyxy)
-        c = (b[:2] + b[2:]) / 2
-        bom = box_ltrb_map(b, s.feature_size, s.stride, s.crop_size)
-        bgm = gaussian_map(c[None], s.feature_size, s.stride, s.sigma_cells)
-        return bom, bgm
-
-    def _run_memory(self, idx: Sequence[int]) -> None:
-        """Rerun the memory graph for the targets in idx and write their cache rows."""
+    # ------------------------------------------------------------- graphs
+    def _run_memory(self, idx: Sequence[int], memories: Sequence[tuple[MemorySlot, ...]]) -> None:
+        """Run the memory graph on the memories of targets idx and write their cache rows."""
         if not idx:
             return
         t0 = time.perf_counter()
-        feats = np.stack([np.stack([m[0] for m in self.states[i].memory]) for i in idx])
-        boms = np.stack([np.stack([m[1] for m in self.states[i].memory]) for i in idx])
-        bgms = np.stack([np.stack([m[2] for m in self.states[i].memory]) for i in idx])
+        feats = np.stack([np.stack([m.feat for m in slots]) for slots in memories])
+        boms = np.stack([np.stack([m.bom for m in slots]) for slots in memories])
+        bgms = np.stack([np.stack([m.bgm for m in slots]) for slots in memories])
         out = self.runner.memory(feats.astype(np.float32), boms, bgms)
         for k, v in out.items():
             self.cache[k][list(idx)] = v
@@ -238,61 +171,55 @@ class Tracker:
         self.stats.memory_target_runs += len(idx)
         self.stats.add("memory_graph", t0)
 
-    def _frame(self, frame: np.ndarray, crops: list[Crop]) -> dict[str, np.ndarray]:
+    def _frame(self, frame: np.ndarray, crops: Sequence[Crop],
+               rows: Sequence[int] | None = None) -> Arrays:
+        """Run the frame graph on the crops, with the cache of all targets or of ``rows``."""
         t0 = time.perf_counter()
         batch = np.stack([warp_crop(frame, c, self._border) for c in crops])
         t0 = self.stats.add("crop", t0)
-        out = self.runner.frame(batch, self.cache)
+        cache = self.cache if rows is None else {k: v[list(rows)] for k, v in self.cache.items()}
+        out = self.runner.frame(batch, cache)
         self.stats.add("frame_graph", t0)
         return out
 
-    def _decode(self, out: dict[str, np.ndarray], i: int, crop: Crop,
-                exclude: np.ndarray | None = None):
-        """Decode target i; ``exclude`` (image xyxy) masks the cells of another target's box."""
-        s = self.spec
-        bgm, kgm = out["bgm"][i], out["kgm"][i]
-        if exclude is not None:
-            inside = cells_inside(crop, exclude, s.feature_size, s.stride)
-            if not inside.all():
-                bgm = np.where(inside, -np.inf, bgm)
-                kgm = np.where(inside[None], -np.inf, kgm)
-        d = decode(bgm, out["ltrb"][i], kgm, out["kom"][i], s.stride, s.crop_size)
-        box = crop.box_to_image(d.box_xyxy)
-        kps = d.keypoints.copy()
-        kps[:, :2] = crop.to_image(kps[:, :2])
-        return box, d.box_score, kps
+    def _start(self, frame: np.ndarray, idx: Sequence[int], ids: Sequence[str],
+               xyxy: np.ndarray, updates: Sequence[int]) -> tuple[list[Crop], list[TargetState]]:
+        """(Re)start targets ``idx`` from image boxes: memory {s0, s0} and their cache rows.
+
+        Returns the crops (for a second pass on the same frame) and the new states.
+        """
+        g, cfg = self.spec.geometry, self.config
+        crops = [region_crop(*xyxy_center_size(b), g, cfg) for b in xyxy]
+        out = self._frame(frame, crops, rows=idx)
+        states = [start_state(tid, b, memory_slot(out["feat"][j], crop, b, g),
+                              self.spec.num_memory, updates=u)
+                  for j, (tid, crop, b, u) in enumerate(zip(ids, crops, xyxy, updates))]
+        self._run_memory(idx, [st.memory for st in states])
+        return crops, states
 
     # ---------------------------------------------------------------- API
-    def init(self, frame: np.ndarray, boxes_xywh, ids: Sequence[str] | None = None) -> FrameResult:
+    def init(self, frame: np.ndarray, boxes_xywh: Any,
+             ids: Sequence[str] | None = None) -> FrameResult:
         """Start tracking the given boxes (x, y, w, h) on this frame; memory = {s0, s0}."""
         frame = _validate_frame(frame)
         h, w = frame.shape[:2]
         boxes = validate_boxes(boxes_xywh, w, h)
-        ids = [str(i) for i in (ids if ids is not None else range(len(boxes)))]
-        if len(ids) != len(boxes) or len(set(ids)) != len(ids):
+        names = [str(i) for i in (ids if ids is not None else range(len(boxes)))]
+        if len(names) != len(boxes) or len(set(names)) != len(names):
             raise InputError("target ids must be unique, one per box")
         self._border = tuple(float(v) for v in frame.reshape(-1, 3).mean(axis=0))
         self.stats = Stats()
         self.frame_index = 0
         xyxy = xywh_to_xyxy(boxes)
         self.cache = self.runner.zero_cache(len(boxes))
-        crops = []
-        self.states = []
-        for tid, b in zip(ids, xyxy):
-            c, sz = xyxy_center_size(b)
-            crops.append(self._crop_for(c, sz))
-            self.states.append(TargetState(tid, c, sz, c.copy(), sz.copy(), []))
-        out = self._frame(frame, crops)
-        for i, (st, crop, b) in enumerate(zip(self.states, crops, xyxy)):
-            bom, bgm = self._encode_box(crop, b)
-            slot = (out["feat"][i], bom, bgm)
-            st.memory = [slot] * self.spec.num_memory
-        self._run_memory(list(range(len(self.states))))
+        crops, self.states = self._start(frame, range(len(boxes)), names, xyxy,
+                                         [0] * len(boxes))
         # Keypoints on the init frame come from a second pass with the real memory.
         out = self._frame(frame, crops)
+        g = self.spec.geometry
         results = []
         for i, (st, crop, b) in enumerate(zip(self.states, crops, xyxy)):
-            _, _, kps = self._decode(out, i, crop)
+            kps = decode_target(out, i, crop, g).keypoints
             results.append(TargetResult(st.target_id, b.copy(), 1.0, kps, True, False))
         return FrameResult(0, tuple(results))
 
@@ -306,87 +233,53 @@ class Tracker:
             raise InputError(f"reinit names unknown target(s): {', '.join(map(str, unknown))}")
         idx = [index[str(k)] for k in boxes]
         xyxy = xywh_to_xyxy(validate_boxes(np.array([boxes[k] for k in boxes]), w, h))
-        crops = []
-        for b in xyxy:
-            c, sz = xyxy_center_size(b)
-            crops.append(self._crop_for(c, sz))
-        batch = np.stack([warp_crop(frame, c, self._border) for c in crops])
-        out = self.runner.frame(batch, {k: v[idx] for k, v in self.cache.items()})
-        for j, (i, crop, b) in enumerate(zip(idx, crops, xyxy)):
-            st = self.states[i]
-            c, sz = xyxy_center_size(b)
-            bom, bgm = self._encode_box(crop, b)
-            st.memory = [(out["feat"][j], bom, bgm)] * self.spec.num_memory
-            st.center, st.size, st.last_good_center, st.last_good_size = c, sz, c.copy(), sz.copy()
-            st.lost, st.frames_since_update = False, 0
-        self._run_memory(idx)
+        _, fresh = self._start(frame, idx, [self.states[i].target_id for i in idx], xyxy,
+                               [self.states[i].updates for i in idx])
+        for i, st in zip(idx, fresh):
+            self.states[i] = st
+        self.stats.reinit_targets += len(idx)
 
-    def step(self, frame: np.ndarray, boxes_xywh=None) -> FrameResult:
+    def _given(self, boxes_xywh: Any, frame: np.ndarray) -> list[np.ndarray | None]:
+        """One entry per target: its given xyxy box (top-down mode) or None (tracked)."""
+        if boxes_xywh is None:
+            return [None] * len(self.states)
+        given = xywh_to_xyxy(validate_boxes(boxes_xywh, frame.shape[1], frame.shape[0]))
+        if len(given) != len(self.states):
+            raise InputError(f"top-down mode needs {len(self.states)} boxes, got {len(given)}")
+        return list(given)
+
+    def step(self, frame: np.ndarray, boxes_xywh: Any = None) -> FrameResult:
         """Track on the next frame. With ``boxes_xywh`` (one per target) crop from those (STEP*)."""
         if not self.states:
             raise InputError("Tracker.step() called before init()")
         frame = _validate_frame(frame)
-        cfg = self.config
+        given = self._given(boxes_xywh, frame)
+        cfg, g, n = self.config, self.spec.geometry, len(self.states)
         self.frame_index += 1
-        given = None
-        if boxes_xywh is not None:
-            given = xywh_to_xyxy(validate_boxes(boxes_xywh, frame.shape[1], frame.shape[0]))
-            if len(given) != len(self.states):
-                raise InputError(f"top-down mode needs {len(self.states)} boxes, got {len(given)}")
-        crops = []
-        for i, st in enumerate(self.states):
-            if given is not None:
-                c, sz = xyxy_center_size(given[i])
-                crops.append(self._crop_for(c, sz))
-            elif st.lost:
-                crops.append(self._crop_for(st.last_good_center, st.last_good_size,
-                                            cfg.lost_search_scale))
-            else:
-                crops.append(self._crop_for(st.center, st.size))
+        crops = [plan_crop(st, b, g, cfg) for st, b in zip(self.states, given)]
         if cfg.full_recompute:
-            self._run_memory(list(range(len(self.states))))
+            self._run_memory(range(n), [st.memory for st in self.states])
         out = self._frame(frame, crops)
         t0 = time.perf_counter()
-        decoded = [self._decode(out, i, c) for i, c in enumerate(crops)]
-        boxes = np.stack([d[0] for d in decoded])
-        hold = np.zeros(len(boxes), dtype=bool)
-        if cfg.hold_on_overlap and given is None:
-            hold = overlap_movers(boxes, np.stack([st.center for st in self.states]),
-                                  cfg.overlap_block_iou)
-            for i in np.flatnonzero(hold):
-                # Look again outside the target it collapsed onto (the one that stayed).
-                ious = box_iou(boxes[i][None], boxes)
-                ious[i] = -1.0
-                decoded[i] = self._decode(out, i, crops[i], exclude=boxes[int(np.argmax(ious))])
-        to_update = []
-        results = []
-        for i, (st, crop, (box, score, kps)) in enumerate(zip(self.states, crops, decoded)):
-            st.frames_since_update += 1
-            mem_box = given[i] if given is not None else box
-            blocked = overlap_blocked(boxes, i, cfg.overlap_block_iou)
-            update = should_update_memory(score, kps[:, 2], cfg.tau, st.frames_since_update,
-                                          cfg.min_update_interval, blocked)
-            st.lost = score < cfg.lost_threshold
-            if not st.lost and not hold[i]:
-                c, sz = xyxy_center_size(mem_box)
-                a = cfg.size_smoothing
-                st.center = c
-                st.size = a * np.maximum(sz, 1.0) + (1 - a) * st.size
-                if update or score > cfg.tau:
-                    st.last_good_center, st.last_good_size = c.copy(), st.size.copy()
-            if update:
-                bom, bgm = self._encode_box(crop, mem_box)
-                st.memory = [st.memory[0], *st.memory[2:], (out["feat"][i], bom, bgm)]
-                st.frames_since_update = 0
-                st.updates += 1
+        estimates = [decode_target(out, i, c, g, anchor=b)
+                     for i, (c, b) in enumerate(zip(crops, given))]
+        estimates = resolve_collisions(estimates, np.stack([st.center for st in self.states]),
+                                       out, crops, g, cfg, top_down=boxes_xywh is not None)
+        to_update, results = [], []
+        for i, (st, crop, est) in enumerate(zip(self.states, crops, estimates)):
+            slot = None
+            if update_due(st, est, cfg):
+                slot = memory_slot(out["feat"][i], crop, est.anchor_xyxy, g)
                 to_update.append(i)
-            results.append(TargetResult(st.target_id, box, float(score), kps, update, st.lost))
+            self.states[i] = new = advance(st, est, slot, cfg)
+            results.append(TargetResult(st.target_id, est.box_xyxy, float(est.box_score),
+                                        est.keypoints, slot is not None, new.lost))
         self.stats.add("postprocess", t0)
         self.stats.memory_target_updates += len(to_update)
         if not cfg.full_recompute:
-            self._run_memory(to_update)
+            self._run_memory(to_update, [self.states[i].memory for i in to_update])
         self.stats.frames += 1
-        self.stats.target_frames += len(self.states)
+        self.stats.target_frames += n
         return FrameResult(self.frame_index, tuple(results))
 
     def reset(self) -> None:
@@ -396,11 +289,5 @@ class Tracker:
     def __enter__(self) -> Tracker:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.reset()
-
-
-def _replace(cfg: TrackerConfig, **kw) -> TrackerConfig:
-    import dataclasses
-
-    return dataclasses.replace(cfg, **kw)

@@ -1,4 +1,4 @@
-"""steptrack analyze: hand-computed speeds and distances on a tiny tidy CSV, plots, errors."""
+"""steptrack analyze (steptrack.analysis.behaviour): hand-computed speeds and distances on a tiny tidy CSV, plots, errors."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from steptrack import analyze as A
+from steptrack.analysis import behaviour as A
 from steptrack.cli import main
-from steptrack.errors import InputError
+from steptrack.errors import InputError, ParameterError
 from steptrack.io.tracks import read_tracks
 
 HEAD = (
@@ -70,10 +70,15 @@ def test_keypoint_and_units(tracks_csv: Path):
     assert summary[0]["moving_threshold"] == pytest.approx(1.0)
     with pytest.raises(InputError, match="unknown keypoint 'tail'"):
         A.analyze_tracks(tr, 2.0, keypoint="tail")
-    with pytest.raises(InputError, match="fps"):
+    with pytest.raises(ParameterError, match="^fps must be a positive number"):
         A.analyze_tracks(tr, 0.0)
-    with pytest.raises(InputError, match="px-per-unit"):
+    with pytest.raises(ParameterError, match="^px_per_unit must be a positive number") as e:
         A.analyze_tracks(tr, 2.0, px_per_unit=-1.0)
+    assert e.value.named("--px-per-unit") == "--px-per-unit must be a positive number, got -1.0"
+    with pytest.raises(ParameterError, match="^smooth_frames must be at least 1"):
+        A.analyze_tracks(tr, 2.0, smooth_frames=0)
+    with pytest.raises(ParameterError, match="^moving_threshold must be >= 0"):
+        A.analyze_tracks(tr, 2.0, moving_threshold=-1.0)
 
 
 def test_smoothing_stays_inside_valid_runs():
@@ -141,13 +146,17 @@ def test_cli_bad_inputs(tracks_csv: Path, tmp_path: Path, capsys):
     header_only = tmp_path / "header.csv"
     header_only.write_text(HEAD + "\n")
     cases = [
-        (["analyze", str(tracks_csv), "--fps", "0", "--out", out], "fps"),
+        (["analyze", str(tracks_csv), "--fps", "0", "--out", out], "--fps must be"),
+        (["analyze", str(tracks_csv), "--fps", "2", "--px-per-unit", "-1", "--out", out],
+         "--px-per-unit must be"),
+        (["analyze", str(tracks_csv), "--fps", "2", "--moving-threshold", "-1", "--out", out],
+         "--moving-threshold must be"),
         (["analyze", str(tracks_csv), "--fps", "2", "--keypoint", "x", "--out", out], "keypoint"),
         (["analyze", str(tmp_path / "nope.csv"), "--fps", "2", "--out", out], "no such file"),
         (["analyze", str(empty), "--fps", "2", "--out", out], "empty"),
         (["analyze", str(header_only), "--fps", "2", "--out", out], "no rows"),
         (["analyze", str(tracks_csv), "--fps", "2", "--unit", "mm", "--out", out], "--unit"),
-        (["analyze", str(tracks_csv), "--fps", "2", "--smooth", "0", "--out", out], "--smooth"),
+        (["analyze", str(tracks_csv), "--fps", "2", "--smooth", "0", "--out", out], "--smooth must"),
     ]
     for argv, msg in cases:
         assert main(argv) == 2, argv

@@ -1,8 +1,8 @@
 """``steptrack track`` end to end: bad inputs fail cleanly, good runs and --resume.
 
-Two layers: in-process runs with a small fake tracker on a synthetic video (always run),
-and subprocess runs of the real CLI on the fly video with the shipped 'flies' bundle
-(skipped until that bundle exists).
+Two layers: in-process runs with a small fake tracker (put in through the command's
+``make_tracker`` seam) on a synthetic video, and subprocess runs of the real CLI on the fly
+video with the shipped 'flies' bundle.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 import steptrack.bundle
-import steptrack.tracker
+import steptrack.cli.track as track_cmd
 from steptrack import cli
 from steptrack.geometry import xywh_to_xyxy
 from steptrack.io.tracks import last_complete_frame, partial_path, read_tracks
@@ -34,8 +34,9 @@ FLY_SLP = FLY_DIR / "20190128_113421.120s.predictions.slp"
 class FakeTracker:
     """Moves each box by the frame's mean level; keypoints at box corners."""
 
-    def __init__(self, bundle, threads=None, tau=None, precision=None, min_update_interval=None):
-        self.k = len(bundle.spec.keypoints)
+    def __init__(self, job: track_cmd.TrackJob) -> None:
+        self.job = job
+        self.k = len(job.bundle.spec.keypoints)
         self.calls: list[tuple[str, int]] = []
 
     def _result(self) -> FrameResult:
@@ -76,7 +77,7 @@ class FakeTracker:
 
 @pytest.fixture()
 def fake(monkeypatch, tmp_path):
-    """Patch in a fake bundle and tracker; returns the list of trackers made."""
+    """A fake bundle, and a fake tracker through ``make_tracker``; the trackers made."""
     spec = ModelSpec(name="fake", keypoints=("a", "b", "c"), skeleton=((0, 1), (1, 2)))
     bundle = steptrack.bundle.Bundle(path=tmp_path, spec=spec)
     made: list[FakeTracker] = []
@@ -86,12 +87,12 @@ def fake(monkeypatch, tmp_path):
             raise steptrack.bundle.BundleError(f"unknown model {name!r}")
         return bundle
 
-    def tracker(*a, **kw):
-        made.append(FakeTracker(*a, **kw))
+    def make_tracker(job: track_cmd.TrackJob) -> FakeTracker:
+        made.append(FakeTracker(job))
         return made[-1]
 
     monkeypatch.setattr(steptrack.bundle, "load", load)
-    monkeypatch.setattr(steptrack.tracker, "Tracker", tracker)
+    monkeypatch.setattr(track_cmd, "make_tracker", make_tracker)
     monkeypatch.chdir(tmp_path)
     return made
 
@@ -148,6 +149,43 @@ def test_fake_run_writes_all_outputs(fake, video, tmp_path):
     assert low.any() and np.isnan(t.keypoints[..., :2][low]).all()
     cap = cv2.VideoCapture(str(tmp_path / "o.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
+
+
+def test_job_carries_the_options(fake, video, tmp_path):
+    rc = _track(
+        video, "--model", "fake", "--box", "10,10,30,20", "--box", "80,60,20,20",
+        "--start-frame", "2", "--max-frames", "3", "--threads", "3", "--tau", "0.4",
+        "--min-update-interval", "2", "--pcutoff", "0.2", "--out", "j.csv", "--quiet",
+    )  # fmt: skip
+    assert rc == 0
+    job = fake[0].job
+    assert isinstance(job, track_cmd.TrackJob)
+    assert (job.start, job.max_frames, job.threads, job.tau) == (2, 3, 3, 0.4)
+    assert (job.min_update_interval, job.pcutoff, job.precision) == (2, 0.2, "fp32")
+    assert job.ids == ("0", "1") and job.boxes.tolist() == [[10, 10, 30, 20], [80, 60, 20, 20]]
+    assert job.outputs.tracks == Path("j.csv") and job.outputs.overlay is None
+    assert job.resume_after is None and job.quiet
+    with pytest.raises(AttributeError):
+        job.start = 0  # frozen
+    assert read_tracks(tmp_path / "j.csv").frames.tolist() == [2, 3, 4]
+
+
+def test_fake_bad_boxes_and_reinit_are_one_line_errors(fake, video, tmp_path, capsys):
+    (tmp_path / "r.json").write_text(json.dumps([{"id": "9", "frame": 6, "box": [5, 5, 9, 9]}]))
+    (tmp_path / "s.json").write_text(json.dumps([{"id": "0", "frame": 6, "box": [500, 5, 9, 9]}]))
+    cases = {
+        ("--box", "500,10,30,20"): "target '0' on frame 0: box 500,10,30,20 lies outside the 160x120 frame",
+        ("--box", "10,10,-3,20"): "target '0' on frame 0: box 10,10,-3,20 must have a positive",
+        ("--box", "10,10,30,20", "--reinit", "r.json"): "r.json: unknown target id '9' (targets: 0)",
+        ("--box", "10,10,30,20", "--reinit", "s.json"): "target '0' on frame 6: box 500,5,9,9 lies outside",
+        ("--box", "10,10,30,20", "--precision", "int8"): "bundle 'fake' has no 'int8' precision",
+    }  # fmt: skip
+    for args, msg in cases.items():
+        assert _track(video, "--model", "fake", *args, "--quiet") == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith("steptrack: error: ") and len(err.splitlines()) == 1, err
+        assert msg in err, err
+    assert fake == [] and not list(tmp_path.glob("*.csv*"))  # no tracker made, no file
 
 
 def test_fake_boxes_file_frame_and_reinit(fake, video, tmp_path):

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from steptrack import evaluate as E
+from steptrack.analysis import evaluation as E
 from steptrack.cli import main
-from steptrack.errors import InputError
+from steptrack.cli.eval import parse_frames, parse_targets
+from steptrack.errors import InputError, ParameterError
 from steptrack.geometry import box_from_keypoints
 from steptrack.io.tracks import header
 
@@ -165,18 +166,25 @@ def test_files_errors(tmp_path: Path):
     with pytest.raises(InputError, match="no keypoint names in common"):
         E.evaluate_files(tr, gt)
     tr = _write_tracks(tmp_path / "u.csv", ["nose", "tail"], [(1, "a", [0, 0, 9, 9], 0, kp)])
-    with pytest.raises(InputError, match="no ground-truth track"):
+    # errors about a parameter's value name the parameter, never a command-line option
+    with pytest.raises(ParameterError, match="^targets: no ground-truth track") as e:
         E.evaluate_files(tr, gt, targets={"a": "nobody"})
-    with pytest.raises(InputError, match="no track 'b'"):
+    assert e.value.parameter == "targets"
+    assert e.value.named("--targets").startswith("--targets: no ground-truth track")
+    with pytest.raises(ParameterError, match="^targets: no track 'b'"):
         E.evaluate_files(tr, gt, targets={"b": "animal"})
-    with pytest.raises(InputError, match="no labelled frame"):
+    with pytest.raises(ParameterError, match="no labelled frame .* and frames 2:None$") as e:
         E.evaluate_files(tr, gt, frames=(2, None))
-    with pytest.raises(InputError):
-        E.parse_targets("track_0:fly0")
-    with pytest.raises(InputError):
-        E.parse_frames("12")
-    assert E.parse_frames("5:") == (5, None)
-    assert E.parse_targets("a=b, c=d") == {"a": "b", "c": "d"}
+    assert e.value.parameter == "frames"
+    with pytest.raises(ParameterError, match="matches source 'zzz'") as e:
+        E.evaluate_files(tr, gt, source="zzz")
+    assert e.value.parameter == "source"
+    with pytest.raises(InputError, match="--targets"):
+        parse_targets("track_0:fly0")
+    with pytest.raises(InputError, match="--frames"):
+        parse_frames("12")
+    assert parse_frames("5:") == (5, None)
+    assert parse_targets("a=b, c=d") == {"a": "b", "c": "d"}
 
 
 @pytest.mark.usefixtures("shared_data")
@@ -210,4 +218,11 @@ def test_cli_on_sleap_labels(tmp_path: Path, capsys):
     res = json.loads(out.read_text())
     assert res["overall"]["swap_frames"] == 20 and res["overall"]["mean_iou"] < 0.1
     assert main(["eval", str(tr), str(SLP), "--targets", "track_0=nope"]) == 2
-    assert "no ground-truth track" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("steptrack: error: --targets: no ground-truth track 'nope'"), err
+    assert main(["eval", str(tr), str(SLP), "--frames", "900:1000"]) == 2
+    err = capsys.readouterr().err
+    assert err.rstrip().endswith("and --frames 900:1000") and len(err.splitlines()) == 1, err
+    assert main(["eval", str(tr), str(SLP), "--source", "zzz"]) == 2
+    err = capsys.readouterr().err
+    assert "no labelled video or image folder matches --source 'zzz'" in err, err

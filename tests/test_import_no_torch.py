@@ -47,8 +47,12 @@ def test_runtime_imports_without_torch():
     r = _run(
         """
         import steptrack
-        import steptrack.tracker, steptrack.session, steptrack.cli
+        import steptrack.tracker, steptrack.session, steptrack.cli, steptrack.pipeline
         import steptrack.geometry, steptrack.encoding, steptrack.bundle, steptrack.spec
+        import steptrack.cli.track, steptrack.cli.demo, steptrack.cli.eval, steptrack.cli.analyze
+        import steptrack.cli.train, steptrack.cli.export, steptrack.cli.models, steptrack.cli.info
+        import steptrack.analysis.evaluation, steptrack.analysis.behaviour
+        import steptrack.io.sinks, steptrack.io.boxes, steptrack.io.overlay
         assert hasattr(steptrack, "Tracker") and hasattr(steptrack, "load")
         bad = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch."))
         assert not bad, bad
@@ -70,3 +74,26 @@ def test_export_says_which_extra_is_needed():
     )
     assert r.returncode == 0, r.stderr
     assert "steptrack[train]" in r.stdout
+
+
+def test_train_and_export_commands_parse_without_torch_and_say_which_extra():
+    r = _run(
+        """
+        import contextlib, io
+        from steptrack import cli
+        for cmd in (["train", "--help"], ["export", "--help"]):
+            with contextlib.redirect_stdout(io.StringIO()) as out:
+                try:
+                    cli.main(cmd)
+                except SystemExit as e:
+                    assert e.code == 0, (cmd, e.code)
+            assert "usage: steptrack " + cmd[0] in out.getvalue(), out.getvalue()
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            rc = cli.main(["train", "nope.toml", "--out", "runs/x"])
+        print("RC", rc, "ERR", err.getvalue().strip())
+        """
+    )
+    assert r.returncode == 0, r.stderr
+    assert "RC 2 ERR steptrack: error: this command needs the training extra" in r.stdout
+    assert "pip install 'steptrack[train]'" in r.stdout

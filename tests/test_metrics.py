@@ -1,4 +1,4 @@
-"""Hand-computed checks of steptrack.metrics."""
+"""Hand-computed checks of steptrack.analysis.metrics."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from steptrack import metrics as M
+from steptrack.analysis import metrics as M
 
 NAN = np.nan
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from steptrack.overlay import OverlayWriter, draw_frame, placeholder_frame
+from steptrack.io.overlay import OverlayWriter, draw_frame, placeholder_frame
 from steptrack.results import FrameResult, TargetResult
 
 

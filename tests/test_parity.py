@@ -1,8 +1,14 @@
-"""Issue 3 acceptance: the NumPy + onnxruntime tracker matches the PyTorch reference tracker
-on a real 100-frame fly sequence with two targets, and the cached path equals a full
-recomputation."""
+"""The NumPy + onnxruntime tracker matches the PyTorch reference tracker on a real 100-frame
+fly sequence with two targets, and the cached path equals a full recomputation.
+
+The PyTorch side is stored: benchmarks/make_reference_outputs.py ran the TorchRunner over the
+sequence and wrote tests/assets/flies_reference_outputs.npz. A short re-run of that script's
+PyTorch path on the first frames keeps the stored file honest.
+"""
 
 from __future__ import annotations
+
+import importlib.util
 
 import numpy as np
 import pytest
@@ -11,62 +17,83 @@ from steptrack.tracker import Tracker, TrackerConfig
 
 from .support import FLY_VIDEO, ROOT, fly_boxes_xywh, read_frames
 
-REFERENCE = ROOT / "tests" / "assets" / "flies_reference.pt"
-START, N = 2400, 100
+SCRIPT = ROOT / "benchmarks" / "make_reference_outputs.py"
+FAST_FRAMES = 6  # init + 5 steps: through the first memory update (update interval 5)
 
 
-def _run(tracker: Tracker, frames, boxes):
-    res = [tracker.init(frames[0], boxes, ids=["fly0", "fly1"])]
-    res += [tracker.step(f) for f in frames[1:]]
-    return res
-
-
-def _arrays(results):
-    boxes = np.array([[t.box_xyxy for t in r] for r in results])
-    kps = np.array([[t.keypoints for t in r] for r in results])
-    upd = np.array([[t.memory_updated for t in r] for r in results])
-    return boxes, kps, upd
+def _script():
+    spec = importlib.util.spec_from_file_location("make_reference_outputs", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 @pytest.fixture(scope="module")
-def sequence(shared_data, fly_labels):
-    return read_frames(FLY_VIDEO, START, N), fly_boxes_xywh(fly_labels, START)
+def script():
+    return _script()
 
 
 @pytest.fixture(scope="module")
-def ort_results(sequence):
+def reference(script):
+    arrays, meta = script.load_reference()
+    assert meta["checkpoint_sha256_16"] == script.sha256_16(script.CHECKPOINT), \
+        "the stored outputs come from another checkpoint: rerun make_reference_outputs.py"
+    return arrays, meta
+
+
+@pytest.fixture(scope="module")
+def sequence(shared_data, fly_labels, reference):
+    _, meta = reference
+    assert meta["video"] == FLY_VIDEO.name
+    boxes = fly_boxes_xywh(fly_labels, meta["start"])
+    np.testing.assert_allclose(boxes, meta["init_boxes_xywh"])  # the reference's inputs
+    return read_frames(FLY_VIDEO, meta["start"], meta["frames"]), boxes
+
+
+@pytest.fixture(scope="module")
+def ort_results(script, sequence):
     frames, boxes = sequence
-    return _run(Tracker(steptrack.load("flies"), threads=2), frames, boxes)
+    return script.track(Tracker(steptrack.load("flies"), threads=2), frames, boxes)
 
 
-def test_onnx_matches_pytorch_reference(sequence, ort_results):
-    torch = pytest.importorskip("torch")  # the [train] extra is part of the dev install
-    from steptrack.export.reference import TorchRunner
-    from steptrack.export.train import net_from_checkpoint
+def test_onnx_matches_stored_pytorch_reference(reference, ort_results):
+    ref, _ = reference
+    o = ort_results
+    assert o["boxes"].shape == ref["boxes"].shape
+    assert np.abs(o["boxes"] - ref["boxes"]).max() < 0.5
+    assert np.abs(o["keypoints"][..., :2] - ref["keypoints"][..., :2]).max() < 0.5
+    assert np.abs(o["keypoints"][..., 2] - ref["keypoints"][..., 2]).max() < 1e-3
+    assert np.abs(o["box_scores"] - ref["box_scores"]).max() < 1e-3
+    np.testing.assert_array_equal(o["memory_updated"], ref["memory_updated"])
+    np.testing.assert_array_equal(o["lost"], ref["lost"])
+    assert ref["memory_updated"][1:].any(), "the sequence should exercise memory updates"
 
-    torch.set_num_threads(2)
-    net, _ = net_from_checkpoint(torch.load(REFERENCE, map_location="cpu", weights_only=True))
+
+def test_reference_script_still_matches_pytorch(script, reference, sequence):
+    """The stored outputs are what the script's TorchRunner path gives today (first frames)."""
+    pytest.importorskip("torch")  # the [train] extra is part of the dev install
+    ref, meta = reference
+    frames, boxes = sequence
+    runner = script.torch_runner(script.CHECKPOINT, threads=meta["threads"])
+    now = script.track(Tracker(runner=runner), frames[:FAST_FRAMES], boxes)
+    assert now["memory_updated"][1:].any(), "the fast check should include a memory update"
+    for key in script.KEYS:
+        want = ref[key][:FAST_FRAMES]
+        if want.dtype == bool:
+            np.testing.assert_array_equal(now[key], want, err_msg=key)
+        else:
+            np.testing.assert_allclose(now[key], want, rtol=0, atol=0.01, err_msg=key)
+    np.testing.assert_allclose(now["box_scores"], ref["box_scores"][:FAST_FRAMES], atol=1e-4)
+    np.testing.assert_allclose(now["keypoints"][..., 2], ref["keypoints"][:FAST_FRAMES, ..., 2],
+                               atol=1e-4)
+
+
+def test_cached_equals_full_recompute(script, sequence, ort_results):
+    frames, boxes = sequence
     bundle = steptrack.load("flies")
-    frames, boxes = sequence
-    ref = _run(Tracker(runner=TorchRunner(net, bundle.spec)), frames, boxes)
-    b_o, k_o, u_o = _arrays(ort_results)
-    b_t, k_t, u_t = _arrays(ref)
-    assert np.abs(b_o - b_t).max() < 0.5
-    assert np.abs(k_o[..., :2] - k_t[..., :2]).max() < 0.5
-    assert np.abs(k_o[..., 2] - k_t[..., 2]).max() < 1e-3
-    np.testing.assert_array_equal(u_o, u_t)
-    assert u_o[1:].any(), "the sequence should exercise memory updates"
-
-
-def test_cached_equals_full_recompute(sequence, ort_results):
-    frames, boxes = sequence
-    bundle = steptrack.load("flies")
-    full = _run(Tracker(bundle, threads=2, config=TrackerConfig(
-        tau=bundle.spec.tau, min_update_interval=bundle.spec.min_update_interval,
-        full_recompute=True)),
-                frames, boxes)
-    b_c, k_c, u_c = _arrays(ort_results)
-    b_f, k_f, u_f = _arrays(full)
-    np.testing.assert_allclose(b_c, b_f, atol=1e-3)
-    np.testing.assert_allclose(k_c, k_f, atol=1e-3)
-    np.testing.assert_array_equal(u_c, u_f)
+    cfg = TrackerConfig.from_spec(bundle.spec, full_recompute=True)
+    full = script.track(Tracker(bundle, threads=2, config=cfg), frames, boxes)
+    np.testing.assert_allclose(ort_results["boxes"], full["boxes"], atol=1e-3)
+    np.testing.assert_allclose(ort_results["keypoints"], full["keypoints"], atol=1e-3)
+    np.testing.assert_array_equal(ort_results["memory_updated"], full["memory_updated"])

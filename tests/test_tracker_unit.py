@@ -1,5 +1,6 @@
 """The tracking loop: update rule, overlap blocking, box validation, and a Tracker driven by
-the PyTorch reference runner over a tiny random network on synthetic frames."""
+the PyTorch reference runner over a tiny random network on synthetic frames (the scripted
+runner in tests/test_step.py covers the branches that need known scores)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from steptrack.encoding import box_ltrb_map, gaussian_map
 from steptrack.errors import InputError
 from steptrack.geometry import search_crop, warp_crop, xywh_to_xyxy
 from steptrack.results import FrameResult
-from steptrack.spec import ModelSpec
+from steptrack.spec import CropGeometry, ModelSpec
 from steptrack.tracker import (
     Tracker,
     TrackerConfig,
@@ -119,8 +120,9 @@ def runner():
     torch.manual_seed(0)
     net = StepNet(cfg, pretrained=False)
     spec = ModelSpec(
-        name="tiny", keypoints=tuple(f"kp{i}" for i in range(K)), crop_size=64, stride=16,
-        search_area_factor=2.0, num_memory=2, d_model=32, sigma_cells=0.9, tau=0.6,
+        name="tiny", keypoints=tuple(f"kp{i}" for i in range(K)), num_memory=2, d_model=32,
+        geometry=CropGeometry(crop_size=64, stride=16, search_area_factor=2.0, sigma_cells=0.9),
+        tau=0.6,
     )
     return TorchRunner(net, spec)
 
@@ -185,7 +187,10 @@ def test_tracker_runs_and_counts_updates(runner):
     assert st.memory_target_updates == int(flags.sum())
     assert st.memory_runs == 1 + int(flags.any(axis=1).sum())
     assert [s.updates for s in tr.states] == [3, 3]
-    assert all(v >= 0 for v in st.times.values())
+    for stage in ("crop", "frame_graph", "memory_graph", "postprocess"):
+        assert st.times[stage] > 0, stage
+    # after updates the memory is {s0, a later frame}, no longer {s0, s0}
+    assert all(s.memory[0] is not s.memory[1] for s in tr.states)
 
 
 def test_tracker_default_rule_flags_match_stats(runner):
@@ -194,11 +199,15 @@ def test_tracker_default_rule_flags_match_stats(runner):
     flags = np.array([[t.memory_updated for t in r] for r in results[1:]])
     assert tr.stats.memory_target_runs == 2 + int(flags.sum())
     assert tr.stats.memory_runs == 1 + int(flags.any(axis=1).sum())
-    # the flags follow the paper's rule applied to the reported scores
+    # the flags are the paper's rule applied to the reported scores, frame by frame
     for r in results[1:]:
         for t in r:
-            if t.memory_updated:
-                assert t.box_score > 0.6 and np.mean(t.keypoints[:, 2] > 0.6) >= 0.5
+            rule = should_update_memory(t.box_score, t.keypoints[:, 2], 0.6, 1, 1)
+            assert t.memory_updated == rule
+    # The random network scores every box 0: no update may happen and every target is lost.
+    # (Confident frames, where the rule passes, are scripted in tests/test_step.py.)
+    assert not flags.any() and tr.stats.memory_target_updates == 0
+    assert all(t.lost for r in results[1:] for t in r)
 
 
 def test_full_recompute_matches_cached(runner):
@@ -257,8 +266,8 @@ def test_top_down_crops_from_given_boxes(runner):
         bom = box_ltrb_map(cb, spec.feature_size, spec.stride, spec.crop_size)
         bgm = gaussian_map(((cb[:2] + cb[2:]) / 2)[None], spec.feature_size, spec.stride,
                            spec.sigma_cells)
-        np.testing.assert_allclose(st.memory[-1][1], bom, atol=1e-6)
-        np.testing.assert_allclose(st.memory[-1][2], bgm, atol=1e-6)
+        np.testing.assert_allclose(st.memory[-1].bom, bom, atol=1e-6)
+        np.testing.assert_allclose(st.memory[-1].bgm, bgm, atol=1e-6)
     assert tr.step(frames[2]).frame_index == 2  # back to tracking
     with pytest.raises(InputError, match="2 boxes"):
         tr.step(frames[3], boxes_xywh=given[:1])
@@ -270,8 +279,10 @@ def test_reinit_restarts_memory(runner):
     before = {k: v.copy() for k, v in tr.cache.items()}
     runs, upd = tr.stats.memory_runs, tr.stats.memory_target_runs
     new_box = np.array([100.0, 50.0, 24.0, 22.0])
+    frame_time = tr.stats.times["frame_graph"]
     tr.reinit(frames[6], {"1": new_box})
     assert tr.stats.memory_runs == runs + 1 and tr.stats.memory_target_runs == upd + 1
+    assert tr.stats.times["frame_graph"] > frame_time and tr.stats.reinit_targets == 1
     st = tr.states[1]
     assert st.frames_since_update == 0 and not st.lost
     assert st.memory[0] is st.memory[1]  # {s0, s0} again

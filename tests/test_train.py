@@ -25,6 +25,12 @@ def _small_config(tmp_path: Path, steps: int) -> Path:
     text = text.replace("[optim]", "[optim]\nwarmup_steps = 1\nlog_every = 1\n"
                                    "checkpoint_every = 2\n")
     text = text.replace("val_samples = 64", "val_samples = 8")
+    text = "\n".join(x for x in text.splitlines()
+                     if not x.startswith(("init_from", "warmup_steps")))
+    # a tiny network: the tests exercise training, not the shipped size
+    text = text.replace("d_model = 128", "d_model = 32").replace("ffn_dim = 256", "ffn_dim = 64")
+    text = text.replace("lr = 2e-4", "lr = 2e-3")  # a tiny net from scratch learns fast
+    text = text.replace("tower_width = 64", "tower_width = 16\nomra_map_width = 8\ngmsp_width = 16")
     text = text.replace(f"max_steps = {_steps(text)}", f"max_steps = {steps}")
     labels = (ROOT.parent / "shared/data/flies/20190128_113421.120s.predictions.slp").as_posix()
     text = text.replace('labels = "../shared/data/flies/20190128_113421.120s.predictions.slp"',
@@ -73,6 +79,43 @@ def test_loss_goes_down_and_resume(shared_data, tmp_path):
     assert [x["step"] for x in rows] == list(range(1, 21))
     loss = np.array([x["loss"] for x in rows])
     assert loss[-5:].mean() < 0.7 * loss[:5].mean(), loss
+
+
+def test_resume_is_deterministic(shared_data, tmp_path):
+    """6 straight steps and 3 steps + resume to 6 give the same losses, step by step."""
+    from steptrack.export.config import load_config
+    from steptrack.export.train import train
+
+    torch.set_num_threads(1)
+    text = _small_config(tmp_path, 6).read_text().replace("[optim]", "[optim]\ndecay_at = 1.0")
+    (tmp_path / "det.toml").write_text(text)
+    cfg = load_config(tmp_path / "det.toml")
+    train(cfg, tmp_path / "straight", max_steps=6, seed=3, quiet=True)
+    train(cfg, tmp_path / "resumed", max_steps=3, seed=3, quiet=True)
+    train(cfg, tmp_path / "resumed", max_steps=6, seed=99, resume=True, quiet=True)  # seed kept
+    a = [x["loss"] for x in _rows(tmp_path / "straight") if "loss" in x]
+    b = [x["loss"] for x in _rows(tmp_path / "resumed") if "loss" in x]
+    assert len(a) == len(b) == 6
+    np.testing.assert_allclose(b, a, rtol=1e-6)
+    assert len(set(np.round(a, 6))) == 6  # the steps really differ
+
+
+def test_init_from_copies_matching_weights(tmp_path):
+    from steptrack.export.network import NetConfig, StepNet
+    from steptrack.export.train import init_weights
+
+    torch.manual_seed(0)
+    small = dict(d_model=32, num_heads=4, ffn_dim=64, tower_width=16, omra_map_width=8,
+                 gmsp_width=16, crop_size=64)
+    src = StepNet(NetConfig(num_keypoints=3, **small), pretrained=False)
+    torch.save({"model": src.state_dict()}, tmp_path / "src.pt")
+    dst = StepNet(NetConfig(num_keypoints=5, kp_stride=8, **small), pretrained=False)
+    counts = init_weights(dst, tmp_path / "src.pt")
+    assert counts["copied"] > 0 and counts["new"] > 0
+    torch.testing.assert_close(dst.proj[0].weight, src.proj[0].weight)
+    torch.testing.assert_close(dst.encoder[0].attn.q.weight, src.encoder[0].attn.q.weight)
+    assert dst.phi_kp.shape[0] == 5  # keypoint-count heads stay new
+    assert hasattr(dst, "lateral")
 
 
 def test_bad_config_is_one_line_error(tmp_path):

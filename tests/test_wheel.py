@@ -4,7 +4,8 @@ Builds the wheel with ``pip wheel . --no-deps`` (from a clean copy of the source
 stale ``build/`` in a working checkout can neither leak into the wheel nor be left behind),
 checks its file list, installs it into a fresh venv without system site packages (pip pulls
 numpy, onnxruntime, opencv-python-headless and tqdm; never torch) and runs that venv's
-``steptrack track`` on 300 frames of the real fly video.
+``steptrack track`` on 300 frames of the real fly video and its ``steptrack demo`` on the
+sample clip inside the wheel.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ pytestmark = pytest.mark.slow
 
 FRAMES = 300
 IDS = ("fly0", "fly1")
+DEMO_CLIP = "steptrack/data/demo_flies.mp4"  # the one data file the wheel ships
 # notes/CONTRACTS.md: base columns (decode_failed always present), then <kp>_x,_y,_score
 BASE_COLUMNS = [
     "frame",
@@ -92,9 +94,19 @@ def test_wheel_contents(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     for need in (
         "steptrack/__init__.py",
-        "steptrack/cli.py",
-        "steptrack/cmd_track.py",
+        "steptrack/pipeline.py",
+        "steptrack/cli/__init__.py",
+        "steptrack/cli/__main__.py",
+        "steptrack/cli/track.py",
+        "steptrack/cli/demo.py",
+        "steptrack/analysis/__init__.py",
+        "steptrack/analysis/evaluation.py",
+        "steptrack/analysis/metrics.py",
         "steptrack/io/__init__.py",
+        "steptrack/io/overlay.py",
+        DEMO_CLIP,
+        "steptrack/data/demo_flies_boxes.json",
+        "steptrack/data/README.md",
         "steptrack/models/__init__.py",
         "steptrack/models/flies/memory.onnx",
         "steptrack/models/flies/frame.onnx",
@@ -109,8 +121,10 @@ def test_wheel_contents(wheel):
     tops = {n.split("/")[0] for n in names}
     assert tops == {"steptrack", f"{wheel.name.split('-py')[0]}.dist-info"}, tops
     assert not [n for n in names if n.startswith("tests/") or "/tests/" in n]
-    data = [n for n in names if Path(n).suffix.lower() in DATA_SUFFIXES]
+    data = [n for n in names if Path(n).suffix.lower() in DATA_SUFFIXES and n != DEMO_CLIP]
     assert not data, data
+    clip = zipfile.ZipFile(wheel).getinfo(DEMO_CLIP)
+    assert clip.file_size <= 3_000_000, clip.file_size
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
     requires = [
         line for line in zipfile.ZipFile(wheel).read(meta).decode().splitlines()
@@ -187,3 +201,13 @@ def test_wheel_installs_and_tracks_without_torch(wheel, fly_labels, tmp_path):
     assert [int(row[0]) for row in data] == [f for f in range(FRAMES) for _ in IDS]
     assert [row[1] for row in data] == list(IDS) * FRAMES
     assert not (tmp_path / "tracks.csv.partial").exists()
+
+    # the sample clip comes from the installed package, not from the checkout
+    demo = tmp_path / "demo"
+    r = _run([bindir / "steptrack", "demo", "--out", demo, "--quiet"], timeout=600, env=env,
+             cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    with open(demo / "demo.tracks.csv", newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == expected and len(rows) == 1 + 150 * len(IDS)
+    assert (demo / "demo.overlay.mp4").stat().st_size > 0

@@ -226,3 +226,50 @@ def test_slp(tmp_path, tracks):
             pts = inst.numpy(scores=True)
             np.testing.assert_allclose(pts, tracks.keypoints[fi, ti], equal_nan=True, atol=1e-4)
             assert math.isclose(inst.score, tracks.box_score[fi, ti], abs_tol=1e-5)
+
+
+# -- the same writers as pipeline sinks ----------------------------------------------------
+
+
+def test_tracks_sink_close_abort_and_resume(tmp_path):
+    from steptrack.io.sinks import TracksSink
+
+    rng = np.random.default_rng(0)
+    results = [_result(f, rng) for f in range(6)]
+    full = tmp_path / "full.csv"
+    sink = TracksSink(full, KP, IDS)
+    for f, r in enumerate(results):
+        sink.write(f, None, r)
+    sink.close()
+    assert full.exists() and not partial_path(full).exists()
+
+    out = tmp_path / "t.csv"
+    sink = TracksSink(out, KP, IDS)
+    for f in range(3):
+        sink.write(f, None, results[f])
+    sink.abort()  # interrupted: the .partial stays, nothing final
+    assert not out.exists() and last_complete_frame(partial_path(out), len(IDS)) == 2
+    sink = TracksSink(out, KP, IDS, resume_after=2)  # replayed frames are not written again
+    for f, r in enumerate(results):
+        sink.write(f, None, r)
+    sink.close()
+    assert out.read_text() == full.read_text()
+
+
+def test_overlay_sink_draws_failed_frames_and_abort_removes(tmp_path):
+    import cv2
+    from steptrack.io.sinks import OverlaySink
+
+    frame = np.full((60, 80, 3), 30, np.uint8)
+    res = _result(0, np.random.default_rng(0))
+    sink = OverlaySink(tmp_path / "o.avi", 10, (80, 60), [(0, 1)], 0.5)
+    sink.write(0, frame, res)
+    sink.write(1, None, None)  # decode failure: a placeholder frame
+    sink.close()
+    cap = cv2.VideoCapture(str(sink.path))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 2
+    cap.release()
+    sink = OverlaySink(tmp_path / "p.avi", 10, (80, 60), [], 0.5)
+    sink.write(0, frame, res)
+    sink.abort()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("p")) == []

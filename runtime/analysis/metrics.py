@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .geometry import box_iou
+from ..geometry import box_iou
 
 #: OKS sigma used for every keypoint when a bundle has none: the mean of the 17 COCO person
 #: keypoint sigmas (0.0669; the per-keypoint values range from 0.025 for eyes to 0.107 for

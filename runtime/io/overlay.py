@@ -16,8 +16,8 @@ os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .errors import InputError  # noqa: E402
-from .results import FrameResult  # noqa: E402
+from ..errors import InputError  # noqa: E402
+from ..results import FrameResult  # noqa: E402
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,93 @@
+"""Evaluation results as a readable text table and as JSON (NaN written as null)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..io.atomic import write_text
+
+
+def _json_clean(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _json_clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_json_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _json_clean(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_json(result: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Write ``result`` as JSON (NaN -> null) atomically: a temp file renamed into place."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return write_text(p, json.dumps(_json_clean(dict(result)), indent=2) + "\n")
+
+
+def _fmt(v: Any, pct: bool = False) -> str:
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "-"
+        return f"{100 * v:.1f}" if pct else f"{v:.3g}" if abs(v) >= 1000 else f"{v:.2f}"
+    return str(v)
+
+
+def format_table(result: Mapping[str, Any]) -> str:
+    """A readable text report of a :func:`steptrack.analysis.evaluation.evaluate_arrays` result."""
+    cols = [
+        ("target", "target", False),
+        ("gt", "gt", False),
+        ("frames", "frames", False),
+        ("MSE px2", "mse", False),
+        ("OKS", "oks", False),
+        ("PDJ.05%", "pdj@0.05", True),
+        ("PDJ.08%", "pdj@0.08", True),
+        ("mIoU", "mean_iou", False),
+        ("AUC", "op_auc", False),
+        ("OP.5%", "op@0.50", True),
+        ("OP.75%", "op@0.75", True),
+        ("swaps", "swap_frames", False),
+        ("lost", "lost_frames", False),
+    ]
+    rows = [[h for h, _, _ in cols]]
+    for d in [*result["targets"], result["overall"]]:
+        rows.append([_fmt(d[k], pct) for _, k, pct in cols])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(cols))]
+    lines = [
+        "  ".join(c.rjust(w) if i > 1 else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
+        for r in rows
+    ]
+    lines.insert(1, "-" * len(lines[0]))
+    lines.insert(len(lines) - 1, "-" * len(lines[0]))
+    out = [
+        f"frames {result['first_frame']}..{result['last_frame']}: "
+        f"{result['frames_evaluated']} labelled frames evaluated",
+        *lines,
+        "",
+        "per-keypoint error, all targets (px):",
+    ]
+    pk = result["overall"]["per_keypoint"]
+    nw = max([len(n) for n in pk] + [8])
+    out.append(f"{'keypoint'.ljust(nw)}  {'mean':>7}  {'median':>7}  {'scored':>6}  {'missed':>6}")
+    for name, d in pk.items():
+        out.append(
+            f"{name.ljust(nw)}  {_fmt(d['mean_px']):>7}  {_fmt(d['median_px']):>7}  "
+            f"{d['count']:>6}  {d['missing']:>6}"
+        )
+    um = [t for t, g in result["matching"].items() if g is None]
+    if um:
+        out.append(f"tracks without ground truth (not scored): {', '.join(um)}")
+    if result.get("unmatched_gt"):
+        out.append(f"ground-truth tracks without a track: {', '.join(result['unmatched_gt'])}")
+    return "\n".join(out)

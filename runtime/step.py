@@ -1,0 +1,298 @@
+"""One tracking step as pure functions over a small per-target state (design.md §5).
+
+A step for N targets reads: :func:`plan_crop` for each target, one batched frame-graph call
+(the Tracker's), :func:`decode_target` for each target, :func:`resolve_collisions` across
+targets, then :func:`update_due` and :func:`advance` for each target. Nothing here runs a
+network or keeps state between calls: each function takes its inputs and returns new values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .encoding import box_ltrb_map, cell_centers, decode, gaussian_map
+from .geometry import Crop, box_iou, search_crop, xyxy_center_size
+from .spec import CropGeometry, ModelSpec
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracking-loop settings (all have the paper's or a measured default)."""
+
+    tau: float = 0.6
+    min_update_interval: int = 1
+    lost_threshold: float = 0.25
+    lost_search_scale: float = 1.25
+    size_smoothing: float = 0.5  # weight of the new box size in the search-region size
+    overlap_block_iou: float = 0.5  # refuse a memory update onto another target
+    hold_on_overlap: bool = True  # of two overlapping targets, the one that jumped holds still
+    full_recompute: bool = False  # rerun the memory graph every frame (benchmark / parity)
+    snap_crops: bool = True  # search-region centre to whole pixels, side to a 1% log grid
+
+    def __post_init__(self) -> None:
+        if self.min_update_interval < 1:
+            raise ValueError(f"min_update_interval must be >= 1, got {self.min_update_interval}")
+
+    @classmethod
+    def from_spec(cls, spec: ModelSpec, **overrides: object) -> TrackerConfig:
+        """The bundle's tau and update interval, then ``overrides`` (None values are skipped).
+
+        Example:
+            >>> TrackerConfig.from_spec(bundle.spec, tau=0.5, full_recompute=True)
+        """
+        values: dict[str, object] = {"tau": spec.tau,
+                                     "min_update_interval": spec.min_update_interval}
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True, eq=False)
+class MemorySlot:
+    """One memory frame of a target: its backbone features and its box encoding."""
+
+    feat: np.ndarray  # (C, H, W) features from the frame graph
+    bom: np.ndarray  # (4, H, W) LTRB box map B_om
+    bgm: np.ndarray  # (H, W) box Gaussian B_gm
+
+
+@dataclass(frozen=True, eq=False)
+class TargetState:
+    """Everything the tracker keeps for one target between frames."""
+
+    target_id: str
+    center: np.ndarray  # search-region centre (image x, y)
+    size: np.ndarray  # smoothed target size (w, h) for the search region
+    last_good_center: np.ndarray  # where a lost target is searched for
+    last_good_size: np.ndarray
+    memory: tuple[MemorySlot, ...]  # slot 0 is the initial frame, the last the most recent
+    lost: bool = False
+    frames_since_update: int = 0
+    updates: int = 0  # memory updates by the confidence rule since init
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """One target's decoding on one frame (image coordinates) and what collisions made of it."""
+
+    box_xyxy: np.ndarray  # (4,)
+    box_score: float
+    keypoints: np.ndarray  # (K, 3): x, y, score
+    anchor_xyxy: np.ndarray  # the box the state follows: this box, or the given one (top-down)
+    hold: bool = False  # collapsed onto another target: keep the last position
+    blocked: bool = False  # overlaps another target: no memory update
+
+
+# ------------------------------------------------------------------ rules
+
+
+def should_update_memory(
+    box_score: float, kp_scores: np.ndarray, tau: float, frames_since_update: int,
+    min_interval: int, blocked: bool = False,
+) -> bool:
+    """Paper rule: box score > tau and at least half the keypoint scores > tau (and spacing)."""
+    if blocked or frames_since_update < min_interval:
+        return False
+    k = np.asarray(kp_scores, dtype=np.float64)
+    return bool(box_score > tau and k.size > 0 and np.mean(k > tau) >= 0.5)
+
+
+def overlap_movers(boxes_xyxy: np.ndarray, prev_centers: np.ndarray, thr: float) -> np.ndarray:
+    """(N,) bool: targets whose box overlaps another's (IoU > thr) and moved further than it.
+
+    When two targets collapse onto one animal, the one that jumped is the likely mistake.
+    """
+    n = len(boxes_xyxy)
+    hold = np.zeros(n, dtype=bool)
+    if n < 2:
+        return hold
+    centers = (boxes_xyxy[:, :2] + boxes_xyxy[:, 2:]) / 2
+    moved = np.linalg.norm(centers - prev_centers, axis=1)
+    ious = box_iou(boxes_xyxy[:, None], boxes_xyxy[None])
+    for i in range(n):
+        for j in range(n):
+            if i != j and ious[i, j] > thr and moved[i] > moved[j]:
+                hold[i] = True
+    return hold
+
+
+def overlap_blocked(boxes_xyxy: np.ndarray, i: int, thr: float) -> bool:
+    """True when target i's box overlaps another target's box by IoU > thr."""
+    if len(boxes_xyxy) < 2:
+        return False
+    ious = box_iou(boxes_xyxy[i][None], boxes_xyxy)
+    ious[i] = 0.0
+    return bool(np.max(ious) > thr)
+
+
+# ------------------------------------------------------------------ crops
+
+
+def snap_region(
+    center: np.ndarray, size: np.ndarray, step: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centre to whole pixels; sqrt(w*h) to a log grid of ``step`` (aspect kept)."""
+    c = np.round(np.asarray(center, dtype=np.float64))
+    sz = np.maximum(np.asarray(size, dtype=np.float64), 1e-6)
+    g = float(np.sqrt(sz[0] * sz[1]))
+    q = float(np.exp(np.round(np.log(g) / np.log1p(step)) * np.log1p(step)))
+    return c, sz * (q / g)
+
+
+def region_crop(center: np.ndarray, size: np.ndarray, geometry: CropGeometry,
+                cfg: TrackerConfig, scale: float = 1.0) -> Crop:
+    """The search crop around a target at ``center`` of ``size`` (search area x ``scale``)."""
+    if cfg.snap_crops:
+        # Snapping absorbs sub-pixel noise between runs (ONNX vs PyTorch, threads), so
+        # tiny numerical differences cannot grow through the loop into different tracks.
+        center, size = snap_region(center, size)
+    return search_crop(center, size, geometry.search_area_factor * scale, geometry.crop_size)
+
+
+def plan_crop(state: TargetState, given_xyxy: np.ndarray | None, geometry: CropGeometry,
+              cfg: TrackerConfig) -> Crop:
+    """Where to look for a target: the given box (top-down), else its last position, or a
+    wider region around its last confident position while it is lost."""
+    if given_xyxy is not None:
+        c, sz = xyxy_center_size(given_xyxy)
+        return region_crop(c, sz, geometry, cfg)
+    if state.lost:
+        return region_crop(state.last_good_center, state.last_good_size, geometry, cfg,
+                           cfg.lost_search_scale)
+    return region_crop(state.center, state.size, geometry, cfg)
+
+
+# ------------------------------------------------------------------ decoding
+
+
+def cells_inside(crop: Crop, box_xyxy: np.ndarray, feature_size: int, stride: int) -> np.ndarray:
+    """(H, W) bool: feature cells of ``crop`` whose centres fall inside an image-space box."""
+    b = crop.box_to_crop(box_xyxy)
+    c = cell_centers(feature_size, stride)
+    return (c[..., 0] >= b[0]) & (c[..., 0] <= b[2]) & (c[..., 1] >= b[1]) & (c[..., 1] <= b[3])
+
+
+def mask_box_cells(maps: np.ndarray, crop: Crop, box_xyxy: np.ndarray,
+                   crop_size: int) -> np.ndarray:
+    """``maps`` (..., H, W) with the cells inside an image-space box set to -inf.
+
+    The grid is the maps' own (stride = crop_size // W), so box maps and finer keypoint maps
+    are each masked on theirs. A box covering every cell leaves the maps as they are.
+    """
+    size = maps.shape[-1]
+    inside = cells_inside(crop, box_xyxy, size, crop_size // size)
+    if inside.all():
+        return maps
+    return np.where(inside, -np.inf, maps)
+
+
+def decode_target(out: Mapping[str, np.ndarray], i: int, crop: Crop, geometry: CropGeometry,
+                  exclude: np.ndarray | None = None,
+                  anchor: np.ndarray | None = None) -> Estimate:
+    """Decode row i of the frame-graph outputs into image space.
+
+    Args:
+        out: frame-graph outputs (bgm, ltrb, kgm, kom; batch first).
+        i: the target's row. crop: its search crop.
+        geometry: the bundle's crop geometry.
+        exclude: an image xyxy box whose cells are masked (another target's).
+        anchor: the box the state follows (top-down mode); default the decoded box.
+    """
+    bgm, kgm = out["bgm"][i], out["kgm"][i]
+    if exclude is not None:
+        bgm = mask_box_cells(bgm, crop, exclude, geometry.crop_size)
+        kgm = mask_box_cells(kgm, crop, exclude, geometry.crop_size)
+    d = decode(bgm, out["ltrb"][i], kgm, out["kom"][i], geometry.stride, geometry.crop_size)
+    box = crop.box_to_image(d.box_xyxy)
+    kps = d.keypoints.copy()
+    kps[:, :2] = crop.to_image(kps[:, :2])
+    return Estimate(box, d.box_score, kps, box if anchor is None else anchor)
+
+
+def resolve_collisions(
+    estimates: Sequence[Estimate], prev_centers: np.ndarray, out: Mapping[str, np.ndarray],
+    crops: Sequence[Crop], geometry: CropGeometry, cfg: TrackerConfig, top_down: bool = False,
+) -> list[Estimate]:
+    """Settle targets that landed on the same animal.
+
+    Every estimate overlapping another (IoU > ``cfg.overlap_block_iou``) is ``blocked`` from
+    updating memory. With ``cfg.hold_on_overlap`` (and not top-down), of two overlapping
+    targets the one that moved further from its previous centre is decoded again with the
+    other's cells masked out, and ``hold`` keeps its state where it was. Blocking and the
+    masks are judged on the boxes as first decoded.
+    """
+    boxes = np.stack([e.box_xyxy for e in estimates])
+    hold = np.zeros(len(boxes), dtype=bool)
+    if cfg.hold_on_overlap and not top_down:
+        hold = overlap_movers(boxes, prev_centers, cfg.overlap_block_iou)
+    resolved = []
+    for i, est in enumerate(estimates):
+        if hold[i]:
+            # Look again outside the target it collapsed onto (the one that stayed).
+            ious = box_iou(boxes[i][None], boxes)
+            ious[i] = -1.0
+            est = decode_target(out, i, crops[i], geometry, exclude=boxes[int(np.argmax(ious))])
+        resolved.append(dataclasses.replace(
+            est, hold=bool(hold[i]), blocked=overlap_blocked(boxes, i, cfg.overlap_block_iou)))
+    return resolved
+
+
+# ------------------------------------------------------------------ state
+
+
+def memory_slot(feat: np.ndarray, crop: Crop, box_xyxy: np.ndarray,
+                geometry: CropGeometry) -> MemorySlot:
+    """A memory frame: features ``feat`` with an image box encoded on the crop's feature grid."""
+    g = geometry
+    b = crop.box_to_crop(box_xyxy)
+    c = (b[:2] + b[2:]) / 2
+    bom = box_ltrb_map(b, g.feature_size, g.stride, g.crop_size)
+    bgm = gaussian_map(c[None], g.feature_size, g.stride, g.sigma_cells)
+    return MemorySlot(feat, bom, bgm)
+
+
+def start_state(target_id: str, box_xyxy: np.ndarray, slot: MemorySlot, num_memory: int,
+                updates: int = 0) -> TargetState:
+    """A target (re)started from a box: every memory slot is that frame ({s0, s0})."""
+    c, sz = xyxy_center_size(box_xyxy)
+    return TargetState(target_id, c, sz, c.copy(), sz.copy(), (slot,) * num_memory,
+                       updates=updates)
+
+
+def update_due(state: TargetState, est: Estimate, cfg: TrackerConfig) -> bool:
+    """The memory-update rule for this frame (counting it toward the update interval)."""
+    return should_update_memory(est.box_score, est.keypoints[:, 2], cfg.tau,
+                                state.frames_since_update + 1, cfg.min_update_interval,
+                                est.blocked)
+
+
+def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
+            cfg: TrackerConfig) -> TargetState:
+    """The state after one frame.
+
+    A target is lost while its box score is below ``cfg.lost_threshold``. Unless lost or held,
+    it moves to its anchor box, with the search size smoothed, and that position becomes the
+    last confident one when the score exceeds tau or memory is updated. ``update`` (the new
+    recent memory frame, when :func:`update_due` held) replaces the most recent slot.
+    """
+    lost = est.box_score < cfg.lost_threshold
+    center, size = state.center, state.size
+    good_center, good_size = state.last_good_center, state.last_good_size
+    if not lost and not est.hold:
+        c, sz = xyxy_center_size(est.anchor_xyxy)
+        a = cfg.size_smoothing
+        center = c
+        size = a * np.maximum(sz, 1.0) + (1 - a) * state.size
+        if update is not None or est.box_score > cfg.tau:
+            good_center, good_size = c.copy(), size.copy()
+    memory, since, updates = state.memory, state.frames_since_update + 1, state.updates
+    if update is not None:
+        memory = (memory[0], *memory[2:], update)
+        since, updates = 0, updates + 1
+    return dataclasses.replace(
+        state, center=center, size=size, last_good_center=good_center,
+        last_good_size=good_size, memory=memory, lost=lost, frames_since_update=since,
+        updates=updates)

@@ -1,0 +1,82 @@
+"""model.json: one CropGeometry, written as a "geometry" object; old flat manifests load."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+from steptrack.errors import BundleError
+from steptrack.spec import BoxRule, CropGeometry, ModelSpec
+
+from .support import ROOT
+
+FLIES = ROOT / "models" / "flies" / "model.json"
+
+
+def test_old_flat_manifest_loads_into_geometry():
+    d = json.loads(FLIES.read_text())
+    assert "geometry" not in d and "crop_size" in d  # the shipped bundle is the old layout
+    spec = ModelSpec.load(FLIES)
+    g = spec.geometry
+    assert (g.crop_size, g.stride, g.search_area_factor, g.sigma_cells) == (
+        d["crop_size"], d["stride"], d["search_area_factor"], d["sigma_cells"])
+    assert (g.pad_frac, g.min_pad_px) == (d["box_rule"]["pad_frac"], d["box_rule"]["min_pad_px"])
+    assert g.kp_stride == g.stride and g.gmsp_upsample == 2  # defaults for old manifests
+    # the flat names still read through
+    assert (spec.crop_size, spec.stride, spec.feature_size) == (224, 16, 14)
+    assert spec.box_rule == BoxRule(d["box_rule"]["pad_frac"], d["box_rule"]["min_pad_px"])
+
+
+def test_manifest_round_trip_writes_one_geometry_object():
+    spec = ModelSpec.load(FLIES)
+    spec = dataclasses.replace(spec, geometry=dataclasses.replace(spec.geometry, kp_stride=8))
+    d = json.loads(spec.to_json())
+    assert d["geometry"]["kp_stride"] == 8 and d["geometry"]["pad_frac"] == 0.1
+    assert not {"crop_size", "stride", "box_rule", "sigma_cells"} & set(d)
+    again = ModelSpec.from_dict(d)
+    assert again == spec
+    assert again.geometry.kp_feature_size == 28 and again.kp_stride == 8
+
+
+def test_flat_constructor_keywords_and_export_style_rebuild():
+    spec = ModelSpec(name="m", keypoints=("a", "b"), crop_size=192, stride=16,
+                     search_area_factor=2.5, sigma_cells=0.8, box_rule=BoxRule(0.2, 4.0))
+    assert spec.geometry == CropGeometry(192, 16, 2.5, 0.8, 2, 0.2, 4.0, 16)
+    # what export does: rebuild from the instance dict with the box rule as a dict
+    again = ModelSpec.from_dict({**spec.__dict__, "box_rule": spec.box_rule.__dict__,
+                                 "export_check": {"max_abs_diff": 0.0}})
+    assert again.geometry == spec.geometry and again.export_check == {"max_abs_diff": 0.0}
+    assert dataclasses.replace(spec, min_update_interval=3).geometry == spec.geometry
+    assert dataclasses.replace(spec, crop_size=224).geometry.crop_size == 224
+
+
+def test_geometry_and_flat_keys_must_agree():
+    d = json.loads(ModelSpec.load(FLIES).to_json())
+    ModelSpec.from_dict({**d, "crop_size": d["geometry"]["crop_size"]})  # same value: fine
+    with pytest.raises(BundleError, match="disagree"):
+        ModelSpec.from_dict({**d, "crop_size": 192})
+    with pytest.raises(BundleError, match="disagree"):
+        ModelSpec.from_dict({**d, "box_rule": {"pad_frac": 0.3, "min_pad_px": 8.0}})
+
+
+@pytest.mark.parametrize("geometry,words", [
+    ({"crop": 224}, "unknown keys"),
+    ({"crop_size": 224, "stride": 15}, "multiple of stride"),
+    ({"kp_stride": 32}, "kp_stride 32 must divide stride 16"),
+    ({"kp_stride": 6}, "kp_stride 6"),
+    ({"stride": 0}, "positive integer"),
+    ({"search_area_factor": -1.0}, "positive"),
+])
+def test_bad_geometry_is_a_bundle_error(geometry, words):
+    d = json.loads(ModelSpec.load(FLIES).to_json())
+    with pytest.raises(BundleError, match=words):
+        ModelSpec.from_dict({**d, "geometry": geometry})
+
+
+def test_other_unknown_keys_still_rejected():
+    d = json.loads(FLIES.read_text())
+    with pytest.raises(BundleError, match="unknown keys"):
+        ModelSpec.from_dict({**d, "crop_sise": 224})
+    with pytest.raises(BundleError, match="bad crop geometry"):
+        ModelSpec.from_dict({**d, "box_rule": {"pad": 0.1}})
