@@ -10,6 +10,10 @@ one process run so they can be compared as ratios:
   full       one target, memory graph rerun on every frame (the same results, slower)
   batched    N targets through one batched tracker (frames/s; per-target = x N)
   sequential N targets as N single-target trackers stepped one after another
+  reacquire  N targets batched with re-acquisition (and close-contact claims) on vs off,
+             passes interleaved, on a clip where nobody is lost (the ratio should be ~1);
+             then the last target's animal painted out after the first frame, so it is
+             lost and searching on every frame: ms per lost frame vs a normal frame
 Without --video, synthetic 1024x1024 frames with moving bright ellipses are used.
 """
 
@@ -74,16 +78,71 @@ def video_frames(path: str, n: int, start: int = 0):
     return frames, float(np.median(times)) if times else float("nan")
 
 
-def run_tracker(bundle, frames, boxes, threads, precision, full=False):
-    """One pass: init on frame 0, step through the rest; returns (seconds for steps, stats)."""
+def run_tracker(bundle, frames, boxes, threads, precision, full=False, reacquire=True,
+                trace=None):
+    """One pass: init on frame 0, step through the rest; returns (seconds for steps, stats).
+
+    ``reacquire=False`` turns re-acquisition and close-contact claims off; ``trace`` (a
+    list) receives each frame's FrameResult.
+    """
     tr = Tracker(bundle, threads=threads, precision=precision,
                  config=TrackerConfig(tau=bundle.spec.tau, full_recompute=full,
-                                      min_update_interval=bundle.spec.min_update_interval))
-    tr.init(frames[0], boxes)
+                                      min_update_interval=bundle.spec.min_update_interval,
+                                      reacquire=reacquire, claims=reacquire))
+    res = tr.init(frames[0], boxes)
+    if trace is not None:
+        trace.append(res)
     t = time.perf_counter()
     for f in frames[1:]:
-        tr.step(f)
+        res = tr.step(f)
+        if trace is not None:
+            trace.append(res)
     return time.perf_counter() - t, tr.stats
+
+
+def paint_out(frames, results, target: int, color) -> list:
+    """Frames with one target's tracked box (grown 1.5x) filled with ``color`` from frame 1."""
+    out = [frames[0]]
+    for f, r in zip(frames[1:], results[1:]):
+        b = np.asarray(r[target].box_xyxy, np.float64)
+        c, half = (b[:2] + b[2:]) / 2, 0.75 * (b[2:] - b[:2])
+        x0, y0 = np.maximum(np.floor(c - half), 0).astype(int)
+        x1, y1 = np.ceil(c + half).astype(int)
+        g = f.copy()
+        g[y0:y1, x0:x1] = color
+        out.append(g)
+    return out
+
+
+def reacquire_costs(bundle, frames, boxes, args) -> dict:
+    """Re-acquisition on vs off where nobody is lost, and the cost of a lost frame."""
+    from steptrack.reacquire import sweep_frames
+
+    on, off, trace = [], [], []
+    run_tracker(bundle, frames[: min(len(frames), 10)], boxes, args.threads, args.prec)
+    for k in range(args.repeats):
+        for flag, acc in ((True, on), (False, off)) if k % 2 == 0 else ((False, off), (True, on)):
+            dt, _ = run_tracker(bundle, frames, boxes, args.threads, args.prec,
+                                reacquire=flag, trace=trace if flag and not trace else None)
+            acc.append((len(frames) - 1) / dt)
+    lost_any = any(t.lost for r in trace[1:] for t in r)
+    color = tuple(int(v) for v in np.median(frames[0].reshape(-1, 3), axis=0))
+    hidden = paint_out(frames, trace, len(boxes) - 1, color)
+    _, st = run_tracker(bundle, hidden, boxes, args.threads, args.prec)
+    h, w = frames[0].shape[:2]
+    size = boxes[-1, 2:]
+    cfg = TrackerConfig()
+    return {
+        "cached_on": statistics.median(on), "cached_off": statistics.median(off),
+        "on_over_off": statistics.median(on) / statistics.median(off),
+        "lost_on_clip": lost_any,
+        "lost_frames": st.search_frames, "reacquired_while_hidden": st.reacquired,
+        "ms_per_lost_frame": 1000 * st.search_seconds / max(1, st.search_frames),
+        "ms_per_frame_nobody_lost": 1000 / statistics.median(on),
+        "crops_per_lost_frame": st.search_crops / max(1, st.search_frames),
+        "search_budget": cfg.search_budget,
+        "full_sweep_frames": sweep_frames(size, (w, h), bundle.spec.geometry, cfg),
+    }
 
 
 def median_fps(bundle, frames, boxes, threads, precision, repeats, full=False):
@@ -168,6 +227,7 @@ def bench_precision(bundle, frames, boxes, args) -> dict:
         out["gflop_per_call"] = flops
         fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000
         out["frame_graph_gflops_per_s"] = flops["frame"] / fg_s if fg_s else None
+    out["reacquire"] = reacquire_costs(bundle, frames, boxes, args)
     if len(boxes) > 1:
         batched, stb = median_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
         seq = sequential_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
@@ -231,6 +291,13 @@ def main(argv=None) -> int:
                   f"({r['batched_per_target']:.1f} target-frames/s), one after another "
                   f"{r['sequential']:.1f} FPS, batched/sequential {r['batched_over_sequential']:.2f}x, "
                   f"cost vs one target {r['batched_cost_vs_one_target']:.2f}x")
+        ra = r["reacquire"]
+        print(f"[{prec}] {len(boxes)} targets, re-acquisition on {ra['cached_on']:.1f} FPS vs off "
+              f"{ra['cached_off']:.1f} FPS: ratio {ra['on_over_off']:.3f} (nobody lost: "
+              f"{not ra['lost_on_clip']}); one target hidden: {ra['ms_per_lost_frame']:.1f} ms "
+              f"per lost frame ({ra['crops_per_lost_frame']:.1f} search crops) vs "
+              f"{ra['ms_per_frame_nobody_lost']:.1f} ms; full sweep "
+              f"{ra['full_sweep_frames']} frames at {ra['search_budget']} crops a frame")
         print(f"[{prec}] per frame (ms): " + ", ".join(
             f"{k} {v:.2f}" for k, v in r["stages_ms_per_frame"].items()))
         if "end_to_end_reader_thread" in r:

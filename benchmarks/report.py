@@ -168,7 +168,9 @@ def plot_op(results: dict, path: Path, title: str) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("bundle", choices=["flies", "openfield"])
+    p.add_argument("bundle", choices=["flies", "openfield"], help="which validation set")
+    p.add_argument("--model", default=None,
+                   help="bundle name or folder to evaluate (default: the shipped one of that name)")
     p.add_argument("--precision", nargs="+", default=["fp32"])
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--work", default=str(ROOT / "runs"))
@@ -177,7 +179,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    bundle = steptrack.load(a.bundle)
+    bundle = steptrack.load(a.model or a.bundle)
     curves = {}
     summary = {"bundle": a.bundle, "machine": platform.processor() or platform.machine(),
                "results": {}}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,15 +18,21 @@ from .network import NetConfig
 
 @dataclass
 class DataConfig:
-    """Where the labels are and how they split. Paths are relative to the working directory."""
+    """Where the labels are and how they split.
+
+    Paths in a TOML config are relative to the config file's folder. The split is, in order
+    of precedence: ``split`` (a split.json), ``val_every``, ``train_frames``/``val_frames``.
+    """
 
     labels: str = ""
     train_frames: tuple[int, int] | None = None  # [start, stop) of video frames to train on
     val_frames: tuple[int, int] | None = None
     val_every: int = 0  # image data: every n-th labelled image is validation (0: none)
+    split: str = ""  # split.json: {"train": [...], "test": [...]} by source name + frame
     mode: str = "auto"  # natural | synthetic | auto
     cache_dir: str | None = None
     oks_sigmas: tuple[float, ...] = ()  # empty: steptrack's documented default
+    pcutoff: float | None = None  # DLC config.yaml's pcutoff, recorded in the bundle
 
 
 @dataclass
@@ -47,7 +54,8 @@ class OptimConfig:
     photometric: bool = True
     threads: int = 0  # 0: torch default
     bf16_backbone: bool = True  # frozen-trunk forward under bf16 autocast (AVX-512 BF16 / AMX)
-    init_from: str = ""  # a checkpoint (.pt) to start from; tensors whose shapes differ stay new
+    init_from: str = ""  # checkpoint .pt, run folder or bundle to start from (shape-matched)
+    time_budget_s: float = 0.0  # >0: stop after this many seconds of training, keep best.pt
 
 
 @dataclass
@@ -135,17 +143,110 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     return cfg
 
 
-def load_config(path: str | Path) -> TrainConfig:
-    """Read a TOML training config; ConfigError on a missing file or bad content."""
+#: Path-valued keys per section; in a TOML file they are relative to the file's folder.
+PATH_KEYS = {"data": ("labels", "cache_dir", "split"), "model": ("backbone_weights",),
+             "optim": ("init_from",)}
+
+
+def _looks_like_path(value: str) -> bool:
+    return "/" in value or "\\" in value or value.endswith((".pt", ".pth")) or value[:1] in ".~"
+
+
+def resolve_paths(d: dict[str, Any], base: Path) -> dict[str, Any]:
+    """Make the path keys of a config dict absolute, relative to ``base``.
+
+    ``optim.init_from`` may also name a shipped bundle (``"flies"``): a value that is neither
+    an existing path under ``base`` nor path-like is kept as it is.
+    """
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in d.items()}
+    for sec, keys in PATH_KEYS.items():
+        table = out.get(sec)
+        if not isinstance(table, dict):
+            continue
+        for key in keys:
+            v = table.get(key)
+            if not isinstance(v, str) or not v:
+                continue
+            p = Path(v).expanduser()
+            if p.is_absolute():
+                continue
+            cand = (base / p).resolve()
+            if key == "init_from" and not cand.exists() and not _looks_like_path(v):
+                continue
+            table[key] = str(cand)
+    return out
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a dict with its path keys resolved against the file's folder."""
     p = Path(path)
     try:
-        d = tomllib.loads(p.read_text())
+        d = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {p}") from None
-    except tomllib.TOMLDecodeError as e:
+    except IsADirectoryError:
+        raise ConfigError(f"{p} is a folder, not a TOML config") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"{p} is not valid TOML: {e}") from None
+    return resolve_paths(d, p.resolve().parent)
+
+
+def merge_dicts(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with the tables of ``over`` merged in key by key (``over`` wins)."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k].update(v)
+        else:
+            out[k] = dict(v) if isinstance(v, dict) else v
+    return out
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """Read a TOML training config (paths relative to its folder), with optional overrides.
+
+    Raises:
+        ConfigError: a missing file, bad TOML, unknown keys or inconsistent values.
+    """
+    d = read_toml(path)
+    if overrides:
+        d = merge_dicts(_spread_geometry(d), _spread_geometry(overrides))
     return config_from_dict(d)
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if v == v and abs(v) != float("inf") else ("nan" if v != v else
+                                                                   ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ConfigError(f"cannot write {v!r} to TOML")
+
+
+def config_to_toml(cfg: TrainConfig, header: str = "") -> str:
+    """The whole config as TOML that :func:`load_config` reads back to an equal config.
+
+    The crop geometry is written once, in ``[geometry]``; unset (None) values are left out.
+    """
+    d = config_to_dict(cfg)
+    d["model"]["kp_stride"] = cfg.model.kp_stride
+    geo = {k: d[secs[0]][k] for k, secs in GEOMETRY_KEYS.items()}
+    for k, secs in GEOMETRY_KEYS.items():
+        for sec in secs:
+            d[sec].pop(k, None)
+    lines = [f"# {h}" if h else "#" for h in header.splitlines()] if header else []
+    lines.append(f"name = {_toml_value(d.pop('name'))}")
+    for sec, table in [("geometry", geo), *d.items()]:
+        lines += ["", f"[{sec}]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None]
+    return "\n".join(lines) + "\n"

@@ -25,6 +25,7 @@ from ..encoding import box_ltrb_map, gaussian_map, keypoint_offset_map
 from ..errors import ConfigError, InputError
 from ..geometry import box_from_keypoints, search_crop, xyxy_center_size, xyxy_to_xywh
 from ..io.labels import Instance, LabeledFrame, PoseData
+from ..io.video import list_images
 
 log = logging.getLogger(__name__)
 
@@ -116,10 +117,8 @@ class FrameStore:
         source = str(source)
         if os.path.isdir(source):
             files = self._folders.get(source)
-            if files is None:
-                files = sorted(
-                    str(p) for p in Path(source).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES
-                )
+            if files is None:  # the order steptrack track reads a folder in (natural)
+                files = [str(p) for p in list_images(source)]
                 self._folders[source] = files
             if not 0 <= frame_index < len(files):
                 raise InputError(f"frame {frame_index} not in image folder {source}")

@@ -20,13 +20,22 @@ import numpy as np
 import onnx
 import torch
 from steptrack.errors import StepError
-from steptrack.spec import BoxRule, ModelSpec
+from steptrack.spec import CropGeometry, ModelSpec
 from torch import nn
 from tqdm import tqdm
 
 from .config import TrainConfig
+from .data import infer_flip_pairs
 from .network import StepNet
-from .train import build_samplers, load_checkpoint, net_from_checkpoint, resolve_sigmas
+from .train import (
+    build_samplers,
+    compact_checkpoint,
+    load_checkpoint,
+    net_from_checkpoint,
+    resolve_checkpoint,
+    resolve_sigmas,
+    run_provenance,
+)
 
 log = logging.getLogger(__name__)
 
@@ -112,21 +121,32 @@ def verify(bundle_dir: Path, net: StepNet, spec: ModelSpec, samples: list[dict])
 
 
 def spec_from(cfg: TrainConfig, name: str, keypoints, skeleton, sigmas, provenance,
-              metrics) -> ModelSpec:
+              metrics, kp_decoder: str = "offset") -> ModelSpec:
     m, s = cfg.model, cfg.sampler
+    geometry = CropGeometry(
+        crop_size=m.crop_size, stride=m.stride, search_area_factor=s.search_area_factor,
+        sigma_cells=s.sigma_cells, gmsp_upsample=m.gmsp_upsample, pad_frac=s.pad_frac,
+        min_pad_px=s.min_pad_px, kp_stride=m.kp_stride, kp_decoder=kp_decoder,
+    )
     return ModelSpec(
         name=name, keypoints=tuple(keypoints), skeleton=tuple(tuple(e) for e in skeleton),
-        oks_sigmas=tuple(float(v) for v in sigmas), crop_size=m.crop_size, stride=m.stride,
-        search_area_factor=s.search_area_factor, norm_mean=m.norm_mean, norm_std=m.norm_std,
-        sigma_cells=s.sigma_cells, num_memory=m.num_memory, d_model=m.d_model, encoder=m.encoder,
-        box_rule=BoxRule(s.pad_frac, s.min_pad_px), provenance=provenance, metrics=metrics,
+        oks_sigmas=tuple(float(v) for v in sigmas), geometry=geometry,
+        flip_pairs=infer_flip_pairs(keypoints), norm_mean=m.norm_mean, norm_std=m.norm_std,
+        num_memory=m.num_memory, d_model=m.d_model, encoder=m.encoder,
+        provenance=provenance, metrics=metrics,
     )
 
 
 def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
                   name: str | None = None, quiet: bool = False,
-                  verify_samples: int = 4, min_update_interval: int = 1) -> ModelSpec:
-    """Export, verify and write a bundle atomically (temp folder, then rename)."""
+                  verify_samples: int = 4, min_update_interval: int = 1,
+                  kp_decoder: str = "offset", with_weights: bool = False) -> ModelSpec:
+    """Export, verify and write a bundle atomically (temp folder, then rename).
+
+    ``checkpoint`` may be a run folder (its best.pt). ``with_weights`` also stores the
+    compact PyTorch checkpoint as BUNDLE/reference.pt (``train --init-from BUNDLE``).
+    """
+    checkpoint = resolve_checkpoint(checkpoint)
     ckpt = load_checkpoint(checkpoint)
     net, cfg = net_from_checkpoint(ckpt)
     steps = tqdm(total=3, desc="export", disable=quiet)
@@ -139,15 +159,20 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
         "exported": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "torch": torch.__version__, "onnx": onnx.__version__, "opset": opset,
         "config": ckpt["config"],
+        **run_provenance(ckpt, cfg, data),
     }
+    if with_weights:
+        provenance["reference"] = "reference.pt"
     spec = spec_from(cfg, name or cfg.name, data.keypoint_names, data.skeleton,
-                     resolve_sigmas(cfg), provenance, dict(ckpt.get("extra", {})))
+                     resolve_sigmas(cfg), provenance, dict(ckpt.get("extra", {})), kp_decoder)
     spec = dataclasses.replace(spec, min_update_interval=int(min_update_interval))
     bundle_dir = Path(bundle_dir)
     bundle_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=bundle_dir.parent))
     try:
         _export_graphs(net, tmp, opset)
+        if with_weights:
+            torch.save(compact_checkpoint(ckpt), tmp / "reference.pt")
         steps.update(1)
         (tmp / "model.json").write_text(spec.to_json())
         rng = np.random.default_rng(7)
@@ -157,8 +182,7 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
         if check["max_abs_diff"] > EXPORT_TOLERANCE:
             raise StepError(f"export check failed: max |onnxruntime - torch| = "
                             f"{check['max_abs_diff']:.2e} > {EXPORT_TOLERANCE:g}")
-        spec = ModelSpec.from_dict({**spec.__dict__, "box_rule": spec.box_rule.__dict__,
-                                    "export_check": check})
+        spec = dataclasses.replace(spec, export_check=check)
         (tmp / "model.json").write_text(spec.to_json())
         if bundle_dir.exists():
             shutil.rmtree(bundle_dir)

@@ -1,17 +1,22 @@
 """``steptrack train``: train STEP on labelled data, resumable, with validation metrics.
 
-Writes RUN_DIR/metrics.jsonl (a JSON object per logged step; validation rows carry
-PDJ@0.05, OKS and IoU on held-out samples), RUN_DIR/checkpoint.pt (latest) and
-RUN_DIR/best.pt (best validation score). Checkpoints are plain state dicts plus the config.
+Writes into RUN_DIR: split.json (train and test frames by source name), config.toml (the
+full resolved config; ``steptrack train RUN_DIR/config.toml`` trains it again),
+metrics.jsonl (a JSON object per logged step; validation rows carry PDJ@0.05, OKS and IoU
+on samples of the test frames), checkpoint.pt (latest), best.pt (best validation score)
+and summary.json (steps, wall time, timing probe, best and last validation). Checkpoints
+are plain state dicts plus the config and the run's command and split.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import queue
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,54 +26,64 @@ from steptrack.analysis.metrics import DEFAULT_OKS_SIGMA, oks, pdj
 from steptrack.encoding import decode
 from steptrack.errors import ConfigError, StepError
 from steptrack.geometry import box_iou
+from steptrack.io.atomic import write_text
 from steptrack.io.labels import PoseData, read_labels
-from tqdm import tqdm
+from steptrack.io.split import Split, SplitIndex, read_split, write_split
 
-from .config import TrainConfig, config_from_dict, config_to_dict
+from .config import TrainConfig, config_from_dict, config_to_dict, config_to_toml
 from .data import FrameStore, SequenceSampler
 from .losses import LossWeights, step_loss
 from .network import StepNet
+from .progress import Progress, summary_lines
 
 log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------ data
-def _frame_ok(rng_: tuple[int, int] | None):
-    if rng_ is None:
-        return lambda lf: True
-    a, b = rng_
-    return lambda lf: a <= lf.frame_index < b
+def split_for(cfg: TrainConfig, data: PoseData, seed: int = 0) -> Split:
+    """The train/test split of a config: its split.json, else its ``val_every`` or frame
+    ranges (:func:`steptrack.export.autoconfig.split_from_rules`)."""
+    from .autoconfig import split_from_rules
+
+    if cfg.data.split:
+        return read_split(cfg.data.split)
+    split = split_from_rules(cfg, data, seed)
+    if split is None:
+        raise ConfigError("[data] needs split, val_every, or train_frames and val_frames")
+    return split
 
 
-def split_filters(cfg: TrainConfig, data: PoseData):
-    """(train filter, val filter) over LabeledFrames from the [data] section."""
-    d = cfg.data
-    if d.val_every:
-        order = {(lf.source, lf.frame_index): i for i, lf in enumerate(data.frames)}
-
-        def is_val(lf):
-            return order[(lf.source, lf.frame_index)] % d.val_every == 0
-
-        return (lambda lf: not is_val(lf)), is_val
-    if d.train_frames is None or d.val_frames is None:
-        raise ConfigError("[data] needs train_frames and val_frames, or val_every")
-    return _frame_ok(d.train_frames), _frame_ok(d.val_frames)
+def split_filters(cfg: TrainConfig, data: PoseData, split: Split | None = None):
+    """(train filter, validation filter) over LabeledFrames; validation is the test side."""
+    idx = SplitIndex(split if split is not None else split_for(cfg, data))
+    return ((lambda lf: idx.side(lf.source, lf.frame_index) == "train"),
+            (lambda lf: idx.side(lf.source, lf.frame_index) == "test"))
 
 
-def build_samplers(cfg: TrainConfig):
-    """Train and validation samplers from the config's labels."""
-    data = read_labels(cfg.data.labels)
+def _video_span(data: PoseData, keep) -> tuple[int, int] | None:
+    """[first, last + 1) of the video frames the split uses (None: nothing to decode)."""
+    from .data import IMAGE_SUFFIXES
+
+    frames = [lf.frame_index for lf in data.frames
+              if Path(lf.source).suffix.lower() not in IMAGE_SUFFIXES and keep(lf)]
+    return (min(frames), max(frames) + 1) if frames else None
+
+
+def build_samplers(cfg: TrainConfig, split: Split | None = None, data: PoseData | None = None):
+    """Train and validation samplers from the config's labels and split."""
+    data = data if data is not None else read_labels(cfg.data.labels)
     if len(data.keypoint_names) != cfg.model.num_keypoints:
         raise ConfigError(
             f"[model] num_keypoints = {cfg.model.num_keypoints} but {cfg.data.labels} has "
             f"{len(data.keypoint_names)} keypoints"
         )
-    d = cfg.data
-    span = None  # decode only the video frames the splits use
-    if d.train_frames is not None and d.val_frames is not None:
-        span = (min(d.train_frames[0], d.val_frames[0]), max(d.train_frames[1], d.val_frames[1]))
-    frames = FrameStore(cache_dir=d.cache_dir, frame_range=span)
-    tr_f, va_f = split_filters(cfg, data)
+    split = split if split is not None else split_for(cfg, data)
+    tr_f, va_f = split_filters(cfg, data, split)
+    if not split.test:
+        log.warning("the split has no test frames: validating on the training frames")
+        va_f = tr_f
+    span = _video_span(data, lambda lf: tr_f(lf) or va_f(lf))  # decode only what is used
+    frames = FrameStore(cache_dir=cfg.data.cache_dir, frame_range=span)
     train_s = SequenceSampler(data, frames, cfg.sampler, frame_filter=tr_f, mode=cfg.data.mode)
     val_s = SequenceSampler(data, frames, cfg.sampler, frame_filter=va_f, mode=cfg.data.mode)
     return data, train_s, val_s
@@ -221,8 +236,13 @@ def lr_factor(step: int, cfg: TrainConfig, max_steps: int) -> float:
 
 
 def save_checkpoint(path: Path, net, opt, step: int, cfg: TrainConfig, best: float,
-                    rng: np.random.Generator, extra: dict | None = None, seed: int = 0) -> None:
-    """Plain state dicts + the config as a dict; written to a temp file then renamed."""
+                    rng: np.random.Generator, extra: dict | None = None, seed: int = 0,
+                    run: dict | None = None) -> None:
+    """Plain state dicts + the config as a dict; written to a temp file then renamed.
+
+    ``run`` (the training command, split file and sizes) goes into the exported bundle's
+    provenance.
+    """
     state = {
         "model": net.state_dict(),
         "optimizer": opt.state_dict(),
@@ -233,6 +253,7 @@ def save_checkpoint(path: Path, net, opt, step: int, cfg: TrainConfig, best: flo
         "seed": seed,
         "torch_rng": torch.get_rng_state(),
         "extra": extra or {},
+        "run": run or {},
     }
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
@@ -303,6 +324,33 @@ def compact_checkpoint(ckpt: dict) -> dict:
             "extra": ckpt.get("extra", {})}
 
 
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file, or a run folder's best.pt (else its checkpoint.pt)."""
+    p = Path(path)
+    if p.is_dir():
+        for name in ("best.pt", "checkpoint.pt"):
+            if (p / name).is_file():
+                return p / name
+        raise StepError(f"{p}: run folder has no best.pt or checkpoint.pt")
+    return p
+
+
+def run_provenance(ckpt: dict, cfg: TrainConfig, data: PoseData) -> dict[str, Any]:
+    """What a bundle records about its training run: the command, the split (compact, by
+    source name) and the DLC pcutoff."""
+    run = dict(ckpt.get("run") or {})
+    out: dict[str, Any] = {"command": run.get("command", "")}
+    if run.get("init_from"):
+        out["init_from"] = run["init_from"]
+    try:
+        out["split"] = split_for(cfg, data).to_dict(compact=True)
+    except (StepError, OSError) as e:
+        log.warning("split not recorded in the bundle: %s", e)
+    if cfg.data.pcutoff is not None:
+        out["pcutoff"] = float(cfg.data.pcutoff)
+    return out
+
+
 def _append_jsonl(path: Path, row: dict) -> None:
     with path.open("a") as f:
         f.write(json.dumps(row) + "\n")
@@ -316,9 +364,41 @@ def _truncate_jsonl(path: Path, step: int) -> None:
     path.write_text("".join(r + "\n" for r in keep))
 
 
+def prepare_run(cfg: TrainConfig, out: Path, split: Split, command: str = "",
+                summary: Sequence[str] = ()) -> TrainConfig:
+    """Write RUN/split.json and RUN/config.toml (the full config, loadable again); returns
+    the config with ``data.split`` pointing at RUN/split.json."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_split(split, out / "split.json")
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, split="split.json"))
+    head = ["Written by steptrack train: the full resolved config of this run.",
+            "Paths are relative to this file's folder; train it again with",
+            "`steptrack train RUN/config.toml --out NEW_RUN`."]
+    if command:
+        head.append(f"command: {command}")
+    head += list(summary)
+    write_text(out / "config.toml", config_to_toml(cfg, "\n".join(head)))
+    return dataclasses.replace(cfg, data=dataclasses.replace(
+        cfg.data, split=str((out / "split.json").resolve())))
+
+
+def _sizes(data: PoseData, split: Split, train_s, val_s) -> dict[str, Any]:
+    return {"labelled frames": len(data.frames), "train frames": len(split.train),
+            "test frames": len(split.test), "train targets": len(train_s),
+            "val targets": len(val_s)}
+
+
 def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: bool = False,
-          seed: int = 0, device: str = "auto", quiet: bool = False) -> dict[str, Any]:
-    """Run (or continue) training; returns the last validation row."""
+          seed: int = 0, device: str = "auto", quiet: bool = False,
+          split: Split | None = None, command: str = "",
+          summary_notes: Sequence[str] = (), data: PoseData | None = None) -> dict[str, Any]:
+    """Run (or continue) training; returns the last validation row.
+
+    Writes RUN/split.json, RUN/config.toml, metrics.jsonl, checkpoint.pt, best.pt and, at
+    the end, summary.json. ``cfg.optim.time_budget_s`` > 0 stops the run at that budget
+    (best.pt kept); ``cfg.optim.init_from`` may be a checkpoint, run folder or bundle.
+    """
+    t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     if cfg.optim.threads:
         torch.set_num_threads(cfg.optim.threads)
@@ -326,16 +406,26 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
     max_steps = max_steps if max_steps is not None else cfg.optim.max_steps
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    data, train_s, val_s = build_samplers(cfg)
+    data = data if data is not None else read_labels(cfg.data.labels)
+    split = split if split is not None else split_for(cfg, data, seed)
+    cfg = prepare_run(cfg, out, split, command, summary_notes)
+    data, train_s, val_s = build_samplers(cfg, split, data)
     sigmas = resolve_sigmas(cfg)
     net = StepNet(cfg.model).to(dev)
-    if cfg.optim.init_from and not (resume and (out / "checkpoint.pt").exists()):
-        init_weights(net, cfg.optim.init_from)
+    ck = out / "checkpoint.pt"
+    init_src = ""
+    if cfg.optim.init_from and not (resume and ck.exists()):
+        from .init_source import resolve_init_source
+
+        init_src = str(resolve_init_source(cfg.optim.init_from))
+        init_weights(net, init_src)
     net.bf16_backbone = cfg.optim.bf16_backbone
     opt = make_optimizer(net, cfg)
     step, best = 0, -1.0
-    ck = out / "checkpoint.pt"
     metrics = out / "metrics.jsonl"
+    run_info = {"command": command, "split": str(out / "split.json"), "init_from": init_src,
+                "split_rule": split.rule, "train_frames": len(split.train),
+                "test_frames": len(split.test), "seed": seed}
     if resume and ck.exists():
         state = load_checkpoint(ck)
         net.load_state_dict(state["model"])
@@ -344,6 +434,7 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
         seed = int(state.get("seed", seed))  # the batches of a step depend on the run's seed
         rng.bit_generator.state = json.loads(state["rng"])
         torch.set_rng_state(state["torch_rng"])
+        run_info = {**state.get("run", {}), "resumed_with": command} if state.get("run") else run_info
         _truncate_jsonl(metrics, step)
         log.info("resumed from %s at step %d", ck, step)
     elif not resume and metrics.exists():
@@ -353,14 +444,37 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
     scale = cfg.model.crop_size / cfg.model.stride
     net.train()
     pre = Prefetcher(train_s, seed, step + 1, cfg.optim.batch_size, cfg.optim.photometric)
-    bar = tqdm(total=max_steps, initial=step, disable=quiet, desc="train", unit="step",
-               dynamic_ncols=True)
+    prog = Progress(step, max_steps, _sizes(data, split, train_s, val_s),
+                    cfg.optim.time_budget_s, quiet, t0)
     last_val: dict[str, Any] = {}
+    best_row: dict[str, Any] = {}
+    validated_at = -1
     t_log, n_log = time.perf_counter(), 0
+
+    def validate() -> None:
+        nonlocal last_val, best, best_row, validated_at, t_log
+        tv = time.perf_counter()
+        last_val = {"step": step, "split": "val", **evaluate(net, val, dev, sigmas, cfg.loss)}
+        _append_jsonl(metrics, last_val)
+        score = (last_val["pdj05"] + last_val["oks"] + last_val["iou"]) / 3
+        if score > best:
+            best, best_row = score, last_val
+            save_checkpoint(out / "best.pt", net, opt, step, cfg, best, rng, last_val,
+                            seed=seed, run=run_info)
+        log.info("step %d validation: PDJ@0.05 %.3f, OKS %.3f, IoU %.3f%s", step,
+                 last_val["pdj05"], last_val["oks"], last_val["iou"],
+                 " (best so far)" if best_row is last_val else "")
+        prog.validated(time.perf_counter() - tv)
+        validated_at = step
+        t_log = time.perf_counter()
+
     try:
         while step < max_steps:
+            if prog.over_budget():
+                log.info("time budget reached after step %d", step)
+                break
             for g, base in zip(opt.param_groups, (cfg.optim.lr, cfg.optim.lr_backbone)):
-                g["lr"] = base * lr_factor(step, cfg, max_steps)
+                g["lr"] = base * lr_factor(step, cfg, prog.planned)
             batch = to_torch(pre.get(), dev)
             out_ = net(batch["mem_crops"], batch["mem_bom"], batch["mem_bgm"], batch["test_crop"])
             parts = step_loss(out_, batch, scale, cfg.loss)
@@ -371,28 +485,37 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
             opt.step()
             step += 1
             n_log += 1
-            bar.update(1)
+            prog.step_done(step, float(parts["loss"].detach()))
             if step % cfg.optim.log_every == 0 or step == max_steps:
                 dt = time.perf_counter() - t_log
                 row = {"step": step, **{k: float(v.detach()) for k, v in parts.items()},
                        "samples_per_s": n_log * cfg.optim.batch_size / dt,
                        "lr": opt.param_groups[0]["lr"]}
                 _append_jsonl(metrics, row)
-                bar.set_postfix(loss=f"{row['loss']:.3f}", sps=f"{row['samples_per_s']:.1f}")
                 t_log, n_log = time.perf_counter(), 0
             if step % cfg.optim.val_every == 0 or step == max_steps:
-                last_val = {"step": step, "split": "val", **evaluate(net, val, dev, sigmas, cfg.loss)}
-                _append_jsonl(metrics, last_val)
-                score = (last_val["pdj05"] + last_val["oks"] + last_val["iou"]) / 3
-                if score > best:
-                    best = score
-                    save_checkpoint(out / "best.pt", net, opt, step, cfg, best, rng, last_val,
-                                    seed=seed)
-                log.info("step %d val %s", step, last_val)
-                t_log = time.perf_counter()
+                validate()
             if step % cfg.optim.checkpoint_every == 0 or step == max_steps:
-                save_checkpoint(ck, net, opt, step, cfg, best, rng, seed=seed)
+                save_checkpoint(ck, net, opt, step, cfg, best, rng, seed=seed, run=run_info)
+        if step > prog.start and validated_at != step:  # stopped early: score the last weights
+            validate()
+            save_checkpoint(ck, net, opt, step, cfg, best, rng, seed=seed, run=run_info)
     finally:
-        bar.close()
+        prog.close()
         pre.close()
+    summary = {"steps": step, "wall_s": time.perf_counter() - t0,
+               "s_per_step": prog.step_s if np.isfinite(prog.step_s) else None,
+               "stopped_by_budget": prog.stopped_by_budget, "probe": prog.probe,
+               "best": best_row or _best_from(out / "best.pt"), "last": last_val,
+               "best_checkpoint": str(out / "best.pt"), "keypoints": list(data.keypoint_names),
+               "split": run_info}
+    write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    for line in summary_lines(summary, data.keypoint_names):
+        log.info(line)
     return last_val
+
+
+def _best_from(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        return {}
+    return dict(load_checkpoint(path).get("extra", {}))

@@ -93,26 +93,45 @@ def _gray(frame: np.ndarray) -> np.ndarray:
     return frame
 
 
-def sample_video_frames(
-    video_path: str | Path, n: int, init_frame: int = 0
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Grayscale frames spread evenly over a video, plus the init frame.
+def _wanted(count: int, n: int, init_frame: int, name: str) -> list[int]:
+    if not 0 <= init_frame < count:
+        raise InputError(f"init frame {init_frame} is outside {name} (0..{count - 1})")
+    wanted = sorted(set(np.linspace(0, count - 1, max(int(n), 2)).round().astype(int)))
+    return sorted(set(wanted) | {int(init_frame)})
 
-    Args:
-        video_path: video file.
-        n: number of frames to sample across the whole video.
-        init_frame: the frame the targets are wanted on.
 
-    Returns:
-        ``(stack (S, h, w) uint8, init (h, w) uint8, scale)`` at the working resolution,
-        where ``scale`` maps original pixels to working pixels.
+def _sample_folder(path: Path, n: int, init_frame: int) -> dict[int, np.ndarray]:
+    """Sampled grayscale images of a folder (natural order); other sizes than the init
+    image's are left out (a static camera's background needs one size)."""
+    from .io.video import list_images
 
-    Raises:
-        InputError: when the video cannot be opened or read.
-    """
-    path = Path(video_path)
-    if not path.is_file():
-        raise InputError(f"video not found: {path}")
+    files = list_images(path)
+    if not files:
+        raise InputError(f"{path}: folder has no images")
+    frames: dict[int, np.ndarray] = {}
+    for idx in _wanted(len(files), n, init_frame, path.name):
+        img = _read_image(files[idx])
+        if img is not None:
+            frames[idx] = _gray(img)
+    if init_frame in frames:
+        shape = frames[init_frame].shape
+        other = [k for k, v in frames.items() if v.shape != shape]
+        if other:
+            log.info("auto-init: %d sampled image(s) of another size left out", len(other))
+        frames = {k: v for k, v in frames.items() if v.shape == shape}
+    return frames
+
+
+def _read_image(p: Path) -> np.ndarray | None:
+    try:
+        buf = np.fromfile(str(p), dtype=np.uint8)
+    except OSError:
+        return None
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+
+
+def _sample_file(path: Path, n: int, init_frame: int) -> dict[int, np.ndarray]:
+    """Sampled grayscale frames of a video file by frame index."""
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"cannot open video {path}")
@@ -120,10 +139,7 @@ def sample_video_frames(
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         if count <= 0:
             raise InputError(f"{path.name}: cannot tell the number of frames")
-        if not 0 <= init_frame < count:
-            raise InputError(f"init frame {init_frame} is outside {path.name} (0..{count - 1})")
-        wanted = sorted(set(np.linspace(0, count - 1, max(int(n), 2)).round().astype(int)))
-        wanted = sorted(set(wanted) | {int(init_frame)})
+        wanted = _wanted(count, n, init_frame, path.name)
         frames: dict[int, np.ndarray] = {}
         pos = -1  # index of the next frame read() returns, -1 = unknown
         for idx in wanted:
@@ -142,6 +158,33 @@ def sample_video_frames(
             frames[idx] = _gray(img)
     finally:
         cap.release()
+    return frames
+
+
+def sample_video_frames(
+    video_path: str | Path, n: int, init_frame: int = 0
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Grayscale frames spread evenly over a video, plus the init frame.
+
+    Args:
+        video_path: video file or image folder (natural order, as ``steptrack track``).
+        n: number of frames to sample across the whole video.
+        init_frame: the frame the targets are wanted on.
+
+    Returns:
+        ``(stack (S, h, w) uint8, init (h, w) uint8, scale)`` at the working resolution,
+        where ``scale`` maps original pixels to working pixels.
+
+    Raises:
+        InputError: when the video cannot be opened or read.
+    """
+    path = Path(video_path)
+    if path.is_dir():
+        frames = _sample_folder(path, n, init_frame)
+    elif not path.is_file():
+        raise InputError(f"video not found: {path}")
+    else:
+        frames = _sample_file(path, n, init_frame)
     if init_frame not in frames:
         raise InputError(f"cannot read frame {init_frame} of {path.name}")
     if len(frames) < 5:
@@ -407,6 +450,10 @@ def detect_blobs(
 
 
 def _read_frame(video_path: str | Path, index: int) -> np.ndarray:
+    if Path(video_path).is_dir():
+        from .io.video import read_frame
+
+        return read_frame(video_path, index)
     cap = cv2.VideoCapture(str(video_path))
     try:
         cap.set(cv2.CAP_PROP_POS_FRAMES, int(index))

@@ -7,6 +7,7 @@ from importlib import resources
 from pathlib import Path
 
 from .errors import BundleError
+from .manifest import read_manifest, validate_manifest
 from .spec import ModelSpec
 
 DEFAULT_MODEL = "flies"
@@ -59,7 +60,9 @@ def load(name_or_dir: str | Path = DEFAULT_MODEL) -> Bundle:
         else:
             names = ", ".join(list_bundles()) or "none"
             raise BundleError(f"unknown model {str(name_or_dir)!r} (shipped models: {names})")
-    spec = ModelSpec.load(p / "model.json")
+    manifest = read_manifest(p / "model.json")
+    validate_manifest(manifest, p)  # values, ranges, files kept inside the bundle folder
+    spec = ModelSpec.from_dict(manifest)
     bundle = Bundle(path=p.resolve(), spec=spec)
     for prec, files in spec.files.items():
         for kind in ("memory", "frame"):

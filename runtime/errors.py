@@ -19,6 +19,11 @@ class ConfigError(StepError):
     """A configuration file or option that is invalid."""
 
 
+class OutputError(StepError):
+    """An output that cannot be written completely (full disk, read-only folder, a lock
+    held by another run); nothing is left under the output's final name."""
+
+
 class ParameterError(InputError):
     """A bad value of one named parameter of a library call.
 

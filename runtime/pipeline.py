@@ -2,7 +2,8 @@
 
 :func:`run` is the whole loop: the first frame initialises the tracker from the boxes,
 every later frame steps it (a frame that failed to decode is passed on as ``None`` and the
-tracker is not stepped), scheduled re-initialisations are applied on the first decodable
+tracker is not stepped; so is a frame whose size differs from the first one's, since boxes
+and keypoints are in the first frame's pixels), scheduled re-initialisations are applied on the first decodable
 frame at or after their frame, and every sink sees every frame. Opening and finishing the
 sinks is the caller's: :func:`managed` puts a sink on a :class:`contextlib.ExitStack` so it
 is closed (made final) when the run succeeds and aborted when anything fails.
@@ -10,6 +11,7 @@ is closed (made final) when the run succeeds and aborted when anything fails.
 
 from __future__ import annotations
 
+import logging
 import signal
 import threading
 import time
@@ -24,6 +26,7 @@ import numpy as np
 from .errors import InputError
 from .results import FrameResult
 
+log = logging.getLogger(__name__)
 
 class FrameSource(Protocol):
     """Frames in order as ``(frame_index, frame or None)``; e.g. a ``VideoReader``."""
@@ -87,6 +90,7 @@ class RunStats:
     target_frames: int = 0
     updates: int = 0
     lost: int = 0
+    reacquired: int = 0  # lost targets taken back by the wide search
     seconds: float = 0.0
     last_index: int | None = None
     reinit_unreached: list[int] = field(default_factory=list)  # frames never reached
@@ -104,6 +108,7 @@ class RunStats:
             self.target_frames += 1
             self.updates += int(bool(t.memory_updated))
             self.lost += int(bool(t.lost))
+            self.reacquired += int(bool(getattr(t, "reacquired", False)))
 
 
 @contextmanager
@@ -149,9 +154,20 @@ def run(
     """
     stats, todo = RunStats(), {f: dict(b) for f, b in (reinit or {}).items()}
     pending: dict[str, np.ndarray] = {}
+    size: tuple[int, ...] | None = None
     t0 = time.perf_counter()
     with sigterm_as_interrupt():
         for index, frame in reader:
+            if frame is not None:
+                if size is None:
+                    size = frame.shape[:2]
+                elif frame.shape[:2] != size:
+                    log.warning(
+                        "%s: frame %d is %dx%d, not %dx%d like the first frame; marked as a "
+                        "decode failure", reader.path, index, frame.shape[1], frame.shape[0],
+                        size[1], size[0],
+                    )  # fmt: skip
+                    frame = None
             for f in [f for f in todo if f <= index]:
                 pending.update(todo.pop(f))
             res: FrameResult | None = None

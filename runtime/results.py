@@ -18,6 +18,7 @@ class TargetResult:
     keypoints: np.ndarray  # (K, 3): x, y, score
     memory_updated: bool
     lost: bool
+    reacquired: bool = False  # left the lost state on this frame by the wide search
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,11 @@ class FrameResult:
 
     def __getitem__(self, i: int) -> TargetResult:
         return self.targets[i]
+
+    @property
+    def reacquired(self) -> tuple[str, ...]:
+        """Ids of the targets re-acquired on this frame."""
+        return tuple(t.target_id for t in self.targets if t.reacquired)
 
     def by_id(self, target_id: str) -> TargetResult:
         for t in self.targets:

@@ -16,9 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .encoding import KP_DECODERS
 from .errors import BundleError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: a "geometry" object, flip_pairs; 1: flat geometry keys
+SUPPORTED_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,8 @@ class CropGeometry:
         min_pad_px: ... and by at least this many pixels.
         kp_stride: stride of the keypoint score/offset maps; 0 (the default) means
             ``stride``, and is resolved to it on construction.
+        kp_decoder: how keypoints are read from their maps (``steptrack.encoding``'s
+            ``KP_DECODERS``: ``offset`` at the maximum, or the 3 x 3 ``vote``).
     """
 
     crop_size: int = 224
@@ -53,6 +57,7 @@ class CropGeometry:
     pad_frac: float = 0.1
     min_pad_px: float = 8.0
     kp_stride: int = 0
+    kp_decoder: str = "offset"
 
     def __post_init__(self) -> None:
         if not self.kp_stride:
@@ -67,6 +72,9 @@ class CropGeometry:
         if self.kp_stride > self.stride or self.stride % self.kp_stride:
             raise ValueError(f"crop geometry: kp_stride {self.kp_stride} must divide "
                              f"stride {self.stride}")
+        if self.kp_decoder not in KP_DECODERS:
+            raise ValueError(f"crop geometry: kp_decoder must be one of {KP_DECODERS}, "
+                             f"got {self.kp_decoder!r}")
         if self.search_area_factor <= 0 or self.sigma_cells <= 0:
             raise ValueError("crop geometry: search_area_factor and sigma_cells must be positive, "
                              f"got {self.search_area_factor!r} and {self.sigma_cells!r}")
@@ -131,6 +139,7 @@ class ModelSpec:
     skeleton: tuple[tuple[int, int], ...] = ()
     oks_sigmas: tuple[float, ...] = ()
     geometry: CropGeometry = field(default_factory=CropGeometry)
+    flip_pairs: tuple[tuple[int, int], ...] = ()  # left/right keypoints (training flips)
     norm_mean: float = 127.0
     norm_std: float = 128.0
     tau: float = 0.6
@@ -154,6 +163,7 @@ class ModelSpec:
         skeleton: Sequence[Sequence[int]] = (),
         oks_sigmas: Sequence[float] = (),
         geometry: CropGeometry | None = None,
+        flip_pairs: Sequence[Sequence[int]] = (),
         norm_mean: float = 127.0,
         norm_std: float = 128.0,
         tau: float = 0.6,
@@ -187,6 +197,7 @@ class ModelSpec:
             "skeleton": tuple(tuple(int(i) for i in e) for e in skeleton),
             "oks_sigmas": tuple(oks_sigmas),
             "geometry": _merge_geometry(geometry, flat),
+            "flip_pairs": tuple((int(a), int(b)) for a, b in flip_pairs),
             "norm_mean": norm_mean,
             "norm_std": norm_std,
             "tau": tau,
@@ -272,10 +283,10 @@ class ModelSpec:
             spec = cls(**d, geometry=geometry)
         except TypeError as e:
             raise BundleError(f"model.json is missing fields: {e}") from None
-        if spec.format_version != FORMAT_VERSION:
+        if spec.format_version not in SUPPORTED_VERSIONS:
             raise BundleError(
                 f"bundle format version {spec.format_version} is not supported "
-                f"(this steptrack reads version {FORMAT_VERSION})"
+                f"(this steptrack reads versions {', '.join(map(str, SUPPORTED_VERSIONS))})"
             )
         if spec.oks_sigmas and len(spec.oks_sigmas) != spec.num_keypoints:
             raise BundleError("model.json: oks_sigmas and keypoints differ in length")

@@ -32,10 +32,20 @@ class TrackerConfig:
     hold_on_overlap: bool = True  # of two overlapping targets, the one that jumped holds still
     full_recompute: bool = False  # rerun the memory graph every frame (benchmark / parity)
     snap_crops: bool = True  # search-region centre to whole pixels, side to a 1% log grid
+    claims: bool = True  # close contact: mask the cells other targets hold (see resolve_claims)
+    reacquire: bool = True  # lost targets: widening whole-frame search (steptrack.reacquire)
+    search_budget: int = 8  # extra crops per frame for all lost targets together
+    search_stride: float = 0.6  # sweep tile spacing, in crop sides (steptrack.reacquire)
+    confirm_frames: int = 2  # consecutive confident frames before a candidate is taken
 
     def __post_init__(self) -> None:
         if self.min_update_interval < 1:
             raise ValueError(f"min_update_interval must be >= 1, got {self.min_update_interval}")
+        if self.search_budget < 1 or self.confirm_frames < 1:
+            raise ValueError("search_budget and confirm_frames must be >= 1, got "
+                             f"{self.search_budget} and {self.confirm_frames}")
+        if not 0 < self.search_stride <= 1:
+            raise ValueError(f"search_stride must be in (0, 1], got {self.search_stride}")
 
     @classmethod
     def from_spec(cls, spec: ModelSpec, **overrides: object) -> TrackerConfig:
@@ -60,6 +70,25 @@ class MemorySlot:
 
 
 @dataclass(frozen=True, eq=False)
+class Candidate:
+    """Where a lost target may be: a confident decoding awaiting confirmation."""
+
+    box_xyxy: np.ndarray  # (4,) image box
+    score: float
+    hits: int = 1  # consecutive frames on which the confidence rule held on it
+
+
+@dataclass(frozen=True, eq=False)
+class Search:
+    """A lost target's re-acquisition progress (see :mod:`steptrack.reacquire`)."""
+
+    frames: int = 0  # frames lost so far
+    cursor: int = 0  # next tile of the sweep, in its nearest-first order
+    sweeps: int = 0  # completed sweeps of the whole frame
+    candidate: Candidate | None = None
+
+
+@dataclass(frozen=True, eq=False)
 class TargetState:
     """Everything the tracker keeps for one target between frames."""
 
@@ -72,6 +101,7 @@ class TargetState:
     lost: bool = False
     frames_since_update: int = 0
     updates: int = 0  # memory updates by the confidence rule since init
+    search: Search | None = None  # while lost (and re-acquisition is on)
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,6 +114,19 @@ class Estimate:
     anchor_xyxy: np.ndarray  # the box the state follows: this box, or the given one (top-down)
     hold: bool = False  # collapsed onto another target: keep the last position
     blocked: bool = False  # overlaps another target: no memory update
+    reacquired: bool = False  # a lost target taken back by the wide search on this frame
+
+
+@dataclass(frozen=True, eq=False)
+class Claim:
+    """Cells another target holds on this frame, excluded from a target's score maps.
+
+    The cells inside ``box_xyxy``; with ``center``, only those nearer that centre than the
+    decoded target's own (the overlap of two touching animals is split down the middle).
+    """
+
+    box_xyxy: np.ndarray
+    center: np.ndarray | None = None
 
 
 # ------------------------------------------------------------------ rules
@@ -154,14 +197,24 @@ def region_crop(center: np.ndarray, size: np.ndarray, geometry: CropGeometry,
 
 def plan_crop(state: TargetState, given_xyxy: np.ndarray | None, geometry: CropGeometry,
               cfg: TrackerConfig) -> Crop:
-    """Where to look for a target: the given box (top-down), else its last position, or a
-    wider region around its last confident position while it is lost."""
+    """Where to look for a target: the given box (top-down), else its last position.
+
+    While lost: on the candidate it awaits confirmation for, else around its last confident
+    position. Both at its last confident scale when re-acquisition is on (the sweep of
+    :mod:`steptrack.reacquire` widens the search); without it, a region
+    ``cfg.lost_search_scale`` times wider. A wider crop shrinks the animal in it and lets a
+    touching neighbour fill it, which is how a target in close contact stays lost.
+    """
     if given_xyxy is not None:
         c, sz = xyxy_center_size(given_xyxy)
         return region_crop(c, sz, geometry, cfg)
     if state.lost:
-        return region_crop(state.last_good_center, state.last_good_size, geometry, cfg,
-                           cfg.lost_search_scale)
+        if not cfg.reacquire:
+            return region_crop(state.last_good_center, state.last_good_size, geometry, cfg,
+                               cfg.lost_search_scale)
+        cand = state.search.candidate if state.search is not None else None
+        c = xyxy_center_size(cand.box_xyxy)[0] if cand is not None else state.last_good_center
+        return region_crop(c, state.last_good_size, geometry, cfg)
     return region_crop(state.center, state.size, geometry, cfg)
 
 
@@ -189,9 +242,38 @@ def mask_box_cells(maps: np.ndarray, crop: Crop, box_xyxy: np.ndarray,
     return np.where(inside, -np.inf, maps)
 
 
+def claimed_cells(crop: Crop, claims: Sequence[Claim], own_center: np.ndarray | None,
+                  feature_size: int, stride: int) -> np.ndarray:
+    """(H, W) bool: cells of ``crop`` that ``claims`` hold (see :class:`Claim`)."""
+    held = np.zeros((feature_size, feature_size), dtype=bool)
+    if not claims:
+        return held
+    img = crop.to_image(cell_centers(feature_size, stride))
+    for cl in claims:
+        inside = cells_inside(crop, cl.box_xyxy, feature_size, stride)
+        if cl.center is not None and own_center is not None:
+            inside &= (np.linalg.norm(img - cl.center, axis=-1)
+                       < np.linalg.norm(img - own_center, axis=-1))
+        held |= inside
+    return held
+
+
+def mask_claims(maps: np.ndarray, crop: Crop, claims: Sequence[Claim],
+                own_center: np.ndarray | None, crop_size: int) -> np.ndarray:
+    """``maps`` (..., H, W) with the cells ``claims`` hold set to -inf (each map's own grid).
+
+    Unlike :func:`mask_box_cells`, a crop wholly claimed is masked whole (its scores become
+    0): a lost target must not find an animal another target holds.
+    """
+    size = maps.shape[-1]
+    held = claimed_cells(crop, claims, own_center, size, crop_size // size)
+    return np.where(held, -np.inf, maps) if held.any() else maps
+
+
 def decode_target(out: Mapping[str, np.ndarray], i: int, crop: Crop, geometry: CropGeometry,
                   exclude: np.ndarray | None = None,
-                  anchor: np.ndarray | None = None) -> Estimate:
+                  anchor: np.ndarray | None = None, claims: Sequence[Claim] = (),
+                  own_center: np.ndarray | None = None) -> Estimate:
     """Decode row i of the frame-graph outputs into image space.
 
     Args:
@@ -200,16 +282,71 @@ def decode_target(out: Mapping[str, np.ndarray], i: int, crop: Crop, geometry: C
         geometry: the bundle's crop geometry.
         exclude: an image xyxy box whose cells are masked (another target's).
         anchor: the box the state follows (top-down mode); default the decoded box.
+        claims: cells other targets hold, masked (:func:`mask_claims`); ``own_center`` is
+            where this target is, for claims split between two centres.
     """
     bgm, kgm = out["bgm"][i], out["kgm"][i]
     if exclude is not None:
         bgm = mask_box_cells(bgm, crop, exclude, geometry.crop_size)
         kgm = mask_box_cells(kgm, crop, exclude, geometry.crop_size)
-    d = decode(bgm, out["ltrb"][i], kgm, out["kom"][i], geometry.stride, geometry.crop_size)
+    if claims:
+        bgm = mask_claims(bgm, crop, claims, own_center, geometry.crop_size)
+        kgm = mask_claims(kgm, crop, claims, own_center, geometry.crop_size)
+    d = decode(bgm, out["ltrb"][i], kgm, out["kom"][i], geometry.stride, geometry.crop_size,
+               geometry.kp_decoder)
     box = crop.box_to_image(d.box_xyxy)
     kps = d.keypoints.copy()
     kps[:, :2] = crop.to_image(kps[:, :2])
     return Estimate(box, d.box_score, kps, box if anchor is None else anchor)
+
+
+def contact_claims(boxes_xyxy: np.ndarray, holders: Sequence[bool], searching: Sequence[bool],
+                   cfg: TrackerConfig) -> list[list[Claim]]:
+    """Per target, the claims of the others to mask from its score maps on this frame.
+
+    Only holders (targets on an animal: not lost, not searching) claim. Two holders whose
+    boxes touch (0 < IoU <= ``cfg.overlap_block_iou``: close contact, not yet a collapse,
+    which :func:`resolve_collisions` settles) split the overlap: each loses the cells of the
+    other's box nearer the other's centre, so a keypoint or box peak on the neighbour's body
+    is not taken. A searching (lost) target, whose box here is its last confident one, is
+    denied every holder's whole box (it must not take an animal another holds), split the
+    same way where the two touch (it was lost in close contact, beside its neighbour).
+    Without ``cfg.claims``: no claims.
+    """
+    n = len(boxes_xyxy)
+    claims: list[list[Claim]] = [[] for _ in range(n)]
+    if not cfg.claims or n < 2:
+        return claims
+    ious = box_iou(boxes_xyxy[:, None], boxes_xyxy[None])
+    centers = (boxes_xyxy[:, :2] + boxes_xyxy[:, 2:]) / 2
+    for i in range(n):
+        for j in range(n):
+            if i == j or not holders[j]:
+                continue
+            if searching[i]:
+                claims[i].append(Claim(boxes_xyxy[j], centers[j] if ious[i, j] > 0 else None))
+            elif holders[i] and 0.0 < ious[i, j] <= cfg.overlap_block_iou:
+                claims[i].append(Claim(boxes_xyxy[j], centers[j]))
+    return claims
+
+
+def resolve_claims(estimates: Sequence[Estimate], claims: Sequence[Sequence[Claim]],
+                   out: Mapping[str, np.ndarray], crops: Sequence[Crop],
+                   geometry: CropGeometry, top_down: bool = False,
+                   centers: np.ndarray | None = None) -> list[Estimate]:
+    """Decode again every target that has claims (:func:`contact_claims`) with them masked.
+
+    Its own centre (for split claims) is ``centers[i]``, by default that of its first
+    decoding (top-down: of its given box, which it keeps as its anchor).
+    """
+    resolved = []
+    for i, (est, cl) in enumerate(zip(estimates, claims)):
+        if cl:
+            own = (est.anchor_xyxy[:2] + est.anchor_xyxy[2:]) / 2 if centers is None else centers[i]
+            est = decode_target(out, i, crops[i], geometry, claims=cl, own_center=own,
+                                anchor=est.anchor_xyxy if top_down else None)
+        resolved.append(est)
+    return resolved
 
 
 def resolve_collisions(
@@ -276,7 +413,8 @@ def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
     A target is lost while its box score is below ``cfg.lost_threshold``. Unless lost or held,
     it moves to its anchor box, with the search size smoothed, and that position becomes the
     last confident one when the score exceeds tau or memory is updated. ``update`` (the new
-    recent memory frame, when :func:`update_due` held) replaces the most recent slot.
+    recent memory frame, when :func:`update_due` held) replaces the most recent slot. A lost
+    target gets a :class:`Search` when ``cfg.reacquire`` (kept while it stays lost).
     """
     lost = est.box_score < cfg.lost_threshold
     center, size = state.center, state.size
@@ -292,7 +430,8 @@ def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
     if update is not None:
         memory = (memory[0], *memory[2:], update)
         since, updates = 0, updates + 1
+    search = (state.search or Search()) if lost and cfg.reacquire else None
     return dataclasses.replace(
         state, center=center, size=size, last_good_center=good_center,
         last_good_size=good_size, memory=memory, lost=lost, frames_since_update=since,
-        updates=updates)
+        updates=updates, search=search)

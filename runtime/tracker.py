@@ -3,7 +3,9 @@ updates, cached memory between updates, a lost state, batched targets, top-down 
 
 The :class:`Tracker` is the facade: it validates input, runs the two graphs (batched over
 targets) and keeps one :class:`~steptrack.step.TargetState` per target; what happens in
-one step between the graph calls is the pure functions of :mod:`steptrack.step`.
+one step between the graph calls is the pure functions of :mod:`steptrack.step` (plan,
+decode, close-contact claims, collisions, update rule, advance) and, while a target is
+lost, of :mod:`steptrack.reacquire` (its search crops ride in the same batched call).
 """
 
 from __future__ import annotations
@@ -17,22 +19,26 @@ from typing import Any, Protocol
 import numpy as np
 
 from .bundle import Bundle
-from .errors import InputError
-from .geometry import Crop, warp_crop, xywh_to_xyxy, xyxy_center_size
+from .errors import InputError, ParameterError
+from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
+from .reacquire import SearchPlan, found_where_lost, plan_search, settle, stay_lost
 from .results import FrameResult, TargetResult
 from .spec import ModelSpec
 from .step import (
+    Estimate,
     MemorySlot,
     TargetState,
     TrackerConfig,
     advance,
     cells_inside,
+    contact_claims,
     decode_target,
     memory_slot,
     overlap_blocked,
     overlap_movers,
     plan_crop,
     region_crop,
+    resolve_claims,
     resolve_collisions,
     should_update_memory,
     snap_region,
@@ -41,7 +47,7 @@ from .step import (
 )
 
 __all__ = [
-    "MemorySlot", "Runner", "Stats", "TargetState", "Tracker", "TrackerConfig",
+    "MemorySlot", "Proposer", "Runner", "Stats", "TargetState", "Tracker", "TrackerConfig",
     "cells_inside", "overlap_blocked", "overlap_movers", "should_update_memory",
     "snap_region", "validate_boxes",
 ]
@@ -65,6 +71,14 @@ class Runner(Protocol):
     def zero_cache(self, n: int) -> Arrays: ...
 
 
+class Proposer(Protocol):
+    """Where animals may be on a frame (e.g. :class:`steptrack.proposals.BlobProposer`)."""
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        """(M, 4) xyxy boxes in image pixels."""
+        ...
+
+
 @dataclass
 class Stats:
     """Per-stage times (seconds, summed) and counters, for benchmarks and summaries.
@@ -81,6 +95,10 @@ class Stats:
     memory_target_runs: int = 0  # target rows through the memory graph
     memory_target_updates: int = 0  # memory updates decided by the confidence rule
     reinit_targets: int = 0  # targets restarted by reinit
+    search_frames: int = 0  # steps with at least one target searching (lost)
+    search_crops: int = 0  # extra crops scored by the search
+    reacquired: int = 0  # targets taken back by the wide search
+    search_seconds: float = 0.0  # time of those steps, whole (ms per lost frame)
 
     def add(self, key: str, t0: float) -> float:
         """Add the time since ``t0`` to ``key``; returns now (the next stage's start)."""
@@ -112,6 +130,9 @@ def validate_boxes(boxes_xywh: Any, width: int, height: int) -> np.ndarray:
             raise InputError(f"box {x:g},{y:g},{w:g},{h:g} must have a positive width and height")
         if x >= width or y >= height or x + w <= 0 or y + h <= 0:
             raise InputError(f"box {x:g},{y:g},{w:g},{h:g} lies outside the {width}x{height} frame")
+        if w > 2 * width or h > 2 * height:
+            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} is larger than twice the "
+                             f"{width}x{height} frame")
     return b
 
 
@@ -133,13 +154,22 @@ class Tracker:
         precision: str | None = None,
         runner: Runner | None = None,
         config: TrackerConfig | None = None,
+        proposer: Proposer | None = None,
     ) -> None:
+        if threads is not None and (isinstance(threads, bool) or int(threads) != threads
+                                    or threads < 1):
+            raise ParameterError("threads", f"{{name}} must be an integer >= 1, got {threads!r}")
+        if tau is not None and not 0.0 < float(tau) < 1.0:
+            raise ParameterError("tau", f"{{name}} must be between 0 and 1 (exclusive), got {tau!r}")
         if runner is None:
             if bundle is None:
                 raise ValueError("Tracker needs a bundle or a runner")
+            from .manifest import check_graphs
             from .session import OrtRunner
 
             runner = OrtRunner(bundle, threads=threads, precision=precision)
+            check_graphs(bundle.spec, runner.memory_graph.sess, runner.frame_graph.sess,
+                         where=f"bundle {bundle.path}")
         self.runner: Runner = runner
         self.spec = runner.spec
         overrides: dict[str, Any] = {}
@@ -149,11 +179,13 @@ class Tracker:
             overrides["min_update_interval"] = int(min_update_interval)
         self.config = (dataclasses.replace(config, **overrides) if config is not None
                        else TrackerConfig.from_spec(self.spec, **overrides))
+        self.proposer = proposer
         self.states: list[TargetState] = []
         self.cache: Arrays = {}
         self.stats = Stats()
         self.frame_index = -1
         self._border: float | tuple[float, ...] = 0.0
+        self._size: tuple[int, int] | None = None  # (height, width) of the init frame
 
     # ------------------------------------------------------------- graphs
     def _run_memory(self, idx: Sequence[int], memories: Sequence[tuple[MemorySlot, ...]]) -> None:
@@ -208,6 +240,7 @@ class Tracker:
         if len(names) != len(boxes) or len(set(names)) != len(names):
             raise InputError("target ids must be unique, one per box")
         self._border = tuple(float(v) for v in frame.reshape(-1, 3).mean(axis=0))
+        self._size = (h, w)
         self.stats = Stats()
         self.frame_index = 0
         xyxy = xywh_to_xyxy(boxes)
@@ -225,7 +258,7 @@ class Tracker:
 
     def reinit(self, frame: np.ndarray, boxes: Mapping[str, Any]) -> None:
         """Restart the memory of chosen targets from new boxes (x, y, w, h) on this frame."""
-        frame = _validate_frame(frame)
+        frame = self._same_size(_validate_frame(frame))
         h, w = frame.shape[:2]
         index = {st.target_id: i for i, st in enumerate(self.states)}
         unknown = [k for k in boxes if str(k) not in index]
@@ -252,39 +285,110 @@ class Tracker:
         """Track on the next frame. With ``boxes_xywh`` (one per target) crop from those (STEP*)."""
         if not self.states:
             raise InputError("Tracker.step() called before init()")
-        frame = _validate_frame(frame)
+        t_step = time.perf_counter()
+        frame = self._same_size(_validate_frame(frame))
         given = self._given(boxes_xywh, frame)
+        top_down = boxes_xywh is not None
         cfg, g, n = self.config, self.spec.geometry, len(self.states)
         self.frame_index += 1
+        searching = [] if top_down or not cfg.reacquire else [
+            i for i, st in enumerate(self.states) if st.lost]
         crops = [plan_crop(st, b, g, cfg) for st, b in zip(self.states, given)]
+        plan = self._plan_search(frame, searching) if searching else SearchPlan()
         if cfg.full_recompute:
             self._run_memory(range(n), [st.memory for st in self.states])
-        out = self._frame(frame, crops)
+        rows = [*range(n), *plan.owners] if plan.crops else None
+        out = self._frame(frame, [*crops, *plan.crops], rows=rows)
         t0 = time.perf_counter()
         estimates = [decode_target(out, i, c, g, anchor=b)
                      for i, (c, b) in enumerate(zip(crops, given))]
+        estimates, held = self._claims(estimates, searching, out, crops, top_down)
         estimates = resolve_collisions(estimates, np.stack([st.center for st in self.states]),
-                                       out, crops, g, cfg, top_down=boxes_xywh is not None)
+                                       out, crops, g, cfg, top_down=top_down)
+        outcomes = {}
+        if searching:
+            outcomes = settle(self.states, searching, estimates, crops, plan, out, held, g, cfg)
         to_update, results = [], []
         for i, (st, crop, est) in enumerate(zip(self.states, crops, estimates)):
-            slot = None
+            slot, row, oc = None, i, outcomes.get(i)
+            if oc is not None and not oc.found:
+                self.states[i] = new = stay_lost(st, oc.search)
+                results.append(TargetResult(st.target_id, oc.estimate.box_xyxy,
+                                            float(oc.estimate.box_score),
+                                            oc.estimate.keypoints, False, True))
+                continue
+            if oc is not None:
+                est, row, crop = oc.estimate, oc.row, oc.crop
             if update_due(st, est, cfg):
-                slot = memory_slot(out["feat"][i], crop, est.anchor_xyxy, g)
+                slot = memory_slot(out["feat"][row], crop, est.anchor_xyxy, g)
                 to_update.append(i)
             self.states[i] = new = advance(st, est, slot, cfg)
+            reacquired = oc is not None and oc.reacquired
+            self.stats.reacquired += int(reacquired)
             results.append(TargetResult(st.target_id, est.box_xyxy, float(est.box_score),
-                                        est.keypoints, slot is not None, new.lost))
+                                        est.keypoints, slot is not None, new.lost, reacquired))
         self.stats.add("postprocess", t0)
         self.stats.memory_target_updates += len(to_update)
         if not cfg.full_recompute:
             self._run_memory(to_update, [self.states[i].memory for i in to_update])
         self.stats.frames += 1
         self.stats.target_frames += n
+        if searching:
+            self.stats.search_frames += 1
+            self.stats.search_crops += len(plan.crops)
+            self.stats.search_seconds += time.perf_counter() - t_step
         return FrameResult(self.frame_index, tuple(results))
+
+    def _claims(self, estimates: list[Estimate], searching: list[int], out: Arrays,
+                crops: list[Crop], top_down: bool) -> tuple[list[Estimate], np.ndarray]:
+        """Close contact (:func:`~steptrack.step.contact_claims`), in two passes.
+
+        First the lost targets are decoded again without the holders' cells (their own
+        centre: their last confident one); those found again where they were lost then hold
+        too, and the holders are decoded again without the cells of every holder they touch.
+        Returns the estimates and the boxes of the holders that were not lost.
+        """
+        cfg, g, n = self.config, self.spec.geometry, len(estimates)
+        lost = [i in searching for i in range(n)]
+        holders = [not lost[i] and e.box_score >= cfg.lost_threshold
+                   for i, e in enumerate(estimates)]
+        held = np.array([e.box_xyxy for e, h in zip(estimates, holders) if h]).reshape(-1, 4)
+        boxes = np.stack([center_size_to_xyxy(st.last_good_center, st.last_good_size)
+                          if lost[i] else e.anchor_xyxy
+                          for i, (st, e) in enumerate(zip(self.states, estimates))])
+        if searching:
+            claims = contact_claims(boxes, holders, lost, cfg)
+            estimates = resolve_claims(estimates, [c if s else [] for c, s in zip(claims, lost)],
+                                       out, crops, g, top_down, (boxes[:, :2] + boxes[:, 2:]) / 2)
+            for i in found_where_lost(self.states, searching, estimates, held, cfg):
+                holders[i], boxes[i] = True, estimates[i].anchor_xyxy
+        claims = contact_claims(boxes, holders, [False] * n, cfg)
+        estimates = resolve_claims(estimates, [[] if s else c for c, s in zip(claims, lost)],
+                                   out, crops, g, top_down)
+        kept = [e.box_xyxy for e, h, s in zip(estimates, holders, lost) if h and not s]
+        return estimates, np.array(kept).reshape(-1, 4)
+
+    def _plan_search(self, frame: np.ndarray, searching: list[int]) -> SearchPlan:
+        """This frame's search crops for the lost targets (proposals first on a static camera)."""
+        blobs = self.proposer(frame) if self.proposer is not None else None
+        held = np.array([center_size_to_xyxy(st.center, st.size) for st in self.states
+                         if not st.lost]).reshape(-1, 4)
+        plan = plan_search(self.states, searching, (frame.shape[1], frame.shape[0]),
+                           self.spec.geometry, self.config, blobs, held, self.frame_index)
+        return plan
+
+    def _same_size(self, frame: np.ndarray) -> np.ndarray:
+        """``frame``, when it has the size of the init frame (boxes live in its pixels)."""
+        if self._size is not None and frame.shape[:2] != self._size:
+            h, w = self._size
+            raise InputError(f"frame is {frame.shape[1]}x{frame.shape[0]}, but tracking started "
+                             f"on {w}x{h} frames; init() again for another size")
+        return frame
 
     def reset(self) -> None:
         """Forget all targets."""
         self.states, self.cache, self.frame_index = [], {}, -1
+        self._size = None
 
     def __enter__(self) -> Tracker:
         return self

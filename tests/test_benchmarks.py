@@ -22,6 +22,9 @@ def test_fps_json_fields(tmp_path):
     p = d["precision"]["fp32"]
     assert set(p["stages_ms_per_frame"]) == {"crop", "frame_graph", "memory_graph", "postprocess"}
     assert p["gflop_per_call"]["frame"] > 0.1
+    ra = p["reacquire"]  # on vs off where nobody is lost, then one target hidden
+    assert ra["on_over_off"] > 0 and ra["lost_frames"] > 0 and ra["ms_per_lost_frame"] > 0
+    assert ra["full_sweep_frames"] >= 1 and ra["search_budget"] >= 1
 
 
 def test_flops_counts_a_known_conv(tmp_path):

@@ -241,6 +241,23 @@ def test_fake_boxes_csv(fake, video, tmp_path):
     assert read_tracks(tmp_path / "x.csv").target_ids == ["male", "female"]
 
 
+def write_run_record(*argv: object) -> None:
+    """The run record a ``steptrack track`` with ``argv`` would write (built by its checks)."""
+    import argparse
+
+    from steptrack.cli.track_checks import given_boxes, record_path, resolve_start_frame
+    from steptrack.io.video import VideoReader
+
+    parser = argparse.ArgumentParser()
+    track_cmd.add_arguments(parser)
+    args = parser.parse_args([str(a) for a in argv])
+    specs = given_boxes(args)
+    start = resolve_start_frame(args, specs)
+    with VideoReader(args.video, start_frame=start, max_frames=args.max_frames) as reader:
+        job = track_cmd.build_job(args, specs, start, reader)
+    record_path(job.outputs.tracks).write_text(json.dumps(job.record))
+
+
 def test_fake_resume_equals_uninterrupted(fake, video, tmp_path):
     common = ["--model", "fake", "--box", "10,10,30,20", "--box", "80,60,20,20", "--quiet"]
     assert _track(video, *common, "--out", "full.csv") == 0
@@ -248,6 +265,7 @@ def test_fake_resume_equals_uninterrupted(fake, video, tmp_path):
     lines = full.splitlines(keepends=True)
     part = partial_path(tmp_path / "res.csv")
     part.write_text("".join(lines[: 1 + 2 * 9 + 1]) + lines[20][:11])  # killed in frame 9
+    write_run_record(video, *common, "--out", "res.csv")
     assert _track(video, *common, "--out", "res.csv", "--resume") == 0
     assert (tmp_path / "res.csv").read_text() == full
     assert not part.exists()
@@ -404,6 +422,8 @@ def test_resume_equals_uninterrupted(fly_run, fly_boxes, tmp_path):
     out = tmp_path / "20190128_113421.120s.tracks.csv"
     # A run killed in frame 17: whole frames 0-16, one row of 17, a torn line.
     partial_path(out).write_text("".join(lines[: 1 + 2 * 17 + 1]) + lines[36][:25])
+    write_run_record(FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "30", "--threads", "2",
+                     "--out", out)  # fmt: skip
     r = _cli(
         FLY_VIDEO,
         *_box_args(fly_boxes),

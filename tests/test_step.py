@@ -10,8 +10,10 @@ import pytest
 from steptrack.geometry import Crop, search_crop, xywh_to_xyxy
 from steptrack.spec import CropGeometry
 from steptrack.step import (
+    Candidate,
     Estimate,
     MemorySlot,
+    Search,
     TargetState,
     TrackerConfig,
     advance,
@@ -150,7 +152,16 @@ def test_plan_crop_tracked_lost_and_given():
                                last_good_size=np.array([10.0, 10.0]))
     c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, CFG))
     np.testing.assert_allclose(c, [50, 60])
-    assert side == pytest.approx(1.25 * 2.0 * 10, rel=0.005)  # the wider lost search
+    assert side == pytest.approx(2.0 * 10, rel=0.005)  # its last confident scale
+    off = dataclasses.replace(CFG, reacquire=False)
+    c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, off))
+    np.testing.assert_allclose(c, [50, 60])
+    assert side == pytest.approx(1.25 * 2.0 * 10, rel=0.005)  # no sweep: a wider local search
+    cand = dataclasses.replace(lost, search=Search(candidate=Candidate(
+        np.array([100.0, 100.0, 130.0, 120.0]), 0.9, 1)))
+    c, side = _crop_center_side(plan_crop(cand, None, GEOMETRY, CFG))
+    np.testing.assert_allclose(c, [115, 110])  # on the candidate, at the last confident scale
+    assert side == pytest.approx(2.0 * 10, rel=0.005)
     c, side = _crop_center_side(plan_crop(lost, np.array([10.0, 20.0, 30.0, 60.0]), GEOMETRY, CFG))
     np.testing.assert_allclose(c, [20, 40])  # top-down: the given box, never widened
     assert side == pytest.approx(2.0 * np.sqrt(20 * 40), rel=0.005)
@@ -346,7 +357,7 @@ def test_a_target_jumping_onto_another_holds_and_looks_elsewhere():
 
 
 def test_lost_target_searches_wider_around_its_last_confident_position():
-    tr, r = _tracker()
+    tr, r = _tracker(config=TrackerConfig(reacquire=False))  # the local search alone
     tr.step(FRAME)
     good = tr.states[0].last_good_center.copy()
     r.show(LOST, CONFIDENT)

@@ -167,8 +167,10 @@ def _run(runner, config: TrackerConfig, frames):
 
 def test_tracker_runs_and_counts_updates(runner):
     frames = _frames()
-    # tau < 0: every frame qualifies, so the interval alone decides (frames 3, 6, 9)
-    cfg = TrackerConfig(tau=-1.0, min_update_interval=3)
+    # tau < 0: every frame qualifies, so the interval alone decides (frames 3, 6, 9); the
+    # random network scores below the lost threshold, and a lost target under re-acquisition
+    # would wait for a sighting instead of updating
+    cfg = TrackerConfig(tau=-1.0, min_update_interval=3, reacquire=False)
     tr, results = _run(runner, cfg, frames)
     _check_result(results[0], 0)
     # init: the given boxes come back and memory is built for every target

@@ -33,7 +33,7 @@ def _small_config(tmp_path: Path, steps: int) -> Path:
     text = text.replace("tower_width = 64", "tower_width = 16\nomra_map_width = 8\ngmsp_width = 16")
     text = text.replace(f"max_steps = {_steps(text)}", f"max_steps = {steps}")
     labels = (ROOT.parent / "shared/data/flies/20190128_113421.120s.predictions.slp").as_posix()
-    text = text.replace('labels = "../shared/data/flies/20190128_113421.120s.predictions.slp"',
+    text = text.replace('labels = "../../../shared/data/flies/20190128_113421.120s.predictions.slp"',
                         f'labels = "{labels}"\ncache_dir = "{(tmp_path / "cache").as_posix()}"')
     p = tmp_path / "flies_small.toml"
     p.write_text(text)

@@ -29,7 +29,7 @@ pytestmark = pytest.mark.slow
 FRAMES = 300
 IDS = ("fly0", "fly1")
 DEMO_CLIP = "steptrack/data/demo_flies.mp4"  # the one data file the wheel ships
-# notes/CONTRACTS.md: base columns (decode_failed always present), then <kp>_x,_y,_score
+# notes/CONTRACTS.md: base columns (decode_failed, reacquired always present), then <kp>_x,_y,_score
 BASE_COLUMNS = [
     "frame",
     "target",
@@ -41,6 +41,7 @@ BASE_COLUMNS = [
     "lost",
     "memory_update",
     "decode_failed",
+    "reacquired",
 ]
 DATA_SUFFIXES = {
     ".mp4", ".avi", ".mov", ".slp", ".h5", ".hdf5", ".csv", ".pt", ".pth", ".ckpt",

@@ -72,7 +72,8 @@ def test_csv_round_trip(tmp_path):
     lines = out.read_text().splitlines()
     assert lines[0] == ",".join(header(KP))
     assert lines[0].startswith(
-        "frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,head_x,head_y,head_score"
+        "frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired,"
+        "head_x,head_y,head_score"
     )
     assert len(lines) == 1 + 6 * 2
     t = read_tracks(out)

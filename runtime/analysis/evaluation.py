@@ -81,10 +81,14 @@ def _pair_metrics(
     out["visible_keypoints"] = int(M.visible(gt_kp).sum())
     out["missing_keypoints"] = M.missing_predictions(pred_kp, gt_kp)
     pk = M.per_keypoint_errors(pred_kp, gt_kp)
+    pdj_k = {t: M.per_keypoint_pdj(pred_kp, gt_kp, gt_boxes, t) if n
+             else np.full(len(pk["mean"]), np.nan) for t in PDJ_THRESHOLDS}
     out["per_keypoint"] = {
         name: {
             "mean_px": float(pk["mean"][k]),
             "median_px": float(pk["median"][k]),
+            "rmse_px": float(pk["rmse"][k]),
+            **{f"pdj@{t:.2f}": float(pdj_k[t][k]) for t in PDJ_THRESHOLDS},
             "count": int(pk["count"][k]),
             "missing": int(pk["missing"][k]),
         }
@@ -242,6 +246,68 @@ def load_spec(model: str) -> ModelSpec:
         raise
 
 
+def check_sources(
+    tracks_path: str | os.PathLike, pose: Any, source: str | None
+) -> tuple[dict[str, int] | None, str | None]:
+    """Check that a tracks CSV and the labels come from the same video or images.
+
+    With the run's frame record (:mod:`steptrack.io.frame_record`): image labels are
+    matched to rows by file name, and tracks of other files than the labelled ones are
+    refused; a tracked video must be the labelled one (a video of that name among the
+    labels is picked when ``source`` is not given). Without a record, image labels are
+    matched by folder position, with a warning.
+
+    Returns:
+        ``(image file name -> frame, source)`` for :func:`ground_truth_arrays`.
+
+    Raises:
+        InputError: the tracks and labels come from different sources.
+    """
+    from ..io.frame_record import read_frame_record
+    from .ground_truth import _is_image
+
+    rec = read_frame_record(tracks_path)
+    images = [Path(lf.source) for lf in pose.frames if _is_image(lf.source)]
+    videos = sorted({Path(lf.source) for lf in pose.frames if not _is_image(lf.source)})
+    if rec is None:
+        if images:
+            log.warning(
+                "%s has no frame record: CSV frames are matched to labelled images by their "
+                "position in the labels' folder; if another folder was tracked the numbers "
+                "are wrong (`steptrack eval LABELS --model BUNDLE` runs the model itself)",
+                tracks_path,
+            )
+        return None, source
+    if rec.kind == "images":
+        if not images:
+            raise InputError(f"{tracks_path} tracked the images of {rec.video}, but the labels "
+                             "are on video frames")
+        frames = rec.frame_of()
+        hit = sum(p.name in frames for p in images)
+        if not hit:
+            raise InputError(
+                f"tracks and labels come from different sources: none of the {len(images)} "
+                f"labelled images is among the {len(frames)} files tracked from {rec.video}"
+            )
+        if hit < len(images):
+            log.warning("%d of %d labelled images were not tracked", len(images) - hit,
+                        len(images))
+        return frames, source
+    if not videos:
+        raise InputError(f"{tracks_path} tracked the video {rec.video}, but the labels are on "
+                         "images")
+    name = Path(rec.video).name
+    same = [v for v in videos if v.name == name]
+    if not same:
+        raise InputError(
+            f"tracks and labels come from different sources: {tracks_path} tracked {name}, the "
+            f"labels are on {', '.join(v.name for v in videos[:3])}"
+        )
+    if source is None and len(videos) > 1:
+        source = str(same[0])
+    return None, source
+
+
 def evaluate_files(
     tracks_path: str | os.PathLike,
     gt_path: str | os.PathLike,
@@ -277,7 +343,10 @@ def evaluate_files(
         raise InputError(f"{tracks_path}: the tracks CSV has no rows")
     spec = load_spec(model) if model else None
     pose = read_labels(gt_path)
-    gframes, gids, gboxes, gkps = ground_truth_arrays(pose, source, spec.box_rule if spec else None)
+    image_frames, source = check_sources(tracks_path, pose, source)
+    gframes, gids, gboxes, gkps = ground_truth_arrays(
+        pose, source, spec.box_rule if spec else None, image_frames
+    )
     # keypoints by name
     common = [n for n in pose.keypoint_names if n in tr.keypoint_names]
     if not common:

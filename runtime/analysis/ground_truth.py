@@ -3,8 +3,10 @@
 Frame numbers of a tracks CSV are matched to labelled frames like this:
 
 * a label on a video: the CSV frame is the video frame index;
-* a label on an image: the CSV frame is the image's position (0-based) in its folder, in
-  the natural sort order that :class:`steptrack.io.video.VideoReader` reads a folder in.
+* a label on an image: the CSV frame is the frame the run recorded for that file name
+  (``image_frames``, from :mod:`steptrack.io.frame_record`), else the image's position
+  (0-based) in its folder, in the natural sort order that
+  :class:`steptrack.io.video.VideoReader` reads a folder in.
 
 Ground-truth boxes are the labels' boxes where present, else the keypoint boxes of the
 model's box rule (10% of the extent per side, at least 8 px).
@@ -47,7 +49,10 @@ def _is_image(path: str) -> bool:
 
 
 def ground_truth_arrays(
-    pose: PoseData, source: str | None = None, box_rule: BoxRule | None = None
+    pose: PoseData,
+    source: str | None = None,
+    box_rule: BoxRule | None = None,
+    image_frames: dict[str, int] | None = None,
 ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray]:
     """Ground truth of one video or image folder as arrays.
 
@@ -56,6 +61,8 @@ def ground_truth_arrays(
         source: pick the video / image folder whose path contains this text (needed when
             the labels cover several).
         box_rule: keypoint-box rule for instances without a box.
+        image_frames: image file name -> frame number of the tracked run; labelled images
+            not in it are left out. None: images are numbered by their folder position.
 
     Returns:
         ``(frames (F,), gt_ids (G,), boxes (F, G, 4), keypoints (F, G, K, 2))``, frames
@@ -81,6 +88,11 @@ def ground_truth_arrays(
             )
     if not seqs:
         raise InputError("the ground truth has no labelled frames")
+    if len(seqs) > 1 and image_frames is not None and source is None:
+        hits = {k: sum(Path(lf.source).name in image_frames for lf in v) for k, v in seqs.items()}
+        best = max(hits.values())
+        if best and list(hits.values()).count(best) == 1:
+            seqs = {k: v for k, v in seqs.items() if hits[k] == best}
     if len(seqs) > 1:
         names = ", ".join(sorted(Path(s).name for s in seqs)[:5])
         raise ParameterError(
@@ -92,8 +104,14 @@ def ground_truth_arrays(
     cache: dict[Path, dict[str, int]] = {}
     by_frame: dict[int, Any] = {}
     unplaced = []
+    skipped = 0
     for lf in lfs:
-        if _is_image(lf.source):
+        if _is_image(lf.source) and image_frames is not None:
+            pos = image_frames.get(Path(lf.source).name)
+            if pos is None:
+                skipped += 1
+                continue
+        elif _is_image(lf.source):
             pos = _image_position(Path(lf.source), cache)
             if pos is None:
                 unplaced.append(lf)
@@ -106,6 +124,11 @@ def ground_truth_arrays(
             )
         else:
             by_frame[pos] = lf
+    if skipped:
+        log.warning("%d labelled images of %s were not tracked (not in the run's frame record)",
+                    skipped, seq)
+    if not by_frame and not unplaced:
+        raise InputError(f"none of the labelled images of {seq} was tracked")
     if unplaced:  # images not found on disk: fall back to their order among the labels
         from ..io.video import _natural_key
 

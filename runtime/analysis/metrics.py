@@ -214,8 +214,9 @@ def per_keypoint_errors(pred: np.ndarray, gt: np.ndarray) -> dict[str, np.ndarra
     """Pixel error per keypoint over every leading axis.
 
     Returns:
-        dict with ``mean``, ``median`` (``(K,)`` px, NaN where nothing was scored),
-        ``count`` (scored points) and ``missing`` (visible points without a prediction).
+        dict with ``mean``, ``median``, ``rmse`` (``(K,)`` px, NaN where nothing was
+        scored), ``count`` (scored points) and ``missing`` (visible points without a
+        prediction).
     """
     d = keypoint_distances(pred, gt)
     K = d.shape[-1]
@@ -223,12 +224,30 @@ def per_keypoint_errors(pred: np.ndarray, gt: np.ndarray) -> dict[str, np.ndarra
     ok = np.isfinite(d)
     mean = np.full(K, np.nan)
     median = np.full(K, np.nan)
+    rmse = np.full(K, np.nan)
     for k in range(K):
         if ok[:, k].any():
-            mean[k] = float(np.mean(d[ok[:, k], k]))
-            median[k] = float(np.median(d[ok[:, k], k]))
+            v = d[ok[:, k], k]
+            mean[k] = float(np.mean(v))
+            median[k] = float(np.median(v))
+            rmse[k] = float(np.sqrt(np.mean(v * v)))
     miss = (visible(gt) & ~visible(pred)).reshape(-1, K).sum(axis=0)
-    return {"mean": mean, "median": median, "count": ok.sum(axis=0), "missing": miss}
+    return {"mean": mean, "median": median, "rmse": rmse, "count": ok.sum(axis=0),
+            "missing": miss}
+
+
+def per_keypoint_pdj(
+    pred: np.ndarray, gt: np.ndarray, gt_box_xyxy: np.ndarray, thr: float
+) -> np.ndarray:
+    """:func:`pdj` of each keypoint, ``(K,)`` (NaN where a keypoint is never visible)."""
+    K = _xy(gt).shape[-2]
+    out = np.full(K, np.nan)
+    for k in range(K):
+        hits, n = pdj_hits(_xy(pred)[..., k : k + 1, :], _xy(gt)[..., k : k + 1, :],
+                           gt_box_xyxy, thr)
+        if n:
+            out[k] = hits / n
+    return out
 
 
 def assign_targets(iou_matrix: np.ndarray) -> list[int]:

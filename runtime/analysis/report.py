@@ -43,6 +43,21 @@ def _fmt(v: Any, pct: bool = False) -> str:
     return str(v)
 
 
+def keypoint_table(pk: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Lines of a per-keypoint table: mean / median / RMSE px, PDJ@0.05 %, counts."""
+    nw = max([len(n) for n in pk] + [8])
+    out = [f"{'keypoint'.ljust(nw)}  {'mean':>7}  {'median':>7}  {'RMSE':>7}  {'PDJ.05%':>7}  "
+           f"{'scored':>6}  {'missed':>6}"]
+    for name, d in pk.items():
+        out.append(
+            f"{name.ljust(nw)}  {_fmt(d['mean_px']):>7}  {_fmt(d['median_px']):>7}  "
+            f"{_fmt(d.get('rmse_px', float('nan'))):>7}  "
+            f"{_fmt(d.get('pdj@0.05', float('nan')), pct=True):>7}  "
+            f"{d['count']:>6}  {d['missing']:>6}"
+        )
+    return out
+
+
 def format_table(result: Mapping[str, Any]) -> str:
     """A readable text report of a :func:`steptrack.analysis.evaluation.evaluate_arrays` result."""
     cols = [
@@ -78,16 +93,44 @@ def format_table(result: Mapping[str, Any]) -> str:
         "per-keypoint error, all targets (px):",
     ]
     pk = result["overall"]["per_keypoint"]
-    nw = max([len(n) for n in pk] + [8])
-    out.append(f"{'keypoint'.ljust(nw)}  {'mean':>7}  {'median':>7}  {'scored':>6}  {'missed':>6}")
-    for name, d in pk.items():
-        out.append(
-            f"{name.ljust(nw)}  {_fmt(d['mean_px']):>7}  {_fmt(d['median_px']):>7}  "
-            f"{d['count']:>6}  {d['missing']:>6}"
-        )
+    out += keypoint_table(pk)
     um = [t for t, g in result["matching"].items() if g is None]
     if um:
         out.append(f"tracks without ground truth (not scored): {', '.join(um)}")
     if result.get("unmatched_gt"):
         out.append(f"ground-truth tracks without a track: {', '.join(result['unmatched_gt'])}")
+    return "\n".join(out)
+
+
+def format_label_table(result: Mapping[str, Any]) -> str:
+    """A readable report of :func:`steptrack.analysis.label_eval.evaluate_labels`."""
+    sp = result.get("split")
+    head = f"model {result['model']} ({result['model_path']}) on {result['labels']}"
+    if sp:
+        head += (f"\nsplit: {sp['rule']}" + (f", fraction {sp['fraction']:g}" if sp.get("fraction")
+                                              else "") + f", seed {sp['seed']} (from {sp['from']})")
+    cols = [("split", None, False), ("setting", None, False), ("frames", None, False),
+            ("inst", "instances", False), ("MSE px2", "mse", False), ("OKS", "oks", False),
+            ("PDJ.05%", "pdj@0.05", True), ("PDJ.08%", "pdj@0.08", True),
+            ("mIoU", "mean_iou", False), ("lost", "lost_frames", False)]
+    rows = [[c for c, _, _ in cols]]
+    for side, r in result["results"].items():
+        for setting, label in (("top_down", "top-down"), ("step", "STEP seq")):
+            if setting not in r:
+                continue
+            d = r[setting]
+            frames = str(r["frames"])
+            if setting == "step" and d.get("sequence_frames"):
+                frames = f"{r['frames']}x{d['sequence_frames'] - 1}"
+            rows.append([side, label, frames] + [_fmt(d[k], pct) for _, k, pct in cols[3:]])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(cols))]
+    lines = ["  ".join(c.rjust(w) if i > 2 else c.ljust(w) for i, (c, w) in
+                       enumerate(zip(r, widths))) for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    out = [head, *lines]
+    for side, r in result["results"].items():
+        for setting, label in (("top_down", "top-down"), ("step", "STEP sequences")):
+            if setting in r and r[setting].get("per_keypoint"):
+                out += ["", f"per-keypoint error, {side}, {label} (px):",
+                        *keypoint_table(r[setting]["per_keypoint"])]
     return "\n".join(out)

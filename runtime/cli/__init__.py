@@ -18,10 +18,12 @@ from ..errors import StepError
 # subcommand -> (module in steptrack.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "track": ("track", "track targets through a video from first-frame boxes"),
+    "batch": ("batch", "track many videos on a Dask cluster (needs steptrack[batch])"),
     "demo": ("demo", "track the bundled sample clip (writes a tracks CSV and an overlay)"),
     "models": ("models", "list the shipped model bundles"),
     "info": ("info", "describe a model bundle"),
-    "eval": ("eval", "score a tracks CSV against ground truth"),
+    "eval": ("eval", "score a model on labelled frames, or a tracks CSV against ground truth"),
+    "boxes": ("boxes", "boxes JSON for --boxes from labelled frames (the training box rule)"),
     "analyze": ("analyze", "speeds, distances and plots from a tracks CSV"),
     "train": ("train", "train STEP on labelled data (needs steptrack[train])"),
     "export": ("export", "export a checkpoint to a model bundle"),

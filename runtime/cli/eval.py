@@ -1,7 +1,12 @@
-"""``steptrack eval``: score a tracks CSV against ground-truth labels.
+"""``steptrack eval``: score a model on labelled frames, or a tracks CSV against labels.
 
-The scoring is :func:`steptrack.analysis.evaluation.evaluate_files`; this module parses
-``--targets`` and ``--frames`` and prints the table of :mod:`steptrack.analysis.report`.
+* ``steptrack eval LABELS --model BUNDLE [--split test|train|all]``: the model runs on the
+  labelled frames of that split, matched by source name
+  (:func:`steptrack.analysis.label_eval.evaluate_labels`);
+* ``steptrack eval TRACKS.csv LABELS``: a tracks CSV from ``steptrack track`` scored
+  against the labels (:func:`steptrack.analysis.evaluation.evaluate_files`).
+
+This module parses the options and prints the tables of :mod:`steptrack.analysis.report`.
 """
 
 from __future__ import annotations
@@ -12,31 +17,65 @@ import sys
 from ..errors import InputError
 from .common import option_names
 
-OPTIONS = {"targets": "--targets", "frames": "--frames", "source": "--source"}
+OPTIONS = {"targets": "--targets", "frames": "--frames", "source": "--source",
+           "split": "--split"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``eval`` arguments."""
-    parser.add_argument("tracks", metavar="TRACKS.csv", help="tracks CSV from steptrack track")
+    parser.add_argument(
+        "first",
+        metavar="LABELS|TRACKS.csv",
+        help="labels to run --model on, or a tracks CSV from steptrack track",
+    )
     parser.add_argument(
         "ground_truth",
-        metavar="GROUND_TRUTH",
-        help="labels: SLEAP .slp, DeepLabCut project/CSV/H5, or COCO JSON",
+        nargs="?",
+        metavar="LABELS",
+        help="with a tracks CSV: its labels (SLEAP .slp, DeepLabCut project/CSV/H5, COCO JSON)",
     )
     parser.add_argument("--json", metavar="OUT", help="write every number to this JSON file")
     parser.add_argument(
+        "--model", metavar="NAME|DIR", help="the bundle to run (LABELS form); with a tracks "
+        "CSV: the bundle whose OKS sigmas and box rule to use"
+    )
+    labels = parser.add_argument_group("LABELS --model BUNDLE")
+    labels.add_argument(
+        "--split",
+        default="test",
+        help="which labelled frames: test, train or all (default test; all reports train "
+        "and test side by side)",
+    )
+    labels.add_argument(
+        "--split-file",
+        metavar="split.json",
+        help="the train/test split (default: the one the bundle recorded at export)",
+    )
+    labels.add_argument(
+        "--images", metavar="DIR", help="write each test image with labels and predictions"
+    )
+    labels.add_argument(
+        "--sequence-frames",
+        type=int,
+        default=8,
+        metavar="N",
+        help="frames of each synthetic sequence of the STEP setting (default 8)",
+    )
+    labels.add_argument(
+        "--no-sequences", action="store_true", help="top-down per image only (faster)"
+    )
+    labels.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads")
+    tracks = parser.add_argument_group("TRACKS.csv LABELS")
+    tracks.add_argument(
         "--targets",
         metavar="MAP",
         help="pair tracks with ground-truth tracks, e.g. track_0=fly0,track_1=fly1 "
         "(default: best box overlap on the first evaluated frames)",
     )
-    parser.add_argument(
-        "--model", metavar="NAME|DIR", help="bundle whose OKS sigmas and box rule to use"
-    )
-    parser.add_argument(
+    tracks.add_argument(
         "--frames", metavar="A:B", help="evaluate frames A <= f < B only (either side optional)"
     )
-    parser.add_argument(
+    tracks.add_argument(
         "--source",
         metavar="TEXT",
         help="when the labels cover several videos / image folders: the one whose path "
@@ -73,22 +112,54 @@ def parse_frames(text: str | None) -> tuple[int | None, int | None]:
         raise InputError(f"--frames: expected integers A:B, got {text!r}") from None
 
 
+def _run_labels(args: argparse.Namespace) -> dict:
+    from ..analysis.label_eval import evaluate_labels
+
+    if not args.model:
+        raise InputError("eval LABELS needs --model BUNDLE (or give TRACKS.csv LABELS)")
+    if args.targets or args.frames or args.source:
+        raise InputError("--targets, --frames and --source go with TRACKS.csv LABELS")
+    if args.sequence_frames < 2:
+        raise InputError(f"--sequence-frames must be >= 2, got {args.sequence_frames}")
+    with option_names(OPTIONS):
+        return evaluate_labels(
+            args.first,
+            args.model,
+            split=args.split,
+            split_file=args.split_file,
+            images_dir=args.images,
+            threads=args.threads,
+            sequence_frames=args.sequence_frames,
+            step_mode=not args.no_sequences,
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     """Print the evaluation table (and write ``--json``); returns 0."""
-    from ..analysis.evaluation import evaluate_files
-    from ..analysis.report import format_table, write_json
+    from ..analysis.report import format_label_table, format_table, write_json
 
-    targets = parse_targets(args.targets) if args.targets else None
-    with option_names(OPTIONS):
-        res = evaluate_files(
-            args.tracks,
-            args.ground_truth,
-            targets=targets,
-            model=args.model,
-            frames=parse_frames(args.frames),
-            source=args.source,
-        )
-    sys.stdout.write(format_table(res) + "\n")
+    if args.ground_truth is None:
+        res = _run_labels(args)
+        text = format_label_table(res)
+        if args.images:
+            text += f"\nwrote the drawn images to {args.images}"
+    else:
+        from ..analysis.evaluation import evaluate_files
+
+        if args.images or args.split_file or args.split != "test":
+            raise InputError("--split, --split-file and --images go with eval LABELS --model")
+        targets = parse_targets(args.targets) if args.targets else None
+        with option_names(OPTIONS):
+            res = evaluate_files(
+                args.first,
+                args.ground_truth,
+                targets=targets,
+                model=args.model,
+                frames=parse_frames(args.frames),
+                source=args.source,
+            )
+        text = format_table(res)
+    sys.stdout.write(text + "\n")
     if args.json:
         p = write_json(res, args.json)
         sys.stdout.write(f"wrote {p}\n")

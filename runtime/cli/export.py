@@ -1,4 +1,7 @@
-"""``steptrack export CHECKPOINT BUNDLE_DIR``: a checkpoint to a verified model bundle.
+"""``steptrack export RUN|CHECKPOINT BUNDLE_DIR``: a checkpoint to a verified model bundle.
+
+RUN is a ``steptrack train`` run folder (its best.pt is exported). The bundle's model.json
+records the training command, the train/test split and the DLC pcutoff.
 
 Needs steptrack[train]; :func:`steptrack.export.onnx_export.export_bundle` does the work
 and is imported only when the command runs.
@@ -15,7 +18,9 @@ from .common import import_train_side
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``export`` arguments."""
-    parser.add_argument("checkpoint", help="checkpoint.pt / best.pt from steptrack train")
+    parser.add_argument(
+        "checkpoint", metavar="RUN|CHECKPOINT", help="run folder (its best.pt) or a checkpoint .pt"
+    )
     parser.add_argument("bundle_dir", help="output bundle folder")
     parser.add_argument("--opset", type=int, default=17)
     parser.add_argument("--name", default=None, help="bundle name (default: the config's name)")
@@ -30,6 +35,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="also write a compact PyTorch checkpoint (no frozen trunk) for parity tests",
     )
+    parser.add_argument(
+        "--kp-decoder",
+        choices=["offset", "vote"],
+        default="offset",
+        help="how the bundle reads keypoints from its maps (see steptrack.encoding)",
+    )
+    parser.add_argument(
+        "--with-weights",
+        action="store_true",
+        help="also store the compact PyTorch weights as BUNDLE/reference.pt "
+        "(so `steptrack train --init-from BUNDLE` can start from this bundle)",
+    )
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -43,12 +60,15 @@ def run(args: argparse.Namespace) -> int:
         name=args.name,
         quiet=args.quiet,
         min_update_interval=args.min_update_interval,
+        kp_decoder=args.kp_decoder,
+        with_weights=args.with_weights,
     )
     if args.reference:
         import torch  # present: the import above needed it
 
         train = import_train_side("train")
-        compact = train.compact_checkpoint(train.load_checkpoint(args.checkpoint))
+        ckpt = train.load_checkpoint(train.resolve_checkpoint(args.checkpoint))
+        compact = train.compact_checkpoint(ckpt)
         torch.save(compact, args.reference)
     if not args.quiet:
         sys.stdout.write(

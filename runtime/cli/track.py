@@ -2,31 +2,45 @@
 
 parse -> :class:`TrackJob` -> :func:`steptrack.pipeline.run`. Everything the run needs is
 checked while the job is built, before any output file exists: the video opens, the boxes
-parse and lie on the start frame, the model loads and every output folder is writable.
-Rows stream to ``<out>.partial``, renamed to ``<out>`` when the run completes; an
-interrupted run (Ctrl-C, SIGTERM: exit status 130) leaves the ``.partial`` for ``--resume``.
+parse and lie on the start frame, the model loads, every output folder is writable and no
+output (nor its ``.partial``, run record or lock file) is an input or another output. Then
+every output is locked for this run (``<output>.lock``, see
+:class:`~steptrack.io.atomic.OutputLock`): a second run on one of them is refused.
 
-``--resume`` replays the frames already in the ``.partial`` through the tracker without
+Rows stream to ``<out>.partial`` beside a run record ``<out>.partial.json``; when every
+frame is tracked the overlay is checked and renamed, then the CSV, then the DLC / SLEAP
+files are written from the finished CSV and the run record is removed. An interrupted run
+(Ctrl-C, SIGTERM: exit status 130; a failed write: status 2) leaves the ``.partial`` and its
+record for ``--resume``.
+
+``--resume`` refuses a ``.partial`` whose run record differs from this run (another video,
+model, boxes or option), replays the frames already in it through the tracker without
 writing them (this costs as much as tracking them again, but rebuilds the tracker's memory
-exactly), then appends the rest, so the final CSV equals an uninterrupted run's.
+exactly), then appends the rest, so the final CSV equals an uninterrupted run's. On a
+finished output it says so and does nothing.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
 import math
 import sys
 from collections.abc import Callable
 from contextlib import ExitStack
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..bundle import DEFAULT_MODEL, Bundle
-from ..errors import InputError
+from ..errors import InputError, OutputError, StepError
+from ..io.atomic import OutputLock
 from ..io.boxes import BoxSpec
+from ..io.tracks import partial_path
 from ..io.video import VideoReader
 from ..pipeline import RunStats, Sink, SteppingTracker
 from .track_checks import (
@@ -35,9 +49,14 @@ from .track_checks import (
     check_numbers,
     check_outputs,
     check_partial,
+    check_record,
     given_boxes,
+    input_paths,
     load_reinit,
+    make_record,
+    record_path,
     resolve_start_frame,
+    video_identity,
 )
 
 log = logging.getLogger(__name__)
@@ -69,6 +88,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--init-frame", type=int, metavar="F", help="frame to auto-initialise on (default: start)"
     )
     parser.add_argument(
+        "--static-camera",
+        action="store_true",
+        help="the camera does not move: a lost target is looked for first on the foreground "
+        "blobs of a background model (refused when the video does not look static)",
+    )
+    parser.add_argument(
         "--model",
         metavar="NAME|DIR",
         help=f"shipped model name or bundle folder (default: {DEFAULT_MODEL})",
@@ -93,8 +118,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="P",
         help="write keypoints scoring below P as NaN (scores kept)",
     )
-    parser.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads")
-    parser.add_argument("--tau", type=float, metavar="T", help="memory-update threshold")
+    parser.add_argument(
+        "--threads", type=int, metavar="N",
+        help="onnxruntime threads, 1 to 4 x the CPU count (default: the CPU count, at most 8)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--tau", type=float, metavar="T", help="memory-update threshold, 0 < T < 1"
+    )
     parser.add_argument(
         "--min-update-interval",
         type=int,
@@ -109,7 +139,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume",
         action="store_true",
-        help="continue an interrupted run from <out>.partial (replays finished frames)",
+        help="continue an interrupted run from <out>.partial (replays finished frames); "
+        "refused when the video, model, boxes or an option differ from that run's",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
@@ -136,18 +167,29 @@ class TrackJob:
     reinit: dict[int, dict[str, np.ndarray]] | None = None  # {frame: {id: xywh}}
     resume_after: int | None = None  # last frame already in the .partial
     quiet: bool = False
+    static_camera: bool = False  # blob proposals for lost targets (steptrack.proposals)
+    resume: bool = False  # --resume given
+    record: dict[str, Any] = field(default_factory=dict)  # the run record (see track_checks)
+    reserved: frozenset[Path] = frozenset()  # inputs and every path the run writes
+    finished: bool = False  # resumed with the CSV complete: only DLC / SLEAP left to write
 
 
 def make_tracker(job: TrackJob) -> SteppingTracker:
     """The tracker of a job (the seam tests replace with a fake)."""
     from ..tracker import Tracker
 
+    proposer = None
+    if job.static_camera:
+        from ..proposals import BlobProposer
+
+        proposer = BlobProposer.from_video(job.video, job.start)
     return Tracker(
         job.bundle,
         threads=job.threads,
         tau=job.tau,
         precision=job.precision,
         min_update_interval=job.min_update_interval,
+        proposer=proposer,
     )
 
 
@@ -156,14 +198,15 @@ def build_job(
 ) -> TrackJob:
     """Validate the rest of the arguments against the open video; creates no file."""
     from .. import bundle as bundles
-    from ..io.tracks import partial_path
+    from ..session import default_threads
 
     if specs is not None:
         check_boxes(specs, reader.width, reader.height, start)
-    outputs = check_outputs(args, reader.path)
     bundle = bundles.load(args.model or bundles.DEFAULT_MODEL)
     precision = args.precision or bundle.spec.default_precision
     bundle.graph("frame", precision)  # BundleError when the bundle lacks that precision
+    inputs = input_paths(args, bundle, precision)
+    outputs = check_outputs(args, reader.path, inputs)
     if specs is None:
         from ..autoinit import find_targets
 
@@ -176,12 +219,15 @@ def build_job(
         check_boxes(specs, reader.width, reader.height, start)
     ids = [s.target_id for s in specs]
     reinit = load_reinit(args.reinit, ids, start, reader.width, reader.height) if args.reinit else {}
-    resume_after = None
-    part = partial_path(outputs.tracks)
-    if args.resume and part.exists():
-        resume_after = check_partial(part, ids, bundle.spec.keypoints, start, reader.expected_frames)
-    elif args.resume:
-        log.debug("no %s to resume; starting from the beginning", part)
+    boxes = np.stack([s.box for s in specs])
+    record = make_record(
+        video=video_identity(reader.path, reader.frame_count), bundle=bundle,
+        precision=precision, start=start, ids=ids, boxes=boxes,
+        init="auto" if args.init else "boxes", pcutoff=args.pcutoff, tau=args.tau,
+        min_update_interval=args.min_update_interval,
+        threads=args.threads or default_threads(), reinit=reinit,
+    )  # fmt: skip
+    reserved = {reader.path, *(p for _, p in inputs), *(p for _, p in outputs.every_path())}
     return TrackJob(
         video=reader.path,
         start=start,
@@ -189,75 +235,158 @@ def build_job(
         bundle=bundle,
         precision=precision,
         ids=tuple(ids),
-        boxes=np.stack([s.box for s in specs]),
+        boxes=boxes,
         outputs=outputs,
         pcutoff=args.pcutoff,
         threads=args.threads,
         tau=args.tau,
         min_update_interval=args.min_update_interval,
         reinit=reinit,
-        resume_after=resume_after,
         quiet=bool(args.quiet),
+        static_camera=bool(args.static_camera),
+        resume=bool(args.resume),
+        record=record,
+        reserved=frozenset(reserved),
     )
+
+
+def resolve_resume(job: TrackJob, reader: VideoReader) -> TrackJob | None:
+    """What ``--resume`` continues (under the run's locks); None: the output is complete.
+
+    Raises:
+        InputError: the ``.partial`` (or the finished CSV) belongs to another run.
+    """
+    if not job.resume:
+        return job
+    tracks = job.outputs.tracks
+    part = partial_path(tracks)
+    if part.exists():
+        check_record(tracks, job.record, part)
+        last = check_partial(part, list(job.ids), job.bundle.spec.keypoints, job.start,
+                             reader.expected_frames)  # fmt: skip
+        return dataclasses.replace(job, resume_after=last)
+    if tracks.exists():
+        if record_path(tracks).exists():  # the CSV is done; its DLC / SLEAP files are not
+            check_record(tracks, job.record, tracks)
+            return dataclasses.replace(job, finished=True)
+        _check_finished(job)
+        log.warning("%s is already complete: nothing to resume", tracks)
+        return None
+    log.debug("no %s to resume; starting from the beginning", part)
+    return job
+
+
+def _check_finished(job: TrackJob) -> None:
+    """A finished tracks CSV is this run's (keypoints, targets, start) and nothing is missing."""
+    from ..io.tracks import read_tracks
+
+    out = job.outputs
+    t = read_tracks(out.tracks)
+    if t.keypoint_names != tuple(job.bundle.spec.keypoints) or t.target_ids != list(job.ids) or (
+        len(t.frames) and int(t.frames[0]) != job.start
+    ):
+        raise InputError(f"{out.tracks}: a finished run with other keypoints, targets or start "
+                         "frame; drop --resume to track again")
+    for what, p in out.finals()[1:]:
+        if not p.exists() and not (what == "overlay video" and p.with_suffix(".avi").exists()):
+            raise InputError(f"{out.tracks} is complete but {p} was never written; drop "
+                             "--resume to track again")
 
 
 # -- the run -------------------------------------------------------------------------------
 
 
-def run(args: argparse.Namespace) -> int:
-    """Entry point of ``steptrack track``: build the job, make the tracker, run it."""
+def run(
+    args: argparse.Namespace,
+    tracker_factory: Callable[[TrackJob], SteppingTracker] | None = None,
+) -> int:
+    """Entry point of ``steptrack track``: build the job, lock its outputs, run it.
+
+    ``tracker_factory`` (default :func:`make_tracker`) lets a caller that tracks many videos
+    in one process reuse a loaded model (``steptrack batch``).
+    """
+    quiet = bool(getattr(args, "quiet", False))
+    logging.getLogger("steptrack").setLevel(logging.WARNING if quiet else logging.INFO)
     check_numbers(args)
     specs = given_boxes(args)
     start = resolve_start_frame(args, specs)
     with VideoReader(Path(args.video), start_frame=start, max_frames=args.max_frames) as reader:
         job = build_job(args, specs, start, reader)
-        return execute(job, reader, make_tracker(job))
+        with ExitStack() as locks:
+            for _, p in job.outputs.finals():
+                locks.enter_context(OutputLock(p))
+            todo = resolve_resume(job, reader)
+            if todo is None:
+                return 0
+            return execute(todo, reader, (tracker_factory or make_tracker)(todo))
 
 
 def execute(job: TrackJob, reader: VideoReader, tracker: SteppingTracker) -> int:
-    """Track ``reader`` into the job's outputs; returns the exit status."""
+    """Track ``reader`` into the job's outputs (locked by the caller); the exit status."""
     from tqdm import tqdm
 
     from .. import pipeline
+    from ..io.atomic import write_text
     from ..io.sinks import OverlaySink, TracksSink
 
     logging.getLogger("steptrack").setLevel(logging.WARNING if job.quiet else logging.INFO)
-    if job.resume_after is not None:
+    spec, out = job.bundle.spec, job.outputs
+    record, part = record_path(out.tracks), partial_path(out.tracks)
+    if job.finished:
+        log.info("%s is complete; writing the rest of the outputs", out.tracks)
+        written = _write_extras(job)
+        record.unlink(missing_ok=True)
+        log.info("wrote %s", ", ".join(written))
+        return 0
+    fresh = job.resume_after is None
+    if job.resume_after is None:
+        write_text(record, json.dumps(job.record, indent=1) + "\n")
+    else:
         log.info(
             "resuming after frame %d: replaying %d finished frame(s) without writing",
             job.resume_after,
             job.resume_after - job.start + 1,
         )
-    spec, out = job.bundle.spec, job.outputs
-    with ExitStack() as stack:
-        overlay = None
+    overlay: OverlaySink | None = None
+    tracks: TracksSink | None = None
+    try:
         if out.overlay is not None:  # first: a codec failure must not leave a .partial behind
             draw_cut = job.pcutoff if job.pcutoff is not None else OVERLAY_PCUTOFF
-            overlay = OverlaySink(
-                out.overlay, reader.fps, (reader.width, reader.height), spec.skeleton, draw_cut
-            )
-            pipeline.managed(stack, overlay)
+            overlay = OverlaySink(out.overlay, reader.fps, (reader.width, reader.height),
+                                  spec.skeleton, draw_cut, reserved=job.reserved)  # fmt: skip
         tracks = TracksSink(out.tracks, spec.keypoints, job.ids, job.pcutoff, job.resume_after)
-        stack.push(_warn_when_stopped(tracks.writer.partial))  # after tracks.abort()
-        pipeline.managed(stack, tracks)
-        bar = stack.enter_context(
-            tqdm(
-                total=reader.expected_frames,
-                disable=job.quiet,
-                unit="frame",
-                file=sys.stderr,
-                mininterval=0.5,
-                dynamic_ncols=True,
-            )
-        )
         sinks: list[Sink] = [tracks] if overlay is None else [tracks, overlay]
-        stats = pipeline.run(
-            reader, tracker, sinks, job.boxes, job.ids, reinit=job.reinit, progress=bar.update
-        )
+        with tqdm(total=reader.expected_frames, disable=job.quiet, unit="frame",
+                  file=sys.stderr, mininterval=0.5, dynamic_ncols=True) as bar:  # fmt: skip
+            stats = pipeline.run(
+                reader, tracker, sinks, job.boxes, job.ids, reinit=job.reinit,
+                progress=bar.update,
+            )  # fmt: skip
         if job.resume_after is not None and (
             stats.last_index is None or stats.last_index < job.resume_after
         ):
             raise InputError(f"{reader.path}: ended before frame {job.resume_after} of the .partial")
+        # Check every streamed output before renaming any.
+        if overlay is not None:
+            overlay.finish()
+        tracks.finish()
+        if overlay is not None:
+            overlay.commit()
+        tracks.commit()
+    except KeyboardInterrupt:
+        _abort(overlay, tracks)
+        log.warning("stopped; %s keeps the finished frames: rerun with --resume to continue", part)
+        raise
+    except OutputError as e:
+        _abort(overlay, tracks)
+        raise OutputError(f"{e}; {part} keeps the finished frames: rerun with --resume once "
+                          "it can be written") from None
+    except BaseException as e:
+        _abort(overlay, tracks)
+        if fresh and isinstance(e, StepError):  # the same input fails the same way again
+            part.unlink(missing_ok=True)
+            record.unlink(missing_ok=True)
+        raise
     for f in stats.reinit_unreached:
         log.warning("reinit at frame %d was never reached", f)
     if stats.reinit_unapplied:
@@ -268,48 +397,55 @@ def execute(job: TrackJob, reader: VideoReader, tracker: SteppingTracker) -> int
     written = [str(out.tracks)]
     if out.dlc is not None or out.slp is not None:
         written += _write_extras(job)
+    record.unlink(missing_ok=True)
     if overlay is not None:
         written.append(str(overlay.path))
     _log_summary(len(job.ids), stats, written)
     return 0
 
 
-def _warn_when_stopped(partial: Path) -> Callable[..., bool]:
-    """An exit callback: on failure, say where the finished frames are and how to resume."""
-
-    def warn(exc_type: type[BaseException] | None, exc: object, tb: object) -> bool:
-        if exc_type is not None:
-            log.warning(
-                "stopped; %s keeps the finished frames: rerun with --resume to continue", partial
-            )
-        return False
-
-    return warn
+def _abort(overlay: Sink | None, tracks: Sink | None) -> None:
+    """Delete the overlay's temp file and keep the ``.partial``; never raises."""
+    for sink in (overlay, tracks):
+        if sink is not None:
+            try:
+                sink.abort()
+            except Exception as e:  # noqa: BLE001 - the first failure is the one to report
+                log.debug("abort: %s", e)
 
 
 def _write_extras(job: TrackJob) -> list[str]:
-    """DLC / SLEAP files, made from the finished tracks CSV (so --resume needs no state)."""
+    """DLC / SLEAP files, made from the finished tracks CSV (so --resume needs no state).
+
+    Raises:
+        OutputError: one could not be written; the CSV is complete and the run record
+            stays, so ``--resume`` writes the rest.
+    """
     from ..io.tracks import read_tracks
 
     out, spec = job.outputs, job.bundle.spec
     t = read_tracks(out.tracks)
     done = []
-    if out.dlc is not None:
-        from ..io.dlc import scorer_name, write_dlc
+    try:
+        if out.dlc is not None:
+            from ..io.dlc import scorer_name, write_dlc
 
-        write_dlc(
-            out.dlc, t.frames, t.keypoints, t.target_ids, t.keypoint_names,
-            scorer_name(job.bundle.name),
-        )  # fmt: skip
-        done.append(str(out.dlc))
-    if out.slp is not None:
-        from ..io.slp import write_slp
+            write_dlc(
+                out.dlc, t.frames, t.keypoints, t.target_ids, t.keypoint_names,
+                scorer_name(job.bundle.name), reserved=job.reserved,
+            )  # fmt: skip
+            done.append(str(out.dlc))
+        if out.slp is not None:
+            from ..io.slp import write_slp
 
-        write_slp(
-            out.slp, t.frames, t.keypoints, t.box_score, t.target_ids, t.keypoint_names,
-            spec.skeleton, job.video, skeleton_name=job.bundle.name,
-        )  # fmt: skip
-        done.append(str(out.slp))
+            write_slp(
+                out.slp, t.frames, t.keypoints, t.box_score, t.target_ids, t.keypoint_names,
+                spec.skeleton, job.video, skeleton_name=job.bundle.name, reserved=job.reserved,
+            )  # fmt: skip
+            done.append(str(out.slp))
+    except OutputError as e:
+        raise OutputError(f"{e}; {out.tracks} is complete: rerun with --resume to write the "
+                          "rest") from None
     return done
 
 
@@ -318,13 +454,14 @@ def _log_summary(n_targets: int, s: RunStats, outputs: list[str]) -> None:
     rate = s.updates / s.target_frames if s.target_frames else 0.0
     log.info(
         "%d frames x %d targets in %.1f s (%.1f FPS); memory updates %.1f%%; "
-        "lost %d target-frames; %d frame(s) failed to decode",
+        "lost %d target-frames; re-acquired %d time(s); %d frame(s) failed to decode",
         s.frames,
         n_targets,
         s.seconds,
         fps,
         100.0 * rate,
         s.lost,
+        s.reacquired,
         s.failed,
     )
     log.info("wrote %s", ", ".join(outputs))

@@ -2,22 +2,46 @@
 
 Each function checks one part of ``steptrack track``'s options (numbers, boxes, start
 frame, outputs, reinit, resume) and raises a one-line :class:`InputError` naming the option
-or file; none of them creates a file.
+or file; none of them creates a file (:func:`check_resume` only cuts a torn last line off
+the ``.partial`` it is about to continue, under the run's lock).
+
+The run record (``<out>.partial.json``, beside the ``.partial``) is what ``--resume``
+checks: the video's identity (path, size, modification time, frame count), the model (name
+and a hash of its manifest and graphs), the boxes and every option that changes a row.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
+import os
 import tempfile
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..errors import InputError
+from ..io.atomic import lock_path
 from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file, parse_box
+from ..io.tracks import partial_path
 
 VIDEO_OUT_SUFFIXES = (".mp4", ".avi", ".mov", ".m4v", ".mkv")
+RECORD_VERSION = 1
+
+
+def record_path(tracks: Path) -> Path:
+    """The run record of a tracks output: ``<out>.partial.json``."""
+    part = partial_path(tracks)
+    return part.with_name(part.name + ".json")
+
+
+def max_threads() -> int:
+    """The largest ``--threads``: 4 x the CPU count (more threads only oversubscribe)."""
+    return 4 * (os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -29,6 +53,19 @@ class Outputs:
     slp: Path | None = None
     overlay: Path | None = None
 
+    def finals(self) -> list[tuple[str, Path]]:
+        """(what, path) of every output under its final name, tracks first."""
+        named = [("tracks CSV", self.tracks), ("DeepLabCut output", self.dlc),
+                 ("SLEAP output", self.slp), ("overlay video", self.overlay)]
+        return [(w, p) for w, p in named if p is not None]
+
+    def every_path(self) -> list[tuple[str, Path]]:
+        """The final outputs, then every file a run writes beside them."""
+        finals = self.finals()
+        return finals + [
+            ("tracks CSV's .partial", partial_path(self.tracks)),
+            ("tracks CSV's run record", record_path(self.tracks)),
+        ] + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
 
 
 def check_numbers(args: argparse.Namespace) -> None:
@@ -39,10 +76,15 @@ def check_numbers(args: argparse.Namespace) -> None:
         raise InputError(f"--max-frames must be >= 1, got {args.max_frames}")
     if args.pcutoff is not None and not 0.0 <= args.pcutoff <= 1.0:
         raise InputError(f"--pcutoff must be between 0 and 1, got {args.pcutoff}")
-    if args.threads is not None and args.threads < 1:
-        raise InputError(f"--threads must be >= 1, got {args.threads}")
-    if args.tau is not None and not 0.0 <= args.tau <= 1.0:
-        raise InputError(f"--tau must be between 0 and 1, got {args.tau}")
+    if args.threads is not None and not 1 <= args.threads <= max_threads():
+        raise InputError(
+            f"--threads must be between 1 and {max_threads()} (4 x the {os.cpu_count() or 1} "
+            f"CPUs), got {args.threads}"
+        )
+    if args.tau is not None and not 0.0 < args.tau < 1.0:
+        raise InputError(f"--tau must be between 0 and 1 (exclusive), got {args.tau}")
+    if args.min_update_interval is not None and args.min_update_interval < 1:
+        raise InputError(f"--min-update-interval must be >= 1, got {args.min_update_interval}")
     given = [
         n for n, v in (("--box", args.box), ("--boxes", args.boxes), ("--init", args.init)) if v
     ]
@@ -113,8 +155,22 @@ def check_writable(path: Path, what: str) -> None:
         raise InputError(f"{path}: cannot write the {what} there ({e.strerror})") from None
 
 
-def check_outputs(args: argparse.Namespace, video: Path) -> Outputs:
-    """The output paths: right suffixes, distinct from each other and the video, writable."""
+def _identity(p: Path) -> tuple[Path, tuple[int, int] | None]:
+    """What makes two paths the same file: the resolved path, or device and inode."""
+    try:
+        st = os.stat(p)
+        inode: tuple[int, int] | None = (st.st_dev, st.st_ino)
+    except OSError:
+        inode = None
+    return Path(os.path.realpath(p)), inode
+
+
+def check_outputs(
+    args: argparse.Namespace, video: Path, inputs: Sequence[tuple[str, Path]] = ()
+) -> Outputs:
+    """The output paths: right suffixes, writable, and distinct from each other and from
+    every input (the video, the boxes and reinit files, the model's files), including the
+    ``.partial``, run record and lock files a run writes beside them."""
     from ..io.dlc import check_dlc_path
     from ..io.slp import check_slp_path
 
@@ -127,28 +183,40 @@ def check_outputs(args: argparse.Namespace, video: Path) -> Outputs:
     )
     if o.tracks.suffix.lower() != ".csv":
         raise InputError(f"{o.tracks}: the tracks output must end in .csv")
-    named = [
-        ("tracks CSV", o.tracks),
-        ("DeepLabCut output", o.dlc),
-        ("SLEAP output", o.slp),
-        ("overlay video", o.overlay),
-    ]
-    seen: dict[Path, str] = {video.resolve(): "input video"}
-    for what, p in named:
-        if p is not None:
-            if p.resolve() in seen:
-                raise InputError(f"{p}: the {what} would overwrite the {seen[p.resolve()]}")
-            seen[p.resolve()] = what
+    seen: list[tuple[Path, tuple[int, int] | None, str]] = []
+    for what, p in [("input video", video), *inputs, *o.every_path()]:
+        real, inode = _identity(p)
+        for real2, inode2, what2 in seen:
+            if real == real2 or (inode is not None and inode == inode2):
+                raise InputError(f"{p}: the {what} would overwrite the {what2}")
+        seen.append((real, inode, what))
     if o.dlc is not None:
         check_dlc_path(o.dlc)
     if o.slp is not None:
         check_slp_path(o.slp)
     if o.overlay is not None and o.overlay.suffix.lower() not in VIDEO_OUT_SUFFIXES:
         raise InputError(f"{o.overlay}: overlay video must end in {', '.join(VIDEO_OUT_SUFFIXES)}")
-    for what, p in named:
-        if p is not None:
-            check_writable(p, what)
+    for what, p in o.finals():
+        check_writable(p, what)
     return o
+
+
+def input_paths(args: argparse.Namespace, bundle: Any, precision: str) -> list[tuple[str, Path]]:
+    """(what, path) of the files a run reads besides the video."""
+    out: list[tuple[str, Path]] = []
+    if args.boxes:
+        out.append(("boxes file", Path(args.boxes)))
+    if args.reinit:
+        out.append(("reinit file", Path(args.reinit)))
+    for f in _model_files(bundle, precision):
+        out.append(("model file", f))
+    return out
+
+
+def _model_files(bundle: Any, precision: str) -> list[Path]:
+    files = [Path(bundle.path) / "model.json"]
+    files += [bundle.graph(kind, precision) for kind in ("memory", "frame")]
+    return files
 
 
 def load_reinit(
@@ -169,7 +237,7 @@ def load_reinit(
 
 
 def check_partial(
-    part: Path, ids: list[str], keypoints: tuple[str, ...], start: int, expected: int | None
+    part: Path, ids: Sequence[str], keypoints: tuple[str, ...], start: int, expected: int | None
 ) -> int | None:
     """Truncate a ``.partial`` to whole frames, check it belongs to this run; its last frame."""
     from ..io.tracks import header, last_complete_frame, read_tracks
@@ -182,7 +250,7 @@ def check_partial(
     if last is None:
         return None
     t = read_tracks(part)
-    if t.target_ids != ids:
+    if t.target_ids != list(ids):
         raise InputError(
             f"{part}: has targets {', '.join(t.target_ids)}, this run {', '.join(ids)}; "
             "delete it or drop --resume"
@@ -195,3 +263,148 @@ def check_partial(
     if expected is not None and last >= start + expected:
         raise InputError(f"{part}: has frames up to {last}, past this run's last frame")
     return last
+
+
+# -- the run record -------------------------------------------------------------------------
+
+# record key -> how a refusal names it
+RECORD_OPTIONS = {
+    "precision": "--precision",
+    "start": "--start-frame",
+    "init": "--init",
+    "pcutoff": "--pcutoff",
+    "tau": "--tau",
+    "min_update_interval": "--min-update-interval",
+    "threads": "--threads",
+    "reinit": "--reinit",
+}
+
+
+def _sha256(chunks: Iterator[bytes]) -> str:
+    h = hashlib.sha256()
+    for c in chunks:
+        h.update(c)
+    return h.hexdigest()[:32]
+
+
+def _file_chunks(paths: Sequence[Path]) -> Iterator[bytes]:
+    for p in paths:
+        yield str(p.name).encode() + b"\0"
+        try:
+            with open(p, "rb") as f:
+                while chunk := f.read(1 << 20):
+                    yield chunk
+        except OSError:
+            yield b"<missing>"
+
+
+def video_identity(path: Path, frame_count: int) -> dict[str, Any]:
+    """Size, modification time and frame count of a video (a folder: of its images)."""
+    p = Path(os.path.abspath(path))
+    if p.is_dir():
+        from ..io.video import list_images
+
+        lines = []
+        for f in list_images(p):
+            st = f.stat()
+            lines.append(f"{f.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+        return {"path": str(p), "images": len(lines), "listing": _sha256(iter(lines))}
+    st = p.stat()
+    return {"path": str(p), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+            "frames": int(frame_count)}
+
+
+def make_record(
+    *, video: dict[str, Any], bundle: Any, precision: str, start: int, ids: Sequence[str],
+    boxes: np.ndarray, init: str, pcutoff: float | None, tau: float | None,
+    min_update_interval: int | None, threads: int,
+    reinit: Mapping[int, Mapping[str, np.ndarray]],
+) -> dict[str, Any]:
+    """The run record of a job: everything a resumed run must share with the first one."""
+    from .. import __version__
+
+    model_files = [bundle.graph(k, precision) for k in ("memory", "frame")]
+    model_hash = _sha256(iter([bundle.spec.to_json().encode(), *_file_chunks(model_files)]))
+    rec = {
+        "record": RECORD_VERSION,
+        "steptrack": __version__,
+        "video": video,
+        "model": {"name": bundle.name, "path": str(bundle.path), "sha256": model_hash},
+        "precision": precision,
+        "start": int(start),
+        "targets": list(ids),
+        "boxes": np.asarray(boxes, np.float64).tolist(),
+        "init": init,
+        "pcutoff": pcutoff,
+        "tau": tau,
+        "min_update_interval": min_update_interval,
+        "threads": int(threads),
+        "reinit": sorted([int(f), str(t), np.asarray(b, np.float64).tolist()]
+                         for f, boxes_at in reinit.items() for t, b in boxes_at.items()),
+    }
+    return json.loads(json.dumps(rec))  # as it reads back
+
+
+def read_record(path: Path) -> dict[str, Any] | None:
+    """A run record, or None when there is none."""
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{path}: unreadable run record ({e}); delete it and the .partial, "
+                         "or drop --resume") from None
+    if not isinstance(d, dict):
+        raise InputError(f"{path}: not a run record; delete it and the .partial, or drop --resume")
+    return d
+
+
+def _show(v: Any) -> str:
+    return "(not given)" if v is None else str(v)
+
+
+def record_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str | None:
+    """What differs between a run record and this run's, in words (None: nothing)."""
+    if old.get("record") != new["record"]:
+        return f"a run record of another version ({old.get('record')!r})"
+    ov, nv = old.get("video", {}), new["video"]
+    if ov != nv:
+        if ov.get("path") != nv["path"]:
+            return f"another video ({ov.get('path')}; this run {nv['path']})"
+        return (f"the video {nv['path']} as it was before it changed (size, modification "
+                "time or frame count differ)")
+    if old.get("precision") != new["precision"]:  # before the model: it picks the graphs
+        return f"--precision {_show(old.get('precision'))}; this run --precision {new['precision']}"
+    om, nm = old.get("model", {}), new["model"]
+    if om != nm:
+        if (om.get("name"), om.get("path")) != (nm["name"], nm["path"]):
+            return f"model {om.get('name')!r} ({om.get('path')}); this run {nm['name']!r} ({nm['path']})"
+        return f"model {nm['name']!r} as it was before its files changed"
+    if old.get("targets") != new["targets"]:
+        return (f"targets {', '.join(map(str, old.get('targets') or []))}; "
+                f"this run {', '.join(new['targets'])}")
+    if old.get("boxes") != new["boxes"]:
+        return f"other boxes ({old.get('boxes')}; this run {new['boxes']})"
+    for key, opt in RECORD_OPTIONS.items():
+        if old.get(key) != new[key]:
+            return f"{opt} {_show(old.get(key))}; this run {opt} {_show(new[key])}"
+    if old.get("steptrack") != new["steptrack"]:
+        return f"steptrack {old.get('steptrack')}; this is {new['steptrack']}"
+    return None
+
+
+def check_record(tracks: Path, record: Mapping[str, Any], subject: Path) -> None:
+    """The run record of ``tracks`` matches this run's, else a one-line refusal.
+
+    ``subject`` (the ``.partial``, or the finished CSV whose extras are still to write) is
+    what the message names.
+    """
+    rec = record_path(tracks)
+    old = read_record(rec)
+    if old is None:
+        raise InputError(f"{subject}: has no run record ({rec.name}), so it cannot be checked "
+                         "against this run; delete it or drop --resume")
+    diff = record_difference(old, record)
+    if diff is not None:
+        raise InputError(f"{subject}: was made with {diff}; use the same inputs and options "
+                         "or drop --resume")

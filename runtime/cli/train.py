@@ -1,44 +1,119 @@
-"""``steptrack train CONFIG --out RUN``: train STEP on labelled data (needs steptrack[train]).
+"""``steptrack train LABELS --out RUN``: train STEP on labelled data (needs steptrack[train]).
 
-The arguments are parsed here, without torch; :func:`steptrack.export.train.train` does the
-work and is imported only when the command runs.
+LABELS is a DeepLabCut project folder (its ``config.yaml``) or CollectedData CSV/H5, a
+SLEAP ``.slp``, a COCO keypoint JSON -- keypoints, mode, crop geometry and the train/test
+split are then inferred (:mod:`steptrack.export.autoconfig`) -- or a TOML training config.
+``--config`` overrides any value with a TOML file of the same layout. The arguments are
+parsed here, without torch; :func:`steptrack.export.train.train` does the work.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import shlex
 from pathlib import Path
 
+from ..errors import InputError
 from .common import import_train_side
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``train`` arguments."""
-    parser.add_argument("config", help="training config (TOML)")
     parser.add_argument(
-        "--out", required=True, help="run directory (checkpoints, metrics.jsonl)"
+        "labels",
+        metavar="LABELS",
+        help="DeepLabCut project folder / CollectedData CSV or H5, SLEAP .slp, COCO JSON, "
+        "or a training config (.toml)",
+    )
+    parser.add_argument(
+        "--out", required=True, help="run folder (config.toml, split.json, checkpoints, metrics)"
+    )
+    parser.add_argument(
+        "--config", metavar="OVERRIDES.toml", help="TOML whose values replace inferred ones"
     )
     parser.add_argument("--max-steps", type=int, default=None, help="override optim.max_steps")
     parser.add_argument(
-        "--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt"
+        "--time-budget",
+        metavar="DURATION",
+        help="stop after this long (e.g. 45m, 1h30m) and keep the best checkpoint",
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--init-from",
+        metavar="BUNDLE|CKPT",
+        help="start from a bundle's weights (e.g. flies), a run folder or a checkpoint .pt",
+    )
+    parser.add_argument(
+        "--resume", action="store_true", help="continue from RUN/checkpoint.pt (RUN/config.toml)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="training and split seed")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--quiet", action="store_true", help="no progress, probe or summary")
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``steptrack train`` command these arguments stand for (recorded in the bundle)."""
+    words = ["steptrack", "train", args.labels, "--out", args.out]
+    for opt, value in (("--config", args.config), ("--max-steps", args.max_steps),
+                       ("--time-budget", args.time_budget), ("--init-from", args.init_from)):
+        if value is not None:
+            words += [opt, str(value)]
+    if args.seed:
+        words += ["--seed", str(args.seed)]
+    if args.device != "auto":
+        words += ["--device", args.device]
+    words += [flag for flag, on in (("--resume", args.resume), ("--quiet", args.quiet)) if on]
+    return " ".join(shlex.quote(str(w)) for w in words)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train from the config into ``--out``; returns 0."""
+    """Infer or load the config, write RUN/config.toml and split.json, train; returns 0."""
     config = import_train_side("config")
     train = import_train_side("train")
-    cfg = config.load_config(args.config)
+    progress = import_train_side("progress")
+    logging.getLogger("steptrack").setLevel(logging.WARNING if args.quiet else logging.INFO)
+    if args.max_steps is not None and args.max_steps < 1:
+        raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
+    budget = None
+    if args.time_budget is not None:
+        try:
+            budget = progress.parse_duration(args.time_budget)
+        except ValueError as e:
+            raise InputError(f"--time-budget: {e}") from None
+    out = Path(args.out)
+    over = config.read_toml(args.config) if args.config else {}
+    opt = dict(over.get("optim", {}))
+    if args.init_from:
+        opt["init_from"] = args.init_from
+    if budget is not None:
+        opt["time_budget_s"] = budget
+    if opt:
+        over["optim"] = opt
+    split, notes, data = None, (), None
+    labels = Path(args.labels)
+    if args.resume and (out / "config.toml").is_file() and (out / "checkpoint.pt").is_file():
+        cfg = config.load_config(out / "config.toml", over or None)
+        logging.getLogger(__name__).info("resuming with %s", out / "config.toml")
+    elif labels.suffix.lower() == ".toml":
+        cfg = config.load_config(labels, over or None)
+    else:
+        autoconfig = import_train_side("autoconfig")
+        inferred = autoconfig.infer_config(labels, over or None, seed=args.seed)
+        cfg, split, notes = inferred.config, inferred.split, inferred.summary
+        data = inferred.data
+        for line in notes:
+            logging.getLogger(__name__).info("%s", line)
     train.train(
         cfg,
-        Path(args.out),
+        out,
         max_steps=args.max_steps,
         resume=args.resume,
         seed=args.seed,
         device=args.device,
         quiet=args.quiet,
+        split=split,
+        command=command_line(args),
+        summary_notes=notes,
+        data=data,
     )
     return 0

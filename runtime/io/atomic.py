@@ -1,37 +1,322 @@
-"""Whole-or-nothing output files: write to a sibling temp file, rename when complete."""
+"""Whole-or-nothing output files, and one writer per output at a time.
+
+- :func:`unique_temp` makes a temporary name in the output's folder that is unique to this
+  run and can never be an input or another output (it is created exclusively, and names in
+  ``reserved`` are skipped); :func:`atomic_output` writes there and renames into place only
+  when the writer succeeded, after an fsync.
+- :func:`isolated` runs a writer in a forked child process: HDF5-based writers (PyTables,
+  h5py) can crash the whole process when a write fails on a full disk.
+- :class:`OutputLock` is an exclusive lock per output: a ``<output>.lock`` file holding the
+  PID of the run that writes it, locked with ``flock`` (so a lock left by a dead process is
+  free again and is taken over; the PID is what the refusal names).
+
+Every failure here is an :class:`~steptrack.errors.OutputError` with one line.
+"""
 
 from __future__ import annotations
 
+import faulthandler
 import os
-from collections.abc import Iterator
+import re
+import secrets
+import select
+import shutil
+import signal
+import time
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from ..errors import OutputError
 
-def temp_path(path: str | Path) -> Path:
-    """A sibling temp name with the same suffix (``out.h5`` -> ``out.partial.h5``).
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None  # type: ignore[assignment]
 
-    Keeping the suffix matters: some writers (pandas, sleap-io) pick the format from it.
+LOCK_SUFFIX = ".lock"
+FULL_DISK_BYTES = 1 << 20  # below this much free space a failed write is called a full disk
+
+
+def _key(p: Path) -> Path:
+    return Path(os.path.abspath(p))
+
+
+def unique_temp(path: str | Path, reserved: Collection[Path] = ()) -> Path:
+    """Create an empty temp file beside ``path``, unique to this run, keeping its suffix.
+
+    The name is ``.<stem>.<pid>-<random>.tmp<suffix>`` (some writers pick the format from
+    the suffix). It is created with ``O_EXCL`` so it is never an existing file, and a name
+    in ``reserved`` (outputs not written yet) is never used.
+
+    Raises:
+        OutputError: the folder does not accept a new file.
     """
     p = Path(path)
-    return p.with_name(f"{p.stem}.partial{p.suffix}")
+    taken = {_key(r) for r in reserved}
+    for _ in range(100):
+        tmp = p.with_name(f".{p.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{p.suffix}")
+        if _key(tmp) in taken:
+            continue
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise OutputError(f"{p}: cannot write there ({e.strerror})") from None
+        os.close(fd)
+        return tmp
+    raise OutputError(f"{p}: no free temporary name in {p.parent}")  # pragma: no cover
+
+
+def remove_stale_temps(path: str | Path) -> list[Path]:
+    """Delete the temp files of ``path`` (any suffix) left by runs that died (SIGKILL, power
+    loss): their PID, in the name, is no longer alive. Returns what was removed."""
+    p = Path(path)
+    pattern = re.compile(re.escape(f".{p.stem}.") + r"(\d+)-[0-9a-f]{8}\.tmp(\.[^.]*)?$")
+    removed: list[Path] = []
+    try:
+        names = os.listdir(p.parent)
+    except OSError:
+        return removed
+    for name in names:
+        m = pattern.match(name)
+        if m and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
+            try:
+                (p.parent / name).unlink()
+                removed.append(p.parent / name)
+            except OSError:
+                pass
+    return removed
+
+
+def disk_full(path: str | Path) -> bool:
+    """Whether the filesystem of ``path``'s folder has (almost) no space left."""
+    try:
+        return shutil.disk_usage(Path(path).parent).free < FULL_DISK_BYTES
+    except OSError:
+        return False
+
+
+def write_failed(path: str | Path, why: str | None = None) -> OutputError:
+    """The one-line error of a failed write to ``path`` (naming a full disk when it is)."""
+    if disk_full(path):
+        why = os.strerror(28)  # ENOSPC: "No space left on device"
+    return OutputError(f"{path}: cannot write ({why or 'the writer failed'})")
+
+
+def fsync_path(path: str | Path) -> None:
+    """Flush a written file to the disk (a full disk can first fail here)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @contextmanager
-def atomic_output(path: str | Path) -> Iterator[Path]:
-    """Yield a temp path to write; it replaces ``path`` on success and is removed on failure."""
-    tmp = temp_path(path)
+def atomic_output(path: str | Path, reserved: Collection[Path] = ()) -> Iterator[Path]:
+    """Yield a unique temp path to write; it replaces ``path`` on success, else is removed.
+
+    An ``OSError`` while writing, syncing or renaming becomes a one-line OutputError.
+    """
+    p = Path(path)
+    tmp = unique_temp(p, reserved)
     try:
         yield tmp
-        os.replace(tmp, path)
+        fsync_path(tmp)
+        os.replace(tmp, p)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise write_failed(p, e.strerror or str(e)) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
 
 
 def write_text(path: str | Path, text: str) -> Path:
-    """Write a whole text file atomically (UTF-8, newlines as given)."""
+    """Write a whole text file atomically (UTF-8, newlines as given).
+
+    Raises:
+        OutputError: the file cannot be written (a read-only folder, a full disk).
+    """
     p = Path(path)
     with atomic_output(p) as tmp, open(tmp, "w", encoding="utf-8", newline="") as f:
         f.write(text)
     return p
+
+
+def isolated(write: Callable[[], None], path: str | Path, timeout: float = 1800.0) -> None:
+    """Run ``write`` in a forked child, so that a crash in it cannot take this process down.
+
+    The child's stderr goes to /dev/null (HDF5 prints its error stacks there); a child
+    still running after ``timeout`` seconds is killed. Where ``fork`` does not exist,
+    ``write`` runs here.
+
+    Raises:
+        OutputError: ``write`` raised (its message, first line) or the child died.
+    """
+    if not hasattr(os, "fork"):  # pragma: no cover - not POSIX
+        try:
+            write()
+        except OSError as e:
+            raise write_failed(path, e.strerror) from None
+        return
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: write, report, never return
+        code = 0
+        try:
+            os.close(r)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            faulthandler.disable()  # its crash report would bypass the silenced stderr
+            write()
+        except BaseException as e:  # noqa: BLE001 - everything goes back to the parent
+            code = 1
+            try:
+                text = str(e).strip()
+                why = getattr(e, "strerror", None) or (
+                    text.splitlines()[0] if text else type(e).__name__
+                )
+                os.write(w, why.encode("utf-8", "replace")[:500])
+            except BaseException:  # noqa: BLE001
+                pass
+        finally:
+            os._exit(code)
+    os.close(w)
+    chunks = []
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            ready, _, _ = select.select([r], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                raise write_failed(path, f"the writer did not finish in {timeout:g} s")
+            b = os.read(r, 4096)
+            if not b:
+                break
+            chunks.append(b)
+    finally:
+        os.close(r)
+    _, status = os.waitpid(pid, 0)
+    why = b"".join(chunks).decode("utf-8", "replace").strip()
+    if os.WIFSIGNALED(status):
+        raise write_failed(path, f"the writer crashed (signal {os.WTERMSIG(status)})")
+    if os.WEXITSTATUS(status) != 0:
+        raise write_failed(path, why or "the writer failed")
+
+
+def lock_path(path: str | Path) -> Path:
+    """The lock file of an output: ``<output>.lock`` beside it."""
+    p = Path(path)
+    return p.with_name(p.name + LOCK_SUFFIX)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except OSError:
+        return False
+    return True
+
+
+def _read_pid(fd_or_path: int | Path) -> int | None:
+    try:
+        if isinstance(fd_or_path, int):
+            os.lseek(fd_or_path, 0, os.SEEK_SET)
+            text = os.read(fd_or_path, 64).decode("ascii", "replace")
+        else:
+            text = fd_or_path.read_text(encoding="ascii", errors="replace")
+        return int(text.split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class OutputLock:
+    """An exclusive lock on one output path for one run (a context manager).
+
+    Args:
+        path: the output (the lock file is :func:`lock_path` of it).
+
+    Raises:
+        OutputError: on entry, when another live run holds the lock (its PID is named) or
+            the lock file cannot be made.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.lock = lock_path(self.path)
+        self._fd: int | None = None
+
+    def _busy(self, pid: int | None) -> OutputError:
+        who = f"PID {pid}" if pid else "a PID it did not record"
+        return OutputError(
+            f"{self.path} is being written by another steptrack run ({who}); "
+            f"wait for it to finish or stop it (lock file {self.lock})"
+        )
+
+    def acquire(self) -> None:
+        for _ in range(100):
+            try:
+                if fcntl is None:  # pragma: no cover - not POSIX
+                    fd = os.open(self.lock, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+                else:
+                    fd = os.open(self.lock, os.O_RDWR | os.O_CREAT, 0o644)
+            except FileExistsError:  # pragma: no cover - not POSIX
+                pid = _read_pid(self.lock)
+                if pid is not None and _pid_alive(pid):
+                    raise self._busy(pid) from None
+                self.lock.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            except OSError as e:
+                raise OutputError(f"{self.lock}: cannot make the lock file ({e.strerror})") from None
+            if fcntl is not None:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:
+                    pid = _read_pid(fd)
+                    os.close(fd)
+                    raise self._busy(pid) from None
+                try:  # the file may have been removed or replaced while we waited
+                    same = os.fstat(fd).st_ino == os.stat(self.lock).st_ino
+                except FileNotFoundError:
+                    same = False
+                if not same:
+                    os.close(fd)
+                    continue
+            # Ours now; a PID left in it belongs to a run that died (a stale lock).
+            try:
+                os.ftruncate(fd, 0)
+                os.lseek(fd, 0, os.SEEK_SET)
+                os.write(fd, f"{os.getpid()}\n".encode())
+            except OSError as e:
+                os.close(fd)
+                raise OutputError(f"{self.lock}: cannot write the lock file ({e.strerror})") from None
+            self._fd = fd
+            remove_stale_temps(self.path)  # safe now: no live run writes this output
+            return
+        raise self._busy(_read_pid(self.lock))  # pragma: no cover
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            if os.fstat(self._fd).st_ino == os.stat(self.lock).st_ino:
+                self.lock.unlink()
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self) -> OutputLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()

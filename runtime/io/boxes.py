@@ -57,7 +57,7 @@ def _frame_value(value: Any, where: str) -> int | None:
 
 def _read_json_list(path: Path, what: str) -> list:
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(path.read_text(encoding="utf-8-sig"))  # Excel / Notepad add a BOM
     except FileNotFoundError:
         raise InputError(f"{path}: no such {what} file") from None
     except (OSError, UnicodeDecodeError) as e:
@@ -75,7 +75,7 @@ def _json_box(item: dict, where: str) -> np.ndarray:
 
 def _csv_boxes(p: Path) -> list[BoxSpec]:
     try:
-        with open(p, encoding="utf-8", newline="") as f:
+        with open(p, encoding="utf-8-sig", newline="") as f:  # Excel's "CSV UTF-8" has a BOM
             rows = list(csv.reader(f))
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         raise InputError(f"{p}: cannot read boxes CSV ({e})") from None
@@ -136,7 +136,11 @@ def load_boxes_file(path: str | Path) -> list[BoxSpec]:
 
 
 def load_reinit_file(path: str | Path) -> dict[int, dict[str, np.ndarray]]:
-    """Read a reinit file: JSON ``[{"id", "frame", "box"}]`` -> {frame: {id: xywh}}."""
+    """Read a reinit file: JSON ``[{"id", "frame", "box"}]`` -> {frame: {id: xywh}}.
+
+    Raises:
+        InputError: a malformed entry, or two entries for one target on one frame.
+    """
     p = Path(path)
     out: dict[int, dict[str, np.ndarray]] = {}
     for n, item in enumerate(_read_json_list(p, "reinit")):
@@ -147,5 +151,8 @@ def load_reinit_file(path: str | Path) -> dict[int, dict[str, np.ndarray]]:
         frame = _frame_value(item["frame"], where)
         if frame is None:
             raise InputError(f"{where}: frame must be a non-negative integer, got None")
-        out.setdefault(frame, {})[str(item["id"])] = box
+        tid = str(item["id"])
+        if tid in out.get(frame, {}):
+            raise InputError(f"{where}: duplicate reinit entry for target {tid!r} at frame {frame}")
+        out.setdefault(frame, {})[tid] = box
     return out

@@ -1,8 +1,9 @@
-"""DeepLabCut multi-animal output (``.csv`` without pandas, ``.h5`` via pandas).
+"""DeepLabCut output (``.csv`` without pandas, ``.h5`` via pandas).
 
 The layout is DLC's ``analyze_videos`` output: columns are a MultiIndex
-``(scorer, individuals, bodyparts, coords)`` with coords ``x, y, likelihood``, the index is
-the frame number, and the ``.h5`` is written with
+``(scorer, individuals, bodyparts, coords)`` with coords ``x, y, likelihood`` (multi-animal
+projects), or ``(scorer, bodyparts, coords)`` (single-animal projects: one target); the
+index is the frame number, and the ``.h5`` is written with
 ``df.to_hdf(path, key="df_with_missing", format="table", mode="w")``.
 """
 
@@ -10,13 +11,13 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
-from .atomic import atomic_output
+from .atomic import atomic_output, isolated
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +29,6 @@ SUFFIXES = (".h5", ".csv")
 def scorer_name(bundle_name: str) -> str:
     """The DLC scorer label for a bundle, e.g. ``steptrack_flies``."""
     return f"steptrack_{bundle_name}"
-
 
 
 def check_dlc_path(path: str | Path) -> None:
@@ -58,9 +58,16 @@ def _require_pandas():
 
 
 def _columns(
-    scorer: str, target_ids: Sequence[str], keypoint_names: Sequence[str]
-) -> list[tuple[str, str, str, str]]:
+    scorer: str, target_ids: Sequence[str], keypoint_names: Sequence[str], single: bool = False
+) -> list[tuple[str, ...]]:
+    if single:
+        return [(scorer, k, c) for k in keypoint_names for c in COORDS]
     return [(scorer, t, k, c) for t in target_ids for k in keypoint_names for c in COORDS]
+
+
+def _levels(single: bool) -> tuple[str, ...]:
+    return ("scorer", "bodyparts", "coords") if single else (
+        "scorer", "individuals", "bodyparts", "coords")
 
 
 def _values(keypoints: np.ndarray) -> np.ndarray:
@@ -76,8 +83,10 @@ def write_dlc(
     target_ids: Sequence[str],
     keypoint_names: Sequence[str],
     scorer: str,
+    single_animal: bool | None = None,
+    reserved: Collection[Path] = (),
 ) -> Path:
-    """Write DLC multi-animal predictions; the format follows the suffix (.h5 / .csv).
+    """Write DLC predictions; the format follows the suffix (.h5 / .csv).
 
     Args:
         path: output file, ``.h5`` or ``.csv``.
@@ -86,32 +95,56 @@ def write_dlc(
         target_ids: T individual names.
         keypoint_names: K body-part names.
         scorer: the scorer label (see :func:`scorer_name`).
+        single_animal: DLC's single-animal layout (no ``individuals`` level); default:
+            when there is one target.
+        reserved: the run's inputs and other outputs (never used as the temp name).
 
     Returns:
-        The written path.
+        The written path. The file is written under a temporary name and renamed only
+        when it is complete; an ``.h5`` is written (and read back) in a child process,
+        since HDF5 can crash the process on a full disk.
+
+    Raises:
+        OutputError: the file could not be written completely.
     """
     p = Path(path)
     check_dlc_path(p)
     kp = np.asarray(keypoints, dtype=np.float64)
     if kp.shape[1:] != (len(target_ids), len(keypoint_names), 3):
         raise ValueError(f"keypoints shape {kp.shape} does not match targets/keypoints")
-    with atomic_output(p) as tmp:
+    single = len(target_ids) == 1 if single_animal is None else bool(single_animal)
+    if single and len(target_ids) != 1:
+        raise ValueError(f"the single-animal layout needs one target, got {len(target_ids)}")
+    with atomic_output(p, reserved) as tmp:
         if p.suffix.lower() == ".h5":
-            _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer)
+
+            def write_and_check() -> None:
+                _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer, single)
+                _check_h5(tmp, frames, kp.shape[0], kp[0].size if len(kp) else 0)
+
+            isolated(write_and_check, p)
         else:
-            _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer)
+            _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer, single)
     log.debug("wrote DeepLabCut predictions to %s", p)
     return p
 
 
-def _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer) -> None:
+def _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer, single=False) -> None:
     pd = _require_pandas()
     cols = pd.MultiIndex.from_tuples(
-        _columns(scorer, target_ids, keypoint_names),
-        names=["scorer", "individuals", "bodyparts", "coords"],
+        _columns(scorer, target_ids, keypoint_names, single), names=list(_levels(single))
     )
     df = pd.DataFrame(_values(kp), columns=cols, index=np.asarray(frames, dtype=np.int64))
     df.to_hdf(tmp, key=H5_KEY, format="table", mode="w")
+
+
+def _check_h5(tmp, frames, n_rows: int, n_cols: int) -> None:
+    """Read the written table back: every row and column there (a full disk may cut it)."""
+    pd = _require_pandas()
+    df = pd.read_hdf(tmp, key=H5_KEY)
+    if df.shape != (n_rows, n_cols) or df.index.tolist() != [int(f) for f in frames]:
+        raise OSError(f"the written file reads back as {df.shape[0]} x {df.shape[1]}, "
+                      f"not {n_rows} x {n_cols}")
 
 
 def _fmt(v: float, fmt: str) -> str:
@@ -124,12 +157,12 @@ def _csv_field(text: str) -> str:
     return text
 
 
-def _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer) -> None:
-    cols = _columns(scorer, target_ids, keypoint_names)
+def _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer, single=False) -> None:
+    cols = _columns(scorer, target_ids, keypoint_names, single)
     fmts = ["%.3f", "%.3f", "%.4f"] * (len(cols) // 3)
     vals = _values(kp)
     with open(tmp, "w", encoding="utf-8", newline="") as f:
-        for level, name in enumerate(("scorer", "individuals", "bodyparts", "coords")):
+        for level, name in enumerate(_levels(single)):
             f.write(",".join([name] + [_csv_field(c[level]) for c in cols]) + "\n")
         for fr, row in zip(frames, vals):
             f.write(",".join([str(int(fr))] + [_fmt(v, fm) for v, fm in zip(row, fmts)]) + "\n")

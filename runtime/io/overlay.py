@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 
 from ..errors import InputError  # noqa: E402
 from ..results import FrameResult  # noqa: E402
+from .atomic import fsync_path, unique_temp, write_failed  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +125,18 @@ def draw_frame(
     return img
 
 
+def letterbox(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``frame`` scaled to fit ``size`` (width, height) without stretching, centred on black."""
+    w, h = size
+    fh, fw = frame.shape[:2]
+    s = min(w / fw, h / fh)
+    nw, nh = max(1, min(w, round(fw * s))), max(1, min(h, round(fh * s)))
+    out = np.zeros((h, w, 3), dtype=np.uint8)
+    x0, y0 = (w - nw) // 2, (h - nh) // 2
+    out[y0:y0 + nh, x0:x0 + nw] = cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)
+    return out
+
+
 def _open_writer(path: Path, fourcc: str, fps: float, size: tuple[int, int]):
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
@@ -138,35 +151,83 @@ def _open_writer(path: Path, fourcc: str, fps: float, size: tuple[int, int]):
     return None
 
 
+def _check_video(path: Path, frames: int) -> str | None:
+    """Why the video at ``path`` is not a readable video of ``frames`` frames (None: it is)."""
+    try:
+        if path.stat().st_size == 0:
+            return "the video file is empty"
+    except OSError as e:
+        return e.strerror
+    with _quiet():
+        cap = cv2.VideoCapture(str(path))
+        try:
+            if not cap.isOpened():
+                return "the written video cannot be read back"
+            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            if frames and count != frames:
+                return f"the written video holds {max(count, 0)} of {frames} frames"
+            ok, _ = cap.read()
+            if frames and not ok:
+                return "the written video's first frame does not decode"
+            if frames > 1:
+                cap.set(cv2.CAP_PROP_POS_FRAMES, frames - 1)
+                ok, _ = cap.read()
+                if not ok:
+                    return "the written video's last frame does not decode"
+        finally:
+            cap.release()
+    return None
+
+
+class _quiet:
+    """Silence OpenCV's log while probing a file."""
+
+    def __enter__(self) -> None:
+        self.level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+    def __exit__(self, *exc: object) -> None:
+        cv2.utils.logging.setLogLevel(self.level)
+
+
 class OverlayWriter:
     """Write overlay frames to a video via a temp file renamed on success.
 
     Tries 'mp4v', then 'avc1', then falls back to MJPG in an ``.avi`` (the final path's
-    suffix changes; see :attr:`path`).
+    suffix changes; see :attr:`path`; a fallback path in ``reserved`` is never used). The
+    temp file has a name unique to this run (:func:`~steptrack.io.atomic.unique_temp`), and
+    closing checks that the video is readable and holds every frame written before it is
+    renamed into place: OpenCV's writer reports no failed write (a full disk) itself.
 
     Args:
         path: output video path.
         fps: frame rate (``None`` -> 25).
         size: (width, height) of the frames.
+        reserved: paths that are inputs or other outputs of the run.
 
     Raises:
         InputError: no codec could open the file.
     """
 
-    def __init__(self, path: str | Path, fps: float | None, size: tuple[int, int]) -> None:
+    def __init__(self, path: str | Path, fps: float | None, size: tuple[int, int],
+                 reserved: Collection[Path] = ()) -> None:
         self.requested = Path(path)
         self.size = (int(size[0]), int(size[1]))
         self.fps = float(fps) if fps else 25.0
         self.frames_written = 0
+        self.finished = False
+        taken = {Path(os.path.abspath(r)) for r in reserved}
         attempts: list[tuple[str, Path]] = []
         if self.requested.suffix.lower() == ".avi":
             attempts.append(("MJPG", self.requested))
         else:
             attempts += [("mp4v", self.requested), ("avc1", self.requested)]
-            attempts.append(("MJPG", self.requested.with_suffix(".avi")))
+            fallback = self.requested.with_suffix(".avi")
+            if Path(os.path.abspath(fallback)) not in taken:
+                attempts.append(("MJPG", fallback))
         self._writer = None
         for fourcc, final in attempts:
-            tmp = final.with_name(f"{final.stem}.partial{final.suffix}")
+            tmp = unique_temp(final, reserved)
             w = _open_writer(tmp, fourcc, self.fps, self.size)
             if w is not None:
                 self._writer, self.path, self._tmp, self.fourcc = w, final, tmp, fourcc
@@ -179,22 +240,59 @@ class OverlayWriter:
             log.debug("overlay codec %s -> %s", self.fourcc, self.path)
 
     def write(self, frame: np.ndarray) -> None:
-        """Append one BGR uint8 frame (resized if its size differs)."""
+        """Append one BGR uint8 frame; one of another size (an image folder of mixed
+        sizes) is scaled to fit, keeping its aspect ratio, on a black border."""
         if (frame.shape[1], frame.shape[0]) != self.size:
-            frame = cv2.resize(frame, self.size, interpolation=cv2.INTER_AREA)
+            frame = letterbox(frame, self.size)
         self._writer.write(np.ascontiguousarray(frame))
         self.frames_written += 1
 
-    def close(self, success: bool = True) -> Path | None:
-        """Release; on success rename the temp file to :attr:`path`, else delete it."""
-        if self._writer is None:
-            return self.path if success else None
-        self._writer.release()
-        self._writer = None
-        if success:
-            os.replace(self._tmp, self.path)
-            return self.path
+    def finish(self) -> None:
+        """Release the writer and check the temp video: readable, every frame in it.
+
+        Raises:
+            OutputError: the video is unreadable or short (the temp file is removed).
+        """
+        if self.finished:
+            return
+        self.finished = True
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        problem = _check_video(self._tmp, self.frames_written)
+        if problem is None:
+            try:
+                fsync_path(self._tmp)
+            except OSError as e:
+                problem = e.strerror
+        if problem is not None:
+            self._tmp.unlink(missing_ok=True)
+            raise write_failed(self.path, problem)
+
+    def commit(self) -> Path:
+        """Rename the checked temp video to :attr:`path`."""
+        self.finish()
+        if self._tmp.exists():
+            try:
+                os.replace(self._tmp, self.path)
+            except OSError as e:
+                self._tmp.unlink(missing_ok=True)
+                raise write_failed(self.path, e.strerror) from None
+        return self.path
+
+    def discard(self) -> None:
+        """Release the writer and delete the temp video."""
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        self.finished = True
         self._tmp.unlink(missing_ok=True)
+
+    def close(self, success: bool = True) -> Path | None:
+        """Release; on success check and rename the temp file to :attr:`path`, else delete it."""
+        if success:
+            return self.commit()
+        self.discard()
         return None
 
     def __enter__(self) -> OverlayWriter:

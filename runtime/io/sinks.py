@@ -2,13 +2,15 @@
 
 :class:`TracksSink` streams tidy CSV rows to ``<out>.partial`` (renamed on close, kept on
 abort so the run can be resumed); :class:`OverlaySink` draws each frame into a temporary
-video (renamed on close, deleted on abort). DLC and SLEAP files are not sinks: they are
-written from the finished CSV, so a resumed run needs no state for them.
+video (checked and renamed on close, deleted on abort). ``finish`` + ``commit`` split
+``close`` in two, so a run can check every output before it renames any. DLC and SLEAP
+files are not sinks: they are written from the finished CSV, so a resumed run needs no
+state for them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +58,14 @@ class TracksSink:
         if self.resume_after is None or frame_index > self.resume_after:
             self.writer.write(frame_index, result, self.ids)
 
+    def finish(self) -> None:
+        """Flush, fsync and close ``<path>.partial`` (OutputError when that fails)."""
+        self.writer.finish()
+
+    def commit(self) -> None:
+        """Rename the finished ``<path>.partial`` to ``path``."""
+        self.writer.commit()
+
     def close(self) -> None:
         """Flush, fsync and rename ``<path>.partial`` to ``path``."""
         self.writer.close(success=True)
@@ -74,6 +84,7 @@ class OverlaySink:
         size: (width, height) of the frames.
         skeleton: keypoint index pairs to join.
         pcutoff: keypoints scoring below it are drawn hollow and grey.
+        reserved: the run's inputs and other outputs (never used as temp or fallback names).
     """
 
     def __init__(
@@ -83,8 +94,9 @@ class OverlaySink:
         size: tuple[int, int],
         skeleton: Sequence[tuple[int, int]],
         pcutoff: float,
+        reserved: Collection[Path] = (),
     ) -> None:
-        self.writer = OverlayWriter(path, fps, size)
+        self.writer = OverlayWriter(path, fps, size, reserved)
         self.size = self.writer.size
         self.skeleton = tuple(skeleton)
         self.pcutoff = pcutoff
@@ -104,8 +116,16 @@ class OverlaySink:
             img = draw_frame(frame, result, frame_index, self.skeleton, self.pcutoff)
         self.writer.write(img)
 
+    def finish(self) -> None:
+        """Release the writer and check the video (OutputError when it is incomplete)."""
+        self.writer.finish()
+
+    def commit(self) -> None:
+        """Rename the checked temporary file into place."""
+        self.writer.commit()
+
     def close(self) -> None:
-        """Release the writer and rename the temporary file into place."""
+        """Release the writer, check the video and rename the temporary file into place."""
         self.writer.close(success=True)
 
     def abort(self) -> None:

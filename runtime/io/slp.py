@@ -7,13 +7,13 @@ scores and the box score as instance score; NaN points stay NaN (SLEAP's "not vi
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
-from .atomic import atomic_output
+from .atomic import atomic_output, isolated
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +65,7 @@ def write_slp(
     edges: Sequence[tuple[int, int]],
     video_path: str | Path,
     skeleton_name: str | None = None,
+    reserved: Collection[Path] = (),
 ) -> Path:
     """Write predictions as a SLEAP labels file.
 
@@ -78,10 +79,16 @@ def write_slp(
         edges: skeleton edges as keypoint index pairs.
         video_path: the tracked video (or image folder).
         skeleton_name: name stored with the skeleton.
+        reserved: the run's inputs and other outputs (never used as the temp name).
 
     Returns:
         The written path. Instances whose points are all NaN (e.g. frames that failed to
-        decode) are left out.
+        decode) are left out. The file is written and read back in a child process under a
+        temporary name (HDF5 can crash the process on a full disk) and renamed only when
+        it is complete.
+
+    Raises:
+        OutputError: the file could not be written completely.
     """
     sio = _require_sleap_io()
     p = Path(path)
@@ -116,7 +123,15 @@ def write_slp(
             lfs.append(sio.LabeledFrame(video=video, frame_idx=int(frame), instances=instances))
     labels = sio.Labels(labeled_frames=lfs, videos=[video], skeletons=[skeleton], tracks=tracks)
     labels.provenance["source"] = "steptrack"
-    with atomic_output(p) as tmp:
-        sio.save_slp(labels, str(tmp), verbose=False)
+    with atomic_output(p, reserved) as tmp:
+
+        def write_and_check() -> None:
+            sio.save_slp(labels, str(tmp), verbose=False)
+            back = sio.load_slp(str(tmp))
+            if len(back.labeled_frames) != len(lfs):
+                raise OSError(f"the written file reads back {len(back.labeled_frames)} of "
+                              f"{len(lfs)} frames")
+
+        isolated(write_and_check, p)
     log.debug("wrote SLEAP predictions to %s", p)
     return p

@@ -1,9 +1,10 @@
 """The tidy tracks CSV: one row per frame and target (see notes/CONTRACTS.md).
 
-Columns: ``frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed`` then
+Columns: ``frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired``, then
 ``<kp>_x,<kp>_y,<kp>_score`` per keypoint. Missing values are written as ``nan`` (the
 reader also accepts empty fields and ``NaN``). ``TracksWriter`` writes ``<path>.partial``
-and renames it to ``path`` only when the run finished, so a final file is never partial.
+and renames it to ``path`` only when the run finished, so a final file is never partial;
+a failed write (a full disk) is a one-line :class:`~steptrack.errors.OutputError`.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, OutputError
 from ..results import FrameResult
+from .atomic import write_failed
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +36,9 @@ BASE_COLUMNS = (
     "lost",
     "memory_update",
     "decode_failed",
+    "reacquired",
 )
+OPTIONAL_COLUMNS = ("decode_failed", "reacquired")  # absent from files of older versions
 PARTIAL_SUFFIX = ".partial"
 NAN_TEXT = "nan"
 _NAN_TOKENS = {"", "nan", "NaN", "NAN", "-nan"}
@@ -67,6 +71,7 @@ class Row:
     memory_update: bool
     decode_failed: bool
     keypoints: np.ndarray  # (K, 3)
+    reacquired: bool = False
 
 
 def rows_for(
@@ -122,6 +127,7 @@ def rows_for(
                 memory_update=bool(t.memory_updated),
                 decode_failed=False,
                 keypoints=kp,
+                reacquired=bool(getattr(t, "reacquired", False)),
             )
         )
     return rows
@@ -145,6 +151,7 @@ def format_row(row: Row) -> str:
         "1" if row.lost else "0",
         "1" if row.memory_update else "0",
         "1" if row.decode_failed else "0",
+        "1" if row.reacquired else "0",
     ]
     for x, y, s in row.keypoints:
         parts += [_f(x, "%.3f"), _f(y, "%.3f"), _f(s, "%.4f")]
@@ -186,20 +193,24 @@ class TracksWriter:
         self._frames_buffered = 0
         self.frames_written = 0
         head = ",".join(header(self.keypoint_names)) + "\n"
-        if resume and self.partial.exists():
-            with open(self.partial, encoding="utf-8", newline="") as f:
-                first = f.readline()
-            if first != head:
-                raise InputError(
-                    f"{self.partial}: columns differ from this run's (other model or "
-                    "keypoints?); delete it or run without --resume"
-                )
-            self._file = open(self.partial, "a", encoding="utf-8", newline="")
-        else:
-            self._file = open(self.partial, "w", encoding="utf-8", newline="")
-            self._file.write(head)
-            self._file.flush()
+        try:
+            if resume and self.partial.exists():
+                with open(self.partial, encoding="utf-8", newline="") as f:
+                    first = f.readline()
+                if first != head:
+                    raise InputError(
+                        f"{self.partial}: columns differ from this run's (other model or "
+                        "keypoints?); delete it or run without --resume"
+                    )
+                self._file = open(self.partial, "a", encoding="utf-8", newline="")
+            else:
+                self._file = open(self.partial, "w", encoding="utf-8", newline="")
+                self._file.write(head)
+                self._file.flush()
+        except OSError as e:
+            raise write_failed(self.partial, e.strerror) from None
         self.closed = False
+        self.committed = False
 
     def write(
         self, frame_index: int, result: FrameResult | None, target_ids: Sequence[str]
@@ -215,12 +226,57 @@ class TracksWriter:
             self.flush()
 
     def flush(self) -> None:
-        """Write buffered rows and flush them to the OS."""
-        if self._buffer:
-            self._file.write("".join(self._buffer))
-            self._buffer.clear()
-        self._frames_buffered = 0
-        self._file.flush()
+        """Write buffered rows and flush them to the OS.
+
+        Raises:
+            OutputError: the write failed (e.g. the disk is full).
+        """
+        try:
+            if self._buffer:
+                text = "".join(self._buffer)
+                self._buffer.clear()
+                self._file.write(text)
+            self._frames_buffered = 0
+            self._file.flush()
+        except OSError as e:
+            raise write_failed(self.partial, e.strerror) from None
+
+    def finish(self) -> None:
+        """Flush, fsync and close the ``.partial`` (still under its temporary name).
+
+        Raises:
+            OutputError: a write, the sync or the close failed.
+        """
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self.flush()
+            try:
+                os.fsync(self._file.fileno())
+                self._file.close()
+            except OSError as e:
+                raise write_failed(self.partial, e.strerror) from None
+        finally:
+            self._discard_file()
+
+    def commit(self) -> Path:
+        """Rename the finished ``.partial`` to the final path (once)."""
+        if not self.committed:
+            try:
+                os.replace(self.partial, self.path)
+            except OSError as e:
+                raise OutputError(f"{self.path}: cannot rename {self.partial} there "
+                                  f"({e.strerror})") from None
+            self.committed = True
+        return self.path
+
+    def _discard_file(self) -> None:
+        """Close the file without raising; rows a failed write lost are cut on resume."""
+        try:
+            self._file.close()
+        except OSError:
+            pass
 
     def close(self, success: bool = True) -> Path:
         """Finish: on success rename to the final path, else keep the ``.partial``.
@@ -228,18 +284,17 @@ class TracksWriter:
         Returns:
             The path that now holds the rows.
         """
-        if self.closed:
-            return self.path if success else self.partial
-        self.closed = True
-        try:
-            self.flush()
-            if success:
-                os.fsync(self._file.fileno())
-        finally:
-            self._file.close()
         if success:
-            os.replace(self.partial, self.path)
-            return self.path
+            self.finish()
+            return self.commit()
+        if not self.closed:
+            self.closed = True
+            try:
+                self.flush()
+            except OutputError as e:
+                log.debug("%s", e)
+            finally:
+                self._discard_file()
         return self.partial
 
     def __enter__(self) -> TracksWriter:
@@ -313,6 +368,7 @@ class Tracks:
     lost: np.ndarray  # (F, T) bool
     memory_update: np.ndarray  # (F, T) bool
     decode_failed: np.ndarray  # (F, T) bool
+    reacquired: np.ndarray  # (F, T) bool: left the lost state by the wide search
     keypoints: np.ndarray  # (F, T, K, 3) x, y, score
     keypoint_names: tuple[str, ...]
 
@@ -336,19 +392,29 @@ def read_tracks(path: str | Path) -> Tracks:
     """
     p = Path(path)
     try:
-        f = open(p, encoding="utf-8", newline="")
+        return _read_tracks(p)
+    except UnicodeDecodeError:
+        raise InputError(f"{p}: not a steptrack tracks CSV (not UTF-8 text)") from None
+    except csv.Error as e:
+        raise InputError(f"{p}: not a steptrack tracks CSV ({e})") from None
+
+
+def _read_tracks(p: Path) -> Tracks:
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder, not a tracks CSV")
+    try:
+        f = open(p, encoding="utf-8-sig", newline="")
     except FileNotFoundError:
         raise InputError(f"{p}: no such file") from None
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror})") from None
     with f:
         reader = csv.reader(f)
         try:
             head = next(reader)
         except StopIteration:
             raise InputError(f"{p}: empty file, not a tracks CSV") from None
-        base = list(BASE_COLUMNS)
-        has_df = "decode_failed" in head
-        if not has_df:
-            base.remove("decode_failed")
+        base = [c for c in BASE_COLUMNS if c in head or c not in OPTIONAL_COLUMNS]
         if head[: len(base)] != base:
             raise InputError(f"{p}: not a steptrack tracks CSV (columns {head[:4]}...)")
         kp_cols = head[len(base) :]
@@ -399,16 +465,19 @@ def read_tracks(path: str | Path) -> Tracks:
     lost = np.zeros((nf, nt), dtype=bool)
     mem = np.zeros((nf, nt), dtype=bool)
     dfail = np.zeros((nf, nt), dtype=bool)
+    reacq = np.zeros((nf, nt), dtype=bool)
     kps = np.full((nf, nt, k, 3), np.nan)
     if n_rows:
         fi = np.array([fpos[fr] for fr in frame_list])
         ti = np.array([tpos[t] for t in tid_list])
         boxes[fi, ti] = values[:, 0:4]
         box_score[fi, ti] = values[:, 4]
-        lost[fi, ti] = flags[:, 0] != 0
-        mem[fi, ti] = flags[:, 1] != 0
-        if has_df:
-            dfail[fi, ti] = flags[:, 2] != 0
+        flag_cols = base[7:]
+        lost[fi, ti] = flags[:, flag_cols.index("lost")] != 0
+        mem[fi, ti] = flags[:, flag_cols.index("memory_update")] != 0
+        for name, arr in (("decode_failed", dfail), ("reacquired", reacq)):
+            if name in flag_cols:
+                arr[fi, ti] = flags[:, flag_cols.index(name)] != 0
         kps[fi, ti] = values[:, 5:].reshape(n_rows, k, 3)
     return Tracks(
         frames=frames,
@@ -418,6 +487,7 @@ def read_tracks(path: str | Path) -> Tracks:
         lost=lost,
         memory_update=mem,
         decode_failed=dfail,
+        reacquired=reacq,
         keypoints=kps,
         keypoint_names=tuple(names),
     )

@@ -9,6 +9,7 @@ frame in the middle of a file does not end the video early.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import re
@@ -28,7 +29,7 @@ from ..errors import InputError  # noqa: E402
 
 log = logging.getLogger(__name__)
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 # After a failed read inside the header's frame count, try this many more frames before
 # deciding the stream has really ended.
@@ -151,31 +152,94 @@ class VideoReader:
                 f"{self.path}: start frame {self.start_frame} is past the end "
                 f"({self.frame_count} frames)"
             )
-        if self.start_frame > 0:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, self.start_frame)
-            pos = int(cap.get(cv2.CAP_PROP_POS_FRAMES))
-            if pos != self.start_frame:
-                # Seeking not supported/inexact: decode forward from the start instead.
-                log.debug("seek landed on %d, not %d; grabbing forward", pos, self.start_frame)
-                cap.release()
-                cap = cv2.VideoCapture(str(self.path))
-                for _ in range(self.start_frame):
-                    if not cap.grab():
-                        cap.release()
-                        raise InputError(
-                            f"{self.path}: start frame {self.start_frame} is past the end"
-                        )
         ok, first = cap.read()
         if not ok or first is None:
             cap.release()
-            if self.start_frame == 0:
-                raise InputError(f"{self.path}: not a readable video (no frame decodes)")
-            raise InputError(
-                f"{self.path}: cannot decode start frame {self.start_frame} (past the end?)"
-            )
+            raise InputError(f"{self.path}: not a readable video (no frame decodes)")
+        # Frame numbers come from timestamps, counted from the stream's first frame.
+        self._ts_base = 0
+        base = self._ts_index(cap)
+        self._ts_base = base if base is not None else 0
+        if self.start_frame > 0:
+            cap, first, _ = self._seek(cap)
         self.height, self.width = first.shape[:2]
         self.first_frame = first
         self._cap = cap
+
+    def _ts_index(self, cap: cv2.VideoCapture) -> int | None:
+        """The number of the frame just read from its timestamp (None: no usable one)."""
+        if self.fps is None:
+            return None
+        ms = float(cap.get(cv2.CAP_PROP_POS_MSEC))
+        if not math.isfinite(ms) or ms < 0:
+            return None
+        return int(round(ms * self.fps / 1000.0)) - self._ts_base
+
+    def _index_after(self, cap: cv2.VideoCapture, prev: int, failed: int) -> int:
+        """The number of the frame just read, ``failed`` reads after frame ``prev``.
+
+        Its timestamp says where it belongs, so frames the demuxer dropped leave a gap; a
+        frame without a timestamp later than ``prev`` is counted instead (each failed read
+        then counts as one frame).
+        """
+        ts = self._ts_index(cap)
+        if ts is not None and ts > prev:
+            return ts
+        return prev + 1 + failed
+
+    def _seek(self, cap: cv2.VideoCapture) -> tuple[cv2.VideoCapture, np.ndarray, int]:
+        """Position on the start frame; the capture, that frame and its number.
+
+        OpenCV seeks by its own frame count, which is off after frames the demuxer dropped,
+        so where it lands is read from the timestamp: past the start, seek earlier; then
+        read forward to the start frame. Without timestamps, an inexact seek falls back to
+        reading forward from the first frame.
+        """
+        start = self.start_frame
+        if self.fps is not None:
+            for back in (0, 16, 128):
+                target = max(0, start - back)
+                cap.set(cv2.CAP_PROP_POS_FRAMES, target)
+                ok, frame = cap.read()
+                ts = self._ts_index(cap) if ok and frame is not None else None
+                if ts is None:
+                    break
+                if ts > start and target > 0:
+                    continue  # landed past the start frame
+                return self._forward(cap, frame, ts)
+        else:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+            if int(cap.get(cv2.CAP_PROP_POS_FRAMES)) == start:
+                ok, frame = cap.read()
+                if ok and frame is not None:
+                    return cap, frame, start
+        log.debug("%s: seeking to frame %d failed; reading forward", self.path, start)
+        cap.release()
+        cap = cv2.VideoCapture(str(self.path))
+        ok, frame = cap.read()
+        if not ok or frame is None:
+            cap.release()
+            raise InputError(f"{self.path}: not a readable video (no frame decodes)")
+        return self._forward(cap, frame, 0)
+
+    def _forward(self, cap: cv2.VideoCapture, frame: np.ndarray,
+                 index: int) -> tuple[cv2.VideoCapture, np.ndarray, int]:
+        """Read on from frame ``index`` to the start frame."""
+        start, failed = self.start_frame, 0
+        while index < start:
+            ok, nxt = cap.read()
+            if not ok or nxt is None:
+                failed += 1
+                if failed > MAX_CONSECUTIVE_FAILURES:
+                    cap.release()
+                    raise InputError(f"{self.path}: start frame {start} is past the end")
+                continue
+            frame, index, failed = nxt, self._index_after(cap, index, failed), 0
+        if index > start:
+            cap.release()
+            raise InputError(f"{self.path}: start frame {start} is missing from the stream "
+                             f"(the next frame that decodes is {index})")
+        return cap, frame, index
 
     # -- decoding ------------------------------------------------------------------------
 
@@ -211,40 +275,71 @@ class VideoReader:
                 if frame is None:
                     log.warning("%s: could not decode image", self._files[index])
                     self.failed_frames.append(index)
+                elif not self._same_size(frame):
+                    log.warning(
+                        "%s: image is %dx%d, not %dx%d like the first frame; marked as a "
+                        "decode failure", self._files[index], frame.shape[1], frame.shape[0],
+                        self.width, self.height,
+                    )  # fmt: skip
+                    self.failed_frames.append(index)
+                    frame = None
                 yield index, frame
                 index += 1
             return
+        yield from self._generate_file(first, end)
+
+    def _same_size(self, frame: np.ndarray) -> bool:
+        return frame.shape[:2] == (self.height, self.width)
+
+    def _generate_file(self, first: np.ndarray | None,
+                       end: int | None) -> Iterator[tuple[int, np.ndarray | None]]:
+        """A video file's frames, numbered by timestamp (see :meth:`_index_after`)."""
         cap = self._cap
         assert cap is not None
-        yield index, first
-        index += 1
-        pending: list[int] = []  # failed reads not yet known to be mid-file
-        while end is None or index < end:
+        prev, failed, other_size = self.start_frame, 0, 0
+        yield prev, first
+        while end is None or prev + 1 < end:
             if self._stop.is_set():
                 return
             ok, frame = cap.read()
-            if ok and frame is not None:
-                for i in pending:
-                    self.failed_frames.append(i)
-                    yield i, None
-                if pending:
-                    log.warning(
-                        "%s: frame(s) %s failed to decode; marked as decode failures",
-                        self.path,
-                        _ranges(pending),
-                    )
-                pending = []
-                yield index, frame
-                index += 1
+            if not ok or frame is None:
+                # The end of the stream, or a corrupt frame when the header says more
+                # follow (its count is often a little too large, so trailing failures are
+                # not reported as frames).
+                if prev + 1 + failed >= self.frame_count or failed >= MAX_CONSECUTIVE_FAILURES:
+                    break
+                failed += 1
                 continue
-            # A failed read: the end of the stream, or a corrupt frame if the header says
-            # more frames follow. Keep trying, but only report the failures once a later
-            # frame decodes (the header's count is often a little too large).
-            if index >= self.frame_count or len(pending) >= MAX_CONSECUTIVE_FAILURES:
+            index = self._index_after(cap, prev, failed)
+            missing = list(range(prev + 1, index if end is None else min(index, end)))
+            if missing:
+                log.warning(
+                    "%s: frame(s) %s %s; marked as decode failures", self.path,
+                    _ranges(missing), "failed to decode" if failed >= len(missing)
+                    else "missing from the stream (by timestamp)",
+                )  # fmt: skip
+                self.failed_frames += missing
+                for i in missing:
+                    yield i, None
+            if end is not None and index >= end:
                 break
-            pending.append(index)
-            index += 1
-        stop_at = pending[0] if pending else index
+            if not self._same_size(frame):
+                if not other_size:
+                    log.warning(
+                        "%s: frame %d is %dx%d, not %dx%d like the first frame; frames of "
+                        "another size are marked as decode failures", self.path, index,
+                        frame.shape[1], frame.shape[0], self.width, self.height,
+                    )  # fmt: skip
+                other_size += 1
+                self.failed_frames.append(index)
+                yield index, None
+            else:
+                yield index, frame
+            prev, failed = index, 0
+        if other_size > 1:
+            log.warning("%s: %d frames of another size marked as decode failures",
+                        self.path, other_size)  # fmt: skip
+        stop_at = prev + 1
         if self.frame_count and stop_at < self.frame_count and (end is None or stop_at < end):
             msg = (
                 f"{self.path}: video ended at frame {stop_at}, "
@@ -305,6 +400,11 @@ class VideoReader:
             yield item  # type: ignore[misc]
 
     # -- lifetime -------------------------------------------------------------------------
+
+    @property
+    def files(self) -> list[Path]:
+        """An image folder's files in reading order (frame i is ``files[i]``); [] for a video."""
+        return list(self._files)
 
     @property
     def expected_frames(self) -> int | None:

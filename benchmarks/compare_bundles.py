@@ -1,0 +1,86 @@
+"""Two bundles, one process: cached tracking FPS of each on the same frames, alternating runs.
+
+    python benchmarks/compare_bundles.py OLD NEW [--video V] [--box x,y,w,h ...]
+           [--frames 200] [--repeats 5] [--threads 2] [--json OUT]
+
+Frames are decoded once up front, so only tracking is timed (init excluded). Runs alternate
+OLD, NEW, OLD, NEW, ... so load on this shared machine hits both alike; the medians and
+their ratio NEW/OLD are reported per target count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import steptrack
+from steptrack.io.atomic import write_text
+
+ROOT = Path(__file__).resolve().parents[1]
+VIDEO = ROOT.parent / "shared" / "data" / "flies" / "20190128_113421.120s.mp4"
+BOXES = ["658,188,129,84", "541,776,92,140"]
+
+
+def _frames(video: Path, n: int) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(video))
+    out = []
+    while len(out) < n + 1:
+        ok, f = cap.read()
+        if not ok:
+            break
+        out.append(f)
+    cap.release()
+    if len(out) < 2:
+        raise SystemExit(f"cannot read frames from {video}")
+    return out
+
+
+def _fps(bundle, frames, boxes, threads: int) -> float:
+    with steptrack.Tracker(bundle, threads=threads) as tr:
+        tr.init(frames[0], boxes)
+        t0 = time.perf_counter()
+        for f in frames[1:]:
+            tr.step(f)
+        return (len(frames) - 1) / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("old")
+    p.add_argument("new")
+    p.add_argument("--video", default=str(VIDEO))
+    p.add_argument("--box", action="append", default=None)
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    boxes = np.array([[float(v) for v in b.split(",")] for b in (a.box or BOXES)])
+    frames = _frames(Path(a.video), a.frames)
+    bundles = {"old": steptrack.load(a.old), "new": steptrack.load(a.new)}
+    result: dict = {"old": a.old, "new": a.new, "frames": len(frames) - 1,
+                    "threads": a.threads, "repeats": a.repeats, "targets": {}}
+    for n in range(1, len(boxes) + 1):
+        runs: dict[str, list[float]] = {"old": [], "new": []}
+        for name in runs:  # warm-up
+            _fps(bundles[name], frames[:11], boxes[:n], a.threads)
+        for _ in range(a.repeats):
+            for name in runs:
+                runs[name].append(_fps(bundles[name], frames, boxes[:n], a.threads))
+        med = {k: statistics.median(v) for k, v in runs.items()}
+        result["targets"][n] = {"fps_old": med["old"], "fps_new": med["new"],
+                                "ratio_new_over_old": med["new"] / med["old"], "runs": runs}
+        print(f"{n} target(s): old {med['old']:.1f} FPS, new {med['new']:.1f} FPS, "
+              f"new/old {med['new'] / med['old']:.3f} (median of {a.repeats})")
+    if a.json:
+        write_text(Path(a.json), json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

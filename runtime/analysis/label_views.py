@@ -1,0 +1,135 @@
+"""Views of labelled images for evaluation: short synthetic sequences and drawn results.
+
+:func:`synthetic_sequence` moves one labelled image along a smooth random similarity path
+(rotation within +-20 degrees, scale 0.8-1.25, translation up to half the animals' extent:
+the training sampler's default motion), starting from the image itself, so a tracker can
+be started from the labelled boxes on frame 0 and scored on the following frames. The path
+is seeded by the image's *name*, so the numbers do not depend on the order of the labels.
+:func:`draw_labels_and_predictions` draws one evaluated image for ``eval --images``.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from ..geometry import box_from_keypoints
+from ..results import FrameResult
+from ..spec import BoxRule
+
+MAX_ROTATION_DEG = 20.0
+SCALE_RANGE = (0.8, 1.25)
+MAX_TRANSLATION = 0.5  # of the animals' box size
+LABEL_COLOR = (255, 255, 255)
+ERROR_COLOR = (0, 0, 255)
+
+
+def name_seed(name: str, seed: int = 0) -> np.random.Generator:
+    """A generator seeded by a source name (stable across runs and label orders)."""
+    return np.random.default_rng([zlib.crc32(name.encode("utf-8")), int(seed)])
+
+
+def similarity_path(rng: np.random.Generator, n: int, center: np.ndarray,
+                    size: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) affines: identity on frame 0, then smoothly to a random similarity."""
+    r = np.deg2rad(MAX_ROTATION_DEG)
+    ang1 = rng.uniform(-r, r)
+    ls1 = rng.uniform(np.log(SCALE_RANGE[0]), np.log(SCALE_RANGE[1]))
+    tr1 = rng.uniform(-1.0, 1.0, 2) * MAX_TRANSLATION * np.asarray(size, dtype=np.float64)
+    u = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+    u = u * u * (3.0 - 2.0 * u)
+    c = np.asarray(center, dtype=np.float64)
+    mats = np.zeros((n, 3, 3))
+    for i, t in enumerate(u):
+        a, s = ang1 * t, np.exp(ls1 * t)
+        rot = np.array([[np.cos(a) * s, -np.sin(a) * s], [np.sin(a) * s, np.cos(a) * s]])
+        mats[i, :2, :2] = rot
+        mats[i, :2, 2] = c - rot @ c + tr1 * t
+        mats[i, 2, 2] = 1.0
+    return mats
+
+
+def _move(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ m[:2, :2].T + m[:2, 2]
+
+
+def _moved_box(m: np.ndarray, box: np.ndarray) -> np.ndarray:
+    corners = np.array([[box[0], box[1]], [box[2], box[1]], [box[2], box[3]], [box[0], box[3]]])
+    c = _move(m, corners)
+    return np.concatenate([c.min(axis=0), c.max(axis=0)])
+
+
+def synthetic_sequence(
+    image: np.ndarray,
+    keypoints: np.ndarray,
+    boxes: Sequence[np.ndarray | None],
+    name: str,
+    n_frames: int,
+    rule: BoxRule,
+    seed: int = 0,
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """An image moved along :func:`similarity_path`, with its labels moved alike.
+
+    Args:
+        image: (H, W, 3) BGR.
+        keypoints: (N, K, 2) labelled keypoints (NaN = missing).
+        boxes: per instance its own xyxy box, or None (then the keypoint box by ``rule``).
+        name: the image's source name (seeds the path).
+
+    Returns:
+        ``(frames, keypoints (T, N, K, 2), boxes (T, N, 4) xyxy)``; keypoints moved outside
+        the image are NaN.
+    """
+    h, w = image.shape[:2]
+    kb = [b if b is not None else box_from_keypoints(k, rule.pad_frac, rule.min_pad_px)
+          for k, b in zip(keypoints, boxes)]
+    allb = np.stack(kb)
+    union = np.concatenate([np.nanmin(allb[:, :2], axis=0), np.nanmax(allb[:, 2:], axis=0)])
+    center, size = (union[:2] + union[2:]) / 2, union[2:] - union[:2]
+    mats = similarity_path(name_seed(name, seed), n_frames, center, size)
+    border = tuple(float(v) for v in cv2.mean(image)[:3])
+    frames, kps, bxs = [], [], []
+    for m in mats:
+        frames.append(image if np.allclose(m, np.eye(3)) else cv2.warpAffine(
+            image, m[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+            borderValue=border))
+        k = _move(m, keypoints)
+        inside = (k[..., 0] >= 0) & (k[..., 0] <= w - 1) & (k[..., 1] >= 0) & (k[..., 1] <= h - 1)
+        k = np.where(inside[..., None], k, np.nan)
+        kps.append(k)
+        bxs.append(np.stack([_moved_box(m, b) if b is not None else
+                             box_from_keypoints(kk, rule.pad_frac, rule.min_pad_px)
+                             for kk, b in zip(k, boxes)]))
+    return frames, np.stack(kps), np.stack(bxs)
+
+
+def draw_labels_and_predictions(
+    image: np.ndarray,
+    result: FrameResult,
+    labels: np.ndarray,
+    edges: Sequence[tuple[int, int]],
+    title: str,
+    pcutoff: float | None = None,
+) -> np.ndarray:
+    """Predictions (the overlay's style) with the labels as white rings joined to them."""
+    from ..io.overlay import draw_frame
+
+    img = draw_frame(image, result, 0, edges, pcutoff)
+    unit = max(min(img.shape[:2]) / 500.0, 0.5)
+    r = max(3, int(round(4 * unit)))
+    for t, gt in zip(result.targets, labels):
+        for (x, y), (px, py) in zip(gt, np.asarray(t.keypoints)[:, :2]):
+            if not (np.isfinite(x) and np.isfinite(y)):
+                continue
+            p = (int(round(x)), int(round(y)))
+            if np.isfinite(px) and np.isfinite(py):
+                cv2.line(img, p, (int(round(px)), int(round(py))), ERROR_COLOR, 1, cv2.LINE_AA)
+            cv2.circle(img, p, r, LABEL_COLOR, 1, cv2.LINE_AA)
+    cv2.rectangle(img, (0, img.shape[0] - int(22 * unit) - 6), (img.shape[1], img.shape[0]),
+                  (0, 0, 0), -1)
+    cv2.putText(img, title, (6, img.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * unit,
+                LABEL_COLOR, 1, cv2.LINE_AA)
+    return img

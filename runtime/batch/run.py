@@ -1,0 +1,231 @@
+"""Schedule a batch on Dask: a ``LocalCluster`` of worker processes or an existing scheduler.
+
+:func:`run_batch` is the library behind ``steptrack batch``: it decides what ``resume``
+skips, submits one :func:`~steptrack.batch.worker.run_task` per remaining video (``retries``
+times again when a task raises; a task whose worker dies is rescheduled up to ``retries``
+times on the local cluster, by the scheduler's ``allowed-failures`` elsewhere), shows one
+progress bar over videos, and rewrites ``summary.csv`` atomically after every video. Dask
+is imported here only, when a batch starts.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from ..errors import InputError, MissingDependencyError, OutputError
+from ..io.tracks import partial_path
+from ..pipeline import sigterm_as_interrupt
+from .manifest import Entry
+from .tasks import (
+    STATE_DIR,
+    SUMMARY_NAME,
+    Formats,
+    Task,
+    complete,
+    make_tasks,
+    summary_row,
+    write_summary,
+)
+
+log = logging.getLogger(__name__)
+
+
+def require_distributed() -> ModuleType:
+    """Import ``distributed``; MissingDependencyError with the pip hint when it is missing."""
+    try:
+        import dask  # noqa: F401
+        import distributed
+    except ImportError:
+        raise MissingDependencyError("dask[distributed]", "batch", "steptrack batch") from None
+    return distributed
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """How a batch runs.
+
+    Attributes:
+        out_dir: the output folder (created when missing).
+        workers: worker processes of the local cluster (ignored with ``scheduler``).
+        threads_per_worker: onnxruntime threads of each worker's tracker.
+        scheduler: address of an existing Dask scheduler, or None for a local cluster.
+        resume: skip videos whose outputs are complete and whose record matches.
+        retries: how many more times a video is tried after its task failed.
+        formats: the outputs besides the tracks CSV.
+        quiet: no progress bar.
+    """
+
+    out_dir: Path
+    workers: int = 1
+    threads_per_worker: int = 1
+    scheduler: str | None = None
+    resume: bool = False
+    retries: int = 2
+    formats: Formats = field(default_factory=Formats)
+    quiet: bool = False
+
+
+@dataclass
+class BatchResult:
+    """The summary rows (one per video, batch order) and where they were written."""
+
+    rows: list[dict[str, Any]]
+    summary: Path
+    seconds: float = 0.0
+
+    def count(self, status: str) -> int:
+        """How many videos ended with ``status``."""
+        return sum(1 for r in self.rows if r["status"] == status)
+
+
+@contextmanager
+def connect(options: BatchOptions) -> Iterator[Any]:
+    """A ``distributed.Client`` of the scheduler, or of a local cluster made and closed here."""
+    distributed = require_distributed()
+    import dask
+
+    level = logging.ERROR if options.quiet else logging.WARNING
+    with _log_level("distributed", level), _client(distributed, dask, options, level) as client:
+        yield client
+
+
+@contextmanager
+def _log_level(name: str, level: int) -> Iterator[None]:
+    """Dask's INFO chatter (cluster start and stop) off while the batch runs."""
+    logger = logging.getLogger(name)
+    old = logger.level
+    logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+@contextmanager
+def _client(distributed: ModuleType, dask: ModuleType, options: BatchOptions,
+            level: int) -> Iterator[Any]:
+    if options.scheduler:
+        try:
+            client = distributed.Client(options.scheduler, timeout="30s")
+        except (OSError, TimeoutError, ValueError) as e:
+            raise InputError(
+                f"cannot reach the Dask scheduler at {options.scheduler} ({e})"
+            ) from None
+        with client:
+            yield client
+        return
+    config = {"distributed.scheduler.allowed-failures": options.retries}
+    with dask.config.set(config):
+        cluster = distributed.LocalCluster(
+            n_workers=options.workers,
+            threads_per_worker=1,  # one video at a time per process; its tracker has T threads
+            processes=True,
+            dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": ":0"},  # its HTTP server on a free port
+            silence_logs=level,
+        )
+    with cluster, distributed.Client(cluster) as client:
+        yield client
+
+
+def _error_text(exc: BaseException) -> str:
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return "its worker died while tracking it, on every try (KilledWorker)"
+    text = str(exc).strip().splitlines()
+    return f"{name}: {text[0]}" if text else name
+
+
+def plan(tasks: Sequence[Task], resume: bool) -> tuple[dict[int, dict[str, Any]], list[Task]]:
+    """The rows of the videos ``resume`` skips, and the tasks still to run."""
+    rows: dict[int, dict[str, Any]] = {}
+    todo = []
+    for t in tasks:
+        rec = complete(t) if resume else None
+        if rec is not None:
+            rows[t.index] = summary_row(t, "skipped", rec.get("frames"), rec.get("targets"),
+                                        rec.get("seconds"))  # fmt: skip
+            continue
+        t.attempts_log.unlink(missing_ok=True)
+        if resume and partial_path(t.tracks).exists():
+            t = replace(t, resume=True)
+        rows[t.index] = summary_row(t, "pending")
+        todo.append(t)
+    return rows, todo
+
+
+def run_batch(entries: Sequence[Entry], options: BatchOptions) -> BatchResult:
+    """Track every entry on a Dask cluster; one failed video fails only its own row.
+
+    Raises:
+        MissingDependencyError: Dask is not installed (before anything is written).
+        InputError: the scheduler cannot be reached. OutputError: the output folder cannot
+            be made. KeyboardInterrupt: Ctrl-C or SIGTERM, after the summary marks the unfinished
+            videos (their ``.partial`` files are left for ``resume``).
+    """
+    require_distributed()
+    from tqdm import tqdm
+
+    from .worker import run_task
+
+    out = Path(options.out_dir)
+    try:
+        (out / STATE_DIR).mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{out}: cannot make the output folder ({e.strerror})") from None
+    tasks = make_tasks(entries, out, options.formats, options.threads_per_worker)
+    rows, todo = plan(tasks, options.resume)
+    summary = out / SUMMARY_NAME
+    t0 = time.perf_counter()
+
+    def save() -> None:
+        write_summary(summary, [rows[i] for i in sorted(rows)])
+
+    if not todo:
+        save()
+        return BatchResult([rows[i] for i in sorted(rows)], summary, 0.0)
+    frames = 0
+    with sigterm_as_interrupt(), connect(options) as client, tqdm(
+        total=len(todo), unit="video", desc="videos", disable=options.quiet, file=sys.stderr,
+        dynamic_ncols=True, mininterval=0.5,
+    ) as bar:  # fmt: skip
+        save()  # once the cluster is up: "pending" rows
+        distributed = require_distributed()
+        token = uuid.uuid4().hex[:8]
+        futures = {
+            client.submit(run_task, t, retries=options.retries, pure=False,
+                          key=f"steptrack-track-{t.name}-{token}"): t  # fmt: skip
+            for t in todo
+        }
+        try:
+            for fut in distributed.as_completed(list(futures)):
+                t = futures[fut]
+                exc = fut.exception()
+                if exc is not None:
+                    rows[t.index] = summary_row(t, "failed", error=_error_text(exc))
+                else:
+                    r = fut.result()
+                    rows[t.index] = summary_row(t, r["status"], r.get("frames"), r.get("targets"),
+                                                r.get("seconds"), r.get("error", ""))  # fmt: skip
+                    frames += int(r.get("frames") or 0)
+                fut.release()
+                save()
+                bar.update(1)
+                elapsed = time.perf_counter() - t0
+                bar.set_postfix_str(f"{frames / elapsed:.1f} frames/s", refresh=False)
+        except BaseException:
+            for t in todo:
+                if rows[t.index]["status"] == "pending":
+                    rows[t.index] = summary_row(t, "failed", error="the batch was interrupted")
+            save()
+            raise
+    return BatchResult([rows[i] for i in sorted(rows)], summary, time.perf_counter() - t0)
