@@ -61,6 +61,13 @@ def _read_image(path: str) -> np.ndarray:
 # --------------------------------------------------------------------------- frames
 
 
+def _with_ext(stem: Path, ext: str) -> Path:
+    """``stem`` + ``ext``. Not ``with_suffix``: a stem such as ``20190128_113421.120s-<key>-0-300``
+    has a dot, and ``with_suffix`` would cut the key and frame range off (every range of a
+    video would then share one cache file)."""
+    return stem.with_name(stem.name + ext)
+
+
 class FrameStore:
     """Frames (H, W, 3) uint8 BGR by (source, frame_index), with a memmap cache for videos.
 
@@ -192,8 +199,8 @@ class FrameStore:
 
     @staticmethod
     def _open_cache(stem: Path) -> np.ndarray | None:
-        meta = stem.with_suffix(".json")
-        data = stem.with_suffix(".npy")
+        meta = _with_ext(stem, ".json")
+        data = _with_ext(stem, ".npy")
         if not (meta.exists() and data.exists()):
             return None
         try:
@@ -249,12 +256,12 @@ class FrameStore:
             cap.release()
         arr.flush()
         del arr
-        os.replace(tmp, stem.with_suffix(".npy"))
+        os.replace(tmp, _with_ext(stem, ".npy"))
         meta_tmp = stem.with_name(stem.name + f".tmp{os.getpid()}.json")
         meta_tmp.write_text(
             json.dumps({"source": str(path), "start": start, "frames": n, "gray": bool(gray)})
         )
-        os.replace(meta_tmp, stem.with_suffix(".json"))
+        os.replace(meta_tmp, _with_ext(stem, ".json"))
         out = self._open_cache(stem)
         assert out is not None
         return out

@@ -293,3 +293,21 @@ def test_write_synthetic_openfield(tmp_path: Path) -> None:
         d = read_dlc(s)
         assert len(d.frames) == 3 and d.keypoint_names == data.keypoint_names
         assert cv2.imread(d.frames[0].source).shape == (480, 640, 3)
+
+
+def test_frame_cache_keeps_ranges_of_a_dotted_video_name_apart(tmp_path):
+    """A video named like the fly recording (a dot in its stem) cached for two frame ranges
+    gets two cache files, and each range serves its own frames."""
+    import cv2
+    from steptrack.export.data import FrameStore
+
+    video = tmp_path / "20190128_113421.120s.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 24))
+    for i in range(12):
+        w.write(np.full((24, 32, 3), 20 * i, np.uint8))
+    w.release()
+    cache = tmp_path / "cache"
+    late = FrameStore(cache_dir=cache, frame_range=(8, 12)).get(str(video), 9)
+    early = FrameStore(cache_dir=cache, frame_range=(0, 4)).get(str(video), 2)
+    assert abs(float(late.mean()) - 180) < 6 and abs(float(early.mean()) - 40) < 6
+    assert len(list(cache.glob("*.npy"))) == 2
