@@ -121,7 +121,7 @@ def refine_peak(m: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
     return pos[0], pos[1]
 
 
-#: How keypoints are read from the maps (recorded per bundle in model.json ``decode``):
+#: How keypoints are read from the maps (recorded per bundle as model.json ``geometry.kp_decoder``):
 #: ``offset``: cell centre of the map maximum + the offset there (the paper);
 #: ``vote``: the positions predicted by the maximum and its 8 neighbours (centre + own
 #: offset) averaged with the map values as weights: less noise from any single offset.

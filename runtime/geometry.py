@@ -7,6 +7,7 @@ with the inverse, so points round-trip exactly.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import cv2
@@ -119,7 +120,9 @@ def search_crop(
     return Crop(origin=origin, scale=crop_size / side, size=int(crop_size))
 
 
-def warp_crop(image: np.ndarray, crop: Crop, border_value: float | tuple = 0.0) -> np.ndarray:
+def warp_crop(
+    image: np.ndarray, crop: Crop, border_value: float | tuple[float, ...] = 0.0
+) -> np.ndarray:
     """Sample ``crop`` from ``image`` (H, W[, C] uint8) as float32; outside is ``border_value``.
 
     The crop is resampled in float, not rounded back to uint8: a sub-pixel change of the
@@ -127,10 +130,11 @@ def warp_crop(image: np.ndarray, crop: Crop, border_value: float | tuple = 0.0) 
     stable (tiny differences between two runtimes do not grow into different tracks).
     Only the image patch under the crop is converted to float, so this stays cheap.
     """
-    if np.isscalar(border_value):
-        border = (float(border_value),) * 3
-    else:
+    border: tuple[float, ...]
+    if isinstance(border_value, Iterable):  # one value per channel
         border = tuple(float(v) for v in border_value)
+    else:
+        border = (float(border_value),) * 3
     s, (ox, oy), n = crop.scale, crop.origin, crop.size
     h, w = image.shape[:2]
     x0 = max(int(np.floor(ox)) - 2, 0)

@@ -3,8 +3,9 @@
 While a target is lost, every frame adds search crops to the frame graph's one batched call,
 each scored by the lost target's own cached model (its cache row, repeated). In order:
 
-1. checks: where another lost target has a candidate, so that when several lost targets
-   compete for one animal the assignment can compare their own scores on it;
+1. checks: where a lost target has a candidate, scored by it and by every other lost
+   target, so that when several compete for one animal the assignment can compare their
+   own scores on it;
 2. proposals (static camera): foreground blobs of the background model that no target holds,
    nearest first (:class:`steptrack.proposals.BlobProposer`);
 3. the sweep: crops at the target's last confident scale tiled over the whole frame
@@ -20,12 +21,13 @@ Every search crop is decoded with every holder's box masked (:func:`steptrack.st
 contact_claims`): an animal another target holds is never taken. A decoding scoring at
 least the lost threshold is a *sighting*; the sightings of all lost targets are grouped by
 animal and assigned one animal per target by their own scores (:func:`assign`). The assigned
-sighting becomes the target's candidate: the next frame's main crop is centred on it, and it
-is followed while it is sighted (the sweep goes on meanwhile, and a better sighting replaces
-it). The target leaves the lost state (``reacquired``) once the memory-update rule has held
-on ``cfg.confirm_frames`` consecutive frames on the same animal. Until then it stays lost,
-its memory untouched (s0 stays; the recent slot is refreshed by the rule on the frame it is
-taken back).
+sighting becomes the target's candidate: the next frame checks it with a crop centred on
+it, and it is followed while it is sighted (the sweep goes on meanwhile, and a better
+sighting replaces it). The target leaves the lost state (``reacquired``) once the
+memory-update rule has held on ``cfg.confirm_frames`` consecutive frames on the same animal.
+Until then it stays lost, reports what its main crop sees at its last confident position
+(as without re-acquisition), and its memory is untouched (s0 stays; the recent slot is
+refreshed by the rule on the frame it is taken back).
 
 Settings (``TrackerConfig``), measured on training frames of the shared fly recording (every
 150th of 150-2250, both flies, crops offset 0-130 px in 8 directions, shipped bundle): a
@@ -82,7 +84,7 @@ class Outcome:
 
     ``found``: it leaves the lost state with ``estimate`` (decoded from frame-graph ``row``
     on ``crop``; ``reacquired`` when by the wide search). Otherwise it stays lost with
-    ``search``, and ``estimate`` is what it reports (its best sighting or its main crop).
+    ``search``, and ``estimate`` is what it reports: its main crop's decoding.
     """
 
     estimate: Estimate
@@ -161,10 +163,10 @@ def plan_search(states: Sequence[TargetState], searching: Sequence[int],
     crops: list[Crop] = []
     owners: list[int] = []
     budget = cfg.search_budget
-    for i, j in itertools.product(searching, searching):
+    for j, i in itertools.product(searching, searching):  # j's candidate, i's model
         other = states[j].search
         cand = other.candidate if other is not None else None
-        if i != j and cand is not None and budget > 0:
+        if cand is not None and budget > 0:
             crops.append(region_crop(xyxy_center_size(cand.box_xyxy)[0],
                                      states[i].last_good_size, geometry, cfg))
             owners.append(i)
@@ -328,7 +330,7 @@ def settle(states: Sequence[TargetState], searching: Sequence[int],
         if hits >= cfg.confirm_frames:
             outcomes[i] = Outcome(est, r, crop, found=True, reacquired=True)
         else:
-            outcomes[i] = Outcome(est, r, crop, search=dataclasses.replace(
+            outcomes[i] = Outcome(main[i], i, crops[i], search=dataclasses.replace(
                 search, candidate=Candidate(est.box_xyxy, est.box_score, hits)))
     return outcomes
 

@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort  # type: ignore[import-untyped]
+import onnxruntime as ort
 
 from .bundle import Bundle
 from .errors import BundleError

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .encoding import box_ltrb_map, cell_centers, decode, gaussian_map
-from .geometry import Crop, box_iou, search_crop, xyxy_center_size
+from .geometry import Crop, box_iou, center_size_to_xyxy, search_crop, xyxy_center_size
 from .spec import CropGeometry, ModelSpec
 
 
@@ -196,26 +196,35 @@ def region_crop(center: np.ndarray, size: np.ndarray, geometry: CropGeometry,
 
 
 def plan_crop(state: TargetState, given_xyxy: np.ndarray | None, geometry: CropGeometry,
-              cfg: TrackerConfig) -> Crop:
+              cfg: TrackerConfig, crowded: bool = False) -> Crop:
     """Where to look for a target: the given box (top-down), else its last position.
 
-    While lost: on the candidate it awaits confirmation for, else around its last confident
-    position. Both at its last confident scale when re-acquisition is on (the sweep of
-    :mod:`steptrack.reacquire` widens the search); without it, a region
-    ``cfg.lost_search_scale`` times wider. A wider crop shrinks the animal in it and lets a
+    While lost: around its last confident position, in a region ``cfg.lost_search_scale``
+    times wider (the search crops of :mod:`steptrack.reacquire` look farther) -- unless it
+    is ``crowded`` (lost beside another target, :func:`crowded`) and re-acquisition is on:
+    then at its last confident scale, as a wider crop shrinks the animal in it and lets the
     touching neighbour fill it, which is how a target in close contact stays lost.
     """
     if given_xyxy is not None:
         c, sz = xyxy_center_size(given_xyxy)
         return region_crop(c, sz, geometry, cfg)
     if state.lost:
-        if not cfg.reacquire:
-            return region_crop(state.last_good_center, state.last_good_size, geometry, cfg,
-                               cfg.lost_search_scale)
-        cand = state.search.candidate if state.search is not None else None
-        c = xyxy_center_size(cand.box_xyxy)[0] if cand is not None else state.last_good_center
-        return region_crop(c, state.last_good_size, geometry, cfg)
+        scale = 1.0 if cfg.reacquire and crowded else cfg.lost_search_scale
+        return region_crop(state.last_good_center, state.last_good_size, geometry, cfg, scale)
     return region_crop(state.center, state.size, geometry, cfg)
+
+
+def crowded(states: Sequence[TargetState]) -> list[bool]:
+    """Per target: lost, with its last confident box touching a tracked target's box."""
+    n = len(states)
+    if not any(s.lost for s in states):
+        return [False] * n
+    good = np.array([center_size_to_xyxy(s.last_good_center, s.last_good_size) for s in states])
+    now = np.array([center_size_to_xyxy(s.center, s.size) for s in states])
+    ious = box_iou(good[:, None], now[None]).reshape(n, n)
+    return [bool(st.lost and any(ious[i, j] > 0 and not states[j].lost
+                                 for j in range(n) if j != i))
+            for i, st in enumerate(states)]
 
 
 # ------------------------------------------------------------------ decoding

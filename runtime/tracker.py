@@ -32,6 +32,7 @@ from .step import (
     advance,
     cells_inside,
     contact_claims,
+    crowded,
     decode_target,
     memory_slot,
     overlap_blocked,
@@ -293,7 +294,8 @@ class Tracker:
         self.frame_index += 1
         searching = [] if top_down or not cfg.reacquire else [
             i for i, st in enumerate(self.states) if st.lost]
-        crops = [plan_crop(st, b, g, cfg) for st, b in zip(self.states, given)]
+        crops = [plan_crop(st, b, g, cfg, c)
+                 for st, b, c in zip(self.states, given, crowded(self.states))]
         plan = self._plan_search(frame, searching) if searching else SearchPlan()
         if cfg.full_recompute:
             self._run_memory(range(n), [st.memory for st in self.states])

@@ -173,7 +173,7 @@ def test_another_bundles_graphs_are_caught(openfield_sessions):
     [
         ({"crop_size": 256}, "'crop' has shape (?, 224, 224, 3), model.json (crop_size 256)"),
         ({"num_memory": 3}, "'mem_feat' has shape"),
-        ({"keypoints": 12}, "'kgm' has shape (?, 13, ?, ?), model.json (12 keypoints)"),
+        ({"keypoints": 12}, "'kgm' has shape (?, 13, 28, 28), model.json (12 keypoints)"),
     ],
 )
 def test_graph_shapes_against_the_manifest(change, words, flies_sessions):
@@ -203,8 +203,8 @@ def test_frame_cache_inputs_must_come_from_the_memory_graph():
                   ("mem_bgm", ["n", 2, 14, 14])], [("weights", ["n", 16, 128])])
     frame = _Graph([("crop", ["n", 224, 224, 3]), ("weights", ["n", 7, 128])],
                    [("feat", ["n", 128, 14, 14]), ("bgm", ["n", 14, 14]),
-                    ("ltrb", ["n", 4, 14, 14]), ("kgm", ["n", 13, 14, 14]),
-                    ("kom", ["n", 26, 14, 14])])  # fmt: skip
+                    ("ltrb", ["n", 4, 14, 14]), ("kgm", ["n", 13, 28, 28]),
+                    ("kom", ["n", 26, 28, 28])])  # fmt: skip
     with pytest.raises(BundleError, match="memory graph's 'weights' has shape"):
         check_graphs(spec, mem, frame)
 
@@ -237,6 +237,7 @@ def test_cli_bad_bundle_is_one_line_and_leaves_nothing(case, words, bundle_copy,
         d["keypoints"] = d["keypoints"][:12]
         d["oks_sigmas"] = d["oks_sigmas"][:12]
         d["skeleton"] = [e for e in d["skeleton"] if max(e) < 12]
+        d["flip_pairs"] = [e for e in d.get("flip_pairs", []) if max(e) < 12]
     else:
         d, _ = _bad(d, case, bundle_copy)
     (bundle_copy / "model.json").write_text(json.dumps(d))

@@ -99,11 +99,12 @@ def test_plan_search_checks_others_candidates_then_free_blobs_first():
                       [10.0, 200.0, 30.0, 220.0]])  # held by another target
     held = np.array([[0.0, 190.0, 40.0, 230.0]])
     plan = plan_search([a, b], [0, 1], WH, GEOMETRY, CFG, blobs, held)
-    assert plan.owners[0] == 0  # a scores b's candidate with its own model first
-    np.testing.assert_allclose(_center(plan.crops[0]), [160, 110])
-    np.testing.assert_allclose(_center(plan.crops[1]), [100, 100])  # then the nearest blob
-    np.testing.assert_allclose(_center(plan.crops[2]), [290, 30])
-    assert plan.owners.count(0) == 5 and plan.owners.count(1) == 3  # 1 check, then 4 + 3
+    assert plan.owners == (0, 1, 0, 0, 0, 1, 1, 1)  # 2 checks, then 3 crops each
+    for crop in plan.crops[:2]:  # b's candidate, scored by a's model and by b's
+        np.testing.assert_allclose(_center(crop), [160, 110])
+    np.testing.assert_allclose(_center(plan.crops[2]), [100, 100])  # then the nearest blob
+    np.testing.assert_allclose(_center(plan.crops[3]), [290, 30])
+    np.testing.assert_allclose(_center(plan.crops[5]), [290, 30])  # nearest b
     np.testing.assert_allclose(free_blobs(blobs, held), [[100, 100], [290, 30]])
     assert free_blobs(None, held).shape == (0, 2)
 
@@ -142,16 +143,21 @@ def test_settle_assigns_an_animal_by_the_targets_own_scores():
     mains = [decode_target(out, i, c, GEOMETRY) for i, c in enumerate(main)]
     plan = SearchPlan((x, x, y), (0, 1, 0), {0: Search(cursor=2), 1: Search(cursor=1)})
     oc = settle([a, b], [0, 1], mains, main, plan, out, np.zeros((0, 4)), GEOMETRY, CFG)
-    np.testing.assert_allclose(xyxy_center_size(oc[1].estimate.box_xyxy)[0], [120, 120])
-    np.testing.assert_allclose(xyxy_center_size(oc[0].estimate.box_xyxy)[0], [40, 180])
+
+    def cand(i):
+        return xyxy_center_size(oc[i].search.candidate.box_xyxy)[0]
+
+    np.testing.assert_allclose(cand(1), [120, 120])
+    np.testing.assert_allclose(cand(0), [40, 180])
     assert not oc[0].found and not oc[1].found  # one confident frame is not enough
-    assert oc[1].search.candidate.hits == 1 and oc[1].row == 3
+    assert oc[1].search.candidate.hits == 1
+    assert oc[1].row == 1 and oc[1].estimate is mains[1]  # still lost: reports its main crop
     assert (oc[0].search.cursor, oc[0].search.frames) == (2, 1)
     # a held animal is never taken: its box masks the crop, and nothing else is there
     held = np.array([[100.0, 100.0, 140.0, 140.0]])
     oc = settle([a, b], [0, 1], mains, main, plan, out, held, GEOMETRY, CFG)
     assert oc[1].search.candidate is None
-    np.testing.assert_allclose(xyxy_center_size(oc[0].estimate.box_xyxy)[0], [40, 180])
+    np.testing.assert_allclose(cand(0), [40, 180])
 
 
 def test_contact_claims_split_touching_holders_and_deny_held_boxes_to_the_lost():
@@ -237,12 +243,14 @@ def test_a_lost_target_is_reacquired_after_two_confident_frames():
     np.testing.assert_array_equal(r.frame_caches[-1]["weights"][2:], np.repeat(
         tr.cache["weights"][1:2], 8, axis=0))
     assert res[1].lost and not res[1].reacquired and not res[1].memory_updated
-    np.testing.assert_allclose(xyxy_center_size(res[1].box_xyxy)[0], where, atol=0.5)
+    np.testing.assert_allclose(xyxy_center_size(res[1].box_xyxy)[0], [210, 160], atol=0.5)
     cand = tr.states[1].search.candidate
+    np.testing.assert_allclose(xyxy_center_size(cand.box_xyxy)[0], where, atol=0.5)
     assert cand.hits == 1 and tr.states[1].memory is memory
-    # the next frame looks at the candidate with the main crop: confident again -> taken
-    r.show(CONFIDENT, CONFIDENT, *[LOST] * 8)
+    # the next frame checks the candidate with the first search crop: confident -> taken
+    r.show(CONFIDENT, LOST, CONFIDENT, *[LOST] * 7)
     res = tr.step(FRAME)
+    np.testing.assert_allclose(xyxy_center_size(res[1].box_xyxy)[0], where, atol=0.5)
     assert not res[1].lost and res[1].reacquired and res.reacquired == ("1",)
     assert res[1].memory_updated  # the recent slot is refreshed, s0 stays
     st = tr.states[1]
@@ -260,10 +268,10 @@ def test_an_unsure_look_resets_the_count():
     r.show(*looks)
     tr.step(FRAME)
     for look, hits in ((UNSURE_KPS, 0), (CONFIDENT, 1)):  # followed, not confident: reset
-        r.show(CONFIDENT, look, *[LOST] * 8)
+        r.show(CONFIDENT, LOST, look, *[LOST] * 7)
         res = tr.step(FRAME)
         assert res[1].lost and tr.states[1].search.candidate.hits == hits
-    r.show(CONFIDENT, CONFIDENT, *[LOST] * 8)
+    r.show(CONFIDENT, LOST, CONFIDENT, *[LOST] * 7)
     assert tr.step(FRAME)[1].reacquired
 
 
@@ -324,11 +332,14 @@ def test_static_camera_proposals_are_scored_first():
     _lose_target_1(tr, r)
     assert seen == []
     r.show(CONFIDENT, LOST, CONFIDENT, *[LOST] * 7)
-    res = tr.step(FRAME)
+    tr.step(FRAME)
     assert seen == [FRAME.shape]
+    cand = tr.states[1].search.candidate
+    np.testing.assert_allclose(xyxy_center_size(cand.box_xyxy)[0], [150, 50], atol=0.5)
+    r.show(CONFIDENT, LOST, CONFIDENT, *[LOST] * 7)
+    res = tr.step(FRAME)
+    assert res[1].reacquired
     np.testing.assert_allclose(xyxy_center_size(res[1].box_xyxy)[0], [150, 50], atol=0.5)
-    r.show(CONFIDENT, CONFIDENT, *[LOST] * 8)
-    assert tr.step(FRAME)[1].reacquired
 
 
 def test_top_down_and_switched_off_never_search():

@@ -17,6 +17,7 @@ from steptrack.step import (
     TargetState,
     TrackerConfig,
     advance,
+    crowded,
     decode_target,
     mask_box_cells,
     plan_crop,
@@ -152,16 +153,17 @@ def test_plan_crop_tracked_lost_and_given():
                                last_good_size=np.array([10.0, 10.0]))
     c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, CFG))
     np.testing.assert_allclose(c, [50, 60])
-    assert side == pytest.approx(2.0 * 10, rel=0.005)  # its last confident scale
-    off = dataclasses.replace(CFG, reacquire=False)
-    c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, off))
+    assert side == pytest.approx(1.25 * 2.0 * 10, rel=0.005)  # the wider lost search
+    c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, CFG, crowded=True))
     np.testing.assert_allclose(c, [50, 60])
-    assert side == pytest.approx(1.25 * 2.0 * 10, rel=0.005)  # no sweep: a wider local search
+    assert side == pytest.approx(2.0 * 10, rel=0.005)  # beside a neighbour: its own scale
+    off = dataclasses.replace(CFG, reacquire=False)
+    c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, off, crowded=True))
+    assert side == pytest.approx(1.25 * 2.0 * 10, rel=0.005)  # as it was without the search
     cand = dataclasses.replace(lost, search=Search(candidate=Candidate(
         np.array([100.0, 100.0, 130.0, 120.0]), 0.9, 1)))
     c, side = _crop_center_side(plan_crop(cand, None, GEOMETRY, CFG))
-    np.testing.assert_allclose(c, [115, 110])  # on the candidate, at the last confident scale
-    assert side == pytest.approx(2.0 * 10, rel=0.005)
+    np.testing.assert_allclose(c, [50, 60])  # a candidate is checked by a search crop
     c, side = _crop_center_side(plan_crop(lost, np.array([10.0, 20.0, 30.0, 60.0]), GEOMETRY, CFG))
     np.testing.assert_allclose(c, [20, 40])  # top-down: the given box, never widened
     assert side == pytest.approx(2.0 * np.sqrt(20 * 40), rel=0.005)
@@ -417,6 +419,17 @@ def test_config_from_spec_and_overrides():
     assert (tr.config.tau, tr.config.min_update_interval) == (0.5, 3)  # given config + tau
     with pytest.raises(ValueError, match="min_update_interval"):
         TrackerConfig.from_spec(spec, min_update_interval=0)
+
+
+def test_crowded_means_lost_beside_a_tracked_target():
+    a = _state(center=(100.0, 100.0), size=(20.0, 20.0))
+    b = _state(center=(115.0, 100.0), size=(20.0, 20.0))  # touching a
+    far = _state(center=(300.0, 100.0), size=(20.0, 20.0))
+    lost_a = dataclasses.replace(a, lost=True)
+    assert crowded([lost_a, b]) == [True, False]
+    assert crowded([lost_a, far]) == [False, False]
+    assert crowded([lost_a, dataclasses.replace(b, lost=True)]) == [False, False]
+    assert crowded([a, b]) == [False, False]  # nobody lost: nothing to do
 
 
 def test_snap_region_is_reexported_and_pure():

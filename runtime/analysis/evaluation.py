@@ -213,7 +213,9 @@ def evaluate_arrays(
     else:
         cat = [np.zeros((0, 4)), np.zeros((0, K, 2)), np.zeros((0, 4)), np.zeros((0, K, 2))]
         cat += [np.zeros(0, bool), np.zeros(0, bool)]
-    overall = {"target": "all", "gt": "all", **_pair_metrics(*cat, sig, names)}
+    c_pb, c_pk, c_gb, c_gk, c_lost, c_sw = cat
+    overall = {"target": "all", "gt": "all",
+               **_pair_metrics(c_pb, c_pk, c_gb, c_gk, c_lost, c_sw, sig, names)}
     thr = M.DEFAULT_OP_THRESHOLDS
     for d in [*per, overall]:
         d["op_curve"] = d.pop("_op_curve").tolist()
@@ -387,13 +389,13 @@ def evaluate_files(
     lost = np.zeros((F, T), bool)
     absent = 0
     for i, f in enumerate(ef):
-        j = pos.get(int(f))
-        if j is None:
+        row = pos.get(int(f))
+        if row is None:
             absent += 1
             continue
-        pb[i] = tr.boxes[j]
-        pk[i] = tr.keypoints[j][:, ti, :2]
-        lost[i] = tr.lost[j]
+        pb[i] = tr.boxes[row]
+        pk[i] = tr.keypoints[row][:, ti, :2]
+        lost[i] = tr.lost[row]
     if absent:
         log.warning("%d labelled frames have no row in the tracks CSV: scored as lost", absent)
     assignment = None

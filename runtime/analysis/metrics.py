@@ -269,18 +269,21 @@ def assign_targets(iou_matrix: np.ndarray) -> list[int]:
     if T == 0 or G == 0:
         return result
     if max(T, G) <= 8:
-        best, best_score = None, -1.0
+        best: list[int] | None = None
+        best_score = -1.0
         if T <= G:
             for cols in itertools.permutations(range(G), T):
                 s = float(sum(m[r, c] for r, c in enumerate(cols)))
                 if s > best_score + 1e-12:
                     best, best_score = list(cols), s
+            assert best is not None  # IoUs are >= 0, so the first permutation beats -1
             pairs = list(enumerate(best))
         else:
             for rows in itertools.permutations(range(T), G):
                 s = float(sum(m[r, c] for c, r in enumerate(rows)))
                 if s > best_score + 1e-12:
                     best, best_score = list(rows), s
+            assert best is not None  # IoUs are >= 0, so the first permutation beats -1
             pairs = [(r, c) for c, r in enumerate(best)]
     else:
         pairs = []

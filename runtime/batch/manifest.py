@@ -13,8 +13,11 @@ import csv
 import glob
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TypeVar
 
 from ..errors import InputError
+
+_T = TypeVar("_T")
 
 COLUMNS = ("video", "boxes", "init", "targets", "model", "start_frame", "max_frames")
 VIDEO_SUFFIXES = (
@@ -86,7 +89,7 @@ def _complete(entry: Entry, defaults: Entry) -> Entry:
     if boxes is not None and targets is not None:
         raise InputError(f"{entry.where}: targets goes with init=auto, not with a boxes file")
 
-    def pick(own: object, default: object) -> object:
+    def pick(own: _T | None, default: _T | None) -> _T | None:
         return own if own is not None else default
 
     return replace(

@@ -351,11 +351,11 @@ def read_dlc_project(config: str | os.PathLike) -> DlcProject:
     pc = top.get("pcutoff")
     pc = float(pc) if isinstance(pc, (int, float)) and not isinstance(pc, bool) else None
     inds = top.get("individuals")
-    skel = tuple(tuple(e) for e in _parse_dlc_skeleton(p) if len(e) == 2)
+    skel = tuple((e[0], e[1]) for e in _parse_dlc_skeleton(p) if len(e) == 2)
     return DlcProject(
         config=p,
         bodyparts=tuple(str(b) for b in bps or ()),
-        skeleton=skel,  # type: ignore[arg-type]
+        skeleton=skel,
         training_fraction=None if frac is None else float(frac),
         pcutoff=pc,
         multianimal=multi,

@@ -211,18 +211,18 @@ def read_coco(
     if not kp_cats:
         raise InputError(f"{p} is not a COCO keypoints file (no category with keypoints)")
     used = [a.get("category_id") for a in anns if isinstance(a, dict) and a.get("keypoints")]
-    cat = cats.get(used[0]) if used and used[0] in cats else kp_cats[0]
+    cat = cats[used[0]] if used and used[0] in cats else kp_cats[0]
     if not cat.get("keypoints"):
         cat = kp_cats[0]
     names = tuple(str(n) for n in cat["keypoints"])
     k = len(names)
     edges, bad = [], []
-    for e in cat.get("skeleton") or []:
-        a, b = int(e[0]) - 1, int(e[1]) - 1
+    for edge in cat.get("skeleton") or []:
+        a, b = int(edge[0]) - 1, int(edge[1]) - 1
         if 0 <= a < k and 0 <= b < k:
             edges.append((a, b))
         else:
-            bad.append(list(e))
+            bad.append(list(edge))
     if bad:
         log.warning("%s: skipping skeleton edges %s (out of range for %d keypoints)", p, bad, k)
 

@@ -137,11 +137,13 @@ def letterbox(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def _open_writer(path: Path, fourcc: str, fps: float, size: tuple[int, int]):
+def _open_writer(
+    path: Path, fourcc: str, fps: float, size: tuple[int, int]
+) -> cv2.VideoWriter | None:
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     try:
-        w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), size)
+        w = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*fourcc), float(fps), size)
     finally:
         cv2.utils.logging.setLogLevel(level)
     if w.isOpened():
@@ -225,7 +227,7 @@ class OverlayWriter:
             fallback = self.requested.with_suffix(".avi")
             if Path(os.path.abspath(fallback)) not in taken:
                 attempts.append(("MJPG", fallback))
-        self._writer = None
+        self._writer: cv2.VideoWriter | None = None
         for fourcc, final in attempts:
             tmp = unique_temp(final, reserved)
             w = _open_writer(tmp, fourcc, self.fps, self.size)
@@ -244,6 +246,8 @@ class OverlayWriter:
         sizes) is scaled to fit, keeping its aspect ratio, on a black border."""
         if (frame.shape[1], frame.shape[0]) != self.size:
             frame = letterbox(frame, self.size)
+        if self._writer is None:
+            raise RuntimeError(f"{self.path}: the overlay video is already closed")
         self._writer.write(np.ascontiguousarray(frame))
         self.frames_written += 1
 

@@ -384,7 +384,7 @@ def _num(text: str) -> float:
     return float(text)
 
 
-def read_tracks(path: str | Path) -> Tracks:
+def read_tracks(path: str | os.PathLike[str]) -> Tracks:
     """Read a tidy tracks CSV into arrays (frames sorted, targets in first-seen order).
 
     Raises:

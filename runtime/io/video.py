@@ -397,7 +397,7 @@ class VideoReader:
             if isinstance(item, Exception):
                 raise item
             self.frames_read += 1
-            yield item  # type: ignore[misc]
+            yield item
 
     # -- lifetime -------------------------------------------------------------------------
 
@@ -447,7 +447,7 @@ def _ranges(indices: list[int]) -> str:
     """'3, 7-9' style summary of sorted frame indices."""
     out: list[str] = []
     start = prev = indices[0]
-    for i in indices[1:] + [None]:  # type: ignore[list-item]
+    for i in indices[1:] + [None]:
         if i is not None and i == prev + 1:
             prev = i
             continue
