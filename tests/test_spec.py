@@ -14,10 +14,13 @@ from .support import ROOT
 FLIES = ROOT / "models" / "flies" / "model.json"
 
 
+OLD_FLIES = ROOT / "tests" / "assets" / "flies_v2_model.json"  # format 1, flat keys
+
+
 def test_old_flat_manifest_loads_into_geometry():
-    d = json.loads(FLIES.read_text())
-    assert "geometry" not in d and "crop_size" in d  # the shipped bundle is the old layout
-    spec = ModelSpec.load(FLIES)
+    d = json.loads(OLD_FLIES.read_text())
+    assert "geometry" not in d and "crop_size" in d and d["format_version"] == 1
+    spec = ModelSpec.load(OLD_FLIES)
     g = spec.geometry
     assert (g.crop_size, g.stride, g.search_area_factor, g.sigma_cells) == (
         d["crop_size"], d["stride"], d["search_area_factor"], d["sigma_cells"])

@@ -20,7 +20,27 @@ from .overlay import OverlayWriter, draw_frame, placeholder_frame
 from .tracks import TracksWriter
 
 
-class TracksSink:
+class _WriterSink:
+    """The lifecycle every sink shares, delegated to its writer: ``finish`` (flush and check),
+    ``commit`` (rename into place), ``close`` (both) and ``abort`` (the writer's own rule:
+    a tracks ``.partial`` is kept for ``--resume``, an overlay temp file is deleted)."""
+
+    writer: TracksWriter | OverlayWriter
+
+    def finish(self) -> None:
+        self.writer.finish()
+
+    def commit(self) -> None:
+        self.writer.commit()
+
+    def close(self) -> None:
+        self.writer.close(success=True)
+
+    def abort(self) -> None:
+        self.writer.close(success=False)
+
+
+class TracksSink(_WriterSink):
     """Tracks CSV rows, one per target and frame.
 
     Args:
@@ -31,6 +51,8 @@ class TracksSink:
         resume_after: append to an existing ``.partial`` that already holds the frames up
             to this one; frames up to it are not written again.
     """
+
+    writer: TracksWriter
 
     def __init__(
         self,
@@ -58,24 +80,8 @@ class TracksSink:
         if self.resume_after is None or frame_index > self.resume_after:
             self.writer.write(frame_index, result, self.ids)
 
-    def finish(self) -> None:
-        """Flush, fsync and close ``<path>.partial`` (OutputError when that fails)."""
-        self.writer.finish()
 
-    def commit(self) -> None:
-        """Rename the finished ``<path>.partial`` to ``path``."""
-        self.writer.commit()
-
-    def close(self) -> None:
-        """Flush, fsync and rename ``<path>.partial`` to ``path``."""
-        self.writer.close(success=True)
-
-    def abort(self) -> None:
-        """Flush and keep ``<path>.partial`` (whole frames) for a resumed run."""
-        self.writer.close(success=False)
-
-
-class OverlaySink:
+class OverlaySink(_WriterSink):
     """An overlay video: boxes, keypoints, skeleton, ids and frame numbers on each frame.
 
     Args:
@@ -86,6 +92,8 @@ class OverlaySink:
         pcutoff: keypoints scoring below it are drawn hollow and grey.
         reserved: the run's inputs and other outputs (never used as temp or fallback names).
     """
+
+    writer: OverlayWriter
 
     def __init__(
         self,
@@ -115,19 +123,3 @@ class OverlaySink:
         else:
             img = draw_frame(frame, result, frame_index, self.skeleton, self.pcutoff)
         self.writer.write(img)
-
-    def finish(self) -> None:
-        """Release the writer and check the video (OutputError when it is incomplete)."""
-        self.writer.finish()
-
-    def commit(self) -> None:
-        """Rename the checked temporary file into place."""
-        self.writer.commit()
-
-    def close(self) -> None:
-        """Release the writer, check the video and rename the temporary file into place."""
-        self.writer.close(success=True)
-
-    def abort(self) -> None:
-        """Release the writer and delete the temporary file."""
-        self.writer.close(success=False)
