@@ -11,7 +11,8 @@ one process run so they can be compared as ratios:
   batched    N targets through one batched tracker (frames/s; per-target = x N)
   sequential N targets as N single-target trackers stepped one after another
   reacquire  N targets batched with re-acquisition (and close-contact claims) on vs off,
-             passes interleaved, on a clip where nobody is lost (the ratio should be ~1);
+             stepped side by side frame by frame, on a clip where nobody is lost (the FPS
+             ratio on/off should be ~1: median over passes);
              then the last target's animal painted out after the first frame, so it is
              lost and searching on every frame: ms per lost frame vs a normal frame
 Without --video, synthetic 1024x1024 frames with moving bright ellipses are used.
@@ -114,17 +115,44 @@ def paint_out(frames, results, target: int, color) -> list:
     return out
 
 
+def paired_passes(bundle, frames, boxes, args) -> tuple[list[float], list[float], list]:
+    """Re-acquisition on and off, two trackers stepped side by side frame by frame (which goes
+    first alternates), so a shared machine's load changes hit both alike.
+
+    Returns the summed step seconds of each pass (on, off) and the first on-pass's results.
+    """
+    def make(flag: bool) -> Tracker:
+        return Tracker(bundle, threads=args.threads, precision=args.prec,
+                       config=TrackerConfig(tau=bundle.spec.tau,
+                                            min_update_interval=bundle.spec.min_update_interval,
+                                            reacquire=flag, claims=flag))
+
+    on, off, trace = [], [], []
+    for k in range(args.repeats + 1):  # the first pass warms up
+        trs = {True: make(True), False: make(False)}
+        res = {flag: tr.init(frames[0], boxes) for flag, tr in trs.items()}
+        if k == 1:
+            trace.append(res[True])
+        spent = {True: 0.0, False: 0.0}
+        for n, f in enumerate(frames[1:]):
+            for flag in (True, False) if (n + k) % 2 == 0 else (False, True):
+                t = time.perf_counter()
+                r = trs[flag].step(f)
+                spent[flag] += time.perf_counter() - t
+                if k == 1 and flag:
+                    trace.append(r)
+        if k:
+            on.append(spent[True])
+            off.append(spent[False])
+    return on, off, trace
+
+
 def reacquire_costs(bundle, frames, boxes, args) -> dict:
     """Re-acquisition on vs off where nobody is lost, and the cost of a lost frame."""
     from steptrack.reacquire import sweep_frames
 
-    on, off, trace = [], [], []
-    run_tracker(bundle, frames[: min(len(frames), 10)], boxes, args.threads, args.prec)
-    for k in range(args.repeats):
-        for flag, acc in ((True, on), (False, off)) if k % 2 == 0 else ((False, off), (True, on)):
-            dt, _ = run_tracker(bundle, frames, boxes, args.threads, args.prec,
-                                reacquire=flag, trace=trace if flag and not trace else None)
-            acc.append((len(frames) - 1) / dt)
+    on, off, trace = paired_passes(bundle, frames, boxes, args)
+    steps = len(frames) - 1
     lost_any = any(t.lost for r in trace[1:] for t in r)
     color = tuple(int(v) for v in np.median(frames[0].reshape(-1, 3), axis=0))
     hidden = paint_out(frames, trace, len(boxes) - 1, color)
@@ -133,12 +161,12 @@ def reacquire_costs(bundle, frames, boxes, args) -> dict:
     size = boxes[-1, 2:]
     cfg = TrackerConfig()
     return {
-        "cached_on": statistics.median(on), "cached_off": statistics.median(off),
-        "on_over_off": statistics.median(on) / statistics.median(off),
+        "cached_on": steps / statistics.median(on), "cached_off": steps / statistics.median(off),
+        "on_over_off": statistics.median([b / a for a, b in zip(on, off)]),
         "lost_on_clip": lost_any,
         "lost_frames": st.search_frames, "reacquired_while_hidden": st.reacquired,
         "ms_per_lost_frame": 1000 * st.search_seconds / max(1, st.search_frames),
-        "ms_per_frame_nobody_lost": 1000 / statistics.median(on),
+        "ms_per_frame_nobody_lost": 1000 * statistics.median(on) / steps,
         "crops_per_lost_frame": st.search_crops / max(1, st.search_frames),
         "search_budget": cfg.search_budget,
         "full_sweep_frames": sweep_frames(size, (w, h), bundle.spec.geometry, cfg),
