@@ -10,8 +10,6 @@ their ratio NEW/OLD are reported per target count.
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import time
 from pathlib import Path
@@ -19,10 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import steptrack
-from steptrack.io.atomic import write_text
+from _common import FLY_VIDEO, machine, parse_boxes, parser, write_json
 
-ROOT = Path(__file__).resolve().parents[1]
-VIDEO = ROOT.parent / "shared" / "data" / "flies" / "20190128_113421.120s.mp4"
 BOXES = ["658,188,129,84", "541,776,92,140"]
 
 
@@ -50,21 +46,20 @@ def _fps(bundle, frames, boxes, threads: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("old")
     p.add_argument("new")
-    p.add_argument("--video", default=str(VIDEO))
+    p.add_argument("--video", default=str(FLY_VIDEO))
     p.add_argument("--box", action="append", default=None)
     p.add_argument("--frames", type=int, default=200)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--json", default=None)
     a = p.parse_args(argv)
-    boxes = np.array([[float(v) for v in b.split(",")] for b in (a.box or BOXES)])
+    boxes = parse_boxes(a.box or BOXES)
     frames = _frames(Path(a.video), a.frames)
     bundles = {"old": steptrack.load(a.old), "new": steptrack.load(a.new)}
     result: dict = {"old": a.old, "new": a.new, "frames": len(frames) - 1,
-                    "threads": a.threads, "repeats": a.repeats, "targets": {}}
+                    "threads": a.threads, "repeats": a.repeats, **machine(), "targets": {}}
     for n in range(1, len(boxes) + 1):
         runs: dict[str, list[float]] = {"old": [], "new": []}
         for name in runs:  # warm-up
@@ -77,8 +72,7 @@ def main(argv: list[str] | None = None) -> int:
                                 "ratio_new_over_old": med["new"] / med["old"], "runs": runs}
         print(f"{n} target(s): old {med['old']:.1f} FPS, new {med['new']:.1f} FPS, "
               f"new/old {med['new'] / med['old']:.3f} (median of {a.repeats})")
-    if a.json:
-        write_text(Path(a.json), json.dumps(result, indent=2) + "\n")
+    write_json(a.json, result)
     return 0
 
 

@@ -8,12 +8,12 @@ Shapes come from onnx shape inference with the batch (targets) dimension fixed; 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from _common import parser
 
 
 def graph_flops(path: str | Path, targets: int = 1) -> dict[str, float]:
@@ -66,7 +66,7 @@ def _attr(node, name: str) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__, json_out=False)
     p.add_argument("graph")
     p.add_argument("--targets", type=int, default=1)
     a = p.parse_args(argv)

@@ -20,30 +20,15 @@ Without --video, synthetic 1024x1024 frames with moving bright ellipses are used
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 import steptrack
-from steptrack.io.atomic import write_text
+from _common import machine, parse_boxes, parser, write_json
 from steptrack.tracker import Tracker, TrackerConfig
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def synthetic_frames(n: int, targets: int, size: int = 1024, seed: int = 0):
@@ -271,7 +256,7 @@ def bench_precision(bundle, frames, boxes, args) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--model", default=steptrack.DEFAULT_MODEL)
     p.add_argument("--video", default=None)
     p.add_argument("--box", action="append", default=None, help="x,y,w,h (repeat per target)")
@@ -281,7 +266,6 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--precision", nargs="+", default=None)
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     bundle = steptrack.load(args.model)
     decode_ms = None
@@ -289,7 +273,7 @@ def main(argv=None) -> int:
         frames, dec = video_frames(args.video, args.frames, args.start_frame)
         decode_ms = 1000 * dec
         if args.box:
-            boxes = np.array([[float(v) for v in b.split(",")] for b in args.box])
+            boxes = parse_boxes(args.box)
         else:
             from steptrack.autoinit import find_targets
 
@@ -301,8 +285,7 @@ def main(argv=None) -> int:
     report = {
         "model": str(bundle.path), "video": args.video or "synthetic", "frames": len(frames),
         "targets": len(boxes), "threads": args.threads, "repeats": args.repeats,
-        "cpu": cpu_model(), "cpu_count": os.cpu_count(), "decode_ms_per_frame": decode_ms,
-        "onnxruntime": __import__("onnxruntime").__version__, "precision": {},
+        **machine(), "decode_ms_per_frame": decode_ms, "precision": {},
     }
     for prec in precisions:
         args.prec = prec
@@ -340,8 +323,7 @@ def main(argv=None) -> int:
     if decode_ms is not None:
         print(f"video decode: {decode_ms:.2f} ms per frame")
     print(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} repeats")
-    if args.json:
-        write_text(args.json, json.dumps(report, indent=2))
+    write_json(args.json, report)
     return 0
 
 

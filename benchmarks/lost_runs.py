@@ -13,22 +13,20 @@ For the acceptance of re-acquisition (issue 10): track the whole shared video fr
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
-from steptrack.io.atomic import write_text
-from steptrack.io.tracks import read_tracks
+from steptrack.io.tracks_read import read_tracks
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from stress_clips import FLY_SLP, _runs, load_keypoints  # noqa: E402
+from _common import FLY_SLP, parser, true_runs, write_json  # noqa: E402
+from stress_clips import load_keypoints  # noqa: E402
 
 
 def lost_runs(lost: np.ndarray, frames: np.ndarray) -> list[tuple[int, int, int]]:
     """(first frame, last frame, length) of each run of lost frames."""
-    return [(int(frames[a]), int(frames[b - 1]), int(b - a)) for a, b in _runs(lost)]
+    return [(int(frames[a]), int(frames[b - 1]), int(b - a)) for a, b in true_runs(lost)]
 
 
 def same_fly_frames(t, kp: np.ndarray, thorax: int = 1) -> list[int]:
@@ -41,10 +39,9 @@ def same_fly_frames(t, kp: np.ndarray, thorax: int = 1) -> list[int]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("tracks")
     p.add_argument("--labels", default=str(FLY_SLP))
-    p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     t = read_tracks(a.tracks)
     kp = load_keypoints(Path(a.labels))
@@ -64,8 +61,7 @@ def main(argv=None) -> int:
     print(f"longest lost run with the fly in view: {report['longest_run_in_view']} frames")
     print(f"same-fly frames: {len(report['same_fly'])} {report['same_fly']}")
     print(f"re-acquired on: {report['reacquired']}")
-    if a.json:
-        write_text(a.json, json.dumps(report, indent=1))
+    write_json(a.json, report, indent=1)
     return 0
 
 

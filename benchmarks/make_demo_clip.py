@@ -12,7 +12,6 @@ labels) and ``README.md`` (provenance and licence) into ``--out``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 from pathlib import Path
@@ -20,14 +19,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import steptrack
+from _common import FLY_SLP, FLY_VIDEO, ROOT, parser
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
 from steptrack.io.atomic import write_text
 from steptrack.io.labels import read_labels
 
-ROOT = Path(__file__).resolve().parents[1]
-FLIES = ROOT.parent / "shared" / "data" / "flies"
-VIDEO = FLIES / "20190128_113421.120s.mp4"
-LABELS = FLIES / "20190128_113421.120s.predictions.slp"
 CLIP, BOXES = "demo_flies.mp4", "demo_flies_boxes.json"
 
 README = """# Sample clip for `steptrack demo`
@@ -59,14 +55,14 @@ def crop_rect(boxes: np.ndarray, margin: int, width: int, height: int) -> tuple[
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__, json_out=False)
     p.add_argument("--start", type=int, default=0)
     p.add_argument("--frames", type=int, default=150)
     p.add_argument("--margin", type=int, default=32)
     p.add_argument("--out", type=Path, default=ROOT / "runtime" / "data")
     a = p.parse_args()
     rule = steptrack.load().spec.box_rule
-    pose = read_labels(LABELS)
+    pose = read_labels(FLY_SLP)
     by_frame = {lf.frame_index: lf for lf in pose.frames}
     span = range(a.start, a.start + a.frames)
     boxes = {}  # frame -> {track: xyxy}
@@ -76,7 +72,7 @@ def main() -> None:
             for i in by_frame[f].instances
         }
     tracks = sorted(boxes[a.start])
-    cap = cv2.VideoCapture(str(VIDEO))
+    cap = cv2.VideoCapture(str(FLY_VIDEO))
     fps = cap.get(cv2.CAP_PROP_FPS)
     width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
     all_boxes = np.array([b for f in span for b in boxes[f].values()])
@@ -88,7 +84,7 @@ def main() -> None:
     for _ in span:
         ok, frame = cap.read()
         if not ok:
-            raise SystemExit(f"{VIDEO}: cannot read frame {a.start + _}")
+            raise SystemExit(f"{FLY_VIDEO}: cannot read frame {a.start + _}")
         w.write(np.ascontiguousarray(frame[y0:y1, x0:x1]))
     w.release()
     cap.release()

@@ -17,7 +17,6 @@ whenever the network, the checkpoint or the tracking loop changes on purpose.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import sys
@@ -27,10 +26,9 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
-FLY_VIDEO = DATA / "flies" / "20190128_113421.120s.mp4"
-FLY_SLP = DATA / "flies" / "20190128_113421.120s.predictions.slp"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import FLY_SLP, FLY_VIDEO, ROOT, parser  # noqa: E402
+
 CHECKPOINT = ROOT / "tests" / "assets" / "flies_reference.pt"
 OUT = ROOT / "tests" / "assets" / "flies_reference_outputs.npz"
 IDS = ("fly0", "fly1")
@@ -62,8 +60,8 @@ def torch_runner(checkpoint: Path = CHECKPOINT, threads: int = 2) -> Any:
     """The PyTorch runner over ``checkpoint`` with the shipped flies bundle's spec."""
     import steptrack
     import torch
+    from steptrack.export.checkpoint import net_from_checkpoint
     from steptrack.export.reference import TorchRunner
-    from steptrack.export.train import net_from_checkpoint
 
     torch.set_num_threads(threads)
     net, _ = net_from_checkpoint(torch.load(checkpoint, map_location="cpu", weights_only=True))
@@ -97,7 +95,7 @@ def load_reference(path: Path = OUT) -> tuple[dict[str, np.ndarray], dict[str, A
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__, json_out=False)
     p.add_argument("--checkpoint", type=Path, default=CHECKPOINT)
     p.add_argument("--start", type=int, default=2400)
     p.add_argument("--frames", type=int, default=100)

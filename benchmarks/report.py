@@ -102,7 +102,8 @@ def flies(bundle, precision: str, out: Path) -> dict:
 
 
 def openfield(bundle, precision: str, out: Path, work: Path) -> dict:
-    from steptrack.export.data import FrameStore, write_synthetic_sequences
+    from steptrack.export.frames import FrameStore
+    from steptrack.export.synthetic import write_synthetic_sequences
 
     data = read_labels(OPENFIELD_CSV)
     val = [lf for i, lf in enumerate(data.frames) if i % 10 == 0]  # the training split's rule

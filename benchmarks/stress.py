@@ -23,8 +23,6 @@ label boxes on its first frame, and scores every event on the fly it happens to:
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -32,13 +30,12 @@ from pathlib import Path
 import numpy as np
 import steptrack
 from steptrack.geometry import box_iou, xyxy_to_xywh
-from steptrack.io.atomic import write_text
 from steptrack.tracker import Tracker, TrackerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import FLY_VIDEO, parser, write_json  # noqa: E402
 from stress_clips import (  # noqa: E402
     DEFAULT_WORK,
-    FLY_VIDEO,
     Clip,
     build,
     load_keypoints,
@@ -54,14 +51,14 @@ class FrameProposer:
     """Blob proposals on a rendered clip: a scene learned from the clip's own frames."""
 
     def __init__(self, frames: list[np.ndarray]) -> None:
-        from steptrack import autoinit
+        from steptrack import autoinit, background
         from steptrack.proposals import BlobProposer
 
         idx = np.linspace(0, len(frames) - 1, min(60, len(frames))).round().astype(int)
-        stack = np.stack([autoinit._gray(frames[i]) for i in idx])
+        stack = np.stack([background.to_gray(frames[i]) for i in idx])
         ss = np.sort(stack, axis=0)
-        polarity = autoinit.estimate_polarity(stack, sorted_stack=ss)
-        scene = autoinit.Scene(autoinit.estimate_background(stack, polarity, ss), polarity,
+        polarity = background.estimate_polarity(stack, sorted_stack=ss)
+        scene = autoinit.Scene(background.estimate_background(stack, polarity, ss), polarity,
                                1.0, stack)
         self.inner = BlobProposer(scene)
 
@@ -139,7 +136,7 @@ def table(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     import cv2
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--model", default=steptrack.DEFAULT_MODEL)
     p.add_argument("--work", default=str(DEFAULT_WORK))
     p.add_argument("--kinds", nargs="+", default=["jump", "occlusion", "exit"],
@@ -148,7 +145,6 @@ def main(argv=None) -> int:
     p.add_argument("--off", action="store_true", help="re-acquisition and claims off")
     p.add_argument("--static-camera", action="store_true", help="blob proposals")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     bundle = steptrack.load(a.model)
     work = Path(a.work)
@@ -175,10 +171,9 @@ def main(argv=None) -> int:
           f"{'off' if a.off else 'on'}{', static camera' if a.static_camera else ''}")
     if lost_ms:
         print(f"ms per lost frame (median over clips): {float(np.median(lost_ms)):.1f}")
-    if a.json:
-        write_text(a.json, json.dumps({"model": str(bundle.path), "off": a.off,
-                                       "static_camera": a.static_camera, "events": rows,
-                                       "passed": n_pass}, indent=1))
+    write_json(a.json, {"model": str(bundle.path), "off": a.off,
+                        "static_camera": a.static_camera, "events": rows, "passed": n_pass},
+               indent=1)
     return 0
 
 

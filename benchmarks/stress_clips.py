@@ -26,10 +26,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from _common import FLY_SLP, FLY_VIDEO, ROOT, true_runs
 
-ROOT = Path(__file__).resolve().parents[1]
-FLY_VIDEO = ROOT.parent / "shared" / "data" / "flies" / "20190128_113421.120s.mp4"
-FLY_SLP = FLY_VIDEO.with_name("20190128_113421.120s.predictions.slp")
 DEFAULT_WORK = ROOT / ".cache" / "stress"
 PRE, POST = 40, 60  # frames tracked before an event and after it
 MASK_PAD = 12  # px the keypoint hull of a fly is dilated by (legs, wing edges)
@@ -191,7 +189,7 @@ def exit_events(kp: np.ndarray, size: tuple[int, int], per_fly: int = 2) -> list
             for fly in range(2):
                 if sum(c.fly == fly for c in clips) >= per_fly:
                     continue
-                runs = _runs(out[:, fly])
+                runs = true_runs(out[:, fly])
                 for s, e in runs:
                     if not 30 <= e - s <= 150:
                         continue
@@ -215,12 +213,6 @@ def exit_events(kp: np.ndarray, size: tuple[int, int], per_fly: int = 2) -> list
                                       list(range(s - a, e - a)), crop))
                     break
     return clips
-
-
-def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
-    """[start, end) of the runs of True."""
-    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
-    return list(zip(np.nonzero(d == 1)[0].tolist(), np.nonzero(d == -1)[0].tolist()))
 
 
 # ------------------------------------------------------------------ build and render

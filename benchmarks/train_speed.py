@@ -7,18 +7,17 @@ where the time goes (torch.profiler, top operators), for the frozen trunk in fp3
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
+from _common import parser, write_json
+from steptrack.export.batches import to_torch
 from steptrack.export.config import load_config
 from steptrack.export.losses import step_loss
 from steptrack.export.network import StepNet
-from steptrack.export.train import build_samplers, make_optimizer, to_torch
+from steptrack.export.train import build_samplers, make_optimizer
 
 
 def timed_steps(net, opt, batches, cfg, steps: int) -> list[float]:
@@ -37,11 +36,10 @@ def timed_steps(net, opt, batches, cfg, steps: int) -> list[float]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--config", default="export/configs/flies.toml")
     p.add_argument("--steps", type=int, default=8)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     cfg = load_config(a.config)
@@ -91,8 +89,7 @@ def main(argv=None) -> int:
         trunk = time.perf_counter() - t
     report["trunk_forward_s_per_step"] = trunk
     print(f"trunk forward (no grad, {len(crops)} crops): {trunk:.3f} s per step")
-    if a.json:
-        Path(a.json).write_text(json.dumps(report, indent=2))
+    write_json(a.json, report)
     return 0
 
 

@@ -10,9 +10,7 @@ process so the ratios are comparable on a noisy machine. Needs the [train] extra
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import statistics
 import sys
 import tempfile
@@ -26,6 +24,7 @@ from steptrack.export.network import NetConfig, StepNet
 from steptrack.export.onnx_export import FRAME_OUTPUTS, FrameGraph, MemoryGraph
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _common import parser, write_json  # noqa: E402
 from flops import graph_flops  # noqa: E402
 
 BASE = NetConfig(num_keypoints=13)
@@ -84,10 +83,9 @@ def time_graph(path: Path, threads: int, calls: int, targets: int = 1,
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--calls", type=int, default=40)
-    p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     rows = {}
     with tempfile.TemporaryDirectory() as td:
@@ -116,8 +114,7 @@ def main(argv=None) -> int:
             base_ms = time_graph(base_path, a.threads, a.calls)
             rows[name] = {"ms": ms, "baseline_ms": base_ms, "ratio": ms / base_ms}
             print(f"{name:55s} {ms:6.2f} ms  (baseline {base_ms:5.2f} ms, x{ms / base_ms:.2f})")
-    if a.json:
-        Path(a.json).write_text(json.dumps({"threads": a.threads, "rows": rows}, indent=2))
+    write_json(a.json, {"threads": a.threads, "rows": rows})
     return 0
 
 

@@ -31,8 +31,8 @@ from steptrack.io.dlc_labels import DlcProject, find_dlc_config, read_dlc_projec
 from steptrack.io.labels import LabeledFrame, PoseData, read_labels
 from steptrack.io.split import IMAGE_FRACTION, VIDEO_FRACTION, Split, make_split, source_names
 
+from .augment import infer_flip_pairs
 from .config import TrainConfig, _spread_geometry, config_from_dict, merge_dicts
-from .data import infer_flip_pairs
 from .geometry_probe import GeometryProbe, probe_geometry
 
 log = logging.getLogger(__name__)

@@ -11,9 +11,9 @@ from typing import Any
 
 from steptrack.errors import ConfigError
 
-from .data import SamplerConfig
 from .losses import LossWeights
 from .network import NetConfig
+from .sampler import SamplerConfig
 
 
 @dataclass

@@ -3,7 +3,7 @@
 A bundle holds ONNX graphs, which cannot be loaded back into PyTorch, so starting from a
 bundle means starting from the PyTorch checkpoint it was exported from. The compact form
 of that checkpoint (config + weights without the frozen ImageNet trunk stages, see
-:func:`steptrack.export.train.compact_checkpoint`; `steptrack export --reference`) is
+:func:`steptrack.export.checkpoint.compact_checkpoint`; `steptrack export --reference`) is
 looked for, first match wins:
 
 1. ``BUNDLE/reference.pt`` -- a bundle that carries its own weights;

@@ -13,6 +13,7 @@ import hashlib
 import logging
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -24,18 +25,16 @@ from steptrack.spec import CropGeometry, ModelSpec
 from torch import nn
 from tqdm import tqdm
 
-from .config import TrainConfig
-from .data import infer_flip_pairs
-from .network import StepNet
-from .train import (
-    build_samplers,
+from .augment import infer_flip_pairs
+from .checkpoint import (
     compact_checkpoint,
     load_checkpoint,
     net_from_checkpoint,
     resolve_checkpoint,
-    resolve_sigmas,
-    run_provenance,
 )
+from .config import TrainConfig
+from .network import StepNet
+from .train import build_samplers, resolve_sigmas, run_provenance
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +66,14 @@ class FrameGraph(nn.Module):
 
 
 def _export_graphs(net: StepNet, out: Path, opset: int) -> None:
+    with warnings.catch_warnings():
+        # torch notes at every strided Slice that it does not fold it; nothing to act on.
+        warnings.filterwarnings("ignore", message="Constant folding - Only steps=1",
+                                category=UserWarning)
+        _export_both(net, out, opset)
+
+
+def _export_both(net: StepNet, out: Path, opset: int) -> None:
     c = net.cfg
     hw, m, d = c.feature_size, c.num_memory, c.d_model
     mg = MemoryGraph(net).eval()

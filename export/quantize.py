@@ -24,8 +24,9 @@ from steptrack.spec import ModelSpec
 from steptrack.tracker import Tracker
 from tqdm import tqdm
 
-from .data import FrameStore, instance_box
-from .data import SamplerConfig as _SC
+from .frames import FrameStore
+from .sampler import SamplerConfig as _SC
+from .sampler import instance_box
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,8 @@ full resolved config; ``steptrack train RUN_DIR/config.toml`` trains it again),
 metrics.jsonl (a JSON object per logged step; validation rows carry PDJ@0.05, OKS and IoU
 on samples of the test frames), checkpoint.pt (latest), best.pt (best validation score)
 and summary.json (steps, wall time, timing probe, best and last validation). Checkpoints
-are plain state dicts plus the config and the run's command and split.
+are plain state dicts plus the config and the run's command and split
+(:mod:`steptrack.export.checkpoint`); batches come from :mod:`steptrack.export.batches`.
 """
 
 from __future__ import annotations
@@ -13,8 +14,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import queue
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,11 +29,14 @@ from steptrack.io.atomic import write_text
 from steptrack.io.labels import PoseData, read_labels
 from steptrack.io.split import Split, SplitIndex, read_split, write_split
 
-from .config import TrainConfig, config_from_dict, config_to_dict, config_to_toml
-from .data import FrameStore, SequenceSampler
+from .batches import Prefetcher, to_torch, validation_batches
+from .checkpoint import init_weights, load_checkpoint, save_checkpoint
+from .config import TrainConfig, config_to_dict, config_to_toml
+from .frames import FrameStore
 from .losses import LossWeights, step_loss
 from .network import StepNet
 from .progress import Progress, summary_lines
+from .sampler import SequenceSampler
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +64,7 @@ def split_filters(cfg: TrainConfig, data: PoseData, split: Split | None = None):
 
 def _video_span(data: PoseData, keep) -> tuple[int, int] | None:
     """[first, last + 1) of the video frames the split uses (None: nothing to decode)."""
-    from .data import IMAGE_SUFFIXES
+    from steptrack.io.images import IMAGE_SUFFIXES
 
     frames = [lf.frame_index for lf in data.frames
               if Path(lf.source).suffix.lower() not in IMAGE_SUFFIXES and keep(lf)]
@@ -89,80 +91,7 @@ def build_samplers(cfg: TrainConfig, split: Split | None = None, data: PoseData 
     return data, train_s, val_s
 
 
-def photometric(batch: dict, rng: np.random.Generator) -> None:
-    """Random gain/bias per sample (same for its 3 crops), in place: lighting robustness."""
-    b = batch["test_crop"].shape[0]
-    gain = np.exp(rng.normal(0, 0.2, b)).astype(np.float32)
-    bias = rng.normal(0, 8.0, b).astype(np.float32)
-    for key, shape in (("mem_crops", (b, 1, 1, 1, 1)), ("test_crop", (b, 1, 1, 1))):
-        x = batch[key].astype(np.float32) * gain.reshape(shape) + bias.reshape(shape)
-        batch[key] = np.clip(x, 0, 255).astype(np.uint8)
-
-
-def to_torch(batch: dict, device: torch.device) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in batch.items()}
-
-
-def step_rng(seed: int, step: int) -> np.random.Generator:
-    """The randomness of one training step: a function of (seed, step) only, so a resumed
-    run draws exactly the batches an uninterrupted one would have drawn."""
-    return np.random.default_rng([seed, step])
-
-
-def make_batch(sampler, seed: int, step: int, batch_size: int, photo: bool) -> dict:
-    """The training batch of ``step`` (1-based)."""
-    rng = step_rng(seed, step)
-    batch = sampler.sample_batch(rng, batch_size)
-    if photo:
-        photometric(batch, rng)
-    return batch
-
-
-class Prefetcher:
-    """Makes the batches of steps ``first, first + 1, ...`` in a background thread (OpenCV
-    releases the GIL); each batch depends only on (seed, step), never on how far ahead the
-    thread ran."""
-
-    def __init__(self, sampler, seed: int, first: int, batch_size: int, photo: bool,
-                 depth: int = 3) -> None:
-        self.q: queue.Queue = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-
-        def work():
-            step = first
-            while not self._stop.is_set():
-                batch = make_batch(sampler, seed, step, batch_size, photo)
-                step += 1
-                while not self._stop.is_set():
-                    try:
-                        self.q.put(batch, timeout=0.2)
-                        break
-                    except queue.Full:
-                        continue
-
-        self.t = threading.Thread(target=work, daemon=True)
-        self.t.start()
-
-    def get(self) -> dict:
-        return self.q.get()
-
-    def close(self) -> None:
-        self._stop.set()
-        self.t.join(timeout=5)
-
-
 # ------------------------------------------------------------------ validation
-def validation_batches(sampler, n: int, batch_size: int, seed: int = 12345) -> list[dict]:
-    """A fixed set of validation samples (same seed every time, so scores are comparable)."""
-    rng = np.random.default_rng(seed)
-    out, left = [], n
-    while left > 0:
-        k = min(batch_size, left)
-        out.append(sampler.sample_batch(rng, k))
-        left -= k
-    return out
-
-
 @torch.no_grad()
 def evaluate(net: StepNet, batches: list[dict], device, sigmas: np.ndarray,
              weights: LossWeights) -> dict[str, float]:
@@ -233,106 +162,6 @@ def lr_factor(step: int, cfg: TrainConfig, max_steps: int) -> float:
     o = cfg.optim
     warm = min(1.0, (step + 1) / max(1, o.warmup_steps))
     return warm * (0.1 if step >= o.decay_at * max_steps else 1.0)
-
-
-def save_checkpoint(path: Path, net, opt, step: int, cfg: TrainConfig, best: float,
-                    rng: np.random.Generator, extra: dict | None = None, seed: int = 0,
-                    run: dict | None = None) -> None:
-    """Plain state dicts + the config as a dict; written to a temp file then renamed.
-
-    ``run`` (the training command, split file and sizes) goes into the exported bundle's
-    provenance.
-    """
-    state = {
-        "model": net.state_dict(),
-        "optimizer": opt.state_dict(),
-        "step": step,
-        "config": config_to_dict(cfg),
-        "best": best,
-        "rng": json.dumps(rng.bit_generator.state),
-        "seed": seed,
-        "torch_rng": torch.get_rng_state(),
-        "extra": extra or {},
-        "run": run or {},
-    }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint without unpickling classes."""
-    try:
-        return torch.load(Path(path), map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise StepError(f"checkpoint not found: {path}") from None
-
-
-def upgrade_state_dict(state: dict) -> dict:
-    """Drop parameters older checkpoints had that never affected the outputs.
-
-    Attention key biases (softmax-invariant) and the decoder's single-query self-attention
-    q/k projections; removing them leaves every output unchanged.
-    """
-    return {k: v for k, v in state.items()
-            if not (k.endswith(".k.bias") or ".self_attn.q." in k or ".self_attn.k." in k)}
-
-
-def init_weights(net: StepNet, path: str | Path) -> dict[str, int]:
-    """Start ``net`` from a checkpoint's weights: tensors of the same name and shape are
-    copied, the rest (new layers, heads whose shape depends on the keypoint count) stay as
-    initialised. Returns counts of copied and skipped tensors."""
-    state = upgrade_state_dict(load_checkpoint(path)["model"])
-    own = net.state_dict()
-    take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
-    net.load_state_dict(take, strict=False)
-    counts = {"copied": len(take), "new": len(own) - len(take)}
-    log.info("initialised from %s: %d tensors copied, %d new", path, *counts.values())
-    return counts
-
-
-def net_from_checkpoint(ckpt: dict) -> tuple[StepNet, TrainConfig]:
-    """Rebuild the network from a checkpoint (full, or compact without the frozen trunk)."""
-    cfg = config_from_dict(ckpt["config"])
-    state = upgrade_state_dict(ckpt["model"])
-    compact = not any(k.startswith("backbone.stem.") for k in state)
-    net = StepNet(cfg.model, pretrained=compact)  # a compact one takes the PyPI trunk weights
-    missing, unexpected = net.load_state_dict(state, strict=False)
-    bad = [k for k in missing if not (compact and k.startswith("backbone."))] + list(unexpected)
-    if bad:
-        raise StepError(f"checkpoint does not match its config: {bad[:3]} ...")
-    net.eval()
-    return net, cfg
-
-
-def compact_checkpoint(ckpt: dict) -> dict:
-    """Config + weights without the frozen, pretrained trunk stages (they come from PyPI).
-
-    Trunk stages from ``backbone_train_from`` on were trained and are kept. Small enough to
-    keep as a test reference for the shipped bundle.
-    """
-    cfg = config_from_dict(ckpt["config"])
-    if cfg.model.backbone != "lite0":
-        raise StepError("only a pretrained Lite0 trunk can be left out of a checkpoint")
-    first = cfg.model.backbone_train_from  # stage i: 0 = stem, i >= 1 = block i - 1
-    kept = tuple(f"backbone.blocks.{b}." for b in range(max(first - 1, 0), 11))
-    if first <= 0:
-        kept += ("backbone.stem.",)
-    model = {k: v for k, v in ckpt["model"].items()
-             if not k.startswith("backbone.") or k.startswith(kept)}
-    return {"config": ckpt["config"], "model": model, "step": ckpt["step"],
-            "extra": ckpt.get("extra", {})}
-
-
-def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint file, or a run folder's best.pt (else its checkpoint.pt)."""
-    p = Path(path)
-    if p.is_dir():
-        for name in ("best.pt", "checkpoint.pt"):
-            if (p / name).is_file():
-                return p / name
-        raise StepError(f"{p}: run folder has no best.pt or checkpoint.pt")
-    return p
 
 
 def run_provenance(ckpt: dict, cfg: TrainConfig, data: PoseData) -> dict[str, Any]:

@@ -2,9 +2,11 @@
 
 :func:`run` is the whole loop: the first frame initialises the tracker from the boxes,
 every later frame steps it (a frame that failed to decode is passed on as ``None`` and the
-tracker is not stepped; so is a frame whose size differs from the first one's, since boxes
-and keypoints are in the first frame's pixels), scheduled re-initialisations are applied on the first decodable
-frame at or after their frame, and every sink sees every frame. Opening and finishing the
+tracker is not stepped), scheduled re-initialisations are applied on the first decodable
+frame at or after their frame, and every sink sees every frame. Boxes and keypoints are in
+each frame's own pixels: an image folder's image of another size than the one before
+rescales the tracker (``Tracker.rescale``); from any other source, a frame of another size
+than the first is passed on as a decode failure. Opening and finishing the
 sinks is the caller's: :func:`managed` puts a sink on a :class:`contextlib.ExitStack` so it
 is closed (made final) when the run succeeds and aborted when anything fails.
 """
@@ -29,7 +31,11 @@ from .results import FrameResult
 log = logging.getLogger(__name__)
 
 class FrameSource(Protocol):
-    """Frames in order as ``(frame_index, frame or None)``; e.g. a ``VideoReader``."""
+    """Frames in order as ``(frame_index, frame or None)``; e.g. a ``VideoReader``.
+
+    An image folder's source also has ``files`` (frame i is ``files[i]``), whose images
+    may differ in size.
+    """
 
     path: Path
 
@@ -46,6 +52,8 @@ class SteppingTracker(Protocol):
     def step(self, frame: np.ndarray) -> FrameResult: ...
 
     def reinit(self, frame: np.ndarray, boxes: Mapping[str, np.ndarray]) -> None: ...
+
+    def rescale(self, width: int, height: int) -> None: ...
 
 
 class Sink(Protocol):
@@ -155,11 +163,18 @@ def run(
     stats, todo = RunStats(), {f: dict(b) for f, b in (reinit or {}).items()}
     pending: dict[str, np.ndarray] = {}
     size: tuple[int, ...] | None = None
+    files: Sequence[Path] = getattr(reader, "files", None) or ()
     t0 = time.perf_counter()
     with sigterm_as_interrupt():
         for index, frame in reader:
             if frame is not None:
                 if size is None:
+                    size = frame.shape[:2]
+                elif frame.shape[:2] != size and files:
+                    name = files[index].name if index < len(files) else f"frame {index}"
+                    log.info("%s: %dx%d after %dx%d: targets rescaled", name, frame.shape[1],
+                             frame.shape[0], size[1], size[0])  # fmt: skip
+                    tracker.rescale(frame.shape[1], frame.shape[0])
                     size = frame.shape[:2]
                 elif frame.shape[:2] != size:
                     log.warning(

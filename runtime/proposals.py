@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .autoinit import Scene, blobs_in_frame, foreground_mask, learn_scene
+from .autoinit import Scene, blobs_in_frame, learn_scene
+from .background import foreground_mask
 from .errors import InputError
 
 log = logging.getLogger(__name__)

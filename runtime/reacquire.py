@@ -339,3 +339,23 @@ def stay_lost(state: TargetState, search: Search | None) -> TargetState:
     """A lost target after a frame it was not found on: only its search moves on."""
     return dataclasses.replace(state, lost=True, search=search or Search(),
                                frames_since_update=state.frames_since_update + 1)
+
+
+def lost_report(box_xyxy: np.ndarray, keypoints: np.ndarray, last_good_xyxy: np.ndarray,
+                holders_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What a lost target reports: its decoding, unless that lies on a tracked target.
+
+    A lost target's box is its best guess at a low score. When that box overlaps a target
+    being tracked on this frame more than it overlaps the lost target's own last confident
+    box, it has drifted onto the neighbour's animal: the row then gives the last confident
+    box and no keypoints (NaN, score 0), so a lost target is never reported on another.
+    """
+    holders = np.asarray(holders_xyxy, dtype=np.float64).reshape(-1, 4)
+    if not len(holders):
+        return box_xyxy, keypoints
+    own = float(box_iou(box_xyxy, last_good_xyxy))
+    if float(box_iou(box_xyxy[None], holders).max()) <= own:
+        return box_xyxy, keypoints
+    none = np.full_like(keypoints, np.nan)
+    none[:, 2] = 0.0
+    return np.asarray(last_good_xyxy, dtype=np.float64).copy(), none

@@ -21,7 +21,15 @@ import numpy as np
 from .bundle import Bundle
 from .errors import InputError, ParameterError
 from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
-from .reacquire import SearchPlan, found_where_lost, plan_search, settle, stay_lost
+from .reacquire import (
+    SearchPlan,
+    found_where_lost,
+    lost_report,
+    plan_search,
+    settle,
+    stay_lost,
+)
+from .rescale import rescale_state, size_ratio
 from .results import FrameResult, TargetResult
 from .spec import ModelSpec
 from .step import (
@@ -186,7 +194,7 @@ class Tracker:
         self.stats = Stats()
         self.frame_index = -1
         self._border: float | tuple[float, ...] = 0.0
-        self._size: tuple[int, int] | None = None  # (height, width) of the init frame
+        self._size: tuple[int, int] | None = None  # (height, width): init's, or rescale()'s
 
     # ------------------------------------------------------------- graphs
     def _run_memory(self, idx: Sequence[int], memories: Sequence[tuple[MemorySlot, ...]]) -> None:
@@ -329,6 +337,7 @@ class Tracker:
             self.stats.reacquired += int(reacquired)
             results.append(TargetResult(st.target_id, est.box_xyxy, float(est.box_score),
                                         est.keypoints, slot is not None, new.lost, reacquired))
+        results = self._report_lost(results)
         self.stats.add("postprocess", t0)
         self.stats.memory_target_updates += len(to_update)
         if not cfg.full_recompute:
@@ -340,6 +349,20 @@ class Tracker:
             self.stats.search_crops += len(plan.crops)
             self.stats.search_seconds += time.perf_counter() - t_step
         return FrameResult(self.frame_index, tuple(results))
+
+    def _report_lost(self, results: list[TargetResult]) -> list[TargetResult]:
+        """Lost targets' rows, never on a tracked target's animal (:func:`lost_report`)."""
+        holders = np.array([r.box_xyxy for r in results if not r.lost]).reshape(-1, 4)
+        if not len(holders) or not any(r.lost for r in results):
+            return results
+        out = []
+        for r, st in zip(results, self.states):
+            if r.lost:
+                good = center_size_to_xyxy(st.last_good_center, st.last_good_size)
+                box, kps = lost_report(r.box_xyxy, r.keypoints, good, holders)
+                r = dataclasses.replace(r, box_xyxy=box, keypoints=kps)
+            out.append(r)
+        return out
 
     def _claims(self, estimates: list[Estimate], searching: list[int], out: Arrays,
                 crops: list[Crop], top_down: bool) -> tuple[list[Estimate], np.ndarray]:
@@ -379,12 +402,29 @@ class Tracker:
                            self.spec.geometry, self.config, blobs, held, self.frame_index)
         return plan
 
+    def rescale(self, width: int, height: int) -> None:
+        """Follow the scene onto frames of ``width`` x ``height`` (e.g. an image folder of two
+        cameras' sizes): every target's positions and sizes are mapped by the per-axis size
+        ratio (:func:`steptrack.rescale.rescale_state`; the crop-based memory is kept), and
+        later frames must have the new size.
+
+        Raises:
+            InputError: before :meth:`init`, or a size that is not positive.
+        """
+        if self._size is None:
+            raise InputError("Tracker.rescale() called before init()")
+        if int(width) < 1 or int(height) < 1:
+            raise InputError(f"frame size must be positive, got {width}x{height}")
+        ratio = size_ratio((self._size[1], self._size[0]), (int(width), int(height)))
+        self.states = [rescale_state(st, ratio) for st in self.states]
+        self._size = (int(height), int(width))
+
     def _same_size(self, frame: np.ndarray) -> np.ndarray:
-        """``frame``, when it has the size of the init frame (boxes live in its pixels)."""
+        """``frame``, when it has the current size (boxes live in its pixels)."""
         if self._size is not None and frame.shape[:2] != self._size:
             h, w = self._size
             raise InputError(f"frame is {frame.shape[1]}x{frame.shape[0]}, but tracking started "
-                             f"on {w}x{h} frames; init() again for another size")
+                             f"on {w}x{h} frames; rescale() or init() again for another size")
         return frame
 
     def reset(self) -> None:

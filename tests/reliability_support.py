@@ -197,8 +197,11 @@ class FakeTracker:
         if self.sleep:
             time.sleep(self.sleep)
         self.boxes = self.boxes + frame.mean() / 100.0 + 0.01 * self.n
-        self.calls.append(("step", barcode(frame)))
+        self.calls.append(("step", barcode(frame) if frame.shape[1] >= 8 * BAR else -1))
         return self._result(frame)
+
+    def rescale(self, width, height):
+        self.calls.append(("rescale", (width, height)))
 
     def reinit(self, frame, boxes):
         from steptrack.geometry import xywh_to_xyxy

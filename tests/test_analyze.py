@@ -11,7 +11,7 @@ import pytest
 from steptrack.analysis import behaviour as A
 from steptrack.cli import main
 from steptrack.errors import InputError, ParameterError
-from steptrack.io.tracks import read_tracks
+from steptrack.io.tracks_read import read_tracks
 
 HEAD = (
     "frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,nose_x,nose_y,nose_score"

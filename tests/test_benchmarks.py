@@ -47,3 +47,35 @@ def test_flops_counts_a_known_conv(tmp_path):
     onnx.save(m, str(p))
     f = graph_flops(p, targets=2)
     assert f["Conv"] == 2 * 2 * 16 * 10 * 10 * 8 * 3 * 3
+
+
+def test_common_helpers(tmp_path):
+    """benchmarks/_common.py: runs of True, --box parsing, JSON written only when asked."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from _common import parse_boxes, true_runs, write_json
+
+    assert true_runs(np.array([1, 1, 0, 1, 0, 0, 1], bool)) == [(0, 2), (3, 4), (6, 7)]
+    assert true_runs(np.zeros(3, bool)) == []
+    assert parse_boxes(["1,2,3,4", "5,6,7.5,8"]).tolist() == [[1, 2, 3, 4], [5, 6, 7.5, 8]]
+    write_json(None, {"a": 1})
+    out = tmp_path / "r.json"
+    write_json(out, {"a": 1})
+    assert out.read_text() == '{\n  "a": 1\n}\n'
+
+
+def test_decoder_choice_bundle_differs_only_in_its_decoder():
+    import dataclasses
+
+    import steptrack
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from decoder_choice import with_decoder
+
+    bundle = steptrack.load("flies")
+    for dec in ("offset", "vote"):
+        b = with_decoder(bundle, dec)
+        assert b.path == bundle.path and b.spec.geometry.kp_decoder == dec
+        same = dataclasses.replace(b.spec.geometry, kp_decoder=bundle.spec.geometry.kp_decoder)
+        assert dataclasses.replace(b.spec, geometry=same) == bundle.spec

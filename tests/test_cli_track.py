@@ -8,6 +8,8 @@ video with the shipped 'flies' bundle.
 from __future__ import annotations
 
 import json
+import logging
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +21,8 @@ import steptrack.bundle
 import steptrack.cli.track as track_cmd
 from steptrack import cli
 from steptrack.geometry import xywh_to_xyxy
-from steptrack.io.tracks import last_complete_frame, partial_path, read_tracks
+from steptrack.io.tracks import last_complete_frame, partial_path
+from steptrack.io.tracks_read import read_tracks
 from steptrack.results import FrameResult, TargetResult
 from steptrack.spec import ModelSpec
 
@@ -245,7 +248,8 @@ def write_run_record(*argv: object) -> None:
     """The run record a ``steptrack track`` with ``argv`` would write (built by its checks)."""
     import argparse
 
-    from steptrack.cli.track_checks import given_boxes, record_path, resolve_start_frame
+    from steptrack.cli.track_checks import given_boxes, resolve_start_frame
+    from steptrack.cli.track_record import record_path
     from steptrack.io.video import VideoReader
 
     parser = argparse.ArgumentParser()
@@ -304,6 +308,98 @@ def test_fake_decode_failure_rows(fake, video, tmp_path):
     assert t.frames.tolist() == list(range(10))
     assert t.decode_failed[:, 0].tolist() == [i == 5 for i in range(10)]
     assert [c[0] for c in fake[0].calls].count("step") == 8  # not stepped on frame 5
+
+
+def _image_folder(d: Path, names: list[str]) -> Path:
+    d.mkdir()
+    for i, n in enumerate(names):
+        cv2.imwrite(str(d / n), np.full((120, 160, 3), 40 + 5 * i, np.uint8))
+    return d
+
+
+def test_fake_image_folder_run_records_each_frames_file(fake, tmp_path, monkeypatch):
+    """The frame record names each frame's file, is written only with the finished CSV,
+    and a resumed run writes the same one as an uninterrupted run."""
+    from steptrack.io.frame_record import read_frame_record, record_path
+
+    folder = _image_folder(tmp_path / "imgs", ["b10.png", "a2.png", "b2.png", "a10.png", "c1.jpg"])
+    order = ("a2.png", "a10.png", "b2.png", "b10.png", "c1.jpg")  # natural order
+    common = [folder, "--model", "fake", "--box", "10,10,30,20", "--quiet"]
+    assert _track(*common, "--out", "full.csv") == 0
+    rec = read_frame_record(tmp_path / "full.csv")
+    assert rec is not None and rec.kind == "images" and rec.files == order
+    assert rec.video == str(folder.resolve())
+    assert read_tracks(tmp_path / "full.csv").frames.tolist() == [0, 1, 2, 3, 4]
+
+    orig = FakeTracker.step
+
+    def boom(self, frame):
+        if self.n == 2:
+            raise KeyboardInterrupt
+        return orig(self, frame)
+
+    (tmp_path / "r.frames.json").write_text("stale")  # an older run's, replaced at the end
+    monkeypatch.setattr(FakeTracker, "step", boom)
+    assert _track(*common, "--out", "r.csv") == 130
+    assert partial_path(tmp_path / "r.csv").exists()
+    assert (tmp_path / "r.frames.json").read_text() == "stale"  # only with a finished CSV
+    monkeypatch.setattr(FakeTracker, "step", orig)
+    assert _track(*common, "--out", "r.csv", "--resume") == 0
+    assert (tmp_path / "r.csv").read_bytes() == (tmp_path / "full.csv").read_bytes()
+    assert record_path(tmp_path / "r.csv").read_bytes() == record_path(tmp_path / "full.csv").read_bytes()
+    assert not list(tmp_path.glob(".*"))  # no temp file left
+
+
+def test_fake_frame_record_is_reserved_and_absent_for_a_video(fake, video, tmp_path, capsys):
+    folder = _image_folder(tmp_path / "imgs", ["1.png", "2.png"])
+    (tmp_path / "x.frames.json").write_text(json.dumps([{"id": "m", "box": [10, 10, 30, 20]}]))
+    assert _track(folder, "--model", "fake", "--boxes", "x.frames.json", "--out", "x.csv",
+                  "--quiet") == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "the tracks CSV's frame record would overwrite the boxes file" in err, err
+    assert _track(video, "--model", "fake", "--boxes", "x.frames.json", "--out", "x.csv",
+                  "--max-frames", "2", "--quiet") == 0  # fmt: skip
+    assert json.loads((tmp_path / "x.frames.json").read_text())[0]["id"] == "m"  # untouched
+
+
+def _fake_bundle_with(monkeypatch, tmp_path, provenance) -> None:
+    spec = ModelSpec(name="fake", keypoints=("a", "b", "c"), provenance=provenance)
+    bundle = steptrack.bundle.Bundle(path=tmp_path, spec=spec)
+    monkeypatch.setattr(steptrack.bundle, "load", lambda name: bundle)
+
+
+@pytest.mark.parametrize("where", ["provenance", "config"])
+def test_fake_pcutoff_defaults_to_the_bundles(where, fake, video, tmp_path, monkeypatch, caplog):
+    prov = {"pcutoff": 0.6} if where == "provenance" else {"config": {"data": {"pcutoff": 0.6}}}
+    _fake_bundle_with(monkeypatch, tmp_path, prov)
+    args = [video, "--model", "fake", "--box", "10,10,30,20", "--max-frames", "6"]
+    with caplog.at_level(logging.INFO, logger="steptrack"):
+        assert _track(*args, "--out", "d.csv") == 0
+    job = fake[-1].job
+    assert job.pcutoff == 0.6 and job.record["pcutoff"] == 0.6
+    assert "below 0.6 are written as NaN: the pcutoff model 'fake' recorded" in caplog.text
+    kp = read_tracks(tmp_path / "d.csv").keypoints
+    low = kp[..., 2] < 0.6
+    assert low.any() and (~low).any()
+    assert np.isnan(kp[..., :2][low]).all() and np.isfinite(kp[..., :2][~low]).all()
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="steptrack"):
+        assert _track(*args, "--pcutoff", "0.2", "--out", "e.csv") == 0  # the flag wins
+    assert fake[-1].job.pcutoff == 0.2 and "recorded" not in caplog.text
+    assert np.isfinite(read_tracks(tmp_path / "e.csv").keypoints[..., :2]).sum() > (~low).sum() * 2
+
+
+def test_fake_pcutoff_without_a_recorded_one_and_a_bad_one(fake, video, tmp_path, monkeypatch,
+                                                           capsys):
+    args = [video, "--model", "fake", "--box", "10,10,30,20", "--max-frames", "3", "--quiet"]
+    assert _track(*args, "--out", "n.csv") == 0
+    assert fake[-1].job.pcutoff is None
+    assert np.isfinite(read_tracks(tmp_path / "n.csv").keypoints).all()
+    _fake_bundle_with(monkeypatch, tmp_path, {"pcutoff": 4})
+    assert _track(*args, "--out", "b.csv") == 2
+    err = capsys.readouterr().err
+    assert "model 'fake': recorded pcutoff 4 is not a number between 0 and 1" in err, err
+    assert _track(*args, "--out", "b.csv", "--pcutoff", "0.3") == 0  # the flag wins
 
 
 # -- the real CLI on the fly video ---------------------------------------------------------
@@ -506,3 +602,49 @@ def test_models_and_info(fake, monkeypatch, capsys):
     assert "precisions:    fp32 (default)" in out and "search area:   2 x" in out
     assert cli.main(["info", "nope"]) == 2
     assert capsys.readouterr().err.startswith("steptrack: error: unknown model")
+
+
+@pytest.mark.usefixtures("shared_data")
+def test_image_subset_run_is_evaluated_by_file_name(tmp_path):
+    """Three labelled images tracked from a folder of their own: ``steptrack eval`` against
+    the project's labels matches rows by the frame record's names (CSV frame 1 is img0050,
+    not the project's second image), with the numbers of a by-position match against labels
+    of that folder alone."""
+    from steptrack.analysis.evaluation import evaluate_files
+
+    m4s1 = Path("/work/shared/data/openfield/labeled-data/m4s1")
+    labels = m4s1 / "CollectedData_Pranav.csv"
+    names = ["img0010.png", "img0050.png", "img0100.png"]
+    folder = tmp_path / "subset"
+    folder.mkdir()
+    for n in names:
+        shutil.copy(m4s1 / n, folder / n)
+    r = subprocess.run([sys.executable, "-m", "steptrack.cli", "boxes", labels, "--image",
+                        names[0], "--model", "openfield"], capture_output=True, text=True,
+                       timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    boxes = [{k: v for k, v in b.items() if k != "frame"} for b in json.loads(r.stdout)]
+    (tmp_path / "b.json").write_text(json.dumps(boxes))  # frame 0 of the subset folder
+    csv = tmp_path / "t.csv"
+    r = _cli(folder, "--model", "openfield", "--boxes", tmp_path / "b.json", "--out", csv,
+             "--threads", "1", "--quiet", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rec = json.loads((tmp_path / "t.frames.json").read_text())
+    assert rec["kind"] == "images" and rec["files"] == names
+    r = subprocess.run([sys.executable, "-m", "steptrack.cli", "eval", csv, labels],
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "has no frame record" not in r.stderr, r.stderr
+    by_name = evaluate_files(csv, labels)
+    assert by_name["frames_evaluated"] == 3
+    # The same frames by position: labels of the subset folder only, a CSV without a record.
+    rows = {Path(line.split(",")[0]).name: line for line in labels.read_text().splitlines()[3:]}
+    head = labels.read_text().splitlines()[:3]
+    own = folder / "CollectedData_subset.csv"
+    own.write_text("\n".join(head + [str(folder / n) + "," + rows[n].split(",", 1)[1]
+                                      for n in names]) + "\n")  # fmt: skip
+    shutil.copy(csv, tmp_path / "p.csv")
+    by_position = evaluate_files(tmp_path / "p.csv", own)
+    assert by_position["frames_evaluated"] == 3
+    same = [json.dumps(d["overall"], sort_keys=True, default=float) for d in (by_position, by_name)]
+    assert same[0] == same[1]

@@ -9,15 +9,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from steptrack.encoding import decode, keypoint_gaussian_maps
+from steptrack.encoding import decode
 from steptrack.errors import ConfigError, InputError
-from steptrack.export.data import (
-    FrameStore,
-    SamplerConfig,
-    SequenceSampler,
-    _kp_gaussians,
-    write_synthetic_sequences,
-)
+from steptrack.export.frames import FrameStore
+from steptrack.export.sampler import SamplerConfig, SequenceSampler
+from steptrack.export.synthetic import write_synthetic_sequences
 from steptrack.geometry import box_from_keypoints, search_crop, xyxy_center_size, xyxy_to_xywh
 from steptrack.io.labels import Instance, LabeledFrame, PoseData, read_dlc
 
@@ -128,11 +124,11 @@ def test_natural_fly_samples(fly_setup) -> None:
     # the chosen frames: same track, within the gaps, recent memory distinct from the test
     for _ in range(50):
         views = sampler._natural_views(rng)
-        (f0, i0, _, _, _), (f1, i1, _, _, _), (ft, it, _, _, _) = views
-        assert f0.tracks[i0] == f1.tracks[i1] == ft.tracks[it]
-        assert abs(f0.frame_index - ft.frame_index) <= cfg.max_gap
-        assert 0 < abs(f1.frame_index - ft.frame_index) <= cfg.recent_gap
-        assert all(v[0].frame_index < N_FLY for v in views)
+        v0, v1, vt = views
+        assert v0.frame.tracks[v0.inst] == v1.frame.tracks[v1.inst] == vt.frame.tracks[vt.inst]
+        assert abs(v0.frame.frame_index - vt.frame.frame_index) <= cfg.max_gap
+        assert 0 < abs(v1.frame.frame_index - vt.frame.frame_index) <= cfg.recent_gap
+        assert all(v.frame.frame_index < N_FLY for v in views)
 
 
 @needs_data
@@ -230,16 +226,6 @@ def test_gmsp_covers_all_instances(tmp_path: Path) -> None:
     assert x["test_kgmsp"][0, q[1], q[0]] > 0.5
 
 
-def test_vectorised_gaussians_match_encoding() -> None:
-    rng = np.random.default_rng(0)
-    k = rng.uniform(-20, 240, size=(3, 5, 2))
-    k[0, 1] = np.nan
-    k[2, 3, 1] = np.nan
-    np.testing.assert_allclose(
-        _kp_gaussians(k, 28, 8, 1.4), keypoint_gaussian_maps(k, 28, 8, 1.4), atol=1e-6
-    )
-
-
 def test_write_synthetic_sequences_roundtrip(tmp_path: Path) -> None:
     data, kps = dot_data(tmp_path)
     cfg = SamplerConfig(min_visible=4)
@@ -299,7 +285,6 @@ def test_frame_cache_keeps_ranges_of_a_dotted_video_name_apart(tmp_path):
     """A video named like the fly recording (a dot in its stem) cached for two frame ranges
     gets two cache files, and each range serves its own frames."""
     import cv2
-    from steptrack.export.data import FrameStore
 
     video = tmp_path / "20190128_113421.120s.avi"
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 24))
@@ -311,3 +296,55 @@ def test_frame_cache_keeps_ranges_of_a_dotted_video_name_apart(tmp_path):
     early = FrameStore(cache_dir=cache, frame_range=(0, 4)).get(str(video), 2)
     assert abs(float(late.mean()) - 180) < 6 and abs(float(early.mean()) - 40) < 6
     assert len(list(cache.glob("*.npy"))) == 2
+
+
+# ------------------------------------------------------- evaluation sequences (frame 0)
+M4S1_CSV = OPENFIELD / "labeled-data" / "m4s1" / "CollectedData_Pranav.csv"
+
+
+@needs_data
+def test_evaluation_sequences_keep_every_labelled_keypoint_on_frame_0() -> None:
+    """Frame 0 of every openfield evaluation sequence (the report's n_frames=15, seed=0)
+    shows all the mouse's labelled keypoints, so its first-frame box is the one a user
+    would draw, not a 16 x 16 box around the one keypoint left in the image."""
+    from steptrack.export.synthetic import sequence_affines
+    from steptrack.io.images import read_image
+    from steptrack.io.labels import read_labels
+    from steptrack.trajectory import affine_points, points_inside
+
+    data = read_labels(M4S1_CSV)
+    assert len(data.frames) == 116
+    cfg = SamplerConfig()
+    moved = 0
+    for i, lf in enumerate(data.frames):
+        kps = np.stack([inst.keypoints for inst in lf.instances])
+        shape = read_image(lf.source).shape
+        labelled = np.all(np.isfinite(kps), axis=-1)
+        assert np.array_equal(points_inside(kps, shape), labelled), lf.source
+        mats = sequence_affines(kps, shape, 15, 0, i, cfg)
+        assert mats.shape == (15, 3, 3)
+        assert np.all(points_inside(affine_points(mats[0], kps), shape)[labelled]), lf.source
+        np.testing.assert_array_equal(mats, sequence_affines(kps, shape, 15, 0, i, cfg))
+        moved += not np.allclose(mats[0], np.eye(3))
+    assert moved == 116  # a moved frame 0 was found for each (no identity fallback needed)
+
+
+@needs_data
+def test_held_out_openfield_sequences_start_from_the_whole_mouse(tmp_path: Path) -> None:
+    """The report's held-out sequences (every 10th image; img0010 and img0050 used to start
+    from a 16 x 16 box): frame 0 keeps every labelled keypoint and box.json is their box."""
+    from steptrack.io.labels import read_labels
+
+    data = read_labels(M4S1_CSV)
+    val = [lf for i, lf in enumerate(data.frames) if i % 10 == 0]
+    sub = PoseData(data.keypoint_names, data.skeleton, val, data.is_video)
+    seqs = write_synthetic_sequences(sub, FrameStore(tmp_path / "c"), tmp_path / "o",
+                                     n_frames=15, seed=0)
+    assert len(seqs) == len(val) == 12
+    for seq, lf in zip(seqs, val):
+        meta = json.loads((seq / "box.json").read_text())
+        assert meta["source"] == lf.source
+        k0 = read_dlc(seq).frames[0].instances[0].keypoints
+        np.testing.assert_array_equal(np.isfinite(k0), np.isfinite(lf.instances[0].keypoints))
+        np.testing.assert_allclose(meta["box"], xyxy_to_xywh(box_from_keypoints(k0)), atol=1e-6)
+        assert min(meta["box"][2:]) > 16, (lf.source, meta["box"])

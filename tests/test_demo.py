@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 from steptrack import cli
 from steptrack.data import DEMO_BOXES, DEMO_VIDEO
-from steptrack.io.tracks import read_tracks
+from steptrack.io.tracks_read import read_tracks
 
 FRAMES = 150
 

@@ -84,7 +84,7 @@ def test_unknown_decoder_is_refused():
 
 # --------------------------------------------------------------- flips and label spikes
 def test_flip_pairs_inferred_from_names():
-    from steptrack.export.data import flip_permutation, infer_flip_pairs
+    from steptrack.export.augment import flip_permutation, infer_flip_pairs
 
     fly = ("head", "thorax", "abdomen", "wingL", "wingR", "forelegL4", "forelegR4",
            "midlegL4", "midlegR4", "hindlegL4", "hindlegR4", "eyeL", "eyeR")
@@ -99,7 +99,7 @@ def test_flip_pairs_inferred_from_names():
 
 
 def test_label_spikes_hand_case():
-    from steptrack.export.data import label_spikes
+    from steptrack.export.augment import label_spikes
 
     t = np.arange(6, dtype=float)
     kps = np.zeros((6, 2, 2))
@@ -114,7 +114,8 @@ def test_label_spikes_hand_case():
 def test_flip_augmentation_moves_labels_with_the_pixels(shared_data):
     """Mirror one real fly sample: the crop pixels under each (swapped) label must match
     the unflipped crop's pixels under the same body part, mirrored."""
-    from steptrack.export.data import FrameStore, SamplerConfig, SequenceSampler
+    from steptrack.export.frames import FrameStore
+    from steptrack.export.sampler import SamplerConfig, SequenceSampler
     from steptrack.io.labels import read_labels
 
     data = read_labels(shared_data / "flies" / "20190128_113421.120s.predictions.slp")
@@ -127,17 +128,18 @@ def test_flip_augmentation_moves_labels_with_the_pixels(shared_data):
                               frame_filter=keep, mode="natural")
     views = plain._natural_views(np.random.default_rng(5))
     fviews = flipped._augment(views, np.random.default_rng(0))
-    f, ii, m0, box, kps = views[2]
-    _, _, m1, fbox, fkps = fviews[2]
+    v, fv = views[2], fviews[2]
+    f, ii = v.frame, v.inst
     raw = store.get_raw(f.source, f.frame_index)
-    img0, _, c0 = plain._render(raw, (0, 0, 0), m0, box, 0, 0, np.random.default_rng(0))
-    img1, _, c1 = flipped._render(raw, (0, 0, 0), m1, fbox, 0, 0, np.random.default_rng(0))
+    img0, _, c0 = plain._render(raw, (0, 0, 0), v.m_img, v.box, 0, 0, np.random.default_rng(0))
+    img1, _, c1 = flipped._render(raw, (0, 0, 0), fv.m_img, fv.box, 0, 0,
+                                  np.random.default_rng(0))
     mirrored = np.abs(img1.astype(float) - img0[:, ::-1]).mean()
     assert mirrored < 2.0 < 5 * mirrored < np.abs(img1.astype(float) - img0).mean()
-    from steptrack.export.data import _affine_points
+    from steptrack.trajectory import affine_points
 
-    p0 = _affine_points(c0, kps[ii])
-    p1 = _affine_points(c1, fkps[ii])
+    p0 = affine_points(c0, v.kps[ii])
+    p1 = affine_points(c1, fv.kps[ii])
     perm = flipped._flip_perm
     ok = np.isfinite(p0[:, 0])
     np.testing.assert_allclose(p1[ok[perm]][:, 0], (CROP - 1 - p0[perm][ok[perm]][:, 0]),

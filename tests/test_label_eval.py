@@ -156,7 +156,7 @@ def test_auto_init_on_an_image_folder():
 
 def test_natural_order_is_the_same_in_training_and_tracking(tmp_path):
     import cv2
-    from steptrack.export.data import FrameStore
+    from steptrack.export.frames import FrameStore
     from steptrack.io.video import VideoReader
 
     for i in (10, 2, 1):
@@ -189,3 +189,59 @@ def test_single_animal_dlc_layout(tmp_path):
     kp2 = np.zeros((2, 2, 2, 3))
     write_dlc(tmp_path / "two.csv", [0, 1], kp2, ["a", "b"], ["snout", "tail"], "sc")
     assert (tmp_path / "two.csv").read_text().splitlines()[1].startswith("individuals")
+
+
+# ------------------------------------------------ evaluation sequences keep frame 0 whole
+def test_evaluation_trajectory_resamples_then_falls_back_to_the_identity():
+    from steptrack.trajectory import (
+        Motion,
+        affine_points,
+        evaluation_trajectory,
+        points_inside,
+        similarity_trajectory,
+    )
+
+    c, s, shape = np.array([50.0, 40.0]), np.array([60.0, 50.0]), (80, 100, 3)
+    kps = np.array([[[20.0, 15.0], [80.0, 65.0], [np.nan, np.nan]]])
+    # a first draw that keeps the points is used as drawn: default_rng(seed)
+    still = Motion(0.0, (1.0, 1.0), 0.0)
+    first = similarity_trajectory(np.random.default_rng([3, 7]), 9, c, s, still)[0]
+    np.testing.assert_array_equal(evaluation_trajectory((3, 7), 9, c, s, kps, shape, still), first)
+    # wide motions: redrawn until frame 0 keeps every point that was inside the image
+    wide = Motion(20.0, (0.8, 1.25), 0.5)
+    redrawn = 0
+    for seed in range(20):
+        mats = evaluation_trajectory((seed, 1), 9, c, s, kps, shape, wide)
+        assert np.all(points_inside(affine_points(mats[0], kps[:, :2]), shape))
+        first = similarity_trajectory(np.random.default_rng([seed, 1]), 9, c, s, wide)[0]
+        redrawn += not np.array_equal(mats, first)
+        np.testing.assert_array_equal(mats, evaluation_trajectory((seed, 1), 9, c, s, kps, shape,
+                                                                  wide))
+    assert redrawn > 0
+    # growing >= 1.5x about the centre always pushes points near the corners out: frame 0 is
+    # the identity and the path moves on from it
+    corners = np.array([[[1.0, 1.0], [98.0, 78.0]]])
+    big = Motion(10.0, (1.5, 2.0), 0.2)
+    mats = evaluation_trajectory((3, 7), 9, c, s, corners, shape, big)
+    np.testing.assert_array_equal(mats[0], np.eye(3))
+    assert not np.allclose(mats[-1], np.eye(3))
+
+
+@pytest.mark.usefixtures("shared_data")
+def test_label_view_sequences_start_from_the_labelled_image():
+    from steptrack.analysis.label_views import synthetic_sequence
+    from steptrack.io.images import read_image
+    from steptrack.io.labels import read_labels
+    from steptrack.spec import BoxRule
+
+    data = read_labels(M4S1 / "CollectedData_Pranav.csv")
+    for lf in data.frames:
+        if Path(lf.source).name not in ("img0010.png", "img0050.png"):
+            continue
+        img = read_image(lf.source)
+        kps = np.stack([inst.keypoints for inst in lf.instances])
+        frames, skp, sbx = synthetic_sequence(img, kps, [None], Path(lf.source).name, 15,
+                                              BoxRule())
+        assert len(frames) == 15 and frames[0] is img
+        np.testing.assert_array_equal(skp[0], kps)
+        assert np.all(np.isfinite(sbx[0]))

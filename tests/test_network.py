@@ -72,7 +72,7 @@ def _maps(rng, cfg: NetConfig):
 
 
 def _batch(cfg: NetConfig, b: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    """A sampler-shaped batch (keys of export/data.py's sample + step_loss)."""
+    """A sampler-shaped batch (keys of export/sampler.py's sample + step_loss)."""
     rng = np.random.default_rng(seed)
     s, m = cfg.crop_size, cfg.num_memory
     mem = [[_maps(rng, cfg) for _ in range(m)] for _ in range(b)]

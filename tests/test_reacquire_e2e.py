@@ -9,7 +9,8 @@ import sys
 
 import numpy as np
 from steptrack.geometry import box_iou, xyxy_to_xywh
-from steptrack.io.tracks import TracksWriter, read_tracks
+from steptrack.io.tracks import TracksWriter
+from steptrack.io.tracks_read import read_tracks
 
 from .support import ROOT
 

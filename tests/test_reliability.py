@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import pytest
 from steptrack import cli
-from steptrack.io.tracks import partial_path, read_tracks
+from steptrack.io.tracks import partial_path
+from steptrack.io.tracks_read import read_tracks
 
 from .reliability_support import (
     CLIP_SIZE,
@@ -237,6 +238,27 @@ def test_d4_resume_refuses_a_changed_option(name, fake, clip, tmp_path, monkeypa
     assert now == kept  # the .partial and its run record untouched
 
 
+@pytest.mark.parametrize("first", [False, True])
+def test_d4_resume_refuses_a_changed_static_camera(first, fake, clip, tmp_path, monkeypatch,
+                                                   capsys):
+    """--static-camera changes which boxes a lost target is looked for in, so it is part of
+    the run record: turning it on or off for the resumed run is refused."""
+    flag = ["--static-camera"]
+    part = _interrupted(tmp_path, clip, monkeypatch, RESUME_BASE + (flag if first else []), at=9)
+    rec = json.loads((tmp_path / "r.csv.partial.json").read_text())
+    assert rec["static_camera"] is first
+    capsys.readouterr()
+    kept = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    n_trackers = len(fake)
+    assert track(clip, *RESUME_BASE, *([] if first else flag), "--resume", "--quiet") == 2
+    msg = one_line_error(capsys)
+    before, now = ("on", "off") if first else ("off", "on")
+    assert f"--static-camera {before}; this run --static-camera {now}" in msg, msg
+    assert "drop --resume" in msg and len(fake) == n_trackers and part.exists()
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()} == kept
+    assert track(clip, *RESUME_BASE, *(flag if first else []), "--resume", "--quiet") == 0
+
+
 def test_d4_resume_with_the_same_options_equals_an_uninterrupted_run(
     fake, clip, tmp_path, monkeypatch
 ):
@@ -333,7 +355,8 @@ def test_d5_h264_mkv_with_dropped_packets(tmp_path):
 # -- 7. frames of another size tracked in the wrong pixel space ------------------------------
 
 
-def test_d7_image_of_another_size_is_a_decode_failure(fake, tmp_path, caplog):
+def test_d7_image_of_another_size_rescales_the_tracker(fake, tmp_path, caplog):
+    """Issue 12: an image folder may mix sizes; each image is tracked in its own pixels."""
     folder = tmp_path / "imgs"
     folder.mkdir()
     for i in range(6):
@@ -341,13 +364,15 @@ def test_d7_image_of_another_size_is_a_decode_failure(fake, tmp_path, caplog):
         if i == 3:
             img = cv2.resize(img, (CLIP_SIZE[0] // 2, CLIP_SIZE[1] // 2))
         cv2.imwrite(str(folder / f"img{i}.png"), img)
-    with caplog.at_level(logging.WARNING, logger="steptrack"):
-        assert track(folder, "--model", "fake", "--box", BOX, "--out", "i.csv", "--quiet") == 0
+    with caplog.at_level(logging.INFO, logger="steptrack"):
+        assert track(folder, "--model", "fake", "--box", BOX, "--out", "i.csv") == 0
     t = read_tracks(tmp_path / "i.csv")
-    assert t.frames.tolist() == list(range(6))
-    assert np.flatnonzero(t.decode_failed[:, 0]).tolist() == [3]
-    assert [c for c in frame_numbers_seen(t)] == [0, 1, 2, -1, 4, 5]
-    assert "img3.png" in caplog.text and "64x48" in caplog.text
+    assert t.frames.tolist() == list(range(6)) and not t.decode_failed.any()
+    assert [c for c in frame_numbers_seen(t)] == [0, 1, 2, -1, 4, 5]  # -1: too small to read
+    assert [c for c in fake[0].calls if c[0] == "rescale"] == [("rescale", (64, 48)),
+                                                               ("rescale", (128, 96))]
+    assert "img3.png: 64x48 after 128x96: targets rescaled" in caplog.text
+    assert "img4.png: 128x96 after 64x48: targets rescaled" in caplog.text
 
 
 def test_d7_pipeline_refuses_other_sizes_from_any_source(tmp_path, caplog):

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import cv2
 import pytest
-from steptrack.io.tracks import partial_path, read_tracks
+from steptrack.io.tracks import partial_path
+from steptrack.io.tracks_read import read_tracks
 
 from .reliability_support import (
     child_command,

@@ -101,8 +101,8 @@ def test_resume_is_deterministic(shared_data, tmp_path):
 
 
 def test_init_from_copies_matching_weights(tmp_path):
+    from steptrack.export.checkpoint import init_weights
     from steptrack.export.network import NetConfig, StepNet
-    from steptrack.export.train import init_weights
 
     torch.manual_seed(0)
     small = dict(d_model=32, num_heads=4, ffn_dim=64, tower_width=16, omra_map_width=8,

@@ -13,9 +13,9 @@ from steptrack.io.tracks import (
     header,
     last_complete_frame,
     partial_path,
-    read_tracks,
     rows_for,
 )
+from steptrack.io.tracks_read import read_tracks
 from steptrack.results import FrameResult, TargetResult
 
 KP = ("head", "thorax", "tail")

@@ -30,7 +30,7 @@ from ..errors import InputError, ParameterError
 from ..io.atomic import write_text
 
 if TYPE_CHECKING:
-    from ..io.tracks import Tracks
+    from ..io.tracks_read import Tracks
 
 log = logging.getLogger(__name__)
 
@@ -205,7 +205,7 @@ def analyze_tracks(
     moving_threshold: float | None = None,
     smooth_frames: int = 1,
 ) -> tuple[list[TargetSeries], list[dict[str, Any]]]:
-    """Per-target series and summaries of a :class:`steptrack.io.tracks.Tracks`.
+    """Per-target series and summaries of a :class:`steptrack.io.tracks_read.Tracks`.
 
     Args:
         tracks: the tracks.

@@ -338,7 +338,7 @@ def evaluate_files(
         InputError: unreadable files, no rows, no keypoint names in common.
     """
     from ..io.labels import read_labels
-    from ..io.tracks import read_tracks
+    from ..io.tracks_read import read_tracks
 
     tr = read_tracks(tracks_path)
     if len(tr.frames) == 0 or not tr.target_ids:

@@ -130,7 +130,7 @@ def ground_truth_arrays(
     if not by_frame and not unplaced:
         raise InputError(f"none of the labelled images of {seq} was tracked")
     if unplaced:  # images not found on disk: fall back to their order among the labels
-        from ..io.video import _natural_key
+        from ..io.images import natural_key as _natural_key
 
         if by_frame:
             raise InputError(f"{len(unplaced)} labelled images of {seq} are not on disk")

@@ -1,10 +1,11 @@
 """Views of labelled images for evaluation: short synthetic sequences and drawn results.
 
 :func:`synthetic_sequence` moves one labelled image along a smooth random similarity path
-(rotation within +-20 degrees, scale 0.8-1.25, translation up to half the animals' extent:
-the training sampler's default motion), starting from the image itself, so a tracker can
-be started from the labelled boxes on frame 0 and scored on the following frames. The path
-is seeded by the image's *name*, so the numbers do not depend on the order of the labels.
+(:func:`steptrack.trajectory.evaluation_trajectory` with the training sampler's default
+motion: rotation within +-20 degrees, scale 0.8-1.25, translation up to half the animals'
+extent), starting from the image itself, so a tracker can be started from the labelled
+boxes on frame 0 and scored on the following frames. The path is seeded by the image's
+*name*, so the numbers do not depend on the order of the labels.
 :func:`draw_labels_and_predictions` draws one evaluated image for ``eval --images``.
 """
 
@@ -19,46 +20,20 @@ import numpy as np
 from ..geometry import box_from_keypoints
 from ..results import FrameResult
 from ..spec import BoxRule
+from ..trajectory import affine_points, evaluation_trajectory, points_inside
 
-MAX_ROTATION_DEG = 20.0
-SCALE_RANGE = (0.8, 1.25)
-MAX_TRANSLATION = 0.5  # of the animals' box size
 LABEL_COLOR = (255, 255, 255)
 ERROR_COLOR = (0, 0, 255)
 
 
-def name_seed(name: str, seed: int = 0) -> np.random.Generator:
-    """A generator seeded by a source name (stable across runs and label orders)."""
-    return np.random.default_rng([zlib.crc32(name.encode("utf-8")), int(seed)])
-
-
-def similarity_path(rng: np.random.Generator, n: int, center: np.ndarray,
-                    size: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) affines: identity on frame 0, then smoothly to a random similarity."""
-    r = np.deg2rad(MAX_ROTATION_DEG)
-    ang1 = rng.uniform(-r, r)
-    ls1 = rng.uniform(np.log(SCALE_RANGE[0]), np.log(SCALE_RANGE[1]))
-    tr1 = rng.uniform(-1.0, 1.0, 2) * MAX_TRANSLATION * np.asarray(size, dtype=np.float64)
-    u = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
-    u = u * u * (3.0 - 2.0 * u)
-    c = np.asarray(center, dtype=np.float64)
-    mats = np.zeros((n, 3, 3))
-    for i, t in enumerate(u):
-        a, s = ang1 * t, np.exp(ls1 * t)
-        rot = np.array([[np.cos(a) * s, -np.sin(a) * s], [np.sin(a) * s, np.cos(a) * s]])
-        mats[i, :2, :2] = rot
-        mats[i, :2, 2] = c - rot @ c + tr1 * t
-        mats[i, 2, 2] = 1.0
-    return mats
-
-
-def _move(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ m[:2, :2].T + m[:2, 2]
+def name_key(name: str, seed: int = 0) -> tuple[int, int]:
+    """The path seed of a source name (stable across runs and label orders)."""
+    return zlib.crc32(name.encode("utf-8")), int(seed)
 
 
 def _moved_box(m: np.ndarray, box: np.ndarray) -> np.ndarray:
     corners = np.array([[box[0], box[1]], [box[2], box[1]], [box[2], box[3]], [box[0], box[3]]])
-    c = _move(m, corners)
+    c = affine_points(m, corners)
     return np.concatenate([c.min(axis=0), c.max(axis=0)])
 
 
@@ -71,7 +46,7 @@ def synthetic_sequence(
     rule: BoxRule,
     seed: int = 0,
 ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """An image moved along :func:`similarity_path`, with its labels moved alike.
+    """An image moved along a path from the identity, with its labels moved alike.
 
     Args:
         image: (H, W, 3) BGR.
@@ -81,7 +56,7 @@ def synthetic_sequence(
 
     Returns:
         ``(frames, keypoints (T, N, K, 2), boxes (T, N, 4) xyxy)``; keypoints moved outside
-        the image are NaN.
+        the image are NaN (on frame 0 none that were inside the image).
     """
     h, w = image.shape[:2]
     kb = [b if b is not None else box_from_keypoints(k, rule.pad_frac, rule.min_pad_px)
@@ -89,16 +64,16 @@ def synthetic_sequence(
     allb = np.stack(kb)
     union = np.concatenate([np.nanmin(allb[:, :2], axis=0), np.nanmax(allb[:, 2:], axis=0)])
     center, size = (union[:2] + union[2:]) / 2, union[2:] - union[:2]
-    mats = similarity_path(name_seed(name, seed), n_frames, center, size)
+    mats = evaluation_trajectory(name_key(name, seed), n_frames, center, size, keypoints,
+                                 image.shape, from_identity=True)
     border = tuple(float(v) for v in cv2.mean(image)[:3])
     frames, kps, bxs = [], [], []
     for m in mats:
         frames.append(image if np.allclose(m, np.eye(3)) else cv2.warpAffine(
             image, m[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
             borderValue=border))
-        k = _move(m, keypoints)
-        inside = (k[..., 0] >= 0) & (k[..., 0] <= w - 1) & (k[..., 1] >= 0) & (k[..., 1] <= h - 1)
-        k = np.where(inside[..., None], k, np.nan)
+        k = affine_points(m, keypoints)
+        k = np.where(points_inside(k, image.shape)[..., None], k, np.nan)
         kps.append(k)
         bxs.append(np.stack([_moved_box(m, b) if b is not None else
                              box_from_keypoints(kk, rule.pad_frac, rule.min_pad_px)

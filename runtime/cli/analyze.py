@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     """Write the tables and plots to ``--out`` and print a summary; returns 0."""
     from ..analysis import behaviour as B
     from ..analysis import plots
-    from ..io.tracks import read_tracks
+    from ..io.tracks_read import read_tracks
 
     if args.unit and not args.px_per_unit:
         raise InputError("--unit needs --px-per-unit (pixels per unit)")

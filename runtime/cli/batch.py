@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 
 from ..errors import InputError
+from .common import log_level
 
 log = logging.getLogger("steptrack.batch")
 
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     from ..batch.tasks import Formats
 
     require_distributed()
-    logging.getLogger("steptrack").setLevel(logging.WARNING if args.quiet else logging.INFO)
+    log_level(args.quiet)
     _check(args)
     defaults = Entry(
         video=Path(),

@@ -1,8 +1,9 @@
-"""What several commands share: library errors in option words, the training extra."""
+"""What several commands share: library errors in option words, the training extra, --quiet."""
 
 from __future__ import annotations
 
 import importlib
+import logging
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from types import ModuleType
@@ -36,3 +37,8 @@ def import_train_side(module: str) -> ModuleType:
                 "pip install 'steptrack[train]'"
             ) from None
         raise
+
+
+def log_level(quiet: bool) -> None:
+    """The ``steptrack`` loggers at WARNING with ``--quiet``, else at INFO (progress lines)."""
+    logging.getLogger("steptrack").setLevel(logging.WARNING if quiet else logging.INFO)

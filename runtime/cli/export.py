@@ -66,9 +66,9 @@ def run(args: argparse.Namespace) -> int:
     if args.reference:
         import torch  # present: the import above needed it
 
-        train = import_train_side("train")
-        ckpt = train.load_checkpoint(train.resolve_checkpoint(args.checkpoint))
-        compact = train.compact_checkpoint(ckpt)
+        checkpoints = import_train_side("checkpoint")
+        ckpt = checkpoints.load_checkpoint(checkpoints.resolve_checkpoint(args.checkpoint))
+        compact = checkpoints.compact_checkpoint(ckpt)
         torch.save(compact, args.reference)
     if not args.quiet:
         sys.stdout.write(

@@ -8,8 +8,9 @@ every output is locked for this run (``<output>.lock``, see
 :class:`~steptrack.io.atomic.OutputLock`): a second run on one of them is refused.
 
 Rows stream to ``<out>.partial`` beside a run record ``<out>.partial.json``; when every
-frame is tracked the overlay is checked and renamed, then the CSV, then the DLC / SLEAP
-files are written from the finished CSV and the run record is removed. An interrupted run
+frame is tracked the overlay is checked, an image folder's frame record (which file each
+frame is, ``<out stem>.frames.json``) is written, the overlay and then the CSV are renamed,
+then the DLC / SLEAP files are written from the finished CSV and the run record is removed. An interrupted run
 (Ctrl-C, SIGTERM: exit status 130; a failed write: status 2) leaves the ``.partial`` and its
 record for ``--resume``.
 
@@ -36,114 +37,32 @@ from typing import Any
 
 import numpy as np
 
-from ..bundle import DEFAULT_MODEL, Bundle
+from ..bundle import Bundle
 from ..errors import InputError, OutputError, StepError
 from ..io.atomic import OutputLock
 from ..io.boxes import BoxSpec
 from ..io.tracks import partial_path
 from ..io.video import VideoReader
 from ..pipeline import RunStats, Sink, SteppingTracker
+from .track_args import OVERLAY_PCUTOFF, add_arguments
 from .track_checks import (
     Outputs,
     check_boxes,
     check_numbers,
     check_outputs,
     check_partial,
-    check_record,
     given_boxes,
     input_paths,
     load_reinit,
-    make_record,
-    record_path,
+    recorded_pcutoff,
     resolve_start_frame,
-    video_identity,
 )
+from .track_outputs import write_extras, write_sources
+from .track_record import check_record, make_record, record_path, video_identity
+
+__all__ = ["TrackJob", "add_arguments", "build_job", "execute", "make_tracker", "run"]
 
 log = logging.getLogger(__name__)
-
-OVERLAY_PCUTOFF = 0.5  # keypoints below this are drawn hollow when --pcutoff is not given
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``track`` arguments."""
-    parser.add_argument("video", metavar="VIDEO", help="video file or folder of images")
-    init = parser.add_argument_group("targets (one of)")
-    init.add_argument(
-        "--box",
-        action="append",
-        metavar="X,Y,W,H",
-        help="a target's box on the start frame (repeat for more targets; ids 0, 1, ...); "
-        "write --box=-5,10,40,40 when x is negative",
-    )
-    init.add_argument(
-        "--boxes",
-        metavar="FILE",
-        help='JSON [{"id": "male", "box": [x, y, w, h], "frame": F}] or CSV id,x,y,w,h',
-    )
-    init.add_argument(
-        "--init", choices=["auto"], help="find the animals on the start frame automatically"
-    )
-    init.add_argument("--targets", type=int, metavar="N", help="number of animals (--init auto)")
-    init.add_argument(
-        "--init-frame", type=int, metavar="F", help="frame to auto-initialise on (default: start)"
-    )
-    parser.add_argument(
-        "--static-camera",
-        action="store_true",
-        help="the camera does not move: a lost target is looked for first on the foreground "
-        "blobs of a background model (refused when the video does not look static)",
-    )
-    parser.add_argument(
-        "--model",
-        metavar="NAME|DIR",
-        help=f"shipped model name or bundle folder (default: {DEFAULT_MODEL})",
-    )
-    parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
-    out = parser.add_argument_group("outputs")
-    out.add_argument(
-        "--out", metavar="CSV", help="tidy tracks CSV (default: ./<video stem>.tracks.csv)"
-    )
-    out.add_argument("--dlc", metavar="FILE", help="also write DeepLabCut .h5 or .csv")
-    out.add_argument("--slp", metavar="FILE", help="also write a SLEAP .slp")
-    out.add_argument(
-        "--video-out",
-        metavar="FILE",
-        help=f"also write an overlay video (keypoints under --pcutoff, default {OVERLAY_PCUTOFF}, hollow)",
-    )
-    parser.add_argument("--start-frame", type=int, metavar="N", help="first frame (default 0)")
-    parser.add_argument("--max-frames", type=int, metavar="N", help="track at most N frames")
-    parser.add_argument(
-        "--pcutoff",
-        type=float,
-        metavar="P",
-        help="write keypoints scoring below P as NaN (scores kept)",
-    )
-    parser.add_argument(
-        "--threads", type=int, metavar="N",
-        help="onnxruntime threads, 1 to 4 x the CPU count (default: the CPU count, at most 8)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--tau", type=float, metavar="T", help="memory-update threshold, 0 < T < 1"
-    )
-    parser.add_argument(
-        "--min-update-interval",
-        type=int,
-        metavar="N",
-        help="at most one memory update every N frames (default: the bundle's)",
-    )
-    parser.add_argument(
-        "--reinit",
-        metavar="FILE",
-        help='JSON [{"id": ..., "frame": F, "box": [x, y, w, h]}]: restart targets there',
-    )
-    parser.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue an interrupted run from <out>.partial (replays finished frames); "
-        "refused when the video, model, boxes or an option differ from that run's",
-    )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-
 
 # -- the job: everything validated, nothing written ---------------------------------------
 
@@ -169,7 +88,7 @@ class TrackJob:
     quiet: bool = False
     static_camera: bool = False  # blob proposals for lost targets (steptrack.proposals)
     resume: bool = False  # --resume given
-    record: dict[str, Any] = field(default_factory=dict)  # the run record (see track_checks)
+    record: dict[str, Any] = field(default_factory=dict)  # the run record (see track_record)
     reserved: frozenset[Path] = frozenset()  # inputs and every path the run writes
     finished: bool = False  # resumed with the CSV complete: only DLC / SLEAP left to write
 
@@ -220,12 +139,19 @@ def build_job(
     ids = [s.target_id for s in specs]
     reinit = load_reinit(args.reinit, ids, start, reader.width, reader.height) if args.reinit else {}
     boxes = np.stack([s.box for s in specs])
+    pcutoff = args.pcutoff
+    if pcutoff is None:
+        pcutoff = recorded_pcutoff(bundle.spec)
+        if pcutoff is not None:
+            log.info("keypoints scoring below %g are written as NaN: the pcutoff model %r "
+                     "recorded (--pcutoff changes it)", pcutoff, bundle.name)
     record = make_record(
         video=video_identity(reader.path, reader.frame_count), bundle=bundle,
         precision=precision, start=start, ids=ids, boxes=boxes,
-        init="auto" if args.init else "boxes", pcutoff=args.pcutoff, tau=args.tau,
+        init="auto" if args.init else "boxes", pcutoff=pcutoff, tau=args.tau,
         min_update_interval=args.min_update_interval,
         threads=args.threads or default_threads(), reinit=reinit,
+        static_camera=bool(args.static_camera),
     )  # fmt: skip
     reserved = {reader.path, *(p for _, p in inputs), *(p for _, p in outputs.every_path())}
     return TrackJob(
@@ -237,7 +163,7 @@ def build_job(
         ids=tuple(ids),
         boxes=boxes,
         outputs=outputs,
-        pcutoff=args.pcutoff,
+        pcutoff=pcutoff,
         threads=args.threads,
         tau=args.tau,
         min_update_interval=args.min_update_interval,
@@ -278,7 +204,7 @@ def resolve_resume(job: TrackJob, reader: VideoReader) -> TrackJob | None:
 
 def _check_finished(job: TrackJob) -> None:
     """A finished tracks CSV is this run's (keypoints, targets, start) and nothing is missing."""
-    from ..io.tracks import read_tracks
+    from ..io.tracks_read import read_tracks
 
     out = job.outputs
     t = read_tracks(out.tracks)
@@ -334,7 +260,8 @@ def execute(job: TrackJob, reader: VideoReader, tracker: SteppingTracker) -> int
     record, part = record_path(out.tracks), partial_path(out.tracks)
     if job.finished:
         log.info("%s is complete; writing the rest of the outputs", out.tracks)
-        written = _write_extras(job)
+        write_sources(out, reader)
+        written = write_extras(out, job.bundle, job.video, job.reserved)
         record.unlink(missing_ok=True)
         log.info("wrote %s", ", ".join(written))
         return 0
@@ -370,6 +297,7 @@ def execute(job: TrackJob, reader: VideoReader, tracker: SteppingTracker) -> int
         if overlay is not None:
             overlay.finish()
         tracks.finish()
+        write_sources(out, reader)  # before the CSV's rename: a finished CSV has its record
         if overlay is not None:
             overlay.commit()
         tracks.commit()
@@ -394,9 +322,9 @@ def execute(job: TrackJob, reader: VideoReader, tracker: SteppingTracker) -> int
             "reinit of %s never applied (no decodable frame followed)",
             ", ".join(stats.reinit_unapplied),
         )
-    written = [str(out.tracks)]
+    written = [str(out.tracks)] + ([str(out.frames)] if out.frames is not None else [])
     if out.dlc is not None or out.slp is not None:
-        written += _write_extras(job)
+        written += write_extras(out, job.bundle, job.video, job.reserved)
     record.unlink(missing_ok=True)
     if overlay is not None:
         written.append(str(overlay.path))
@@ -412,41 +340,6 @@ def _abort(overlay: Sink | None, tracks: Sink | None) -> None:
                 sink.abort()
             except Exception as e:  # noqa: BLE001 - the first failure is the one to report
                 log.debug("abort: %s", e)
-
-
-def _write_extras(job: TrackJob) -> list[str]:
-    """DLC / SLEAP files, made from the finished tracks CSV (so --resume needs no state).
-
-    Raises:
-        OutputError: one could not be written; the CSV is complete and the run record
-            stays, so ``--resume`` writes the rest.
-    """
-    from ..io.tracks import read_tracks
-
-    out, spec = job.outputs, job.bundle.spec
-    t = read_tracks(out.tracks)
-    done = []
-    try:
-        if out.dlc is not None:
-            from ..io.dlc import scorer_name, write_dlc
-
-            write_dlc(
-                out.dlc, t.frames, t.keypoints, t.target_ids, t.keypoint_names,
-                scorer_name(job.bundle.name), reserved=job.reserved,
-            )  # fmt: skip
-            done.append(str(out.dlc))
-        if out.slp is not None:
-            from ..io.slp import write_slp
-
-            write_slp(
-                out.slp, t.frames, t.keypoints, t.box_score, t.target_ids, t.keypoint_names,
-                spec.skeleton, job.video, skeleton_name=job.bundle.name, reserved=job.reserved,
-            )  # fmt: skip
-            done.append(str(out.slp))
-    except OutputError as e:
-        raise OutputError(f"{e}; {out.tracks} is complete: rerun with --resume to write the "
-                          "rest") from None
-    return done
 
 
 def _log_summary(n_targets: int, s: RunStats, outputs: list[str]) -> None:

@@ -2,41 +2,30 @@
 
 Each function checks one part of ``steptrack track``'s options (numbers, boxes, start
 frame, outputs, reinit, resume) and raises a one-line :class:`InputError` naming the option
-or file; none of them creates a file (:func:`check_resume` only cuts a torn last line off
-the ``.partial`` it is about to continue, under the run's lock).
-
-The run record (``<out>.partial.json``, beside the ``.partial``) is what ``--resume``
-checks: the video's identity (path, size, modification time, frame count), the model (name
-and a hash of its manifest and graphs), the boxes and every option that changes a row.
+or file; none of them creates a file (:func:`check_partial` only cuts a torn last line off
+the ``.partial`` it is about to continue, under the run's lock). The run record that
+``--resume`` compares is :mod:`steptrack.cli.track_record`.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import os
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import BundleError, InputError
 from ..io.atomic import lock_path
 from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file, parse_box
 from ..io.tracks import partial_path
+from .track_record import record_path
 
 VIDEO_OUT_SUFFIXES = (".mp4", ".avi", ".mov", ".m4v", ".mkv")
-RECORD_VERSION = 1
-
-
-def record_path(tracks: Path) -> Path:
-    """The run record of a tracks output: ``<out>.partial.json``."""
-    part = partial_path(tracks)
-    return part.with_name(part.name + ".json")
 
 
 def max_threads() -> int:
@@ -46,12 +35,13 @@ def max_threads() -> int:
 
 @dataclass(frozen=True)
 class Outputs:
-    """Where a run writes; only ``tracks`` is always written."""
+    """Where a run writes; only ``tracks`` is always written (``frames``: image folders)."""
 
     tracks: Path
     dlc: Path | None = None
     slp: Path | None = None
     overlay: Path | None = None
+    frames: Path | None = None  # the frame record beside ``tracks`` (io.frame_record)
 
     def finals(self) -> list[tuple[str, Path]]:
         """(what, path) of every output under its final name, tracks first."""
@@ -62,9 +52,11 @@ class Outputs:
     def every_path(self) -> list[tuple[str, Path]]:
         """The final outputs, then every file a run writes beside them."""
         finals = self.finals()
+        beside = [("tracks CSV's frame record", self.frames)] if self.frames is not None else []
         return finals + [
             ("tracks CSV's .partial", partial_path(self.tracks)),
             ("tracks CSV's run record", record_path(self.tracks)),
+            *beside,
         ] + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
 
 
@@ -171,15 +163,18 @@ def check_outputs(
     """The output paths: right suffixes, writable, and distinct from each other and from
     every input (the video, the boxes and reinit files, the model's files), including the
     ``.partial``, run record and lock files a run writes beside them."""
+    from ..io import frame_record
     from ..io.dlc import check_dlc_path
     from ..io.slp import check_slp_path
 
     stem = video.name if video.is_dir() else video.stem
+    tracks = Path(args.out) if args.out else Path.cwd() / f"{stem}.tracks.csv"
     o = Outputs(
-        tracks=Path(args.out) if args.out else Path.cwd() / f"{stem}.tracks.csv",
+        tracks=tracks,
         dlc=Path(args.dlc) if args.dlc else None,
         slp=Path(args.slp) if args.slp else None,
         overlay=Path(args.video_out) if args.video_out else None,
+        frames=frame_record.record_path(tracks) if video.is_dir() else None,
     )
     if o.tracks.suffix.lower() != ".csv":
         raise InputError(f"{o.tracks}: the tracks output must end in .csv")
@@ -199,6 +194,29 @@ def check_outputs(
     for what, p in o.finals():
         check_writable(p, what)
     return o
+
+
+def recorded_pcutoff(spec: Any) -> float | None:
+    """The pcutoff a bundle recorded from its training labels (a DLC ``config.yaml``), if any.
+
+    Export writes it to ``provenance.pcutoff``; the training config it also records
+    (``provenance.config.data.pcutoff``) is read when that is missing.
+
+    Raises:
+        BundleError: the recorded value is not a number between 0 and 1.
+    """
+    prov = spec.provenance or {}
+    value = prov.get("pcutoff")
+    if value is None:
+        cfg = prov.get("config")
+        data = cfg.get("data") if isinstance(cfg, Mapping) else None
+        value = data.get("pcutoff") if isinstance(data, Mapping) else None
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
+        raise BundleError(f"model {spec.name!r}: recorded pcutoff {value!r} is not a number "
+                          "between 0 and 1")
+    return float(value)
 
 
 def input_paths(args: argparse.Namespace, bundle: Any, precision: str) -> list[tuple[str, Path]]:
@@ -240,7 +258,8 @@ def check_partial(
     part: Path, ids: Sequence[str], keypoints: tuple[str, ...], start: int, expected: int | None
 ) -> int | None:
     """Truncate a ``.partial`` to whole frames, check it belongs to this run; its last frame."""
-    from ..io.tracks import header, last_complete_frame, read_tracks
+    from ..io.tracks import header, last_complete_frame
+    from ..io.tracks_read import read_tracks
 
     with open(part, encoding="utf-8", newline="") as f:
         first = f.readline()
@@ -263,148 +282,3 @@ def check_partial(
     if expected is not None and last >= start + expected:
         raise InputError(f"{part}: has frames up to {last}, past this run's last frame")
     return last
-
-
-# -- the run record -------------------------------------------------------------------------
-
-# record key -> how a refusal names it
-RECORD_OPTIONS = {
-    "precision": "--precision",
-    "start": "--start-frame",
-    "init": "--init",
-    "pcutoff": "--pcutoff",
-    "tau": "--tau",
-    "min_update_interval": "--min-update-interval",
-    "threads": "--threads",
-    "reinit": "--reinit",
-}
-
-
-def _sha256(chunks: Iterator[bytes]) -> str:
-    h = hashlib.sha256()
-    for c in chunks:
-        h.update(c)
-    return h.hexdigest()[:32]
-
-
-def _file_chunks(paths: Sequence[Path]) -> Iterator[bytes]:
-    for p in paths:
-        yield str(p.name).encode() + b"\0"
-        try:
-            with open(p, "rb") as f:
-                while chunk := f.read(1 << 20):
-                    yield chunk
-        except OSError:
-            yield b"<missing>"
-
-
-def video_identity(path: Path, frame_count: int) -> dict[str, Any]:
-    """Size, modification time and frame count of a video (a folder: of its images)."""
-    p = Path(os.path.abspath(path))
-    if p.is_dir():
-        from ..io.video import list_images
-
-        lines = []
-        for f in list_images(p):
-            st = f.stat()
-            lines.append(f"{f.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-        return {"path": str(p), "images": len(lines), "listing": _sha256(iter(lines))}
-    st = p.stat()
-    return {"path": str(p), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
-            "frames": int(frame_count)}
-
-
-def make_record(
-    *, video: dict[str, Any], bundle: Any, precision: str, start: int, ids: Sequence[str],
-    boxes: np.ndarray, init: str, pcutoff: float | None, tau: float | None,
-    min_update_interval: int | None, threads: int,
-    reinit: Mapping[int, Mapping[str, np.ndarray]],
-) -> dict[str, Any]:
-    """The run record of a job: everything a resumed run must share with the first one."""
-    from .. import __version__
-
-    model_files = [bundle.graph(k, precision) for k in ("memory", "frame")]
-    model_hash = _sha256(iter([bundle.spec.to_json().encode(), *_file_chunks(model_files)]))
-    rec = {
-        "record": RECORD_VERSION,
-        "steptrack": __version__,
-        "video": video,
-        "model": {"name": bundle.name, "path": str(bundle.path), "sha256": model_hash},
-        "precision": precision,
-        "start": int(start),
-        "targets": list(ids),
-        "boxes": np.asarray(boxes, np.float64).tolist(),
-        "init": init,
-        "pcutoff": pcutoff,
-        "tau": tau,
-        "min_update_interval": min_update_interval,
-        "threads": int(threads),
-        "reinit": sorted([int(f), str(t), np.asarray(b, np.float64).tolist()]
-                         for f, boxes_at in reinit.items() for t, b in boxes_at.items()),
-    }
-    return json.loads(json.dumps(rec))  # as it reads back
-
-
-def read_record(path: Path) -> dict[str, Any] | None:
-    """A run record, or None when there is none."""
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        return None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: unreadable run record ({e}); delete it and the .partial, "
-                         "or drop --resume") from None
-    if not isinstance(d, dict):
-        raise InputError(f"{path}: not a run record; delete it and the .partial, or drop --resume")
-    return d
-
-
-def _show(v: Any) -> str:
-    return "(not given)" if v is None else str(v)
-
-
-def record_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str | None:
-    """What differs between a run record and this run's, in words (None: nothing)."""
-    if old.get("record") != new["record"]:
-        return f"a run record of another version ({old.get('record')!r})"
-    ov, nv = old.get("video", {}), new["video"]
-    if ov != nv:
-        if ov.get("path") != nv["path"]:
-            return f"another video ({ov.get('path')}; this run {nv['path']})"
-        return (f"the video {nv['path']} as it was before it changed (size, modification "
-                "time or frame count differ)")
-    if old.get("precision") != new["precision"]:  # before the model: it picks the graphs
-        return f"--precision {_show(old.get('precision'))}; this run --precision {new['precision']}"
-    om, nm = old.get("model", {}), new["model"]
-    if om != nm:
-        if (om.get("name"), om.get("path")) != (nm["name"], nm["path"]):
-            return f"model {om.get('name')!r} ({om.get('path')}); this run {nm['name']!r} ({nm['path']})"
-        return f"model {nm['name']!r} as it was before its files changed"
-    if old.get("targets") != new["targets"]:
-        return (f"targets {', '.join(map(str, old.get('targets') or []))}; "
-                f"this run {', '.join(new['targets'])}")
-    if old.get("boxes") != new["boxes"]:
-        return f"other boxes ({old.get('boxes')}; this run {new['boxes']})"
-    for key, opt in RECORD_OPTIONS.items():
-        if old.get(key) != new[key]:
-            return f"{opt} {_show(old.get(key))}; this run {opt} {_show(new[key])}"
-    if old.get("steptrack") != new["steptrack"]:
-        return f"steptrack {old.get('steptrack')}; this is {new['steptrack']}"
-    return None
-
-
-def check_record(tracks: Path, record: Mapping[str, Any], subject: Path) -> None:
-    """The run record of ``tracks`` matches this run's, else a one-line refusal.
-
-    ``subject`` (the ``.partial``, or the finished CSV whose extras are still to write) is
-    what the message names.
-    """
-    rec = record_path(tracks)
-    old = read_record(rec)
-    if old is None:
-        raise InputError(f"{subject}: has no run record ({rec.name}), so it cannot be checked "
-                         "against this run; delete it or drop --resume")
-    diff = record_difference(old, record)
-    if diff is not None:
-        raise InputError(f"{subject}: was made with {diff}; use the same inputs and options "
-                         "or drop --resume")

@@ -15,7 +15,7 @@ import shlex
 from pathlib import Path
 
 from ..errors import InputError
-from .common import import_train_side
+from .common import import_train_side, log_level
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     config = import_train_side("config")
     train = import_train_side("train")
     progress = import_train_side("progress")
-    logging.getLogger("steptrack").setLevel(logging.WARNING if args.quiet else logging.INFO)
+    log_level(args.quiet)
     if args.max_steps is not None and args.max_steps < 1:
         raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
     budget = None

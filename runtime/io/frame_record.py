@@ -1,9 +1,10 @@
 """Which file each frame of a tracks CSV came from: ``<tracks>.frames.json`` beside it.
 
 A tracks CSV numbers frames 0, 1, ... of whatever was tracked. For an image folder those
-numbers mean nothing without the folder's listing, so a run records it::
+numbers mean nothing without the folder's listing, so ``steptrack track`` records it beside
+the CSV of an image-folder run (written atomically just before the CSV is renamed)::
 
-    {"video": "/abs/folder", "kind": "images", "start": 0,
+    {"video": "/abs/folder", "kind": "images",
      "files": ["img0000.png", "img0001.png", ...]}
 
 (``files[i]`` is frame ``i``; for a video file ``kind`` is ``"video"`` and ``files`` is

@@ -126,14 +126,22 @@ def draw_frame(
 
 
 def letterbox(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """``frame`` scaled to fit ``size`` (width, height) without stretching, centred on black."""
+    """``frame`` centred on a black canvas of ``size`` (width, height), never stretched.
+
+    A frame that fits is drawn at its own scale (padded with black); a larger one is
+    downscaled to fit, keeping its aspect ratio. A frame of ``size`` is returned as it is.
+    """
     w, h = size
     fh, fw = frame.shape[:2]
-    s = min(w / fw, h / fh)
+    if (fw, fh) == (w, h):
+        return frame
+    s = min(1.0, w / fw, h / fh)
     nw, nh = max(1, min(w, round(fw * s))), max(1, min(h, round(fh * s)))
+    if (nw, nh) != (fw, fh):
+        frame = cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)
     out = np.zeros((h, w, 3), dtype=np.uint8)
     x0, y0 = (w - nw) // 2, (h - nh) // 2
-    out[y0:y0 + nh, x0:x0 + nw] = cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)
+    out[y0:y0 + nh, x0:x0 + nw] = frame
     return out
 
 
@@ -243,7 +251,8 @@ class OverlayWriter:
 
     def write(self, frame: np.ndarray) -> None:
         """Append one BGR uint8 frame; one of another size (an image folder of mixed
-        sizes) is scaled to fit, keeping its aspect ratio, on a black border."""
+        sizes) is centred at its own scale on black, downscaled only when larger
+        (:func:`letterbox`)."""
         if (frame.shape[1], frame.shape[0]) != self.size:
             frame = letterbox(frame, self.size)
         if self._writer is None:

@@ -3,16 +3,21 @@
 ``VideoReader`` yields ``(frame_index, frame)`` where ``frame`` is a BGR uint8 array, or
 ``None`` when that frame failed to decode (never a substitute black frame). A failed read
 before the end given by the file header is retried on the following frames, so one corrupt
-frame in the middle of a file does not end the video early.
+frame in the middle of a file does not end the video early. A video frame of another size
+than the first is corrupt and yielded as ``None``; an image folder's images are yielded at
+their own size (a DeepLabCut project's frames may come from two cameras or resolutions;
+:meth:`steptrack.Tracker.rescale` follows them). Image folders are listed and
+decoded by :mod:`steptrack.io.images` (``IMAGE_SUFFIXES``, ``is_image``, ``list_images`` and
+``read_image`` are importable from here too).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import queue
-import re
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,10 +31,11 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..errors import InputError  # noqa: E402
+from .images import IMAGE_SUFFIXES, is_image, list_images, open_folder, read_image  # noqa: E402
+
+__all__ = ["IMAGE_SUFFIXES", "VideoReader", "is_image", "list_images", "read_frame", "read_image"]
 
 log = logging.getLogger(__name__)
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 # After a failed read inside the header's frame count, try this many more frames before
 # deciding the stream has really ended.
@@ -38,29 +44,15 @@ MAX_CONSECUTIVE_FAILURES = 100
 _END = object()
 
 
-def _natural_key(name: str) -> list:
-    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
-
-
-def list_images(folder: str | Path) -> list[Path]:
-    """Image files in ``folder`` in natural order (img2 before img10)."""
-    folder = Path(folder)
-    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
-    return sorted(files, key=lambda p: _natural_key(p.name))
-
-
-def _quiet_opencv():
-    """Context manager silencing OpenCV's own log while probing files."""
-
-    class _Quiet:
-        def __enter__(self):
-            self.level = cv2.utils.logging.getLogLevel()
-            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-
-        def __exit__(self, *exc):
-            cv2.utils.logging.setLogLevel(self.level)
-
-    return _Quiet()
+@contextlib.contextmanager
+def _quiet_opencv() -> Iterator[None]:
+    """Silence OpenCV's own log while probing files."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.utils.logging.setLogLevel(level)
 
 
 class VideoReader:
@@ -111,22 +103,9 @@ class VideoReader:
     # -- opening ------------------------------------------------------------------------
 
     def _open_folder(self, fps: float | None) -> None:
-        try:
-            self._files = list_images(self.path)
-        except OSError as e:
-            raise InputError(f"{self.path}: cannot list folder ({e.strerror})") from None
-        if not self._files:
-            raise InputError(f"{self.path}: folder has no images ({', '.join(IMAGE_SUFFIXES)})")
+        self._files, first = open_folder(self.path, self.start_frame)
         self.frame_count = len(self._files)
         self.fps = None if fps is None else float(fps)
-        if self.start_frame >= self.frame_count:
-            raise InputError(
-                f"{self.path}: start frame {self.start_frame} is past the end "
-                f"({self.frame_count} images)"
-            )
-        first = self._read_image(self.start_frame)
-        if first is None:
-            raise InputError(f"{self._files[self.start_frame]}: cannot decode image")
         self.height, self.width = first.shape[:2]
         self.first_frame: np.ndarray | None = first
         self.frame_count_exact = True
@@ -244,13 +223,10 @@ class VideoReader:
     # -- decoding ------------------------------------------------------------------------
 
     def _read_image(self, index: int) -> np.ndarray | None:
-        p = self._files[index]
         try:
-            data = np.fromfile(str(p), dtype=np.uint8)
-        except OSError:
+            return read_image(self._files[index])
+        except InputError:
             return None
-        img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-        return img
 
     def _limit(self) -> int | None:
         """One past the last index to yield, when known."""
@@ -275,20 +251,13 @@ class VideoReader:
                 if frame is None:
                     log.warning("%s: could not decode image", self._files[index])
                     self.failed_frames.append(index)
-                elif not self._same_size(frame):
-                    log.warning(
-                        "%s: image is %dx%d, not %dx%d like the first frame; marked as a "
-                        "decode failure", self._files[index], frame.shape[1], frame.shape[0],
-                        self.width, self.height,
-                    )  # fmt: skip
-                    self.failed_frames.append(index)
-                    frame = None
-                yield index, frame
+                yield index, frame  # at its own size (see the module doc)
                 index += 1
             return
         yield from self._generate_file(first, end)
 
     def _same_size(self, frame: np.ndarray) -> bool:
+        """A video frame has the first frame's size (:attr:`width`, :attr:`height`)."""
         return frame.shape[:2] == (self.height, self.width)
 
     def _generate_file(self, first: np.ndarray | None,
