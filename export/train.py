@@ -64,10 +64,9 @@ def split_filters(cfg: TrainConfig, data: PoseData, split: Split | None = None):
 
 def _video_span(data: PoseData, keep) -> tuple[int, int] | None:
     """[first, last + 1) of the video frames the split uses (None: nothing to decode)."""
-    from steptrack.io.images import IMAGE_SUFFIXES
+    from steptrack.io.images import is_image
 
-    frames = [lf.frame_index for lf in data.frames
-              if Path(lf.source).suffix.lower() not in IMAGE_SUFFIXES and keep(lf)]
+    frames = [lf.frame_index for lf in data.frames if not is_image(lf.source) and keep(lf)]
     return (min(frames), max(frames) + 1) if frames else None
 
 

@@ -266,11 +266,11 @@ def check_sources(
         InputError: the tracks and labels come from different sources.
     """
     from ..io.frame_record import read_frame_record
-    from .ground_truth import _is_image
+    from ..io.images import is_image
 
     rec = read_frame_record(tracks_path)
-    images = [Path(lf.source) for lf in pose.frames if _is_image(lf.source)]
-    videos = sorted({Path(lf.source) for lf in pose.frames if not _is_image(lf.source)})
+    images = [Path(lf.source) for lf in pose.frames if is_image(lf.source)]
+    videos = sorted({Path(lf.source) for lf in pose.frames if not is_image(lf.source)})
     if rec is None:
         if images:
             log.warning(

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import InputError, ParameterError
 from ..geometry import box_from_keypoints
+from ..io.images import is_image
 from ..spec import BoxRule
 
 if TYPE_CHECKING:
@@ -41,11 +42,6 @@ def _image_position(source: Path, cache: dict[Path, dict[str, int]]) -> int | No
             cache[folder] = {}
     return cache[folder].get(source.name)
 
-
-def _is_image(path: str) -> bool:
-    from ..io.video import IMAGE_SUFFIXES
-
-    return Path(path).suffix.lower() in IMAGE_SUFFIXES
 
 
 def ground_truth_arrays(
@@ -75,7 +71,7 @@ def ground_truth_arrays(
     rule = box_rule or BoxRule()
 
     def seq_of(lf) -> str:
-        return str(Path(lf.source).parent) if _is_image(lf.source) else lf.source
+        return str(Path(lf.source).parent) if is_image(lf.source) else lf.source
 
     seqs: dict[str, list] = {}
     for lf in pose.frames:
@@ -106,12 +102,12 @@ def ground_truth_arrays(
     unplaced = []
     skipped = 0
     for lf in lfs:
-        if _is_image(lf.source) and image_frames is not None:
+        if is_image(lf.source) and image_frames is not None:
             pos = image_frames.get(Path(lf.source).name)
             if pos is None:
                 skipped += 1
                 continue
-        elif _is_image(lf.source):
+        elif is_image(lf.source):
             pos = _image_position(Path(lf.source), cache)
             if pos is None:
                 unplaced.append(lf)

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import BundleError, InputError, ParameterError
 from ..geometry import box_from_keypoints, xyxy_to_xywh
+from ..io.images import is_image
 from ..io.labels import LabeledFrame, PoseData
 from ..io.split import Split, SplitIndex, read_split, source_names
 from . import metrics as M
@@ -68,11 +69,6 @@ class _Pool:
     def __len__(self) -> int:
         return len(self.gb)
 
-
-def _is_image(path: str) -> bool:
-    from ..io.video import IMAGE_SUFFIXES
-
-    return Path(path).suffix.lower() in IMAGE_SUFFIXES
 
 
 def bundle_split(spec) -> Split | None:
@@ -121,7 +117,7 @@ class _Reader:
     def get(self, lf: LabeledFrame) -> np.ndarray:
         from ..io.video import read_frame
 
-        if _is_image(lf.source):
+        if is_image(lf.source):
             import cv2
 
             img = cv2.imdecode(np.fromfile(lf.source, dtype=np.uint8), cv2.IMREAD_COLOR)
@@ -369,8 +365,8 @@ def evaluate_labels(
         ev.top_down(side, frames, td, per_image)
         out: dict[str, Any] = {"frames": len(frames), "top_down": _score(td, ev.names, sig)}
         if step_mode:
-            imgs = [lf for lf in frames if _is_image(lf.source)]
-            vids = [lf for lf in frames if not _is_image(lf.source)]
+            imgs = [lf for lf in frames if is_image(lf.source)]
+            vids = [lf for lf in frames if not is_image(lf.source)]
             if imgs:
                 ev.step_images(imgs, steps)
             if vids:
@@ -399,7 +395,7 @@ def _image_writer(folder: Path, spec, sides: set[str]) -> Callable[..., None]:
         if side not in sides:
             return
         p = Path(name)
-        stem = p.with_suffix("").as_posix() if _is_image(name) else f"{p.as_posix()}_f{int(frame):06d}"
+        stem = p.with_suffix("").as_posix() if is_image(name) else f"{p.as_posix()}_f{int(frame):06d}"
         stem = stem.replace("/", "__").replace(".", "_")
         pred = np.stack([np.asarray(t.keypoints)[:, :2] for t in result.targets])
         d = M.keypoint_distances(pred, gt_full)

@@ -34,7 +34,7 @@ def is_image(path: str | os.PathLike) -> bool:
 def list_images(folder: str | Path) -> list[Path]:
     """Image files in ``folder`` in natural order (img2 before img10)."""
     folder = Path(folder)
-    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    files = [p for p in folder.iterdir() if p.is_file() and is_image(p)]
     return sorted(files, key=lambda p: natural_key(p.name))
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import InputError, ParameterError
 from ..geometry import box_from_keypoints, xyxy_to_xywh
 from ..spec import BoxRule
+from .images import is_image
 from .labels import LabeledFrame, PoseData
 from .split import names_match
 
@@ -40,18 +41,13 @@ class LabelBox:
                 "frame": int(self.frame), "source": self.source}
 
 
-def _is_image(path: str) -> bool:
-    from .video import IMAGE_SUFFIXES
-
-    return Path(path).suffix.lower() in IMAGE_SUFFIXES
-
 
 def _frame_size(lf: LabeledFrame) -> tuple[int, int]:
     """(width, height) of a labelled frame's image."""
     from .video import VideoReader
 
     src = Path(lf.source)
-    if _is_image(lf.source):
+    if is_image(lf.source):
         import cv2
 
         try:
@@ -67,7 +63,7 @@ def _frame_size(lf: LabeledFrame) -> tuple[int, int]:
 
 def _track_frame(lf: LabeledFrame) -> int:
     """The frame number ``steptrack track`` gives this labelled frame."""
-    if not _is_image(lf.source):
+    if not is_image(lf.source):
         return int(lf.frame_index)
     from .video import list_images
 
@@ -95,7 +91,7 @@ def _pick(pose: PoseData, image: str | None, frame: int | None,
             raise ParameterError("image", f"{{name}} {image!r} matches several images: "
                                  + ", ".join(sorted({lf.source for lf in hits})[:3]))
         return hits[0]
-    seqs = {str(Path(lf.source).parent) if _is_image(lf.source) else lf.source for lf in frames}
+    seqs = {str(Path(lf.source).parent) if is_image(lf.source) else lf.source for lf in frames}
     if len(seqs) > 1:
         raise ParameterError("source", f"the labels cover {len(seqs)} videos/folders: pick one "
                              "with {name} (or an image)")
