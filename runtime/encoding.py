@@ -74,9 +74,16 @@ def keypoint_gaussian_maps(
     k = np.asarray(keypoints, dtype=np.float64)[..., :2]
     if k.ndim == 2:
         k = k[None]
-    return np.stack(
-        [gaussian_map(k[:, j], feature_size, stride, sigma_cells) for j in range(k.shape[1])]
-    )
+    if not len(k):
+        return np.zeros((k.shape[1], feature_size, feature_size), dtype=np.float32)
+    # gaussian_map for every keypoint at once (a training hot path): a point with a NaN
+    # coordinate gives a zero factor, which the max over objects ignores (Gaussians >= 0).
+    cells = (k - stride // 2) / stride  # (N, K, 2) in cell units
+    g = np.arange(feature_size, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        e = np.exp(-((g - cells[..., None]) ** 2) / (2 * sigma_cells**2))  # (N, K, 2, W)
+    e = np.where(np.isfinite(e), e, 0.0)
+    return np.max(e[:, :, 1, :, None] * e[:, :, 0, None, :], axis=0).astype(np.float32)
 
 
 @dataclass(frozen=True)
