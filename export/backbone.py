@@ -23,7 +23,8 @@ class Lite0Trunk(nn.Module):
 
     out_channels = 112
     fine_channels = 40  # block 4's output, stride 8
-    fine_block = 4
+    fine_first = 3  # blocks 3-4 are the stride-8 stage
+    fine_block = 4  # forward_multi's first output is this block's (an own keypoint branch: 2)
 
     def __init__(self, pretrained: bool = True) -> None:
         super().__init__()

@@ -19,6 +19,7 @@ import torch
 from steptrack.errors import StepError
 
 from .config import TrainConfig, config_from_dict, config_to_dict
+from .fine_branch import fine_block_sources
 from .network import StepNet
 
 log = logging.getLogger(__name__)
@@ -74,6 +75,7 @@ def init_weights(net: StepNet, path: str | Path) -> dict[str, int]:
     state = upgrade_state_dict(load_checkpoint(path)["model"])
     own = net.state_dict()
     take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    take.update(fine_block_sources(state, own))
     net.load_state_dict(take, strict=False)
     counts = {"copied": len(take), "new": len(own) - len(take)}
     log.info("initialised from %s: %d tensors copied, %d new", path, *counts.values())
@@ -95,20 +97,29 @@ def net_from_checkpoint(ckpt: dict) -> tuple[StepNet, TrainConfig]:
 
 
 def compact_checkpoint(ckpt: dict) -> dict:
-    """Config + weights without the frozen, pretrained trunk stages (they come from PyPI).
+    """Config + weights without the trunk stages that still equal the pretrained PyPI
+    weights (a compact checkpoint takes them from PyPI again).
 
-    Trunk stages from ``backbone_train_from`` on were trained and are kept. Small enough to
-    keep as a test reference for the shipped bundle.
+    A stage is kept when any of its tensors differs from PyPI's: trained in this run, or
+    inherited trained from ``init_from`` while frozen here. Small enough to keep as a test
+    reference for the shipped bundle.
     """
+    from .backbone import Lite0Trunk
+
     cfg = config_from_dict(ckpt["config"])
     if cfg.model.backbone != "lite0":
         raise StepError("only a pretrained Lite0 trunk can be left out of a checkpoint")
-    first = cfg.model.backbone_train_from  # stage i: 0 = stem, i >= 1 = block i - 1
-    kept = tuple(f"backbone.blocks.{b}." for b in range(max(first - 1, 0), 11))
-    if first <= 0:
-        kept += ("backbone.stem.",)
-    model = {k: v for k, v in ckpt["model"].items()
-             if not k.startswith("backbone.") or k.startswith(kept)}
+    pypi = {f"backbone.{k}": v for k, v in Lite0Trunk(pretrained=True).state_dict().items()}
+    state = ckpt["model"]
+
+    def stage(key: str) -> str:  # "backbone.stem." or "backbone.blocks.<i>."
+        parts = key.split(".")
+        return ".".join(parts[:3 if parts[1] == "blocks" else 2]) + "."
+
+    changed = {stage(k) for k, v in state.items() if k.startswith("backbone.")
+               and not (k in pypi and pypi[k].shape == v.shape and torch.equal(pypi[k], v))}
+    model = {k: v for k, v in state.items()
+             if not k.startswith("backbone.") or stage(k) in changed}
     return {"config": ckpt["config"], "model": model, "step": ckpt["step"],
             "extra": ckpt.get("extra", {})}
 

@@ -56,6 +56,7 @@ class OptimConfig:
     bf16_backbone: bool = True  # frozen-trunk forward under bf16 autocast (AVX-512 BF16 / AMX)
     init_from: str = ""  # checkpoint .pt, run folder or bundle to start from (shape-matched)
     time_budget_s: float = 0.0  # >0: stop after this many seconds of training, keep best.pt
+    train_keypoints_only: bool = False  # freeze the box/memory path (needs kp_trunk = "own")
 
 
 @dataclass
@@ -140,6 +141,12 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
         raise ConfigError(f"kp_stride must be the stride ({m.stride}) or half of it")
     if m.encoder not in ("masked", "joint"):
         raise ConfigError(f"[model] encoder must be 'masked' or 'joint', not {m.encoder!r}")
+    if m.kp_trunk not in ("shared", "own"):
+        raise ConfigError(f"[model] kp_trunk must be 'shared' or 'own', not {m.kp_trunk!r}")
+    if m.kp_trunk == "own" and (not m.fine or m.backbone != "lite0"):
+        raise ConfigError("[model] kp_trunk = 'own' needs kp_stride = stride / 2 and lite0")
+    if cfg.optim.train_keypoints_only and not (m.fine and m.kp_trunk == "own"):
+        raise ConfigError("[optim] train_keypoints_only needs [model] kp_trunk = 'own'")
     return cfg
 
 

@@ -23,6 +23,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from .backbone import build_backbone, freeze_backbone, set_frozen_bn_eval
+from .fine_branch import keep_frozen_in_eval, own_fine_blocks
+from .transformer import DecoderLayer, EncoderLayer, sine_position_encoding
 
 
 @dataclass
@@ -46,6 +48,7 @@ class NetConfig:
     gmsp_width: int = 64
     gmsp_upsample: int = 2
     kp_stride: int = 16  # 8: keypoint maps/offsets from stride-8 trunk features fused in (FPN)
+    kp_trunk: str = "shared"  # "own": the keypoint branch has its own copy of the stride-8 blocks
     num_memory: int = 2
     norm_mean: float = 127.0
     norm_std: float = 128.0
@@ -73,120 +76,6 @@ def _tower(cin: int, width: int, n: int) -> nn.Sequential:
     for i in range(n):
         layers += _cnr(cin if i == 0 else width, width)
     return nn.Sequential(*layers)
-
-
-def sine_position_encoding(d: int, h: int, w: int) -> torch.Tensor:
-    """DETR-style 2D sine encoding, (h*w, d): half the channels for y, half for x."""
-    npf = d // 2
-    y = (torch.arange(h, dtype=torch.float32) + 1) / h * 2 * math.pi
-    x = (torch.arange(w, dtype=torch.float32) + 1) / w * 2 * math.pi
-    dim_t = 10000 ** (2 * (torch.arange(npf) // 2) / npf)
-    py = y[:, None] / dim_t
-    px = x[:, None] / dim_t
-    py = torch.stack([py[:, 0::2].sin(), py[:, 1::2].cos()], dim=2).flatten(1)
-    px = torch.stack([px[:, 0::2].sin(), px[:, 1::2].cos()], dim=2).flatten(1)
-    pos = torch.cat([py[:, None, :].expand(h, w, npf), px[None, :, :].expand(h, w, npf)], dim=2)
-    return pos.reshape(h * w, d)
-
-
-class Attention(nn.Module):
-    """Multi-head attention with separate q/k/v projections so memory keys/values can be cached.
-
-    The key projection has no bias: it would shift every logit of a query equally, which
-    softmax ignores, so it could never learn (and would be a dead parameter).
-    """
-
-    def __init__(self, d: int, heads: int) -> None:
-        super().__init__()
-        self.h = heads
-        self.q = nn.Linear(d, d)
-        self.k = nn.Linear(d, d, bias=False)
-        self.v = nn.Linear(d, d)
-        self.o = nn.Linear(d, d)
-
-    def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask=None) -> torch.Tensor:
-        """q (B,Tq,d), k/v (B,Tk,d) already projected -> (B,Tq,d)."""
-        b, tq, d = q.shape
-        tk = k.shape[1]
-        hd = d // self.h
-        q = q.reshape(b, tq, self.h, hd).transpose(1, 2)
-        k = k.reshape(b, tk, self.h, hd).transpose(1, 2)
-        v = v.reshape(b, tk, self.h, hd).transpose(1, 2)
-        att = (q @ k.transpose(-1, -2)) * (hd**-0.5)
-        if mask is not None:
-            att = att + mask
-        out = att.softmax(-1) @ v
-        return self.o(out.transpose(1, 2).reshape(b, tq, d))
-
-
-class EncoderLayer(nn.Module):
-    """Post-norm transformer encoder layer; positional encodings added to queries and keys."""
-
-    def __init__(self, d: int, heads: int, ffn: int) -> None:
-        super().__init__()
-        self.attn = Attention(d, heads)
-        self.n1 = nn.LayerNorm(d)
-        self.n2 = nn.LayerNorm(d)
-        self.ff = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
-
-    def _post(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        x = self.n1(x + a)
-        return self.n2(x + self.ff(x))
-
-    def memory_kv(self, mem: torch.Tensor, pos_m: torch.Tensor):
-        """The cached keys and values of memory tokens at this layer."""
-        return self.attn.k(mem + pos_m), self.attn.v(mem)
-
-    def forward_memory(self, mem: torch.Tensor, pos_m: torch.Tensor, kv=None) -> torch.Tensor:
-        """Memory tokens attend to memory tokens only."""
-        k, v = kv if kv is not None else self.memory_kv(mem, pos_m)
-        return self._post(mem, self.attn.attend(self.attn.q(mem + pos_m), k, v))
-
-    def forward_test(self, test, pos_t, mem_k, mem_v) -> torch.Tensor:
-        """Test tokens attend to the (cached) memory keys/values and to each other."""
-        qk = test + pos_t
-        k = torch.cat([mem_k, self.attn.k(qk)], dim=1)
-        v = torch.cat([mem_v, self.attn.v(test)], dim=1)
-        return self._post(test, self.attn.attend(self.attn.q(qk), k, v))
-
-    def forward_full(self, x: torch.Tensor, pos: torch.Tensor, mask=None) -> torch.Tensor:
-        """All tokens at once with an optional additive attention mask (reference path)."""
-        qk = x + pos
-        a = self.attn.attend(self.attn.q(qk), self.attn.k(qk), self.attn.v(x), mask)
-        return self._post(x, a)
-
-
-class SingleQuerySelfAttention(nn.Module):
-    """Self-attention of one query: the softmax over its single key is 1, so it reduces to
-    o(v(q)); query/key projections would never receive a gradient and are left out."""
-
-    def __init__(self, d: int) -> None:
-        super().__init__()
-        self.v = nn.Linear(d, d)
-        self.o = nn.Linear(d, d)
-
-    def forward(self, q: torch.Tensor) -> torch.Tensor:
-        return self.o(self.v(q))
-
-
-class DecoderLayer(nn.Module):
-    """Query self-attention, cross-attention to the encoded memory, FFN (post-norm).
-
-    One learned query predicts the target-model weights (per-task projections follow).
-    """
-
-    def __init__(self, d: int, heads: int, ffn: int) -> None:
-        super().__init__()
-        self.self_attn = SingleQuerySelfAttention(d)
-        self.cross = Attention(d, heads)
-        self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
-        self.ff = nn.Sequential(nn.Linear(d, ffn), nn.ReLU(), nn.Linear(ffn, d))
-
-    def forward(self, q: torch.Tensor, qpos: torch.Tensor, mem: torch.Tensor, pos_m: torch.Tensor):
-        q = self.n1(q + self.self_attn(q))
-        c = self.cross.attend(self.cross.q(q + qpos), self.cross.k(mem + pos_m), self.cross.v(mem))
-        q = self.n2(q + c)
-        return self.n3(q + self.ff(q))
 
 
 class StepNet(nn.Module):
@@ -246,6 +135,7 @@ class StepNet(nn.Module):
                 raise ValueError("kp_stride must be stride / 2 (8 with the stride-16 trunks)")
             # FPN-style lateral path: stride-8 trunk features added to the upsampled encoded
             # test features; BatchNorm starts at zero so the fused map starts as the upsample.
+            self.fine_blocks = own_fine_blocks(self.backbone) if cfg.kp_trunk == "own" else None
             self.lateral = nn.Sequential(
                 nn.Conv2d(self.backbone.fine_channels, d, 3, padding=1, bias=False),
                 nn.BatchNorm2d(d),
@@ -262,6 +152,7 @@ class StepNet(nn.Module):
     def train(self, mode: bool = True) -> StepNet:
         super().train(mode)
         set_frozen_bn_eval(self.backbone)
+        keep_frozen_in_eval(self)
         return self
 
     def features(self, crops: torch.Tensor) -> torch.Tensor:
@@ -269,7 +160,16 @@ class StepNet(nn.Module):
         return self.features_multi(crops)[0]
 
     def features_multi(self, crops: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Crops -> (X (N, d, H, W), raw stride-8 trunk features (N, C8, 2H, 2W))."""
+        """Crops -> (X (N, d, H, W), the keypoint branch's stride-8 features (N, C8, 2H, 2W))."""
+        x, tap = self._trunk(crops)
+        return x, self._fine(tap)
+
+    def _fine(self, tap: torch.Tensor) -> torch.Tensor:
+        """Trunk tap -> stride-8 features: the tap itself, or the branch's own blocks on it."""
+        fb = getattr(self, "fine_blocks", None)
+        return tap if fb is None else fb(tap)
+
+    def _trunk(self, crops: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = crops.permute(0, 3, 1, 2).float().flip(1)  # NHWC BGR -> NCHW RGB
         x = (x - self.cfg.norm_mean) / self.cfg.norm_std
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16_backbone):
@@ -318,7 +218,8 @@ class StepNet(nn.Module):
             n = self.cfg.kp_size
             zk = F.interpolate(z, size=(n, n), mode="bilinear", align_corners=False)
             zk = zk + self.lateral(fine)
-            kmaps = test_full if test_full.shape[-1] == n else F.interpolate(
+            same = self.cfg.feature_size * self.cfg.gmsp_upsample == n  # static, for tracing
+            kmaps = test_full if same else F.interpolate(
                 test_full, size=(n, n), mode="bilinear", align_corners=False)
             att_k = torch.einsum("bdhw,bnd->bnhw", zk, w[:, 2:]) * scale
             a_kp, a_kloc = att_k[:, 0:1], att_k[:, 1:]
@@ -353,9 +254,9 @@ class StepNet(nn.Module):
     def forward(self, mem_crops, mem_bom, mem_bgm, test_crop) -> dict[str, torch.Tensor]:
         """Training forward. mem_crops (B, M, S, S, 3), test_crop (B, S, S, 3) uint8 BGR."""
         b, m = mem_crops.shape[:2]
-        feats, fine = self.features_multi(torch.cat([mem_crops.flatten(0, 1), test_crop], dim=0))
+        feats, tap = self._trunk(torch.cat([mem_crops.flatten(0, 1), test_crop], dim=0))
         mem_feat = feats[: b * m].reshape(b, m, *feats.shape[1:])
-        test_x, test_fine = feats[b * m:], fine[b * m:]
+        test_x, test_fine = feats[b * m:], self._fine(tap[b * m:])  # memory needs no fine maps
         mem_tok, mem_gmsp = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
         test_gmsp = self.gmsp_maps(test_x)
         test_tok = self._test_tokens(test_x)

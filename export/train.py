@@ -32,6 +32,7 @@ from steptrack.io.split import Split, SplitIndex, read_split, write_split
 from .batches import Prefetcher, to_torch, validation_batches
 from .checkpoint import init_weights, load_checkpoint, save_checkpoint
 from .config import TrainConfig, config_to_dict, config_to_toml
+from .fine_branch import freeze_box_path
 from .frames import FrameStore
 from .losses import LossWeights, step_loss
 from .network import StepNet
@@ -148,7 +149,9 @@ def pick_device(name: str) -> torch.device:
 
 
 def make_optimizer(net: StepNet, cfg: TrainConfig) -> torch.optim.Optimizer:
-    bb = [p for p in net.backbone.parameters() if p.requires_grad]
+    own = getattr(net, "fine_blocks", None)  # the keypoint branch's own trunk blocks
+    trunk = [*net.backbone.parameters(), *(own.parameters() if own is not None else ())]
+    bb = [p for p in trunk if p.requires_grad]
     ids = {id(p) for p in bb}
     head = [p for p in net.parameters() if p.requires_grad and id(p) not in ids]
     groups = [{"params": head, "lr": cfg.optim.lr}]
@@ -247,6 +250,8 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
 
         init_src = str(resolve_init_source(cfg.optim.init_from))
         init_weights(net, init_src)
+    if cfg.optim.train_keypoints_only:
+        log.info("training the keypoint branch only: %d parameters", freeze_box_path(net))
     net.bf16_backbone = cfg.optim.bf16_backbone
     opt = make_optimizer(net, cfg)
     step, best = 0, -1.0

@@ -64,8 +64,8 @@ def _maps(rng, cfg: NetConfig):
         "box": box, "kps": kps,
         "bom": box_ltrb_map(box, h, st, s),
         "bgm": gaussian_map(c[None], h, st, SIGMA),
-        "kgm": keypoint_gaussian_maps(kps, h, st, SIGMA),
-        "kom": keypoint_offset_map(kps, h, st, s),
+        "kgm": keypoint_gaussian_maps(kps, cfg.kp_size, cfg.kp_stride, SIGMA),  # keypoint grid
+        "kom": keypoint_offset_map(kps, cfg.kp_size, cfg.kp_stride, s),
         "kgmsp": keypoint_gaussian_maps(kps, h * cfg.gmsp_upsample, st // cfg.gmsp_upsample,
                                         SIGMA * cfg.gmsp_upsample),
     }

@@ -14,7 +14,9 @@ from .support import ROOT
 
 torch = pytest.importorskip("torch")
 
-FLIES_TOML = ROOT / "export" / "configs" / "flies.toml"
+# the v3 recipe trains the whole network from its first steps; the shipped v5 recipe
+# (flies.toml) only refines the keypoint branch of an already trained one
+FLIES_TOML = ROOT / "export" / "configs" / "flies_v3.toml"
 
 
 def _small_config(tmp_path: Path, steps: int) -> Path:

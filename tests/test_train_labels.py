@@ -125,10 +125,12 @@ def test_shipped_configs_find_their_files_from_any_folder(shared_data, tmp_path,
     from steptrack.export.config import load_config
 
     monkeypatch.chdir(tmp_path)
-    for name in ("flies", "openfield", "flies_fast"):
+    for name in ("flies", "flies_v5", "flies_v3", "openfield", "flies_fast"):
         cfg = load_config(ROOT / "export" / "configs" / f"{name}.toml")
         assert Path(cfg.data.labels).is_file(), cfg.data.labels
-        if cfg.optim.init_from:
+        if name == "flies":  # stage 2 starts from stage 1's run (flies_v5.toml --out runs/flies_v5)
+            assert Path(cfg.optim.init_from) == ROOT / "runs" / "flies_v5" / "checkpoint.pt"
+        elif cfg.optim.init_from:
             assert Path(cfg.optim.init_from).is_file(), cfg.optim.init_from
 
 
