@@ -144,7 +144,12 @@ def freeze_backbone(backbone: nn.Module, train_from: int) -> None:
     for i, stage in enumerate(backbone.stages()):
         for p in stage.parameters():
             p.requires_grad_(i >= train_from)
-    for m in backbone.modules():
+    freeze_bn(backbone)
+
+
+def freeze_bn(module: nn.Module) -> None:
+    """No gradient for any BatchNorm affine parameter in ``module``."""
+    for m in module.modules():
         if isinstance(m, nn.BatchNorm2d):
             for p in m.parameters():
                 p.requires_grad_(False)

@@ -12,7 +12,7 @@ import copy
 
 from torch import nn
 
-from .backbone import Lite0Trunk
+from .backbone import Lite0Trunk, freeze_bn, set_frozen_bn_eval
 
 #: Top-level StepNet modules that only the keypoint outputs (kgm, kom) depend on.
 KEYPOINT_MODULES = ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc",
@@ -31,10 +31,7 @@ def own_fine_blocks(backbone: nn.Module) -> nn.Sequential:
     last = backbone.fine_block
     blocks = nn.Sequential(*copy.deepcopy(list(backbone.blocks[first:last + 1])))
     backbone.fine_block = first - 1  # the trunk now hands over block first-1's output
-    for m in blocks.modules():
-        if isinstance(m, nn.BatchNorm2d):
-            for p in m.parameters():
-                p.requires_grad_(False)
+    freeze_bn(blocks)
     return blocks
 
 
@@ -42,24 +39,18 @@ def freeze_box_path(net: nn.Module) -> int:
     """Train the keypoint branch only: every other parameter frozen, its BatchNorm kept in
     eval mode by ``StepNet.train``. Returns the number of trainable parameters."""
     net.keypoints_only = True
-    n = 0
     for name, p in net.named_parameters():
-        own = name.split(".")[0] in KEYPOINT_MODULES
-        bn_frozen = name.startswith("fine_blocks.") and not p.requires_grad
-        p.requires_grad_(own and not bn_frozen)
-        n += p.numel() if p.requires_grad else 0
+        p.requires_grad_(name.split(".")[0] in KEYPOINT_MODULES)
+    freeze_bn(net.fine_blocks)
     net.train(net.training)
-    return n
+    return sum(p.numel() for p in net.parameters() if p.requires_grad)
 
 
 def keep_frozen_in_eval(net: nn.Module) -> None:
     """After ``train()``: frozen modules keep their BatchNorm statistics (eval mode)."""
-    fb = getattr(net, "fine_blocks", None)
-    if fb is not None:
-        for m in fb.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.eval()
-    if getattr(net, "keypoints_only", False):
+    if net.fine_blocks is not None:
+        set_frozen_bn_eval(net.fine_blocks)
+    if net.keypoints_only:
         for name, child in net.named_children():
             if name not in KEYPOINT_MODULES:
                 child.eval()

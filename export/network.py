@@ -85,6 +85,8 @@ class StepNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.bf16_backbone = False  # training speed option; export and parity run in fp32
+        self.keypoints_only = False  # set by fine_branch.freeze_box_path
+        self.fine_blocks: nn.Module | None = None  # kp_trunk = "own": the branch's own blocks
         d, k, hw = cfg.d_model, cfg.num_keypoints, cfg.feature_size
         self.backbone = build_backbone(cfg.backbone, cfg.backbone_weights, pretrained)
         freeze_backbone(self.backbone, cfg.backbone_train_from)
@@ -135,7 +137,8 @@ class StepNet(nn.Module):
                 raise ValueError("kp_stride must be stride / 2 (8 with the stride-16 trunks)")
             # FPN-style lateral path: stride-8 trunk features added to the upsampled encoded
             # test features; BatchNorm starts at zero so the fused map starts as the upsample.
-            self.fine_blocks = own_fine_blocks(self.backbone) if cfg.kp_trunk == "own" else None
+            if cfg.kp_trunk == "own":
+                self.fine_blocks = own_fine_blocks(self.backbone)
             self.lateral = nn.Sequential(
                 nn.Conv2d(self.backbone.fine_channels, d, 3, padding=1, bias=False),
                 nn.BatchNorm2d(d),
@@ -166,8 +169,7 @@ class StepNet(nn.Module):
 
     def _fine(self, tap: torch.Tensor) -> torch.Tensor:
         """Trunk tap -> stride-8 features: the tap itself, or the branch's own blocks on it."""
-        fb = getattr(self, "fine_blocks", None)
-        return tap if fb is None else fb(tap)
+        return tap if self.fine_blocks is None else self.fine_blocks(tap)
 
     def _trunk(self, crops: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = crops.permute(0, 3, 1, 2).float().flip(1)  # NHWC BGR -> NCHW RGB

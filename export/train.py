@@ -149,7 +149,7 @@ def pick_device(name: str) -> torch.device:
 
 
 def make_optimizer(net: StepNet, cfg: TrainConfig) -> torch.optim.Optimizer:
-    own = getattr(net, "fine_blocks", None)  # the keypoint branch's own trunk blocks
+    own = net.fine_blocks  # the keypoint branch's own trunk blocks, if it has them
     trunk = [*net.backbone.parameters(), *(own.parameters() if own is not None else ())]
     bb = [p for p in trunk if p.requires_grad]
     ids = {id(p) for p in bb}

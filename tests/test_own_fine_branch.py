@@ -22,6 +22,8 @@ CFG = NetConfig(num_keypoints=3, crop_size=64, stride=16, kp_stride=8, d_model=3
                 num_heads=4, num_layers=2, ffn_dim=64, tower_width=16, omra_map_width=8,
                 gmsp_width=16, gmsp_upsample=2, kp_trunk="own")
 BOX_KEYS = ("bgm", "ltrb")
+#: the modules only the keypoint outputs depend on (written out here, not imported)
+TRAINED = ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc", "omra_t1", "omra_t2", "omra_out")
 KP_KEYS = ("kgm", "kom")
 
 
@@ -87,8 +89,7 @@ def test_training_the_keypoints_only_leaves_the_box_and_memory_path_bit_identica
     n = freeze_box_path(net)
     trainable = {k for k, p in net.named_parameters() if p.requires_grad}
     assert n == sum(p.numel() for p in net.parameters() if p.requires_grad) > 0
-    assert all(k.split(".")[0] in ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc",
-                                   "omra_t1", "omra_t2", "omra_out") for k in trainable)
+    assert all(k.split(".")[0] in TRAINED for k in trainable)
     opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=1e-3)
     net.train()
     for _ in range(3):
@@ -99,9 +100,9 @@ def test_training_the_keypoints_only_leaves_the_box_and_memory_path_bit_identica
         opt.step()
     cache1, out1 = _outputs(net, batch)
     changed = {k for k, v in net.state_dict().items() if not torch.equal(v, state0[k])}
-    assert changed and all(k.split(".")[0] in ("lateral", "w_kp", "w_kloc", "kp_loc",
-                                               "omra_t1", "omra_t2", "omra_out", "fine_blocks")
-                           for k in changed)
+    assert changed and all(k.split(".")[0] in TRAINED for k in changed)
+    # the own blocks train too (they were copied from a frozen trunk, flags and all)
+    assert any(k.startswith("fine_blocks.") and k.endswith("_conv.weight") for k in changed)
     assert not any(".bn" in k or "running" in k for k in changed if k.startswith("fine_blocks"))
     # the box path's parameters are bit-identical (above); its outputs agree to float
     # rounding (BLAS kernels may round differently between calls on other buffers)
