@@ -21,6 +21,8 @@ __all__ = [
 ]
 
 from .bundle import DEFAULT_MODEL, Bundle, list_bundles, load  # noqa: E402
+from .job import RunSummary, TrackJob, run, track  # noqa: E402
 from .tracker import Tracker, TrackerConfig  # noqa: E402
 
-__all__ += ["DEFAULT_MODEL", "Bundle", "list_bundles", "load", "Tracker", "TrackerConfig"]
+__all__ += ["DEFAULT_MODEL", "Bundle", "list_bundles", "load", "Tracker", "TrackerConfig",
+            "RunSummary", "TrackJob", "run", "track"]

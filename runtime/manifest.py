@@ -171,9 +171,13 @@ def validate_manifest(d: Mapping[str, Any], bundle_dir: Path) -> None:
         _check_number(d["norm_mean"], "norm_mean")
     if "norm_std" in d:
         _check_number(d["norm_std"], "norm_std", 0, False)
-    if "tau" in d:
-        _check_number(d["tau"], "tau", 0, False, 1, False)
-    for key in ("min_update_interval", "num_memory", "d_model"):
+    from .tracker_config import check_block
+
+    old = {k: d[k] for k in ("tau", "min_update_interval") if k in d}  # older manifests
+    check_block(old, "model.json: ")
+    if "tracker" in d:
+        check_block(d["tracker"])
+    for key in ("num_memory", "d_model"):
         if key in d:
             _check_int(d[key], key)
     if "format_version" in d:

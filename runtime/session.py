@@ -71,3 +71,49 @@ class OrtRunner:
             shape = [n] + [int(d) for d in self.frame_graph.inputs[name].shape[1:]]
             out[name] = np.zeros(shape, dtype=np.float32)
         return out
+
+
+def load_runner(bundle: Bundle, threads: int | None = None,
+                precision: str | None = None) -> OrtRunner:
+    """A bundle's graphs loaded once and checked against its manifest (shapes, names).
+
+    The result can be handed to any number of :class:`steptrack.Tracker` (one after another:
+    a batch worker's videos, a live session's restarts).
+
+    Raises:
+        BundleError: a graph is missing, unloadable or does not match the manifest.
+    """
+    from .manifest import check_graphs
+
+    runner = OrtRunner(bundle, threads=threads, precision=precision)
+    check_graphs(bundle.spec, runner.memory_graph.sess, runner.frame_graph.sess,
+                 where=f"bundle {bundle.path}")
+    return runner
+
+
+class RunnerCache:
+    """Loaded runners by bundle folder, precision and thread count, kept while their graph
+    files are unchanged; one process's models (``size`` of them; 0 keeps none)."""
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self.loads = 0  # models loaded (not found here)
+        self._runners: dict[tuple[object, ...], OrtRunner] = {}
+
+    def get(self, bundle: Bundle, threads: int | None = None,
+            precision: str | None = None) -> OrtRunner:
+        """The bundle's runner: a kept one, else loaded (:func:`load_runner`) and kept."""
+        prec = precision or bundle.spec.default_precision
+        stamps = [(st.st_size, st.st_mtime_ns)
+                  for st in (bundle.graph(k, prec).stat() for k in ("memory", "frame"))]
+        key = (str(bundle.path), prec, threads, tuple(stamps))
+        runner = self._runners.get(key)
+        if runner is not None and runner.spec == bundle.spec:
+            return runner
+        runner = load_runner(bundle, threads=threads, precision=prec)
+        self.loads += 1
+        if self.size:
+            if len(self._runners) >= self.size:
+                self._runners.clear()
+            self._runners[key] = runner
+        return runner

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -125,13 +125,15 @@ def _merge_geometry(geometry: CropGeometry | None, flat: Mapping[str, Any]) -> C
     return dataclasses.replace(geometry, **flat) if flat else geometry
 
 
-@dataclass(frozen=True, init=False)
+@dataclass(frozen=True)
 class ModelSpec:
     """Everything the runtime needs to know about a bundle; stored as ``model.json``.
 
     The crop geometry lives in ``geometry``; ``crop_size``, ``stride``, ``box_rule`` and the
-    other geometry names read through to it. The constructor also takes those names as
-    keyword arguments (they replace the fields of ``geometry``), as older callers pass them.
+    other geometry names read through to it. The tracker's settings a bundle chooses are its
+    ``tracker`` block (:mod:`steptrack.tracker_config`; ``tau`` and ``min_update_interval``
+    are their older top-level places, None when the manifest has none). Sequences given as
+    lists are stored as tuples.
     """
 
     name: str
@@ -142,8 +144,8 @@ class ModelSpec:
     flip_pairs: tuple[tuple[int, int], ...] = ()  # left/right keypoints (training flips)
     norm_mean: float = 127.0
     norm_std: float = 128.0
-    tau: float = 0.6
-    min_update_interval: int = 1  # frames between memory updates (1: the paper's rule)
+    tau: float | None = None  # older manifests: tracker.tau
+    min_update_interval: int | None = None  # older manifests: tracker.min_update_interval
     num_memory: int = 2
     d_model: int = 128
     encoder: str = "masked"
@@ -152,68 +154,19 @@ class ModelSpec:
     )
     default_precision: str = "fp32"
     format_version: int = FORMAT_VERSION
+    tracker: dict[str, Any] = field(default_factory=dict)  # TrackerConfig settings
     provenance: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
     export_check: dict[str, Any] = field(default_factory=dict)
 
-    def __init__(
-        self,
-        name: str,
-        keypoints: Sequence[str],
-        skeleton: Sequence[Sequence[int]] = (),
-        oks_sigmas: Sequence[float] = (),
-        geometry: CropGeometry | None = None,
-        flip_pairs: Sequence[Sequence[int]] = (),
-        norm_mean: float = 127.0,
-        norm_std: float = 128.0,
-        tau: float = 0.6,
-        min_update_interval: int = 1,
-        num_memory: int = 2,
-        d_model: int = 128,
-        encoder: str = "masked",
-        files: dict[str, dict[str, str]] | None = None,
-        default_precision: str = "fp32",
-        format_version: int = FORMAT_VERSION,
-        provenance: dict[str, Any] | None = None,
-        metrics: dict[str, Any] | None = None,
-        export_check: dict[str, Any] | None = None,
-        *,
-        crop_size: int | None = None,
-        stride: int | None = None,
-        search_area_factor: float | None = None,
-        sigma_cells: float | None = None,
-        gmsp_upsample: int | None = None,
-        kp_stride: int | None = None,
-        box_rule: BoxRule | None = None,
-    ) -> None:
-        flat = {k: v for k, v in (("crop_size", crop_size), ("stride", stride),
-                                  ("search_area_factor", search_area_factor),
-                                  ("sigma_cells", sigma_cells), ("gmsp_upsample", gmsp_upsample),
-                                  ("kp_stride", kp_stride), ("box_rule", box_rule))
-                if v is not None}
-        values = {
-            "name": name,
-            "keypoints": tuple(keypoints),
-            "skeleton": tuple(tuple(int(i) for i in e) for e in skeleton),
-            "oks_sigmas": tuple(oks_sigmas),
-            "geometry": _merge_geometry(geometry, flat),
-            "flip_pairs": tuple((int(a), int(b)) for a, b in flip_pairs),
-            "norm_mean": norm_mean,
-            "norm_std": norm_std,
-            "tau": tau,
-            "min_update_interval": min_update_interval,
-            "num_memory": num_memory,
-            "d_model": d_model,
-            "encoder": encoder,
-            "files": files if files is not None else {
-                "fp32": {"memory": "memory.onnx", "frame": "frame.onnx"}},
-            "default_precision": default_precision,
-            "format_version": format_version,
-            "provenance": provenance if provenance is not None else {},
-            "metrics": metrics if metrics is not None else {},
-            "export_check": export_check if export_check is not None else {},
+    def __post_init__(self) -> None:
+        norm = {
+            "keypoints": tuple(self.keypoints),
+            "skeleton": tuple(tuple(int(i) for i in e) for e in self.skeleton),
+            "oks_sigmas": tuple(self.oks_sigmas),
+            "flip_pairs": tuple((int(a), int(b)) for a, b in self.flip_pairs),
         }
-        for k, v in values.items():
+        for k, v in norm.items():
             object.__setattr__(self, k, v)
 
     # Geometry read-through (one fact, one place: the values live in ``geometry``).
@@ -254,7 +207,12 @@ class ModelSpec:
         return len(self.keypoints)
 
     def to_json(self) -> str:
-        return json.dumps(dataclasses.asdict(self), indent=2)
+        """The manifest text (the older top-level tracker keys only when set)."""
+        d = dataclasses.asdict(self)
+        for key in ("tau", "min_update_interval"):
+            if d[key] is None:
+                del d[key]
+        return json.dumps(d, indent=2)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ModelSpec:
@@ -279,6 +237,10 @@ class ModelSpec:
         if geo is not None and geometry != geo:
             raise BundleError("model.json: the flat geometry keys "
                               f"{sorted(flat)} disagree with its \"geometry\" object")
+        if "tracker" in d:
+            from .tracker_config import check_block
+
+            d["tracker"] = check_block(d["tracker"])
         try:
             spec = cls(**d, geometry=geometry)
         except TypeError as e:

@@ -16,48 +16,8 @@ import numpy as np
 
 from .encoding import box_ltrb_map, cell_centers, decode, gaussian_map
 from .geometry import Crop, box_iou, center_size_to_xyxy, search_crop, xyxy_center_size
-from .spec import CropGeometry, ModelSpec
-
-
-@dataclass(frozen=True)
-class TrackerConfig:
-    """Tracking-loop settings (all have the paper's or a measured default)."""
-
-    tau: float = 0.6
-    min_update_interval: int = 1
-    lost_threshold: float = 0.25
-    lost_search_scale: float = 1.25
-    size_smoothing: float = 0.5  # weight of the new box size in the search-region size
-    overlap_block_iou: float = 0.5  # refuse a memory update onto another target
-    hold_on_overlap: bool = True  # of two overlapping targets, the one that jumped holds still
-    full_recompute: bool = False  # rerun the memory graph every frame (benchmark / parity)
-    snap_crops: bool = True  # search-region centre to whole pixels, side to a 1% log grid
-    claims: bool = True  # close contact: mask the cells other targets hold (see resolve_claims)
-    reacquire: bool = True  # lost targets: widening whole-frame search (steptrack.reacquire)
-    search_budget: int = 8  # extra crops per frame for all lost targets together
-    search_stride: float = 0.6  # sweep tile spacing, in crop sides (steptrack.reacquire)
-    confirm_frames: int = 2  # consecutive confident frames before a candidate is taken
-
-    def __post_init__(self) -> None:
-        if self.min_update_interval < 1:
-            raise ValueError(f"min_update_interval must be >= 1, got {self.min_update_interval}")
-        if self.search_budget < 1 or self.confirm_frames < 1:
-            raise ValueError("search_budget and confirm_frames must be >= 1, got "
-                             f"{self.search_budget} and {self.confirm_frames}")
-        if not 0 < self.search_stride <= 1:
-            raise ValueError(f"search_stride must be in (0, 1], got {self.search_stride}")
-
-    @classmethod
-    def from_spec(cls, spec: ModelSpec, **overrides: object) -> TrackerConfig:
-        """The bundle's tau and update interval, then ``overrides`` (None values are skipped).
-
-        Example:
-            >>> TrackerConfig.from_spec(bundle.spec, tau=0.5, full_recompute=True)
-        """
-        values: dict[str, object] = {"tau": spec.tau,
-                                     "min_update_interval": spec.min_update_interval}
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        return cls(**values)  # type: ignore[arg-type]
+from .spec import CropGeometry
+from .tracker_config import TrackerConfig
 
 
 @dataclass(frozen=True, eq=False)

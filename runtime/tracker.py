@@ -19,7 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .bundle import Bundle
-from .errors import InputError, ParameterError
+from .errors import InputError
 from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
 from .reacquire import (
     SearchPlan,
@@ -36,7 +36,6 @@ from .step import (
     Estimate,
     MemorySlot,
     TargetState,
-    TrackerConfig,
     advance,
     cells_inside,
     contact_claims,
@@ -54,6 +53,7 @@ from .step import (
     start_state,
     update_due,
 )
+from .tracker_config import TrackerConfig
 
 __all__ = [
     "MemorySlot", "Proposer", "Runner", "Stats", "TargetState", "Tracker", "TrackerConfig",
@@ -156,38 +156,31 @@ class Tracker:
 
     def __init__(
         self,
-        bundle: Bundle | None = None,
-        threads: int | None = None,
-        tau: float | None = None,
-        min_update_interval: int | None = None,
-        precision: str | None = None,
-        runner: Runner | None = None,
+        runner: Runner | Bundle,
         config: TrackerConfig | None = None,
         proposer: Proposer | None = None,
+        *,
+        precision: str | None = None,
+        **options: Any,
     ) -> None:
-        if threads is not None and (isinstance(threads, bool) or int(threads) != threads
-                                    or threads < 1):
-            raise ParameterError("threads", f"{{name}} must be an integer >= 1, got {threads!r}")
-        if tau is not None and not 0.0 < float(tau) < 1.0:
-            raise ParameterError("tau", f"{{name}} must be between 0 and 1 (exclusive), got {tau!r}")
-        if runner is None:
-            if bundle is None:
-                raise ValueError("Tracker needs a bundle or a runner")
-            from .manifest import check_graphs
-            from .session import OrtRunner
+        """Track with loaded graphs (``runner``, e.g. :func:`steptrack.session.load_runner`,
+        reused across trackers), or load them from a :class:`Bundle` (at ``precision``, with
+        the config's ``threads``); ``options`` are :class:`TrackerConfig` settings applied
+        over ``config`` (default: the bundle's, :meth:`TrackerConfig.from_spec`).
 
-            runner = OrtRunner(bundle, threads=threads, precision=precision)
-            check_graphs(bundle.spec, runner.memory_graph.sess, runner.frame_graph.sess,
-                         where=f"bundle {bundle.path}")
+        Raises:
+            ParameterError: a setting out of its range, or an unknown one.
+        """
+        spec = runner.spec
+        config = (config.replace(**options) if config is not None
+                  else TrackerConfig.from_spec(spec, **options))
+        if isinstance(runner, Bundle):
+            from .session import load_runner
+
+            runner = load_runner(runner, threads=config.threads, precision=precision)
         self.runner: Runner = runner
         self.spec = runner.spec
-        overrides: dict[str, Any] = {}
-        if tau is not None:
-            overrides["tau"] = float(tau)
-        if min_update_interval is not None:
-            overrides["min_update_interval"] = int(min_update_interval)
-        self.config = (dataclasses.replace(config, **overrides) if config is not None
-                       else TrackerConfig.from_spec(self.spec, **overrides))
+        self.config = config
         self.proposer = proposer
         self.states: list[TargetState] = []
         self.cache: Arrays = {}

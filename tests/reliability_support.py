@@ -217,7 +217,7 @@ def install_fakes(setattr_, bundle_root: Path) -> list[FakeTracker]:
     ``setattr_`` is ``monkeypatch.setattr`` in tests and ``setattr`` in the child process.
     """
     import steptrack.bundle
-    import steptrack.cli.track as track_cmd
+    import steptrack.job.execute
     from steptrack.errors import BundleError
 
     made: list[FakeTracker] = []
@@ -227,12 +227,12 @@ def install_fakes(setattr_, bundle_root: Path) -> list[FakeTracker]:
             raise BundleError(f"unknown model {str(name)!r}")
         return fake_bundle(bundle_root / str(name), str(name))
 
-    def make_tracker(job):
-        made.append(FakeTracker(job))
+    def make_tracker(plan, runners=None):
+        made.append(FakeTracker(plan))
         return made[-1]
 
     setattr_(steptrack.bundle, "load", load)
-    setattr_(track_cmd, "make_tracker", make_tracker)
+    setattr_(steptrack.job.execute, "make_tracker", make_tracker)
     return made
 
 

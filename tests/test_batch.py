@@ -24,6 +24,7 @@ from pathlib import Path
 
 import cv2
 import pytest
+import steptrack
 from steptrack import cli
 from steptrack.batch.manifest import Entry, load_entries
 from steptrack.batch.tasks import Formats, complete, make_tasks, output_stems
@@ -156,12 +157,14 @@ def test_the_record_resume_compares_names_the_inputs(clips, tmp_path):
 
 def test_one_process_loads_the_model_once_and_reuse_changes_nothing(clips, reference, tmp_path):
     from steptrack.batch import worker
+    from steptrack.session import RunnerCache
 
-    worker._RUNNERS.clear()
     entries = load_entries(clips / "good.csv")
     (tmp_path / ".batch").mkdir()
     tasks = make_tasks(entries, tmp_path, Formats(), 1)
-    results = [worker.run_task(t) for t in tasks]
+    assert all(isinstance(t.job, steptrack.TrackJob) for t in tasks)  # no argv round trip
+    runners = RunnerCache()
+    results = [worker.run_task(t, runners) for t in tasks]
     assert [r["status"] for r in results] == ["done"] * 3
     assert [r["model_loaded"] for r in results] == [True, False, False]
     for name in NAMES:

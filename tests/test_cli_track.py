@@ -1,7 +1,7 @@
 """``steptrack track`` end to end: bad inputs fail cleanly, good runs and --resume.
 
 Two layers: in-process runs with a small fake tracker (put in through the command's
-``make_tracker`` seam) on a synthetic video, and subprocess runs of the real CLI on the fly
+``steptrack.job.execute.make_tracker`` seam) on a synthetic video, and subprocess runs of the real CLI on the fly
 video with the shipped 'flies' bundle.
 """
 
@@ -19,10 +19,12 @@ import numpy as np
 import pytest
 import steptrack.bundle
 import steptrack.cli.track as track_cmd
+import steptrack.job.execute
 from steptrack import cli
 from steptrack.geometry import xywh_to_xyxy
 from steptrack.io.tracks import last_complete_frame, partial_path
 from steptrack.io.tracks_read import read_tracks
+from steptrack.job.plan import Plan
 from steptrack.results import FrameResult, TargetResult
 from steptrack.spec import ModelSpec
 
@@ -37,7 +39,7 @@ FLY_SLP = FLY_DIR / "20190128_113421.120s.predictions.slp"
 class FakeTracker:
     """Moves each box by the frame's mean level; keypoints at box corners."""
 
-    def __init__(self, job: track_cmd.TrackJob) -> None:
+    def __init__(self, job: Plan) -> None:
         self.job = job
         self.k = len(job.bundle.spec.keypoints)
         self.calls: list[tuple[str, int]] = []
@@ -90,12 +92,12 @@ def fake(monkeypatch, tmp_path):
             raise steptrack.bundle.BundleError(f"unknown model {name!r}")
         return bundle
 
-    def make_tracker(job: track_cmd.TrackJob) -> FakeTracker:
-        made.append(FakeTracker(job))
+    def make_tracker(plan: Plan, runners=None) -> FakeTracker:
+        made.append(FakeTracker(plan))
         return made[-1]
 
     monkeypatch.setattr(steptrack.bundle, "load", load)
-    monkeypatch.setattr(track_cmd, "make_tracker", make_tracker)
+    monkeypatch.setattr(steptrack.job.execute, "make_tracker", make_tracker)
     monkeypatch.chdir(tmp_path)
     return made
 
@@ -161,15 +163,18 @@ def test_job_carries_the_options(fake, video, tmp_path):
         "--min-update-interval", "2", "--pcutoff", "0.2", "--out", "j.csv", "--quiet",
     )  # fmt: skip
     assert rc == 0
-    job = fake[0].job
-    assert isinstance(job, track_cmd.TrackJob)
-    assert (job.start, job.max_frames, job.threads, job.tau) == (2, 3, 3, 0.4)
-    assert (job.min_update_interval, job.pcutoff, job.precision) == (2, 0.2, "fp32")
-    assert job.ids == ("0", "1") and job.boxes.tolist() == [[10, 10, 30, 20], [80, 60, 20, 20]]
-    assert job.outputs.tracks == Path("j.csv") and job.outputs.overlay is None
-    assert job.resume_after is None and job.quiet
+    plan = fake[0].job
+    assert isinstance(plan, Plan) and isinstance(plan.job, steptrack.TrackJob)
+    cfg = plan.config
+    assert (plan.start, plan.job.max_frames, cfg.threads, cfg.tau) == (2, 3, 3, 0.4)
+    assert (cfg.min_update_interval, cfg.pcutoff, plan.precision) == (2, 0.2, "fp32")
+    assert plan.targets == ("0", "1")
+    assert plan.boxes.tolist() == [[10, 10, 30, 20], [80, 60, 20, 20]]
+    assert plan.outputs.tracks == Path("j.csv") and plan.outputs.overlay is None
+    assert plan.resume_after is None and plan.job.quiet
+    assert plan.record["tracker"] == cfg.values() and plan.record["start"] == 2
     with pytest.raises(AttributeError):
-        job.start = 0  # frozen
+        plan.start = 0  # frozen
     assert read_tracks(tmp_path / "j.csv").frames.tolist() == [2, 3, 4]
 
 
@@ -248,18 +253,19 @@ def write_run_record(*argv: object) -> None:
     """The run record a ``steptrack track`` with ``argv`` would write (built by its checks)."""
     import argparse
 
-    from steptrack.cli.track_checks import given_boxes, resolve_start_frame
-    from steptrack.cli.track_record import record_path
     from steptrack.io.video import VideoReader
+    from steptrack.job.checks import given_boxes, resolve_start_frame
+    from steptrack.job.plan import build_plan
+    from steptrack.job.record import record_path
 
     parser = argparse.ArgumentParser()
     track_cmd.add_arguments(parser)
-    args = parser.parse_args([str(a) for a in argv])
-    specs = given_boxes(args)
-    start = resolve_start_frame(args, specs)
-    with VideoReader(args.video, start_frame=start, max_frames=args.max_frames) as reader:
-        job = track_cmd.build_job(args, specs, start, reader)
-    record_path(job.outputs.tracks).write_text(json.dumps(job.record))
+    job = track_cmd.job_from_args(parser.parse_args([str(a) for a in argv]))
+    specs = given_boxes(job)
+    start = resolve_start_frame(job, specs)
+    with VideoReader(job.source, start_frame=start, max_frames=job.max_frames) as reader:
+        plan = build_plan(job, specs, start, reader)
+    record_path(plan.outputs.tracks).write_text(json.dumps(plan.record))
 
 
 def test_fake_resume_equals_uninterrupted(fake, video, tmp_path):
@@ -376,7 +382,7 @@ def test_fake_pcutoff_defaults_to_the_bundles(where, fake, video, tmp_path, monk
     with caplog.at_level(logging.INFO, logger="steptrack"):
         assert _track(*args, "--out", "d.csv") == 0
     job = fake[-1].job
-    assert job.pcutoff == 0.6 and job.record["pcutoff"] == 0.6
+    assert job.config.pcutoff == 0.6 and job.record["tracker"]["pcutoff"] == 0.6
     assert "below 0.6 are written as NaN: the pcutoff model 'fake' recorded" in caplog.text
     kp = read_tracks(tmp_path / "d.csv").keypoints
     low = kp[..., 2] < 0.6
@@ -385,7 +391,7 @@ def test_fake_pcutoff_defaults_to_the_bundles(where, fake, video, tmp_path, monk
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="steptrack"):
         assert _track(*args, "--pcutoff", "0.2", "--out", "e.csv") == 0  # the flag wins
-    assert fake[-1].job.pcutoff == 0.2 and "recorded" not in caplog.text
+    assert fake[-1].job.config.pcutoff == 0.2 and "recorded" not in caplog.text
     assert np.isfinite(read_tracks(tmp_path / "e.csv").keypoints[..., :2]).sum() > (~low).sum() * 2
 
 
@@ -393,7 +399,7 @@ def test_fake_pcutoff_without_a_recorded_one_and_a_bad_one(fake, video, tmp_path
                                                            capsys):
     args = [video, "--model", "fake", "--box", "10,10,30,20", "--max-frames", "3", "--quiet"]
     assert _track(*args, "--out", "n.csv") == 0
-    assert fake[-1].job.pcutoff is None
+    assert fake[-1].job.config.pcutoff is None
     assert np.isfinite(read_tracks(tmp_path / "n.csv").keypoints).all()
     _fake_bundle_with(monkeypatch, tmp_path, {"pcutoff": 4})
     assert _track(*args, "--out", "b.csv") == 2

@@ -143,13 +143,14 @@ def test_files_image_folder_frames_by_position(tmp_path: Path):
 
 
 def test_files_model_sigmas_and_box_rule(tmp_path: Path):
-    from steptrack.spec import BoxRule, ModelSpec
+    from steptrack.spec import CropGeometry, ModelSpec
 
     gt = _dlc_folder(tmp_path)
     bundle = tmp_path / "bundle"
     bundle.mkdir()
     spec = ModelSpec(
-        name="m", keypoints=("tail", "nose"), oks_sigmas=(0.2, 0.1), box_rule=BoxRule(0.0, 1.0)
+        name="m", keypoints=("tail", "nose"), oks_sigmas=(0.2, 0.1),
+        geometry=CropGeometry(pad_frac=0.0, min_pad_px=1.0),
     )
     (bundle / "model.json").write_text(spec.to_json())
     kp = np.array([[10.0, 10.0], [50.0, 30.0]])

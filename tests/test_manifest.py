@@ -62,7 +62,7 @@ def _bad(d: dict, case: str, folder: Path) -> tuple[dict, str]:
         return d, "one sigma per keypoint"
     if case == "tau_5":
         d["tau"] = 5
-        return d, "tau must be a finite number in (0, 1)"
+        return d, "tau must be between 0 and 1 (exclusive)"
     if case == "norm_std_0":
         d["norm_std"] = 0
         return d, "norm_std must be a finite number > 0"

@@ -530,8 +530,8 @@ def test_d7_api_step_on_a_frame_of_another_size_is_refused():
         ({"tau": 5}, "tau must be between 0 and 1"),
         ({"tau": 0.0}, "tau must be between 0 and 1"),
         ({"tau": 1.0}, "tau must be between 0 and 1"),
-        ({"threads": -2}, "threads must be an integer >= 1, got -2"),
-        ({"threads": 0}, "threads must be an integer >= 1, got 0"),
+        ({"threads": -2}, "threads must be between 1 and [0-9]+, got -2"),
+        ({"threads": 0}, "threads must be between 1 and [0-9]+, got 0"),
     ],
 )
 def test_d13_api_tau_and_threads_out_of_range_are_refused(kwargs, words):

@@ -42,16 +42,19 @@ def test_manifest_round_trip_writes_one_geometry_object():
     assert again.geometry.kp_feature_size == 28 and again.kp_stride == 8
 
 
-def test_flat_constructor_keywords_and_export_style_rebuild():
-    spec = ModelSpec(name="m", keypoints=("a", "b"), crop_size=192, stride=16,
-                     search_area_factor=2.5, sigma_cells=0.8, box_rule=BoxRule(0.2, 4.0))
-    assert spec.geometry == CropGeometry(192, 16, 2.5, 0.8, 2, 0.2, 4.0, 16)
-    # what export does: rebuild from the instance dict with the box rule as a dict
-    again = ModelSpec.from_dict({**spec.__dict__, "box_rule": spec.box_rule.__dict__,
-                                 "export_check": {"max_abs_diff": 0.0}})
-    assert again.geometry == spec.geometry and again.export_check == {"max_abs_diff": 0.0}
+def test_constructor_takes_the_geometry_and_the_v1_manifest_keys_still_read():
+    geo = CropGeometry(192, 16, 2.5, 0.8, 2, 0.2, 4.0, 16)
+    spec = ModelSpec(name="m", keypoints=["a", "b"], skeleton=[[0, 1]], geometry=geo)
+    assert spec.keypoints == ("a", "b") and spec.skeleton == ((0, 1),)  # lists -> tuples
+    with pytest.raises(TypeError):
+        ModelSpec(name="m", keypoints=("a",), crop_size=192)  # the flat path is gone
+    # a format-1 manifest carries the geometry as flat keys and a box_rule object
+    d = {k: v for k, v in json.loads(spec.to_json()).items() if k != "geometry"}
+    flat = {"crop_size": 192, "stride": 16, "search_area_factor": 2.5, "sigma_cells": 0.8,
+            "gmsp_upsample": 2, "kp_stride": 16, "box_rule": {"pad_frac": 0.2, "min_pad_px": 4.0}}
+    again = ModelSpec.from_dict({**d, **flat, "format_version": 1})
+    assert again.geometry == geo and again.box_rule == BoxRule(0.2, 4.0)
     assert dataclasses.replace(spec, min_update_interval=3).geometry == spec.geometry
-    assert dataclasses.replace(spec, crop_size=224).geometry.crop_size == 224
 
 
 def test_geometry_and_flat_keys_must_agree():

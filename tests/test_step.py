@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from steptrack.errors import ParameterError
 from steptrack.geometry import Crop, search_crop, xywh_to_xyxy
 from steptrack.spec import CropGeometry
 from steptrack.step import (
@@ -417,7 +418,7 @@ def test_config_from_spec_and_overrides():
     assert Tracker(runner=r).config == TrackerConfig.from_spec(spec)
     tr = Tracker(runner=r, tau=0.5, config=TrackerConfig(min_update_interval=3))
     assert (tr.config.tau, tr.config.min_update_interval) == (0.5, 3)  # given config + tau
-    with pytest.raises(ValueError, match="min_update_interval"):
+    with pytest.raises(ParameterError, match="min_update_interval must be >= 1"):
         TrackerConfig.from_spec(spec, min_update_interval=0)
 
 

@@ -4,13 +4,11 @@ runner in tests/test_step.py covers the branches that need known scores)."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 from steptrack.encoding import box_ltrb_map, gaussian_map
-from steptrack.errors import InputError
+from steptrack.errors import InputError, ParameterError
 from steptrack.geometry import search_crop, warp_crop, xywh_to_xyxy
 from steptrack.results import FrameResult
 from steptrack.spec import CropGeometry, ModelSpec
@@ -23,6 +21,15 @@ from steptrack.tracker import (
 )
 
 # ------------------------------------------------------------------ pure rules
+
+
+def every_frame(**settings) -> TrackerConfig:
+    """A config whose tau (-1, below the range a TrackerConfig allows) lets every frame
+    qualify for a memory update: the random network's box scores are exactly 0."""
+    cfg = TrackerConfig(**settings)
+    object.__setattr__(cfg, "tau", -1.0)
+    return cfg
+
 
 
 @pytest.mark.parametrize(
@@ -170,7 +177,7 @@ def test_tracker_runs_and_counts_updates(runner):
     # tau < 0: every frame qualifies, so the interval alone decides (frames 3, 6, 9); the
     # random network scores below the lost threshold, and a lost target under re-acquisition
     # would wait for a sighting instead of updating
-    cfg = TrackerConfig(tau=-1.0, min_update_interval=3, reacquire=False)
+    cfg = every_frame(min_update_interval=3, reacquire=False)
     tr, results = _run(runner, cfg, frames)
     _check_result(results[0], 0)
     # init: the given boxes come back and memory is built for every target
@@ -214,9 +221,9 @@ def test_tracker_default_rule_flags_match_stats(runner):
 
 def test_full_recompute_matches_cached(runner):
     frames = _frames()
-    for base in (TrackerConfig(tau=-1.0, min_update_interval=3), TrackerConfig()):
-        _, cached = _run(runner, base, frames)
-        tr_full, full = _run(runner, dataclasses.replace(base, full_recompute=True), frames)
+    for make in (lambda **kw: every_frame(min_update_interval=3, **kw), TrackerConfig):
+        _, cached = _run(runner, make(), frames)
+        tr_full, full = _run(runner, make(full_recompute=True), frames)
         assert tr_full.stats.memory_runs >= 10
         for a, b in zip(cached, full):
             for ta, tb in zip(a, b):
@@ -249,7 +256,7 @@ def test_top_down_crops_from_given_boxes(runner):
 
     frames = _frames(4)
     rec = _Recorder(runner)
-    tr = Tracker(runner=rec, config=TrackerConfig(tau=-1.0))
+    tr = Tracker(runner=rec, config=every_frame())
     tr.init(frames[0], BOXES, ids=["a", "b"])
     given = BOXES + np.array([[6.0, 3.0, 4.0, 0.0], [-4.0, 2.0, 0.0, 6.0]])
     res = tr.step(frames[1], boxes_xywh=given)
@@ -277,7 +284,7 @@ def test_top_down_crops_from_given_boxes(runner):
 
 def test_reinit_restarts_memory(runner):
     frames = _frames()
-    tr, _ = _run(runner, TrackerConfig(tau=-1.0), frames[:6])
+    tr, _ = _run(runner, every_frame(), frames[:6])
     before = {k: v.copy() for k, v in tr.cache.items()}
     runs, upd = tr.stats.memory_runs, tr.stats.memory_target_runs
     new_box = np.array([100.0, 50.0, 24.0, 22.0])
@@ -292,7 +299,7 @@ def test_reinit_restarts_memory(runner):
     # target 0 is untouched, target 1's cache equals a fresh init with that box
     for k in before:
         np.testing.assert_array_equal(tr.cache[k][0], before[k][0])
-    fresh = Tracker(runner=runner, config=TrackerConfig(tau=-1.0))
+    fresh = Tracker(runner=runner, config=every_frame())
     fresh.init(frames[6], new_box[None])
     for k in before:
         np.testing.assert_allclose(tr.cache[k][1], fresh.cache[k][0], atol=1e-5)
@@ -313,7 +320,7 @@ def test_tracker_input_errors(runner):
         tr.init(f, BOXES, ids=["x", "x"])
     with pytest.raises(InputError, match="outside"):
         tr.init(f, [[500, 10, 10, 10]])
-    with pytest.raises(ValueError):
+    with pytest.raises(ParameterError, match="min_update_interval must be >= 1, got 0"):
         Tracker(runner=runner, min_update_interval=0)
     # grayscale frames are accepted
     res = tr.init(f[:, :, 0], BOXES)

@@ -1,10 +1,10 @@
 """Many videos, one call: ``steptrack batch`` on a Dask cluster (needs ``steptrack[batch]``).
 
 - :mod:`.manifest` reads what to track (a manifest CSV, a folder or a glob of videos);
-- :mod:`.tasks` turns each video into a :class:`~steptrack.batch.tasks.Task` (the
-  ``steptrack track`` arguments, the output names, what ``--resume`` compares) and writes
-  ``summary.csv``;
-- :mod:`.worker` runs one task on a worker: the same :func:`steptrack.cli.track.run` as
+- :mod:`.tasks` turns each video into a :class:`~steptrack.batch.tasks.Task` (its
+  :class:`~steptrack.job.TrackJob`, the output names, what ``--resume`` compares) and
+  writes ``summary.csv``;
+- :mod:`.worker` runs one task's job on a worker: the same :func:`steptrack.job.run` as
   ``steptrack track``, with the model loaded once per worker process;
 - :mod:`.run` schedules the tasks on a ``LocalCluster`` or an existing scheduler.
 

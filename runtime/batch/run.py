@@ -61,6 +61,7 @@ class BatchOptions:
         resume: skip videos whose outputs are complete and whose record matches.
         retries: how many more times a video is tried after its task failed.
         formats: the outputs besides the tracks CSV.
+        static_camera: every video's camera is still (lost targets on background blobs).
         quiet: no progress bar.
     """
 
@@ -71,6 +72,7 @@ class BatchOptions:
     resume: bool = False
     retries: int = 2
     formats: Formats = field(default_factory=Formats)
+    static_camera: bool = False
     quiet: bool = False
 
 
@@ -182,7 +184,8 @@ def run_batch(entries: Sequence[Entry], options: BatchOptions) -> BatchResult:
         (out / STATE_DIR).mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"{out}: cannot make the output folder ({e.strerror})") from None
-    tasks = make_tasks(entries, out, options.formats, options.threads_per_worker)
+    tasks = make_tasks(entries, out, options.formats, options.threads_per_worker,
+                       options.static_camera)
     rows, todo = plan(tasks, options.resume)
     summary = out / SUMMARY_NAME
     t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""One task per video: its ``steptrack track`` arguments, output names, record and summary.
+"""One task per video: its tracking job, output names, record and summary.
 
 A task's outputs are ``DIR/<name>.tracks.csv`` plus the chosen formats (``<name>.dlc.h5``
 or ``.dlc.csv``, ``<name>.slp``, ``<name>.overlay.mp4``), where ``<name>`` is the video's
@@ -22,9 +22,11 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from ..bundle import DEFAULT_MODEL
 from ..errors import StepError
 from ..io.atomic import write_text
 from ..io.tracks import partial_path
+from ..job import TrackJob
 from .manifest import Entry
 
 STATE_DIR = ".batch"
@@ -52,7 +54,7 @@ class Task:
         video: the video as given (absolute).
         name: the unique output stem.
         out_dir: the output folder (absolute).
-        argv: the ``steptrack track`` arguments of the run (without ``--resume``).
+        job: the tracking job (:class:`steptrack.job.TrackJob`, ``resume`` off).
         formats: the outputs besides the tracks CSV.
         fingerprint: what the outputs depend on (JSON text), compared by ``--resume``.
         resume: continue the ``.partial`` of an interrupted run.
@@ -62,7 +64,7 @@ class Task:
     video: str
     name: str
     out_dir: str
-    argv: tuple[str, ...]
+    job: TrackJob | None = None
     formats: Formats = field(default_factory=Formats)
     fingerprint: str = ""
     resume: bool = False
@@ -148,7 +150,8 @@ def _model_stamp(model: str | None) -> dict[str, object]:
     return {"model": str(b.path), "model_json": _sha256(b.path / "model.json")}
 
 
-def fingerprint(entry: Entry, models: dict[str | None, dict[str, object]] | None = None) -> str:
+def fingerprint(entry: Entry, models: dict[str | None, dict[str, object]] | None = None,
+                static_camera: bool = False) -> str:
     """What a run's outputs depend on, as JSON text (thread counts and formats aside).
 
     Args:
@@ -166,44 +169,39 @@ def fingerprint(entry: Entry, models: dict[str | None, dict[str, object]] | None
         **models[entry.model],
         "start_frame": entry.start_frame,
         "max_frames": entry.max_frames,
+        **({"static_camera": True} if static_camera else {}),  # older records lack it
     }
     return json.dumps(d, sort_keys=True)
 
 
-def track_argv(entry: Entry, task: Task, threads: int | None) -> tuple[str, ...]:
-    """The ``steptrack track`` arguments of one video (every path absolute)."""
-    argv = [str(entry.video), "--out", str(task.tracks), "--quiet"]
-    if entry.boxes is not None:
-        argv += ["--boxes", str(entry.boxes)]
-    else:
-        argv += ["--init", "auto", "--targets", str(entry.targets)]
-    if entry.model is not None:
-        argv += ["--model", entry.model]
-    if entry.start_frame is not None:
-        argv += ["--start-frame", str(entry.start_frame)]
-    if entry.max_frames is not None:
-        argv += ["--max-frames", str(entry.max_frames)]
-    if threads is not None:
-        argv += ["--threads", str(threads)]
-    if task.formats.dlc is not None:
-        argv += ["--dlc", str(task.path(f".dlc.{task.formats.dlc}"))]
-    if task.formats.slp:
-        argv += ["--slp", str(task.path(".slp"))]
-    if task.formats.overlay:
-        argv += ["--video-out", str(task.path(".overlay.mp4"))]
-    return tuple(argv)
+def track_job(entry: Entry, task: Task, threads: int | None,
+              static_camera: bool = False) -> TrackJob:
+    """The tracking job of one video (every path absolute; progress bar off)."""
+    f = task.formats
+    return TrackJob(
+        source=entry.video, boxes=entry.boxes, targets=entry.targets if entry.init else None,
+        model=entry.model or DEFAULT_MODEL, out=task.tracks,
+        dlc=task.path(f".dlc.{f.dlc}") if f.dlc is not None else None,
+        slp=task.path(".slp") if f.slp else None,
+        video_out=task.path(".overlay.mp4") if f.overlay else None,
+        start_frame=entry.start_frame, max_frames=entry.max_frames,
+        static_camera=static_camera, quiet=True,
+        settings={} if threads is None else {"threads": threads},
+    )  # fmt: skip
 
 
 def make_tasks(
-    entries: Sequence[Entry], out_dir: Path, formats: Formats, threads: int | None
+    entries: Sequence[Entry], out_dir: Path, formats: Formats, threads: int | None,
+    static_camera: bool = False,
 ) -> list[Task]:
     """One task per entry, in order."""
     out = str(Path(out_dir).resolve())
     tasks = []
     models: dict[str | None, dict[str, object]] = {}
     for i, (entry, name) in enumerate(zip(entries, output_stems([e.video for e in entries]))):
-        t = Task(i, str(entry.video), name, out, (), formats, fingerprint(entry, models))
-        tasks.append(replace(t, argv=track_argv(entry, t, threads)))
+        stamp = fingerprint(entry, models, static_camera)
+        t = Task(i, str(entry.video), name, out, None, formats, stamp)
+        tasks.append(replace(t, job=track_job(entry, t, threads, static_camera)))
     return tasks
 
 
@@ -232,7 +230,7 @@ def complete(task: Task) -> dict | None:
 def write_record(task: Task, frames: int, targets: int, seconds: float) -> None:
     """Record the finished run (written last, so a record means complete outputs)."""
     d = {"fingerprint": task.fingerprint, "frames": frames, "targets": targets,
-         "seconds": round(seconds, 3), "argv": list(task.argv)}  # fmt: skip
+         "seconds": round(seconds, 3)}  # fmt: skip
     write_text(task.record, json.dumps(d, indent=1) + "\n")
 
 

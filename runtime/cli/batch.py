@@ -3,7 +3,8 @@
 MANIFEST is a CSV (``video`` plus optional ``boxes``, ``init``, ``targets``, ``model``,
 ``start_frame``, ``max_frames``), a folder of videos or a glob; ``--boxes``, ``--init auto
 --targets N``, ``--model``, ``--start-frame`` and ``--max-frames`` fill what a row leaves
-empty. Each video is one ``steptrack track`` run on a worker; ``DIR/summary.csv`` has a row
+empty. Each video is one tracking job (:class:`steptrack.job.TrackJob`, what
+``steptrack track`` runs) on a worker; ``DIR/summary.csv`` has a row
 per video. Exit status 0 when every video is done or skipped, 1 when any failed, 2 on bad
 input (a one-line error, nothing tracked).
 """
@@ -62,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     each.add_argument("--model", metavar="NAME|DIR", help="shipped model name or bundle folder")
     each.add_argument("--start-frame", type=int, metavar="N", help="first frame")
     each.add_argument("--max-frames", type=int, metavar="N", help="track at most N frames")
+    each.add_argument(
+        "--static-camera", action="store_true",
+        help="the cameras do not move: lost targets are looked for on background blobs first",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -124,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         retries=args.retries,
         formats=Formats(dlc=args.dlc, slp=args.slp, overlay=args.video_out),
+        static_camera=args.static_camera,
         quiet=args.quiet,
     )
     result = run_batch(entries, options)

@@ -1,8 +1,9 @@
 """``steptrack demo [--out DIR] [--quiet]``: track the bundled sample clip.
 
 The clip (150 frames of two flies, see ``steptrack/data/README.md``) is tracked from its
-boxes file with the default bundle, exactly as ``steptrack track`` would: the outputs are
-``DIR/demo.tracks.csv`` and ``DIR/demo.overlay.mp4``.
+boxes file with the default bundle by the job ``steptrack track`` runs
+(:func:`steptrack.job.run`): the outputs are ``DIR/demo.tracks.csv`` and
+``DIR/demo.overlay.mp4``.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from importlib import resources
 from pathlib import Path
 
 from ..errors import InputError
-from . import track
+from .common import log_level
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,10 +38,9 @@ def run(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         video = stack.enter_context(resources.as_file(data / DEMO_VIDEO))
         boxes = stack.enter_context(resources.as_file(data / DEMO_BOXES))
-        argv = [
-            str(video), "--boxes", str(boxes), "--out", str(out / "demo.tracks.csv"),
-            "--video-out", str(out / "demo.overlay.mp4"), *(["--quiet"] if args.quiet else []),
-        ]  # fmt: skip
-        parser = argparse.ArgumentParser(prog="steptrack demo")
-        track.add_arguments(parser)
-        return track.run(parser.parse_args(argv))
+        from ..job import TrackJob, run
+
+        log_level(bool(args.quiet))
+        run(TrackJob(video, boxes, out=out / "demo.tracks.csv",
+                     video_out=out / "demo.overlay.mp4", quiet=bool(args.quiet)))
+        return 0

@@ -47,11 +47,17 @@ def describe(b: Bundle) -> list[str]:
         edges = ", ".join(f"{s.keypoints[a]}-{s.keypoints[c]}" for a, c in s.skeleton)
         lines.append(f"skeleton:      {edges}")
     precs = [p + (" (default)" if p == s.default_precision else "") for p in s.files]
+    from ..tracker_config import TrackerConfig
+
+    cfg = TrackerConfig.from_spec(s)
+    cut = "none" if cfg.pcutoff is None else f"{cfg.pcutoff:g}"
     lines += [
         f"crop size:     {s.crop_size} px (stride {s.stride}, "
         f"{s.feature_size}x{s.feature_size} cells)",
         f"search area:   {s.search_area_factor:g} x box size",
-        f"memory:        {s.num_memory} frames, update threshold tau {s.tau:g}",
+        f"memory:        {s.num_memory} frames, update threshold tau {cfg.tau:g}, at most "
+        f"every {cfg.min_update_interval} frame(s)",
+        f"pcutoff:       {cut}",
         f"box rule:      pad {s.box_rule.pad_frac:g} of extent, "
         f"at least {s.box_rule.min_pad_px:g} px",
         f"precisions:    {', '.join(precs)}",

@@ -1,12 +1,37 @@
-"""The arguments of ``steptrack track`` (also parsed by ``steptrack demo`` and ``batch``)."""
+"""The arguments of ``steptrack track``; the tracker's options come from its settings.
+
+Every :class:`~steptrack.TrackerConfig` setting declared with ``cli=True`` is an option
+(``--`` + its name with dashes), with the setting's help text: declaring one adds it here.
+"""
 
 from __future__ import annotations
 
 import argparse
 
 from ..bundle import DEFAULT_MODEL
+from ..job.execute import OVERLAY_PCUTOFF
+from ..tracker_config import settings
 
-OVERLAY_PCUTOFF = 0.5  # keypoints below this are drawn hollow when no pcutoff applies
+
+def option(name: str) -> str:
+    """The option of a library parameter: ``max_frames`` -> ``--max-frames``."""
+    return "--" + name.replace("_", "-")
+
+
+def add_settings(parser: argparse.ArgumentParser) -> list[str]:
+    """An option per command-line tracker setting; their names."""
+    names = []
+    for name, s in settings().items():
+        if not s.cli:
+            continue
+        kw: dict[str, object] = {"help": s.help}
+        if s.kind is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        else:
+            kw.update(type=s.kind, metavar=s.metavar)
+        parser.add_argument(option(name), dest=name, default=None, **kw)  # type: ignore[arg-type]
+        names.append(name)
+    return names
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,26 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--start-frame", type=int, metavar="N", help="first frame (default 0)")
     parser.add_argument("--max-frames", type=int, metavar="N", help="track at most N frames")
-    parser.add_argument(
-        "--pcutoff",
-        type=float,
-        metavar="P",
-        help="write keypoints scoring below P as NaN (scores kept); default: the pcutoff the "
-        "bundle recorded from its training labels (a DeepLabCut config.yaml), else none",
-    )
-    parser.add_argument(
-        "--threads", type=int, metavar="N",
-        help="onnxruntime threads, 1 to 4 x the CPU count (default: the CPU count, at most 8)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--tau", type=float, metavar="T", help="memory-update threshold, 0 < T < 1"
-    )
-    parser.add_argument(
-        "--min-update-interval",
-        type=int,
-        metavar="N",
-        help="at most one memory update every N frames (default: the bundle's)",
-    )
+    parser.set_defaults(_settings=add_settings(parser))
     parser.add_argument(
         "--reinit",
         metavar="FILE",

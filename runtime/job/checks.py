@@ -1,36 +1,31 @@
-"""The checks behind a :class:`steptrack.cli.track.TrackJob`: options to validated values.
+"""The checks behind a job's plan (:mod:`steptrack.job.plan`): asked-for values to checked ones.
 
-Each function checks one part of ``steptrack track``'s options (numbers, boxes, start
-frame, outputs, reinit, resume) and raises a one-line :class:`InputError` naming the option
-or file; none of them creates a file (:func:`check_partial` only cuts a torn last line off
-the ``.partial`` it is about to continue, under the run's lock). The run record that
-``--resume`` compares is :mod:`steptrack.cli.track_record`.
+Each function checks one part of a :class:`~steptrack.job.TrackJob` against the files
+(boxes, start frame, outputs, reinit, resume) and raises a one-line :class:`InputError`
+naming the value or file; none of them creates a file (:func:`check_partial` only cuts a
+torn last line off the ``.partial`` it is about to continue, under the run's lock). The
+run record that ``resume`` compares is :mod:`steptrack.job.record`.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import BundleError, InputError
+from ..errors import InputError, ParameterError
 from ..io.atomic import lock_path
-from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file, parse_box
+from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file
 from ..io.tracks import partial_path
-from .track_record import record_path
+from .record import record_path
+from .request import TrackJob
 
 VIDEO_OUT_SUFFIXES = (".mp4", ".avi", ".mov", ".m4v", ".mkv")
-
-
-def max_threads() -> int:
-    """The largest ``--threads``: 4 x the CPU count (more threads only oversubscribe)."""
-    return 4 * (os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -60,65 +55,31 @@ class Outputs:
         ] + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
 
 
-def check_numbers(args: argparse.Namespace) -> None:
-    """Ranges of the numeric options and exactly one way of giving the targets."""
-    if args.start_frame is not None and args.start_frame < 0:
-        raise InputError(f"--start-frame must be >= 0, got {args.start_frame}")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise InputError(f"--max-frames must be >= 1, got {args.max_frames}")
-    if args.pcutoff is not None and not 0.0 <= args.pcutoff <= 1.0:
-        raise InputError(f"--pcutoff must be between 0 and 1, got {args.pcutoff}")
-    if args.threads is not None and not 1 <= args.threads <= max_threads():
-        raise InputError(
-            f"--threads must be between 1 and {max_threads()} (4 x the {os.cpu_count() or 1} "
-            f"CPUs), got {args.threads}"
-        )
-    if args.tau is not None and not 0.0 < args.tau < 1.0:
-        raise InputError(f"--tau must be between 0 and 1 (exclusive), got {args.tau}")
-    if args.min_update_interval is not None and args.min_update_interval < 1:
-        raise InputError(f"--min-update-interval must be >= 1, got {args.min_update_interval}")
-    given = [
-        n for n, v in (("--box", args.box), ("--boxes", args.boxes), ("--init", args.init)) if v
-    ]
-    if len(given) != 1:
-        raise InputError(
-            "give the targets with exactly one of --box, --boxes or --init auto"
-            + (f" (got {' and '.join(given)})" if given else "")
-        )
-    if args.init and (args.targets is None or args.targets < 1):
-        raise InputError("--init auto needs --targets N (N >= 1)")
-    if not args.init and (args.targets is not None or args.init_frame is not None):
-        raise InputError("--targets and --init-frame go with --init auto")
+def given_boxes(job: TrackJob) -> list[BoxSpec] | None:
+    """The job's boxes, read from its boxes file (None: automatic initialisation)."""
+    if isinstance(job.boxes, Path):
+        return load_boxes_file(job.boxes)
+    return None if job.boxes is None else list(job.boxes)
 
 
-def given_boxes(args: argparse.Namespace) -> list[BoxSpec] | None:
-    """The ``--box`` / ``--boxes`` targets (None with ``--init auto``)."""
-    if args.box:
-        return [
-            BoxSpec(str(i), parse_box(b.replace(" ", "").split(","), f"--box {b!r}"))
-            for i, b in enumerate(args.box)
-        ]
-    if args.boxes:
-        return load_boxes_file(args.boxes)
-    return None
-
-
-def resolve_start_frame(args: argparse.Namespace, specs: list[BoxSpec] | None) -> int:
-    """``--start-frame``, the boxes file's frame or ``--init-frame`` (they must agree); 0."""
-    start = args.start_frame
+def resolve_start_frame(job: TrackJob, specs: list[BoxSpec] | None) -> int:
+    """The start frame, the boxes file's frame or the auto-init frame (they must agree); 0."""
+    start = job.start_frame
     frames = {s.frame for s in specs or [] if s.frame is not None}
     if len(frames) > 1:
-        raise InputError(f"{args.boxes}: boxes are for different frames {sorted(frames)}")
+        raise InputError(f"{job.boxes}: boxes are for different frames {sorted(frames)}")
     if frames:
         (bf,) = frames
         if start is None:
             start = bf
         elif bf != start:
-            raise InputError(f"{args.boxes}: boxes are for frame {bf} but --start-frame is {start}")
-    if args.init and args.init_frame is not None:
-        if start is not None and start != args.init_frame:
-            raise InputError(f"--init-frame {args.init_frame} and --start-frame {start} differ")
-        start = args.init_frame
+            raise ParameterError("start_frame", f"{job.boxes}: boxes are for frame {bf} but "
+                                 f"{{name}} is {start}")
+    if job.init_frame is not None:
+        if start is not None and start != job.init_frame:
+            raise ParameterError("init_frame", f"{{name}} {job.init_frame} and the start frame "
+                                 f"{start} differ")
+        start = job.init_frame
     return 0 if start is None else int(start)
 
 
@@ -157,9 +118,7 @@ def _identity(p: Path) -> tuple[Path, tuple[int, int] | None]:
     return Path(os.path.realpath(p)), inode
 
 
-def check_outputs(
-    args: argparse.Namespace, video: Path, inputs: Sequence[tuple[str, Path]] = ()
-) -> Outputs:
+def check_outputs(job: TrackJob, video: Path, inputs: Sequence[tuple[str, Path]] = ()) -> Outputs:
     """The output paths: right suffixes, writable, and distinct from each other and from
     every input (the video, the boxes and reinit files, the model's files), including the
     ``.partial``, run record and lock files a run writes beside them."""
@@ -168,12 +127,12 @@ def check_outputs(
     from ..io.slp import check_slp_path
 
     stem = video.name if video.is_dir() else video.stem
-    tracks = Path(args.out) if args.out else Path.cwd() / f"{stem}.tracks.csv"
+    tracks = job.out if job.out is not None else Path.cwd() / f"{stem}.tracks.csv"
     o = Outputs(
         tracks=tracks,
-        dlc=Path(args.dlc) if args.dlc else None,
-        slp=Path(args.slp) if args.slp else None,
-        overlay=Path(args.video_out) if args.video_out else None,
+        dlc=job.dlc,
+        slp=job.slp,
+        overlay=job.video_out,
         frames=frame_record.record_path(tracks) if video.is_dir() else None,
     )
     if o.tracks.suffix.lower() != ".csv":
@@ -196,39 +155,9 @@ def check_outputs(
     return o
 
 
-def recorded_pcutoff(spec: Any) -> float | None:
-    """The pcutoff a bundle recorded from its training labels (a DLC ``config.yaml``), if any.
-
-    Export writes it to ``provenance.pcutoff``; the training config it also records
-    (``provenance.config.data.pcutoff``) is read when that is missing.
-
-    Raises:
-        BundleError: the recorded value is not a number between 0 and 1.
-    """
-    prov = spec.provenance or {}
-    value = prov.get("pcutoff")
-    if value is None:
-        cfg = prov.get("config")
-        data = cfg.get("data") if isinstance(cfg, Mapping) else None
-        value = data.get("pcutoff") if isinstance(data, Mapping) else None
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
-        raise BundleError(f"model {spec.name!r}: recorded pcutoff {value!r} is not a number "
-                          "between 0 and 1")
-    return float(value)
-
-
-def input_paths(args: argparse.Namespace, bundle: Any, precision: str) -> list[tuple[str, Path]]:
+def input_paths(job: TrackJob, bundle: Any, precision: str) -> list[tuple[str, Path]]:
     """(what, path) of the files a run reads besides the video."""
-    out: list[tuple[str, Path]] = []
-    if args.boxes:
-        out.append(("boxes file", Path(args.boxes)))
-    if args.reinit:
-        out.append(("reinit file", Path(args.reinit)))
-    for f in _model_files(bundle, precision):
-        out.append(("model file", f))
-    return out
+    return job.inputs() + [("model file", f) for f in _model_files(bundle, precision)]
 
 
 def _model_files(bundle: Any, precision: str) -> list[Path]:
@@ -238,7 +167,7 @@ def _model_files(bundle: Any, precision: str) -> list[Path]:
 
 
 def load_reinit(
-    path: str, ids: list[str], start: int, width: int, height: int
+    path: Path, ids: list[str], start: int, width: int, height: int
 ) -> dict[int, dict[str, np.ndarray]]:
     """``--reinit``: frames after the start, known target ids, boxes on the frame."""
     reinit = load_reinit_file(path)

@@ -1,9 +1,11 @@
-"""The run record of ``steptrack track``: ``<out>.partial.json``, beside the ``.partial``.
+"""The run record of a tracking job: ``<out>.partial.json``, beside the ``.partial``.
 
-It is what ``--resume`` checks: the video's identity (path, size, modification time, frame
+It is what ``resume`` checks: the video's identity (path, size, modification time, frame
 count; for an image folder a hash of its listing), the model (name and a hash of its
-manifest and graphs), the boxes and every option that changes a row. A resumed run whose
-record differs is refused with the difference in words.
+manifest and graphs), then the plan's recorded fields (:func:`recorded`: the boxes, the
+start, the reinit boxes, ...) and every tracker setting (:class:`~steptrack.TrackerConfig`),
+so an option added to either is recorded and compared without a change here. A resumed
+run whose record differs is refused with the difference in words.
 """
 
 from __future__ import annotations
@@ -12,15 +14,14 @@ import hashlib
 import json
 import os
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from ..errors import InputError
+from ..errors import InputError, ParameterError
 from ..io.tracks import partial_path
 
-RECORD_VERSION = 2  # 2: records --static-camera
+RECORD_VERSION = 3  # 2: records --static-camera; 3: every tracker setting under "tracker"
 
 
 def record_path(tracks: Path) -> Path:
@@ -29,18 +30,12 @@ def record_path(tracks: Path) -> Path:
     return part.with_name(part.name + ".json")
 
 
-# record key -> how a refusal names it
-RECORD_OPTIONS = {
-    "precision": "--precision",
-    "start": "--start-frame",
-    "init": "--init",
-    "pcutoff": "--pcutoff",
-    "tau": "--tau",
-    "min_update_interval": "--min-update-interval",
-    "threads": "--threads",
-    "reinit": "--reinit",
-    "static_camera": "--static-camera",
-}
+def recorded(plan: Any) -> dict[str, str]:
+    """Record key -> the job parameter it comes from, for the plan's recorded fields.
+
+    A field is recorded when its metadata names its parameter (``record``).
+    """
+    return {f.name: f.metadata["record"] for f in fields(plan) if "record" in f.metadata}
 
 
 def _sha256(chunks: Iterator[bytes]) -> str:
@@ -77,36 +72,31 @@ def video_identity(path: Path, frame_count: int) -> dict[str, Any]:
             "frames": int(frame_count)}
 
 
-def make_record(
-    *, video: dict[str, Any], bundle: Any, precision: str, start: int, ids: Sequence[str],
-    boxes: np.ndarray, init: str, pcutoff: float | None, tau: float | None,
-    min_update_interval: int | None, threads: int,
-    reinit: Mapping[int, Mapping[str, np.ndarray]], static_camera: bool = False,
-) -> dict[str, Any]:
-    """The run record of a job: everything a resumed run must share with the first one."""
+def make_record(plan: Any) -> dict[str, Any]:
+    """The run record of a plan: everything a resumed run must share with the first one."""
     from .. import __version__
 
-    model_files = [bundle.graph(k, precision) for k in ("memory", "frame")]
+    bundle = plan.bundle
+    model_files = [bundle.graph(k, plan.precision) for k in ("memory", "frame")]
     model_hash = _sha256(iter([bundle.spec.to_json().encode(), *_file_chunks(model_files)]))
     rec = {
         "record": RECORD_VERSION,
         "steptrack": __version__,
-        "video": video,
+        "video": video_identity(plan.video, plan.frame_count),
         "model": {"name": bundle.name, "path": str(bundle.path), "sha256": model_hash},
-        "precision": precision,
-        "start": int(start),
-        "targets": list(ids),
-        "boxes": np.asarray(boxes, np.float64).tolist(),
-        "init": init,
-        "pcutoff": pcutoff,
-        "tau": tau,
-        "min_update_interval": min_update_interval,
-        "threads": int(threads),
-        "reinit": sorted([int(f), str(t), np.asarray(b, np.float64).tolist()]
-                         for f, boxes_at in reinit.items() for t, b in boxes_at.items()),
-        "static_camera": bool(static_camera),
+        **{key: _plain(getattr(plan, key)) for key in recorded(plan)},
+        "tracker": plan.config.values(),
     }
     return json.loads(json.dumps(rec))  # as it reads back
+
+
+def _plain(v: Any) -> Any:
+    """A recorded value as JSON data (arrays to lists, reinit boxes to sorted triples)."""
+    if hasattr(v, "tolist"):
+        return v.tolist()
+    if isinstance(v, Mapping):  # reinit: {frame: {id: box}}
+        return sorted([int(f), str(t), _plain(b)] for f, at in v.items() for t, b in at.items())
+    return list(v) if isinstance(v, tuple) else v
 
 
 def read_record(path: Path) -> dict[str, Any] | None:
@@ -129,8 +119,13 @@ def _show(v: Any) -> str:
     return "(not given)" if v is None else str(v)
 
 
-def record_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str | None:
-    """What differs between a run record and this run's, in words (None: nothing)."""
+def record_difference(old: Mapping[str, Any], new: Mapping[str, Any],
+                      params: Mapping[str, str]) -> str | None:
+    """What differs between a run record and this run's, in words (None: nothing).
+
+    ``params`` (:func:`recorded`) names each recorded field's job parameter; a difference
+    in one is raised as a ParameterError naming it, so each front end says its option.
+    """
     if old.get("record") != new["record"]:
         return f"a run record of another version ({old.get('record')!r})"
     ov, nv = old.get("video", {}), new["video"]
@@ -139,9 +134,9 @@ def record_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str | N
             return f"another video ({ov.get('path')}; this run {nv['path']})"
         return (f"the video {nv['path']} as it was before it changed (size, modification "
                 "time or frame count differ)")
-    if old.get("precision") != new["precision"]:  # before the model: it picks the graphs
-        return f"--precision {_show(old.get('precision'))}; this run --precision {new['precision']}"
     om, nm = old.get("model", {}), new["model"]
+    if old.get("precision") != new["precision"]:  # before the model: it picks the graphs
+        _differ("precision", old.get("precision"), new["precision"])
     if om != nm:
         if (om.get("name"), om.get("path")) != (nm["name"], nm["path"]):
             return f"model {om.get('name')!r} ({om.get('path')}); this run {nm['name']!r} ({nm['path']})"
@@ -151,15 +146,25 @@ def record_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str | N
                 f"this run {', '.join(new['targets'])}")
     if old.get("boxes") != new["boxes"]:
         return f"other boxes ({old.get('boxes')}; this run {new['boxes']})"
-    for key, opt in RECORD_OPTIONS.items():
+    for key, param in params.items():
         if old.get(key) != new[key]:
-            return f"{opt} {_show(old.get(key))}; this run {opt} {_show(new[key])}"
+            _differ(param, old.get(key), new[key])
+    ot = old.get("tracker") or {}
+    for key, value in new["tracker"].items():
+        if ot.get(key) != value:
+            _differ(key, ot.get(key), value)
     if old.get("steptrack") != new["steptrack"]:
         return f"steptrack {old.get('steptrack')}; this is {new['steptrack']}"
     return None
 
 
-def check_record(tracks: Path, record: Mapping[str, Any], subject: Path) -> None:
+def _differ(param: str, old: Any, new: Any) -> None:
+    raise ParameterError(param, f"was made with {{name}} {_show(old)}; this run {{name}} "
+                         f"{_show(new)}")
+
+
+def check_record(tracks: Path, record: Mapping[str, Any], subject: Path,
+                 params: Mapping[str, str]) -> None:
     """The run record of ``tracks`` matches this run's, else a one-line refusal.
 
     ``subject`` (the ``.partial``, or the finished CSV whose extras are still to write) is
@@ -170,7 +175,11 @@ def check_record(tracks: Path, record: Mapping[str, Any], subject: Path) -> None
     if old is None:
         raise InputError(f"{subject}: has no run record ({rec.name}), so it cannot be checked "
                          "against this run; delete it or drop --resume")
-    diff = record_difference(old, record)
+    try:
+        diff = record_difference(old, record, params)
+    except ParameterError as e:
+        raise ParameterError(e.parameter, f"{subject}: {e.template}; use the same inputs and "
+                             "options or drop --resume") from None
     if diff is not None:
         raise InputError(f"{subject}: was made with {diff}; use the same inputs and options "
                          "or drop --resume")

@@ -1,4 +1,4 @@
-"""The files ``steptrack track`` writes once the tracks CSV is complete, not streamed.
+"""The files a tracking job writes once the tracks CSV is complete, not streamed.
 
 The frame record (:mod:`steptrack.io.frame_record`, image folders only) is written just
 before the CSV is renamed into place, so a finished CSV never lacks it; the DeepLabCut and
@@ -13,7 +13,7 @@ from pathlib import Path
 from ..bundle import Bundle
 from ..errors import OutputError
 from ..io.video import VideoReader
-from .track_checks import Outputs
+from .checks import Outputs
 
 
 def write_sources(out: Outputs, reader: VideoReader) -> Path | None:
@@ -31,7 +31,7 @@ def write_sources(out: Outputs, reader: VideoReader) -> Path | None:
 
 def write_extras(
     out: Outputs, bundle: Bundle, video: Path, reserved: Collection[Path] = ()
-) -> list[str]:
+) -> list[Path]:
     """DLC / SLEAP files, made from the finished tracks CSV (so --resume needs no state).
 
     Raises:
@@ -41,7 +41,7 @@ def write_extras(
     from ..io.tracks_read import read_tracks
 
     t = read_tracks(out.tracks)
-    done = []
+    done: list[Path] = []
     try:
         if out.dlc is not None:
             from ..io.dlc import scorer_name, write_dlc
@@ -50,7 +50,7 @@ def write_extras(
                 out.dlc, t.frames, t.keypoints, t.target_ids, t.keypoint_names,
                 scorer_name(bundle.name), reserved=reserved,
             )  # fmt: skip
-            done.append(str(out.dlc))
+            done.append(out.dlc)
         if out.slp is not None:
             from ..io.slp import write_slp
 
@@ -58,7 +58,7 @@ def write_extras(
                 out.slp, t.frames, t.keypoints, t.box_score, t.target_ids, t.keypoint_names,
                 bundle.spec.skeleton, video, skeleton_name=bundle.name, reserved=reserved,
             )  # fmt: skip
-            done.append(str(out.slp))
+            done.append(out.slp)
     except OutputError as e:
         raise OutputError(f"{e}; {out.tracks} is complete: rerun with --resume to write the "
                           "rest") from None
