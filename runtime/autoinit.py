@@ -114,19 +114,10 @@ def detect_blobs(
 
 
 def _read_frame(video_path: str | Path, index: int) -> np.ndarray:
-    if Path(video_path).is_dir():
-        from .io.video import read_frame
+    """Frame ``index`` as tracking numbers it (:func:`steptrack.io.video.read_frame`)."""
+    from .io.video import read_frame
 
-        return read_frame(video_path, index)
-    cap = cv2.VideoCapture(str(video_path))
-    try:
-        cap.set(cv2.CAP_PROP_POS_FRAMES, int(index))
-        ok, img = cap.read()
-    finally:
-        cap.release()
-    if not ok or img is None:
-        raise InputError(f"cannot read frame {index} of {Path(video_path).name}")
-    return img
+    return read_frame(video_path, index)
 
 
 def measure_blob_scale(
@@ -149,34 +140,28 @@ def measure_blob_scale(
     Returns:
         ``(scale, log_sd, n_instances)``; the log-sd is the spread of the log ratios.
     """
+    from .io.frames import read_frames
+
     scene = learn_scene(video_path, min(keypoints), sample_frames)
     logs: list[float] = []
     n_inst = 0
-    cap = cv2.VideoCapture(str(video_path))
-    try:
-        for f in sorted(keypoints):
-            kp = np.asarray(keypoints[f], dtype=np.float64)
-            cap.set(cv2.CAP_PROP_POS_FRAMES, int(f))
-            ok, img = cap.read()
-            if not ok:
+    for f, img in sorted(read_frames(video_path, keypoints).items()):
+        kp = np.asarray(keypoints[f], dtype=np.float64)
+        blobs = blobs_in_frame(scene, img, 0)  # no splitting
+        if len(blobs) != len(kp):
+            continue
+        for inst in kp:
+            ext = box_from_keypoints(inst, 0.0, 0.0)
+            if not np.all(np.isfinite(ext)):
                 continue
-            blobs = blobs_in_frame(scene, img, 0)  # no splitting
-            if len(blobs) != len(kp):
+            ious = [float(box_iou(b.box_xyxy, ext)) for b in blobs]
+            j = int(np.argmax(ious))
+            if ious[j] < 0.3:
                 continue
-            for inst in kp:
-                ext = box_from_keypoints(inst, 0.0, 0.0)
-                if not np.all(np.isfinite(ext)):
-                    continue
-                ious = [float(box_iou(b.box_xyxy, ext)) for b in blobs]
-                j = int(np.argmax(ious))
-                if ious[j] < 0.3:
-                    continue
-                b = blobs[j].box_xyxy
-                ratio = (ext[2:] - ext[:2]) / np.maximum(b[2:] - b[:2], 1e-6)
-                logs.extend(np.log(ratio).tolist())
-                n_inst += 1
-    finally:
-        cap.release()
+            b = blobs[j].box_xyxy
+            ratio = (ext[2:] - ext[:2]) / np.maximum(b[2:] - b[:2], 1e-6)
+            logs.extend(np.log(ratio).tolist())
+            n_inst += 1
     if not logs:
         raise InputError("no labelled instance matched a blob")
     v = np.asarray(logs)

@@ -79,34 +79,17 @@ def _sample_folder(path: Path, n: int, init_frame: int) -> dict[int, np.ndarray]
 
 
 def _sample_file(path: Path, n: int, init_frame: int) -> dict[int, np.ndarray]:
-    """Sampled grayscale frames of a video file by frame index."""
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise InputError(f"cannot open video {path}")
-    try:
-        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        if count <= 0:
-            raise InputError(f"{path.name}: cannot tell the number of frames")
-        wanted = _wanted(count, n, init_frame, path.name)
-        frames: dict[int, np.ndarray] = {}
-        pos = -1  # index of the next frame read() returns, -1 = unknown
-        for idx in wanted:
-            if pos < 0 or idx < pos or idx - pos > 150:  # seeking beats decoding forward
-                cap.set(cv2.CAP_PROP_POS_FRAMES, int(idx))
-            else:
-                while pos < idx:
-                    if not cap.grab():
-                        break
-                    pos += 1
-            ok, img = cap.read()
-            if not ok or img is None:
-                pos = -1
-                continue
-            pos = idx + 1
-            frames[idx] = to_gray(img)
-    finally:
-        cap.release()
-    return frames
+    """Sampled grayscale frames of a video file by frame number (as tracking numbers
+    them: :func:`steptrack.io.frames.read_frames`)."""
+    from .io.frames import read_frames
+    from .io.video import VideoReader
+
+    with VideoReader(path, prefetch=0) as r:
+        count = r.frame_count
+    if count <= 0:
+        raise InputError(f"{path.name}: cannot tell the number of frames")
+    frames = read_frames(path, _wanted(count, n, init_frame, path.name))
+    return {k: to_gray(v) for k, v in frames.items()}
 
 
 def sample_video_frames(
