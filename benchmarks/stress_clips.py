@@ -242,10 +242,6 @@ def build(work: Path = DEFAULT_WORK, video: Path = FLY_VIDEO, slp: Path = FLY_SL
     return clips
 
 
-def load_clips(work: Path = DEFAULT_WORK) -> list[Clip]:
-    return [Clip(**d) for d in json.loads((work / "clips.json").read_text())]
-
-
 def render(clip: Clip, kp: np.ndarray, background: np.ndarray,
            video: Path = FLY_VIDEO) -> list[np.ndarray]:
     """The clip's frames: source frames, the fly painted out where hidden, cropped."""

@@ -28,7 +28,7 @@ from typing import Any
 
 from steptrack.errors import ConfigError
 from steptrack.io.dlc_labels import DlcProject, find_dlc_config, read_dlc_project
-from steptrack.io.labels import LabeledFrame, PoseData, read_labels
+from steptrack.io.labels import PoseData, read_labels
 from steptrack.io.split import IMAGE_FRACTION, VIDEO_FRACTION, Split, make_split, source_names
 
 from .augment import infer_flip_pairs
@@ -156,11 +156,3 @@ def infer_config(labels: str | Path, overrides: dict[str, Any] | None = None,
     if cfg.data.pcutoff is not None:
         lines.append(f"pcutoff: {cfg.data.pcutoff:g} (from {project.config if project else 'config'})")
     return Inferred(cfg, data, split, probe, project, tuple(lines))
-
-
-def frames_in(data: PoseData, split: Split, side: str) -> list[LabeledFrame]:
-    """The labelled frames of one side of a split."""
-    from steptrack.io.split import SplitIndex
-
-    idx = SplitIndex(split)
-    return [lf for lf in data.frames if idx.side(lf.source, lf.frame_index) == side]

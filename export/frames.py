@@ -12,7 +12,6 @@ import json
 import logging
 import os
 from collections import OrderedDict
-from collections.abc import Iterable
 from pathlib import Path
 
 import cv2
@@ -70,12 +69,6 @@ class FrameStore:
         return state
 
     # -- public
-    def prepare(self, sources: Iterable[str]) -> None:
-        """Decode (or open the caches of) these video sources now, e.g. before forking."""
-        for src in dict.fromkeys(str(s) for s in sources):
-            if not os.path.isdir(src) and not is_image(src):
-                self._video(src)
-
     def get(self, source: str, frame_index: int = 0) -> np.ndarray:
         """The frame as (H, W, 3) uint8 BGR (a read-only view for cached videos)."""
         raw = self.get_raw(source, frame_index)

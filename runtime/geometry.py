@@ -152,11 +152,3 @@ def warp_crop(
         patch, m, (n, n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
         borderValue=border,
     )
-
-
-def clamp_box_to_image(box_xyxy: np.ndarray, width: int, height: int, min_size: float = 4.0):
-    """Keep a box's centre inside the image and its size at least ``min_size``."""
-    c, s = xyxy_center_size(box_xyxy)
-    c = np.clip(c, 0.0, [width - 1.0, height - 1.0])
-    s = np.clip(s, min_size, [4.0 * width, 4.0 * height])
-    return center_size_to_xyxy(c, s)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
-from .labels import Instance, LabeledFrame, PoseData, _check_file, _edges_from_names
+from .pose import Instance, LabeledFrame, PoseData, check_file, edges_from_names
 
 log = logging.getLogger(__name__)
 
@@ -233,7 +233,7 @@ def _dlc_files(p: Path) -> list[Path]:
 
 def read_dlc(path: str | os.PathLike) -> PoseData:
     """Read DeepLabCut labels: a CollectedData CSV/H5, its folder, or a project folder."""
-    p = _check_file(path)
+    p = check_file(path)
     files = _dlc_files(p)
     names: tuple[str, ...] | None = None
     frames: list[LabeledFrame] = []
@@ -257,7 +257,7 @@ def read_dlc(path: str | os.PathLike) -> PoseData:
     skeleton: tuple[tuple[int, int], ...] = ()
     for cfg in (root / "config.yaml", files[0].parent / "config.yaml"):
         if cfg.exists():
-            skeleton = _edges_from_names(_parse_dlc_skeleton(cfg), names, cfg)
+            skeleton = edges_from_names(_parse_dlc_skeleton(cfg), names, cfg)
             break
     log.info("read %d DeepLabCut frames from %s", len(frames), p)
     return PoseData(names, skeleton, frames, is_video=False)
@@ -332,7 +332,7 @@ def _top_level(lines: list[str]) -> dict[str, Any]:
 
 def read_dlc_project(config: str | os.PathLike) -> DlcProject:
     """Read a DeepLabCut ``config.yaml`` (bodyparts, skeleton, TrainingFraction, pcutoff)."""
-    p = _check_file(config)
+    p = check_file(config)
     try:
         lines = p.read_text(encoding="utf-8", errors="replace").splitlines()
     except OSError as e:

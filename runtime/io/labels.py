@@ -12,13 +12,12 @@ from __future__ import annotations
 import json
 import logging
 import os
-from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
+from .pose import Instance, LabeledFrame, PoseData, check_file
 
 log = logging.getLogger(__name__)
 
@@ -33,84 +32,12 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
-class Instance:
-    """One annotated animal: (K, 2) keypoints (NaN = missing), optional track and box."""
-
-    keypoints: np.ndarray
-    track: str | None = None
-    box_xyxy: np.ndarray | None = None
-
-    @property
-    def n_visible(self) -> int:
-        """Number of keypoints with finite coordinates."""
-        return int(np.all(np.isfinite(self.keypoints), axis=1).sum())
-
-
-@dataclass(frozen=True)
-class LabeledFrame:
-    """The instances annotated on one frame of ``source`` (absolute path)."""
-
-    source: str
-    frame_index: int
-    instances: tuple[Instance, ...]
-
-
-@dataclass
-class PoseData:
-    """A labelled data set: keypoint names, skeleton edges and frames."""
-
-    keypoint_names: tuple[str, ...]
-    skeleton: tuple[tuple[int, int], ...]
-    frames: list[LabeledFrame]
-    is_video: bool
-
-    @property
-    def num_keypoints(self) -> int:
-        """K, the number of keypoints per instance."""
-        return len(self.keypoint_names)
-
-    @property
-    def tracks(self) -> tuple[str, ...]:
-        """Distinct track names, in order of first appearance."""
-        seen: dict[str, None] = {}
-        for f in self.frames:
-            for inst in f.instances:
-                if inst.track is not None:
-                    seen.setdefault(inst.track, None)
-        return tuple(seen)
-
-
-# --------------------------------------------------------------------------- helpers
-
-
-def _check_file(path: str | os.PathLike) -> Path:
-    p = Path(path).expanduser()
-    if not p.exists():
-        raise InputError(f"label file not found: {p}")
-    return p.resolve()
-
-
-def _edges_from_names(
-    pairs: Sequence[Sequence[str]], names: Sequence[str], where: Path
-) -> tuple[tuple[int, int], ...]:
-    """Map named skeleton edges to index pairs, skipping unknown names."""
-    index = {n: i for i, n in enumerate(names)}
-    out = []
-    for pair in pairs:
-        if len(pair) != 2 or pair[0] not in index or pair[1] not in index:
-            log.warning("%s: skipping skeleton edge %s (unknown bodypart)", where, list(pair))
-            continue
-        out.append((index[pair[0]], index[pair[1]]))
-    return tuple(out)
-
-
 # --------------------------------------------------------------------------- SLEAP
 
 
 def read_slp(path: str | os.PathLike) -> PoseData:
     """Read a SLEAP ``.slp`` file (user instances, else predicted ones) with ``sleap_io``."""
-    p = _check_file(path)
+    p = check_file(path)
     try:
         import sleap_io as sio
     except ModuleNotFoundError as e:
@@ -197,7 +124,7 @@ def read_coco(
     json_path: str | os.PathLike, image_root: str | os.PathLike | None = None
 ) -> PoseData:
     """Read COCO-style keypoint labels (COCO, AP-10K, CrowdPose, PoseTrack, ...)."""
-    p = _check_file(json_path)
+    p = check_file(json_path)
     try:
         with open(p, encoding="utf-8") as fh:
             d = json.load(fh)
@@ -292,7 +219,7 @@ def read_coco(
 
 def read_labels(path: str | os.PathLike) -> PoseData:
     """Read labels of any supported format, chosen by suffix (or folder contents)."""
-    p = _check_file(path)
+    p = check_file(path)
     suf = p.suffix.lower()
     if p.is_dir() or suf in (".csv", ".h5", ".hdf5"):
         return read_dlc(p)
