@@ -1,4 +1,4 @@
-"""Re-acquisition of lost targets (design.md §5, point 4) as pure functions.
+"""Re-acquisition of lost targets (docs/architecture.md §3, step 2) as pure functions.
 
 While a target is lost, every frame adds search crops to the frame graph's one batched call,
 each scored by the lost target's own cached model (its cache row, repeated). In order:

@@ -1,4 +1,4 @@
-"""One tracking step as pure functions over a small per-target state (design.md §5).
+"""One tracking step as pure functions over a small per-target state (docs/architecture.md §3).
 
 A step for N targets reads: :func:`plan_crop` for each target, one batched frame-graph call
 (the Tracker's), :func:`decode_target` for each target, :func:`resolve_collisions` across

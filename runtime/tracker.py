@@ -1,4 +1,4 @@
-"""The STEP tracking loop (design.md §5): memory {s0, s0} at init, confidence-rolling-2
+"""The STEP tracking loop (docs/architecture.md §3): memory {s0, s0} at init, confidence-rolling-2
 updates, cached memory between updates, a lost state, batched targets, top-down mode.
 
 The :class:`Tracker` is the facade: it validates input, runs the two graphs (batched over

@@ -1,4 +1,4 @@
-"""A tracks CSV scored against ground-truth labels (design.md section 7).
+"""A tracks CSV scored against ground-truth labels (docs/architecture.md §5).
 
 Ground truth is anything :func:`steptrack.io.labels.read_labels` reads (SLEAP .slp,
 DeepLabCut project / CSV / H5, COCO JSON), turned into frame-aligned arrays by

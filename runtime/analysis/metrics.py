@@ -1,4 +1,4 @@
-"""Pose and tracking metrics (design.md section 7), pure NumPy.
+"""Pose and tracking metrics (docs/architecture.md §5), pure NumPy.
 
 Conventions shared by every function here:
 
