@@ -72,9 +72,8 @@ def run_tracker(bundle, frames, boxes, threads, precision, full=False, reacquire
     list) receives each frame's FrameResult.
     """
     tr = Tracker(bundle, threads=threads, precision=precision,
-                 config=TrackerConfig(tau=bundle.spec.tau, full_recompute=full,
-                                      min_update_interval=bundle.spec.min_update_interval,
-                                      reacquire=reacquire, claims=reacquire))
+                 config=TrackerConfig.from_spec(bundle.spec, full_recompute=full,
+                                                reacquire=reacquire, claims=reacquire))
     res = tr.init(frames[0], boxes)
     if trace is not None:
         trace.append(res)
@@ -108,9 +107,7 @@ def paired_passes(bundle, frames, boxes, args) -> tuple[list[float], list[float]
     """
     def make(flag: bool) -> Tracker:
         return Tracker(bundle, threads=args.threads, precision=args.prec,
-                       config=TrackerConfig(tau=bundle.spec.tau,
-                                            min_update_interval=bundle.spec.min_update_interval,
-                                            reacquire=flag, claims=flag))
+                       config=TrackerConfig.from_spec(bundle.spec, reacquire=flag, claims=flag))
 
     on, off, trace = [], [], []
     for k in range(args.repeats + 1):  # the first pass warms up
