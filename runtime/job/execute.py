@@ -19,19 +19,21 @@ import json
 import logging
 import sys
 from contextlib import ExitStack
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import InputError, OutputError, StepError
 from ..io.atomic import OutputLock
 from ..io.tracks import partial_path
 from ..io.video import VideoReader
 from ..pipeline import RunStats, Sink, SteppingTracker
-from ..session import RunnerCache
 from .checks import given_boxes, resolve_start_frame
 from .outputs import write_extras, write_sources
 from .plan import Plan, build_plan, resolve_resume
 from .record import record_path
 from .request import RunSummary, TrackJob
+
+if TYPE_CHECKING:  # onnxruntime loads when a tracker is made, not on import
+    from ..session import RunnerCache
 
 __all__ = ["OVERLAY_PCUTOFF", "make_tracker", "run", "track"]
 
@@ -43,6 +45,7 @@ OVERLAY_PCUTOFF = 0.5  # keypoints below this are drawn hollow when no pcutoff a
 def make_tracker(plan: Plan, runners: RunnerCache | None = None) -> SteppingTracker:
     """The tracker of a plan, on a runner from ``runners`` (loaded once per model) or a
     freshly loaded one (the seam tests replace with a fake)."""
+    from ..session import RunnerCache
     from ..tracker import Tracker
 
     proposer = None
