@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..bundle import DEFAULT_MODEL
 from ..errors import InputError, ParameterError
 from ..io.boxes import BoxSpec, parse_box
 from ..job import TrackJob
@@ -37,8 +38,6 @@ def job_from_args(args: argparse.Namespace) -> TrackJob:
                       for i, b in enumerate(args.box))  # fmt: skip
     settings = {name: getattr(args, name) for name in args._settings
                 if getattr(args, name) is not None}  # fmt: skip
-    from ..bundle import DEFAULT_MODEL
-
     return TrackJob(
         source=Path(args.video), boxes=boxes, targets=args.targets, init_frame=args.init_frame,
         model=args.model or DEFAULT_MODEL, precision=args.precision, out=args.out,
