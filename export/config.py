@@ -195,7 +195,12 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p} is a folder, not a TOML config") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"{p} is not valid TOML: {e}") from None
-    return resolve_paths(d, p.resolve().parent)
+    base = p.resolve().parent
+    out = resolve_paths(d, base)
+    stages = d.get("stage")
+    if isinstance(stages, list):  # [[stage]] tables: their paths are relative to the file too
+        out["stage"] = [resolve_paths(t, base) if isinstance(t, dict) else t for t in stages]
+    return out
 
 
 def merge_dicts(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -216,9 +221,62 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Tr
         ConfigError: a missing file, bad TOML, unknown keys or inconsistent values.
     """
     d = read_toml(path)
+    if "stage" in d:
+        raise ConfigError(f"{path} has [[stage]] tables: read it with load_stages "
+                          "(steptrack train runs its stages in order)")
     if overrides:
         d = merge_dicts(_spread_geometry(d), _spread_geometry(overrides))
     return config_from_dict(d)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of a recipe: its name and its whole config (the shared tables with the
+    stage's own merged in)."""
+
+    name: str
+    config: TrainConfig
+
+
+def load_stages(path: str | Path, overrides: dict[str, Any] | None = None) -> list[Stage]:
+    """The stages of a TOML config, in order; a config without ``[[stage]]`` is one stage.
+
+    Each ``[[stage]]`` table holds an optional ``name`` and tables of the config layout
+    that replace the shared ones key by key; ``overrides`` apply to every stage. A stage
+    after the first starts from the previous stage's output (``steptrack train`` sets its
+    ``init_from``), so it may not name an ``init_from`` of its own.
+
+    Raises:
+        ConfigError: as :func:`load_config`, or a malformed or misnamed stage.
+    """
+    d = read_toml(path)
+    tables = d.pop("stage", None)
+    over = _spread_geometry(overrides) if overrides else {}
+    if tables is None:
+        cfg = config_from_dict(merge_dicts(_spread_geometry(d), over) if over else d)
+        return [Stage(cfg.name, cfg)]
+    if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
+        raise ConfigError(f"{path}: stage must be one or more [[stage]] tables")
+    stages: list[Stage] = []
+    for i, table in enumerate(tables, 1):
+        t = dict(table)
+        name = t.pop("name", f"stage{i}")
+        if not isinstance(name, str) or not name or not name.replace("-", "_").isidentifier():
+            raise ConfigError(f"{path}: [[stage]] {i} name must be a word (letters, digits, "
+                              f"- and _), not {name!r}")
+        if i > 1 and "init_from" in t.get("optim", {}):
+            raise ConfigError(f"{path}: [[stage]] {name!r} sets init_from, but a later stage "
+                              "starts from the previous stage's output")
+        merged = merge_dicts(_spread_geometry(d), _spread_geometry(t))
+        try:
+            cfg = config_from_dict(merge_dicts(merged, over) if over else merged)
+        except ConfigError as e:
+            raise ConfigError(f"[[stage]] {name!r}: {e}") from None
+        stages.append(Stage(name, cfg))
+    names = [s.name for s in stages]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: two [[stage]] tables share a name ({', '.join(names)})")
+    return stages
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:

@@ -352,3 +352,32 @@ def _best_from(path: Path) -> dict[str, Any]:
     if not path.exists():
         return {}
     return dict(load_checkpoint(path).get("extra", {}))
+
+
+def stage_dirs(names: Sequence[str], out: Path) -> list[Path]:
+    """Where each stage of a recipe trains: the last in RUN itself (so ``steptrack export
+    RUN`` takes the recipe's result), the others in RUN/stages/NAME."""
+    return [out / "stages" / n for n in names[:-1]] + [out]
+
+
+def train_stages(stages: Sequence[Any], out: Path, resume: bool = False,
+                 **kw: Any) -> dict[str, Any]:
+    """Train a recipe's stages (:func:`steptrack.export.config.load_stages`) in order; each
+    stage after the first starts from the previous stage's last weights (its
+    checkpoint.pt). ``--resume`` skips the stages that finished (their summary.json) and
+    continues the first that did not. Returns the last stage's last validation row."""
+    dirs = stage_dirs([s.name for s in stages], out)
+    extra = tuple(kw.pop("summary_notes", ()))
+    last: dict[str, Any] = {}
+    for i, (stage, where) in enumerate(zip(stages, dirs)):
+        cfg = stage.config
+        if i:
+            cfg = dataclasses.replace(cfg, optim=dataclasses.replace(
+                cfg.optim, init_from=str(dirs[i - 1] / "checkpoint.pt")))
+        if resume and (where / "summary.json").is_file():
+            log.info("stage %d/%d (%s) finished before: skipped", i + 1, len(stages), stage.name)
+            continue
+        log.info("stage %d/%d (%s) -> %s", i + 1, len(stages), stage.name, where)
+        note = f"stage {i + 1} of {len(stages)} ({stage.name}) of a [[stage]] recipe"
+        last = train(cfg, where, resume=resume, summary_notes=(note, *extra), **kw)
+    return last

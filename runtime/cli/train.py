@@ -3,7 +3,8 @@
 LABELS is a DeepLabCut project folder (its ``config.yaml``) or CollectedData CSV/H5, a
 SLEAP ``.slp``, a COCO keypoint JSON -- keypoints, mode, crop geometry and the train/test
 split are then inferred (:mod:`steptrack.export.autoconfig`) -- or a TOML training config.
-``--config`` overrides any value with a TOML file of the same layout. The arguments are
+``--config`` overrides any value with a TOML file of the same layout. A TOML config with
+``[[stage]]`` tables trains its stages in order (:func:`steptrack.export.train.train_stages`). The arguments are
 parsed here, without torch; :func:`steptrack.export.train.train` does the work.
 """
 
@@ -89,13 +90,13 @@ def run(args: argparse.Namespace) -> int:
         opt["time_budget_s"] = budget
     if opt:
         over["optim"] = opt
-    split, notes, data = None, (), None
+    split, notes, data, stages = None, (), None, None
     labels = Path(args.labels)
     if args.resume and (out / "config.toml").is_file() and (out / "checkpoint.pt").is_file():
         cfg = config.load_config(out / "config.toml", over or None)
         logging.getLogger(__name__).info("resuming with %s", out / "config.toml")
     elif labels.suffix.lower() == ".toml":
-        cfg = config.load_config(labels, over or None)
+        stages = config.load_stages(labels, over or None)  # [[stage]] tables run in order
     else:
         autoconfig = import_train_side("autoconfig")
         inferred = autoconfig.infer_config(labels, over or None, seed=args.seed)
@@ -103,17 +104,10 @@ def run(args: argparse.Namespace) -> int:
         data = inferred.data
         for line in notes:
             logging.getLogger(__name__).info("%s", line)
-    train.train(
-        cfg,
-        out,
-        max_steps=args.max_steps,
-        resume=args.resume,
-        seed=args.seed,
-        device=args.device,
-        quiet=args.quiet,
-        split=split,
-        command=command_line(args),
-        summary_notes=notes,
-        data=data,
-    )
+    kw = {"max_steps": args.max_steps, "resume": args.resume, "seed": args.seed,
+          "device": args.device, "quiet": args.quiet, "command": command_line(args)}
+    if stages is not None:
+        train.train_stages(stages, out, **kw)
+    else:
+        train.train(cfg, out, split=split, summary_notes=notes, data=data, **kw)
     return 0
