@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from _common import parser, write_json
 from steptrack.export.batches import to_torch
-from steptrack.export.config import load_config
+from steptrack.export.config import load_stages
 from steptrack.export.losses import step_loss
 from steptrack.export.network import StepNet
 from steptrack.export.train import build_samplers, make_optimizer
@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    cfg = load_config(a.config)
+    cfg = load_stages(a.config)[-1].config  # a recipe's last stage
     _, train_s, _ = build_samplers(cfg)
     rng = np.random.default_rng(0)
     bs = cfg.optim.batch_size

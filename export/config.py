@@ -242,9 +242,10 @@ def load_stages(path: str | Path, overrides: dict[str, Any] | None = None) -> li
     """The stages of a TOML config, in order; a config without ``[[stage]]`` is one stage.
 
     Each ``[[stage]]`` table holds an optional ``name`` and tables of the config layout
-    that replace the shared ones key by key; ``overrides`` apply to every stage. A stage
-    after the first starts from the previous stage's output (``steptrack train`` sets its
-    ``init_from``), so it may not name an ``init_from`` of its own.
+    that replace the shared ones key by key; ``overrides`` apply to every stage. A shared or
+    overridden ``init_from`` is the first stage's; a later stage starts from the previous
+    stage's output (:func:`steptrack.export.train.train_stages` sets it), so its
+    ``init_from`` is left empty here and may not be set in its table.
 
     Raises:
         ConfigError: as :func:`load_config`, or a malformed or misnamed stage.
@@ -272,6 +273,8 @@ def load_stages(path: str | Path, overrides: dict[str, Any] | None = None) -> li
             cfg = config_from_dict(merge_dicts(merged, over) if over else merged)
         except ConfigError as e:
             raise ConfigError(f"[[stage]] {name!r}: {e}") from None
+        if i > 1:  # set by train_stages: the previous stage's output
+            cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, init_from=""))
         stages.append(Stage(name, cfg))
     names = [s.name for s in stages]
     if len(set(names)) != len(names):

@@ -122,16 +122,20 @@ def test_time_budget_stops_training(shared_data, tmp_path):
 
 
 def test_shipped_configs_find_their_files_from_any_folder(shared_data, tmp_path, monkeypatch):
-    from steptrack.export.config import load_config
+    from steptrack.export.config import load_stages
 
     monkeypatch.chdir(tmp_path)
-    for name in ("flies", "flies_v5", "flies_v3", "openfield", "flies_fast"):
-        cfg = load_config(ROOT / "export" / "configs" / f"{name}.toml")
-        assert Path(cfg.data.labels).is_file(), cfg.data.labels
-        if name == "flies":  # stage 2 starts from stage 1's run (flies_v5.toml --out runs/flies_v5)
-            assert Path(cfg.optim.init_from) == ROOT / "runs" / "flies_v5" / "checkpoint.pt"
-        elif cfg.optim.init_from:
-            assert Path(cfg.optim.init_from).is_file(), cfg.optim.init_from
+    configs = sorted((ROOT / "export" / "configs").glob("*.toml"))
+    assert {c.stem for c in configs} >= {"flies", "flies_v2", "flies_v3", "openfield"}
+    for path in configs:
+        stages = load_stages(path)
+        for i, stage in enumerate(stages):
+            cfg = stage.config
+            assert Path(cfg.data.labels).is_file(), cfg.data.labels
+            if i:  # a later stage starts from the previous one's output, set by train_stages
+                assert cfg.optim.init_from == ""
+            elif cfg.optim.init_from:
+                assert Path(cfg.optim.init_from).is_file(), cfg.optim.init_from
 
 
 def test_init_from_sources(tmp_path):

@@ -1,0 +1,173 @@
+"""Write the figures of README.md and docs/*.md from the JSON in benchmarks/results.
+
+    python benchmarks/render_tables.py [--check] [--results DIR] [FILE ...]
+
+Each figure taken from a measurement lives in a marked block of a page,
+``<!-- table:NAME -->`` ... ``<!-- /table -->``, whose body this script generates from the
+results (and the shipped bundles' model.json). Without ``--check`` the blocks are rewritten
+in place; with it nothing is written and the exit status is 1 when a block is out of date
+(tests/test_docs_numbers.py runs the check). To add a table, write a function below taking
+the results folder and returning Markdown, and name it in :func:`tables`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from steptrack.io.atomic import write_text
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+BLOCK = re.compile(r"(<!-- table:([\w-]+) -->\n)(.*?)(<!-- /table -->)", re.S)
+#: Where each shipped bundle's training data comes from (the licence is the data's).
+DATA = {"flies": "SLEAP two-fly example video (Clear BSD)",
+        "openfield": "DeepLabCut openfield mouse labels (LGPL-3.0)"}
+LEG_TIPS = ("forelegL4", "forelegR4", "midlegL4", "midlegR4", "hindlegL4", "hindlegR4")
+
+
+def _load(results: Path, name: str) -> Any:
+    return json.loads((results / name).read_text(encoding="utf-8"))
+
+
+def _f(v: float | None, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+
+
+def _summary(results: Path, bundle: str, precision: str = "fp32") -> dict[str, dict]:
+    return _load(results, f"{bundle}_summary.json")["results"][precision]
+
+
+def models_table(results: Path) -> str:
+    """The shipped bundles in one table (README): data, keypoints, precisions, accuracy."""
+    rows = []
+    for name in sorted(DATA):
+        spec = json.loads((ROOT / "models" / name / "model.json").read_text(encoding="utf-8"))
+        res = _summary(results, name)
+        rows.append([f"`{name}`", DATA[name], str(len(spec["keypoints"])),
+                     ", ".join(spec["files"]), _f(res["step"]["pdj@0.05"]),
+                     _f(res["step_star"]["pdj@0.05"])])
+    return _table(["bundle", "trained on", "keypoints", "precisions",
+                   "STEP PDJ@0.05", "STEP* PDJ@0.05"], rows)
+
+
+def accuracy_table(results: Path) -> str:
+    """Accuracy of the shipped bundles on their validation splits (benchmarks/report.py)."""
+    rows = []
+    for name, what in (("flies", "flies (frames 2400-2999, 2 flies)"),
+                       ("openfield", "openfield (12 synthetic sequences)")):
+        for precision, res in _load(results, f"{name}_summary.json")["results"].items():
+            for setting, label in (("step", "STEP (first-frame boxes)"),
+                                   ("step_star", "STEP* (per-frame boxes)")):
+                r = res[setting]
+                swaps = r.get("swap_frames")
+                rows.append([what, precision, label, _f(r["pdj@0.05"]), _f(r["pdj@0.08"]),
+                             _f(r["oks"]), _f(r["mean_iou"]),
+                             "-" if swaps is None else str(swaps), str(r["lost_frames"])])
+    return _table(["bundle", "precision", "setting", "PDJ@0.05", "PDJ@0.08", "OKS",
+                   "mean IoU", "swap frames", "lost frames"], rows)
+
+
+def speed_table(results: Path) -> str:
+    """The shipped flies bundle against v3, timed in one run (benchmarks/compare_bundles.py)."""
+    d = _load(results, "fps_flies_v3_vs_v5.json")
+    t = d["targets"]
+    rows = [["`flies` v5 (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
+            ["`flies` v3 (previous)", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
+            ["v5 / v3", _f(t["1"]["ratio_new_over_old"], 2), _f(t["2"]["ratio_new_over_old"], 2)]]
+    note = (f"{d['cpu']}, {d['cpu_count']} cores, {d['threads']} onnxruntime threads, fp32, "
+            f"{d['frames']} fly frames, median of {d['repeats']} alternating runs (FPS):\n\n")
+    return note + _table(["bundle", "1 target", "2 flies batched"], rows)
+
+
+def keypoints_table(results: Path) -> str:
+    """Per-keypoint STEP PDJ@0.05 on the flies validation frames, v3 and the shipped v5."""
+    v3 = _load(results, "flies_v4_candidate.json")["step"]["v3"]["pdj@0.05_per_keypoint"]
+    v5 = _load(results, "flies_step_fp32.json")["overall"]["per_keypoint"]
+    rows = [[f"`{k}`", _f(v3[k]), _f(v["pdj@0.05"]), _f(v["median_px"], 1)]
+            for k, v in v5.items()]
+    tips = [sum(x[k] for k in LEG_TIPS) / len(LEG_TIPS)
+            for x in (v3, {k: v["pdj@0.05"] for k, v in v5.items()})]
+    rows.append(["leg-tip mean", _f(tips[0]), _f(tips[1]), ""])
+    return _table(["keypoint", "v3", "v5 (shipped)", "v5 median error (px)"], rows)
+
+
+def history_table(results: Path) -> str:
+    """The flies candidates behind v5 (validation frames 2400-2999, STEP and STEP*)."""
+    v4 = _load(results, "flies_v4_candidate.json")
+    v5 = _load(results, "flies_v5_candidates.json")
+    rows = [["v2", "-", _f(v5["v2_leg_tip_mean_pdj@0.05"]), "-", "-"]]
+    runs = [("v3", v4["step"]["v3"], v4["step_star"]["v3"]),
+            ("v4 (not shipped)", v4["step"]["v4"], v4["step_star"]["v4"])]
+    runs += [(name.split(" (")[0], c["step"], c["step_star"])
+             for name, c in v5["candidates"].items() if not name.startswith("v3")]
+    for name, step, star in runs:
+        rows.append([name, _f(step["pdj@0.05"]), _f(step["leg_tip_mean_pdj@0.05"]),
+                     str(step["swap_frames"]), _f(star["pdj@0.05"])])
+    return _table(["candidate", "STEP PDJ@0.05", "leg-tip mean", "swap frames",
+                   "STEP* PDJ@0.05"], rows)
+
+
+def tables() -> dict[str, Callable[[Path], str]]:
+    """Every table a page can hold, by the name in its marker."""
+    return {"models": models_table, "accuracy": accuracy_table, "speed": speed_table,
+            "keypoints": keypoints_table, "flies-history": history_table}
+
+
+def render(text: str, results: Path = RESULTS) -> str:
+    """``text`` with the body of each marked block generated afresh.
+
+    Raises:
+        KeyError: a block names a table :func:`tables` does not have.
+    """
+    known = tables()
+
+    def body(m: re.Match[str]) -> str:
+        name = m.group(2)
+        if name not in known:
+            raise KeyError(f"unknown table {name!r} (known: {', '.join(sorted(known))})")
+        return m.group(1) + known[name](results) + m.group(4)
+
+    return BLOCK.sub(body, text)
+
+
+def pages(root: Path = ROOT) -> list[Path]:
+    """README.md and the documentation pages."""
+    return [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("files", nargs="*", type=Path, help="pages (default: README.md, docs/)")
+    p.add_argument("--check", action="store_true", help="write nothing; 1 if out of date")
+    p.add_argument("--results", type=Path, default=RESULTS)
+    a = p.parse_args(argv)
+    stale = []
+    for page in a.files or pages():
+        text = page.read_text(encoding="utf-8")
+        try:
+            new = render(text, a.results)
+        except (KeyError, FileNotFoundError) as e:
+            print(f"{page}: {e}", file=sys.stderr)
+            return 2
+        if new != text:
+            stale.append(page)
+            if not a.check:
+                write_text(page, new)
+    for page in stale:
+        print(f"{page}: {'out of date' if a.check else 'rewritten'}")
+    return 1 if a.check and stale else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

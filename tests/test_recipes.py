@@ -1,0 +1,133 @@
+"""The recipes in export/configs rerun from the checkout: every config (each of its
+``[[stage]]`` tables in order) trains for 5 steps, starting only from files the repository
+tracks, and the ``[[stage]]`` rules of :func:`steptrack.export.config.load_stages`."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from .support import ROOT
+
+torch = pytest.importorskip("torch")
+
+CONFIGS = sorted((ROOT / "export" / "configs").glob("*.toml"))
+
+#: As small as the recipe allows without changing the model: one sample per batch, one
+#: validation sample, fp32 trunk (bf16 is emulated, slowly, on CPUs without AVX-512).
+TINY = """
+[optim]
+batch_size = 1
+val_samples = 1
+bf16_backbone = false
+"""
+
+
+def _tracked(path: Path) -> bool:
+    """Whether git tracks ``path`` in this checkout (what a fresh clone has)."""
+    r = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--error-unmatch", str(path)],
+                       capture_output=True, timeout=60)
+    return r.returncode == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
+def test_recipe_trains_from_the_checkout(shared_data, tmp_path, config):
+    from steptrack.cli import main
+    from steptrack.export.config import load_stages
+    from steptrack.export.init_source import resolve_init_source
+    from steptrack.export.train import stage_dirs
+
+    over = tmp_path / "tiny.toml"
+    over.write_text(TINY)
+    run = tmp_path / "run"
+    threads = torch.get_num_threads()
+    try:
+        rc = main(["train", str(config), "--out", str(run), "--max-steps", "5",
+                   "--config", str(over), "--quiet"])
+    finally:
+        torch.set_num_threads(threads)
+    assert rc == 0
+    stages = load_stages(config)
+    dirs = stage_dirs([s.name for s in stages], run)
+    for i, (stage, where) in enumerate(zip(stages, dirs)):
+        summary = json.loads((where / "summary.json").read_text())
+        assert summary["steps"] == 5, (stage.name, summary["steps"])
+        assert (where / "checkpoint.pt").is_file() and (where / "best.pt").is_file()
+        init = summary["split"]["init_from"]
+        if i:
+            assert init == str(dirs[i - 1] / "checkpoint.pt")
+        elif stage.config.optim.init_from:
+            source = Path(init)
+            assert source == resolve_init_source(stage.config.optim.init_from)
+            assert _tracked(source), f"{config.name} starts from an untracked {source}"
+        else:
+            assert init == ""
+    written = json.loads((run / "config.json").read_text())
+    assert written["sampler"] == json.loads(json.dumps(stages[-1].config.sampler.__dict__))
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "recipe.toml"
+    p.write_text(text)
+    return p
+
+
+BASE = """
+name = "r"
+[model]
+d_model = 32
+[optim]
+lr = 1e-3
+init_from = "weights.pt"
+"""
+
+
+def test_stages_merge_over_the_shared_tables(tmp_path):
+    from steptrack.export.config import load_config, load_stages
+
+    p = _write(tmp_path, BASE + """
+[[stage]]
+name = "one"
+[stage.optim]
+max_steps = 7
+[[stage]]
+[stage.sampler]
+rotate_deg = 90.0
+[stage.optim]
+lr = 5e-4
+""")
+    one, two = load_stages(p, {"optim": {"batch_size": 3}})
+    assert (one.name, two.name) == ("one", "stage2")
+    assert (one.config.optim.max_steps, one.config.optim.lr) == (7, 1e-3)
+    assert one.config.optim.init_from == str(tmp_path / "weights.pt")  # relative to the file
+    assert (two.config.optim.lr, two.config.sampler.rotate_deg) == (5e-4, 90.0)
+    assert two.config.optim.max_steps == 3000 and two.config.optim.init_from == ""
+    assert one.config.optim.batch_size == two.config.optim.batch_size == 3
+    assert one.config.model.d_model == two.config.model.d_model == 32
+    from steptrack.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="load_stages"):
+        load_config(p)
+    plain = _write(tmp_path, BASE)
+    (only,) = load_stages(plain)
+    assert only.name == "r" and only.config == load_config(plain)
+
+
+@pytest.mark.parametrize("stages, match", [
+    ('[[stage]]\n[[stage]]\n[stage.optim]\ninit_from = "x.pt"\n', "previous stage"),
+    ('[[stage]]\nname = "a"\n[[stage]]\nname = "a"\n', "share a name"),
+    ('[[stage]]\nname = "a b"\n', "must be a word"),
+    ('[[stage]]\n[stage.optim]\nlrr = 1.0\n', "lrr"),
+    ("stage = 3\n", "one or more"),
+])
+def test_bad_stages_are_config_errors(tmp_path, stages, match):
+    from steptrack.errors import ConfigError
+    from steptrack.export.config import load_stages
+
+    text = (stages + BASE) if stages.startswith("stage =") else (BASE + stages)
+    with pytest.raises(ConfigError, match=match):
+        load_stages(_write(tmp_path, text))
