@@ -1,0 +1,72 @@
+"""The figures in README.md and docs/ that come from benchmarks/results are generated from
+the JSON they came from (benchmarks/render_tables.py) and current; the README stays short
+and keeps the two commands that .ci/run and users run."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+from .support import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import render_tables  # noqa: E402
+
+README = ROOT / "README.md"
+DEMO_COMMAND = "pip install . && steptrack demo --out demo"
+TEST_COMMAND = 'pip install torch==2.13.0 && pip install -e ".[dev]" && python -m pytest -q'
+
+
+def test_every_generated_figure_is_current():
+    stale = [p.relative_to(ROOT).as_posix() for p in render_tables.pages()
+             if render_tables.render(p.read_text(encoding="utf-8")) != p.read_text(encoding="utf-8")]
+    assert not stale, f"out of date (run python benchmarks/render_tables.py): {stale}"
+
+
+def test_every_table_is_on_a_page():
+    text = "".join(p.read_text(encoding="utf-8") for p in render_tables.pages())
+    used = {m.group(2) for m in render_tables.BLOCK.finditer(text)}
+    assert used == set(render_tables.tables())
+    assert "<!-- table:models -->" in README.read_text(encoding="utf-8")
+
+
+def test_a_changed_result_changes_the_page(tmp_path):
+    results = tmp_path / "results"
+    shutil.copytree(render_tables.RESULTS, results)
+    summary = results / "flies_summary.json"
+    d = json.loads(summary.read_text())
+    d["results"]["fp32"]["step"]["pdj@0.05"] = 0.1234
+    summary.write_text(json.dumps(d))
+    fps = results / "fps_flies_v3_vs_v5.json"
+    d = json.loads(fps.read_text())
+    d["targets"]["1"]["fps_new"] = 12.34
+    fps.write_text(json.dumps(d))
+    readme = README.read_text(encoding="utf-8")
+    models = (ROOT / "docs" / "models.md").read_text(encoding="utf-8")
+    assert "| 0.123 |" in render_tables.render(readme, results)
+    assert "| 0.123 |" not in readme
+    assert "| 12.3 |" in render_tables.render(models, results)
+    assert render_tables.main(["--check", "--results", str(results), str(README)]) == 1
+    assert render_tables.main(["--check", str(README)]) == 0
+
+
+def test_an_unknown_table_is_refused(tmp_path, capsys):
+    page = tmp_path / "page.md"
+    page.write_text("<!-- table:nope -->\n<!-- /table -->\n")
+    with pytest.raises(KeyError, match="nope"):
+        render_tables.render(page.read_text())
+    assert render_tables.main(["--check", str(page)]) == 2
+    assert "unknown table 'nope'" in capsys.readouterr().err
+
+
+def test_readme_is_short_and_keeps_its_two_commands():
+    lines = README.read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 200, len(lines)
+    assert f"    {DEMO_COMMAND}" in lines and f"    {TEST_COMMAND}" in lines
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
+    assert TEST_COMMAND in ci  # verbatim, a line of its own
+    assert any("mkdocs build --strict" in line for line in ci)
