@@ -1,7 +1,7 @@
 """Crop geometry chosen from the labels: how big the animals are, how fast they move and how
 close their keypoints sit decide the search area factor, the crop size and the keypoint grid.
 
-The rule (documented in the README and recorded in the run's config):
+The rule (documented in docs/own-data.md and recorded in the run's config):
 
 * search area factor ``f``: the crop must hold the box plus 1.5x the 99th percentile of the
   per-frame centre motion on every side, and never less than 2.0 (the target model needs

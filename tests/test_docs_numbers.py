@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import shutil
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -70,3 +69,33 @@ def test_readme_is_short_and_keeps_its_two_commands():
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
     assert TEST_COMMAND in ci  # verbatim, a line of its own
     assert any("mkdocs build --strict" in line for line in ci)
+
+
+def _python_blocks(text: str) -> list[str]:
+    import re
+
+    return re.findall(r"```python\n(.*?)```", text, re.S)
+
+
+def test_readme_frame_by_frame_example_runs(tmp_path, monkeypatch, capsys):
+    blocks = [b for b in _python_blocks(README.read_text(encoding="utf-8"))
+              if "steptrack.Tracker(" in b]
+    assert len(blocks) == 1
+    monkeypatch.chdir(tmp_path)
+    exec(compile(blocks[0], "README.md", "exec"), {})  # the README's own code, verbatim
+    printed = capsys.readouterr().out.splitlines()
+    assert len(printed) == 20 and {line.split()[0] for line in printed} == {"fly0", "fly1"}
+
+
+def test_readme_job_example_runs(shared_data, tmp_path, monkeypatch):
+    import steptrack
+
+    if not hasattr(steptrack, "track"):
+        pytest.skip("steptrack.track(...) comes with the library job (issue 20, job half)")
+    (block,) = [b for b in _python_blocks(README.read_text(encoding="utf-8"))
+                if "steptrack.track(" in b]
+    monkeypatch.chdir(tmp_path)
+    video = shared_data / "flies" / "20190128_113421.120s.mp4"
+    exec(compile(block.replace('"video.mp4"', repr(str(video))), "README.md", "exec"), {})
+    assert (tmp_path / "video.tracks.csv").is_file()
+    assert (tmp_path / "video.overlay.mp4").is_file()

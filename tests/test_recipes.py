@@ -131,3 +131,34 @@ def test_bad_stages_are_config_errors(tmp_path, stages, match):
     text = (stages + BASE) if stages.startswith("stage =") else (BASE + stages)
     with pytest.raises(ConfigError, match=match):
         load_stages(_write(tmp_path, text))
+
+
+def test_stages_chain_and_resume_skips_finished_ones(tmp_path, monkeypatch):
+    from steptrack.export import train as train_mod
+    from steptrack.export.config import load_stages
+
+    p = _write(tmp_path, BASE + '[[stage]]\nname = "a"\n[[stage]]\nname = "b"\n'
+                                '[[stage]]\nname = "c"\n')
+    stages = load_stages(p)
+    calls = []
+
+    def fake_train(cfg, out, resume=False, summary_notes=(), **kw):
+        calls.append((out, cfg.optim.init_from, resume, summary_notes[0], kw))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").write_text("{}")  # a finished stage
+        return {"step": 1}
+
+    monkeypatch.setattr(train_mod, "train", fake_train)
+    run = tmp_path / "run"
+    train_mod.train_stages(stages, run, max_steps=5, command="steptrack train x")
+    a, b = run / "stages" / "a", run / "stages" / "b"
+    assert [c[0] for c in calls] == [a, b, run]
+    assert [c[1] for c in calls] == [str(tmp_path / "weights.pt"), str(a / "checkpoint.pt"),
+                                     str(b / "checkpoint.pt")]
+    assert calls[1][3] == "stage 2 of 3 (b) of a [[stage]] recipe"
+    assert all(c[4] == {"max_steps": 5, "command": "steptrack train x"} for c in calls)
+    (b / "summary.json").unlink()  # b was interrupted
+    (run / "summary.json").unlink()
+    calls.clear()
+    train_mod.train_stages(stages, run, resume=True)
+    assert [(c[0], c[2]) for c in calls] == [(b, True), (run, True)]
