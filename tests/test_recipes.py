@@ -1,10 +1,13 @@
-"""The recipes in export/configs rerun from the checkout: every config (each of its
-``[[stage]]`` tables in order) trains for 5 steps, starting only from files the repository
-tracks, and the ``[[stage]]`` rules of :func:`steptrack.export.config.load_stages`."""
+"""The recipes in export/configs rerun from a fresh clone: every config (each of its
+``[[stage]]`` tables in order) trains for 5 steps from the files git tracks, and the
+``[[stage]]`` rules of :func:`steptrack.export.config.load_stages` and
+:func:`steptrack.export.train.train_stages`."""
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -26,21 +29,37 @@ bf16_backbone = false
 """
 
 
-def _tracked(path: Path) -> bool:
-    """Whether git tracks ``path`` in this checkout (what a fresh clone has)."""
-    r = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--error-unmatch", str(path)],
-                       capture_output=True, timeout=60)
-    return r.returncode == 0
+@pytest.fixture(scope="module")
+def fresh_clone(shared_data, tmp_path_factory) -> Path:
+    """What a fresh clone holds: every file git tracks (hard-linked, so a recipe's relative
+    paths resolve inside the clone), with the shared data beside it as ``../shared``."""
+    top = tmp_path_factory.mktemp("clone")
+    clone = top / "steptrack"
+    listed = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True,
+                            check=True, timeout=60).stdout.decode().split("\0")
+    for name in filter(None, listed):
+        src, dst = ROOT / name, clone / name
+        if not src.is_file():  # deleted in the working tree
+            continue
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(src, dst)
+        except OSError:
+            shutil.copy2(src, dst)
+    (top / "shared").symlink_to(shared_data.parent, target_is_directory=True)
+    return clone
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
-def test_recipe_trains_from_the_checkout(shared_data, tmp_path, config):
+@pytest.mark.parametrize("name", [p.stem for p in CONFIGS])
+def test_recipe_trains_from_a_fresh_clone(fresh_clone, tmp_path, name):
     from steptrack.cli import main
     from steptrack.export.config import load_stages
     from steptrack.export.init_source import resolve_init_source
     from steptrack.export.train import stage_dirs
 
+    config = fresh_clone / "export" / "configs" / f"{name}.toml"
+    assert config.is_file(), f"{name}.toml is not tracked by git"
     over = tmp_path / "tiny.toml"
     over.write_text(TINY)
     run = tmp_path / "run"
@@ -63,7 +82,7 @@ def test_recipe_trains_from_the_checkout(shared_data, tmp_path, config):
         elif stage.config.optim.init_from:
             source = Path(init)
             assert source == resolve_init_source(stage.config.optim.init_from)
-            assert _tracked(source), f"{config.name} starts from an untracked {source}"
+            assert source.is_relative_to(fresh_clone), f"{name} starts from {source}"
         else:
             assert init == ""
     written = json.loads((run / "config.json").read_text())
