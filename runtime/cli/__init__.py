@@ -18,6 +18,7 @@ from ..errors import StepError
 # subcommand -> (module in steptrack.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "track": ("track", "track targets through a video from first-frame boxes"),
+    "live": ("live", "track a camera or network stream as it runs (segments, UDP, status page)"),
     "batch": ("batch", "track many videos on a Dask cluster (needs steptrack[batch])"),
     "demo": ("demo", "track the bundled sample clip (writes a tracks CSV and an overlay)"),
     "models": ("models", "list the shipped model bundles"),

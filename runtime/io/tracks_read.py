@@ -18,6 +18,8 @@ from ..errors import InputError
 from .tracks import BASE_COLUMNS, OPTIONAL_COLUMNS
 
 _NAN_TOKENS = {"", "nan", "NaN", "NAN", "-nan"}
+# columns `steptrack live` adds after the keypoints (steptrack.live.segments); skipped here
+LIVE_COLUMNS = ("utc", "capture_s", "pts_s", "dropped", "gap", "pose_ms", "publish_ms")
 _CHUNK_ROWS = 10_000  # rows parsed as text before they are packed into arrays
 
 
@@ -81,7 +83,8 @@ def _read_tracks(p: Path) -> Tracks:
         base = [c for c in BASE_COLUMNS if c in head or c not in OPTIONAL_COLUMNS]
         if head[: len(base)] != base:
             raise InputError(f"{p}: not a steptrack tracks CSV (columns {head[:4]}...)")
-        kp_cols = head[len(base) :]
+        tail = len(LIVE_COLUMNS) if tuple(head[-len(LIVE_COLUMNS):]) == LIVE_COLUMNS else 0
+        kp_cols = head[len(base) : len(head) - tail]
         if len(kp_cols) % 3:
             raise InputError(f"{p}: keypoint columns do not come in x, y, score triples")
         names: list[str] = []
@@ -105,7 +108,8 @@ def _read_tracks(p: Path) -> Tracks:
                 raise InputError(f"{p}:{lineno}: expected {len(head)} fields, got {len(fields)}")
             try:
                 frame_list.append(int(fields[0]))
-                buf_v.append([_num(v) for v in fields[2:7]] + [_num(v) for v in fields[nb:]])
+                buf_v.append([_num(v) for v in fields[2:7]]
+                             + [_num(v) for v in fields[nb : nb + 3 * k]])
                 buf_f.append([int(v or 0) for v in fields[7:nb]])
             except ValueError as e:
                 raise InputError(f"{p}:{lineno}: bad value ({e})") from None

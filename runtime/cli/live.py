@@ -1,0 +1,116 @@
+"""``steptrack live SOURCE --boxes FILE --out DIR``: track a camera or stream as it runs.
+
+SOURCE is a camera index or device (``0``, ``/dev/video0``), a stream URL (rtsp://,
+http://, udp://, tcp://) or a video file (``--realtime`` paces it at its frame rate). Rows go
+to ``DIR/<UTC start>.tracks.csv`` segments; Ctrl-C or SIGTERM ends the run after the frame
+in hand, with the open segment finished (exit 0). See :mod:`steptrack.live`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+from ..errors import InputError
+from .common import log_level
+
+_UNITS = {"": 1.0, "s": 1.0, "m": 60.0, "min": 60.0, "h": 3600.0, "d": 86400.0}
+
+
+def parse_duration(text: str, option: str) -> float:
+    """``90``, ``90s``, ``5m``, ``1.5h``, ``2d`` -> seconds (> 0); InputError otherwise."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*(s|m|min|h|d|)\s*", str(text))
+    if not m or float(m.group(1)) <= 0:
+        raise InputError(f"{option} {text}: expected a time like 90s, 5m or 1h")
+    return float(m.group(1)) * _UNITS[m.group(2)]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``live`` arguments."""
+    parser.add_argument("source", metavar="SOURCE",
+                        help="camera index or device, stream URL, or video file (--realtime)")
+    init = parser.add_argument_group("targets (one of)")
+    init.add_argument("--box", action="append", metavar="X,Y,W,H",
+                      help="a target's box on the first frame (repeat; ids 0, 1, ...)")
+    init.add_argument("--boxes", metavar="FILE", help="boxes JSON or CSV (as steptrack track)")
+    init.add_argument("--resume", action="store_true",
+                      help="continue the run in --out from its snapshot (same ids)")
+    parser.add_argument("--out", metavar="DIR", required=True, help="folder for the segments")
+    parser.add_argument("--model", metavar="NAME|DIR", help="model bundle (default: flies)")
+    parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
+    parser.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads")
+    parser.add_argument("--segment", default="1h", metavar="T", help="segment length (1h)")
+    parser.add_argument("--duration", metavar="T", help="stop after T of capture (e.g. 60s)")
+    parser.add_argument("--realtime", action="store_true", help="pace a video file at its fps")
+    parser.add_argument("--loop", action="store_true", help="start a video file again at its end")
+    parser.add_argument("--queue", type=int, default=2, metavar="N",
+                        help="frames waiting for the tracker at most (2)")
+    parser.add_argument("--drop", choices=["oldest", "newest"], default="oldest",
+                        help="which frame to drop when the queue is full (oldest)")
+    parser.add_argument("--publish", action="append", metavar="udp://HOST:PORT", default=[],
+                        help="send one JSON datagram per frame there (repeatable)")
+    parser.add_argument("--processor", action="append", metavar="MODULE:CLASS", default=[],
+                        help="call CLASS().process(result, frame) on every frame (repeatable)")
+    parser.add_argument("--serve", metavar="[HOST:]PORT",
+                        help="status page (binds 127.0.0.1 unless HOST is given)")
+    parser.add_argument("--dlc", choices=["h5", "csv"], help="a DeepLabCut file per segment")
+    parser.add_argument("--slp", action="store_true", help="a SLEAP file per finished segment")
+    parser.add_argument("--snapshot-every", default="5s", metavar="T",
+                        help="how often the targets are snapshotted for --resume (5s)")
+    parser.add_argument("--pcutoff", type=float, metavar="P", help="keypoints below P as NaN")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
+def options_from(args: argparse.Namespace) -> object:
+    """The checked :class:`~steptrack.live.LiveOptions` of the arguments."""
+    from ..io.boxes import BoxSpec, load_boxes_file, parse_box
+    from ..live import CaptureConfig, LiveOptions
+
+    given = sum(bool(v) for v in (args.box, args.boxes, args.resume))
+    if given != 1:
+        raise InputError("give exactly one of --box, --boxes or --resume")
+    boxes: list[BoxSpec] = []
+    if args.boxes:
+        boxes = load_boxes_file(args.boxes)
+    elif args.box:
+        boxes = [BoxSpec(str(i), parse_box(b.split(","), f"--box {b}"))
+                 for i, b in enumerate(args.box)]
+    if args.queue < 1:
+        raise InputError(f"--queue must be >= 1, got {args.queue}")
+    if args.threads is not None and args.threads < 1:
+        raise InputError(f"--threads must be >= 1, got {args.threads}")
+    if args.pcutoff is not None and not 0 <= args.pcutoff <= 1:
+        raise InputError(f"--pcutoff must be between 0 and 1, got {args.pcutoff}")
+    if args.realtime and not Path(args.source).is_file():
+        raise InputError(f"--realtime paces a video file; {args.source} is not one")
+    duration = parse_duration(args.duration, "--duration") if args.duration else None
+    capture = CaptureConfig(queue_size=args.queue, drop=args.drop, realtime=args.realtime,
+                            loop=args.loop, duration_s=duration)  # fmt: skip
+    if args.serve is not None:
+        from ..live.status import parse_serve
+
+        parse_serve(args.serve)
+    if args.publish:
+        from ..live.publish import parse_udp
+
+        for url in args.publish:
+            parse_udp(url)
+    return LiveOptions(
+        source=args.source, out_dir=Path(args.out), boxes=tuple(boxes), model=args.model,
+        precision=args.precision, threads=args.threads, capture=capture,
+        segment_s=parse_duration(args.segment, "--segment"), publish=tuple(args.publish),
+        processors=tuple(args.processor), serve=args.serve, dlc=args.dlc, slp=args.slp,
+        resume=args.resume, snapshot_s=parse_duration(args.snapshot_every, "--snapshot-every"),
+        pcutoff=args.pcutoff, quiet=args.quiet,
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``steptrack live``; 0 when the run ended (time up, stopped, source ended)."""
+    from ..live import run_live
+
+    log_level(bool(args.quiet))
+    options = options_from(args)
+    run_live(options)  # type: ignore[arg-type]
+    return 0

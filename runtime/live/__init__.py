@@ -1,0 +1,15 @@
+"""``steptrack live``: track cameras and network streams as they run (see docs/live.md).
+
+The same pipeline as ``steptrack track`` (:func:`steptrack.pipeline.run`) with a live
+source (:class:`LiveSource` over a :class:`Capture` thread) and live sinks: segmented tracks
+CSVs, a UDP publisher, processors, a status page and snapshots for ``--resume``.
+"""
+
+from __future__ import annotations
+
+from .capture import Capture, CaptureConfig, LiveSource, Stamp
+from .job import LiveOptions, LiveSummary, build, run_live
+from .publish import Processor, UdpPublisher, load_processor
+
+__all__ = ["Capture", "CaptureConfig", "LiveOptions", "LiveSource", "LiveSummary", "Processor",
+           "Stamp", "UdpPublisher", "build", "load_processor", "run_live"]

@@ -1,0 +1,332 @@
+"""Live frames for :func:`steptrack.pipeline.run`: a reader thread, a bounded queue, drops.
+
+:class:`Capture` reads a camera, a stream URL or a video file in its own thread and stamps
+every frame when it arrives (:class:`Stamp`: ``time.monotonic()``, UTC and the source's own
+timestamp). Frames wait in a queue of ``queue_size``; when tracking falls behind, the oldest
+waiting frame is dropped (``drop="oldest"``, the default) or the new one is
+(``drop="newest"``), and the stamp of every dropped frame is kept so it still gets its row.
+A lost camera or stream is reopened with exponential backoff; the frames the outage cost
+(its length times the frame rate) are numbered and yielded as ``gap`` frames, so frame
+numbers stay true to time. :class:`LiveSource` is the :class:`~steptrack.pipeline.FrameSource`:
+it yields ``(index, frame)`` for every captured frame and ``(index, None)`` for every
+dropped or missing one, and tells the sinks the :class:`Stamp` of the frame being handled.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+
+log = logging.getLogger(__name__)
+
+STREAM_SCHEMES = ("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://", "rtmp://",
+                  "srt://")  # fmt: skip
+DROP_POLICIES = ("oldest", "newest")
+MAX_LEDGER = 1_000_000  # stamps of dropped frames waiting for their rows (a bound, never hit)
+
+
+@dataclass(frozen=True)
+class Stamp:
+    """When one frame was captured, and what became of it before tracking."""
+
+    index: int
+    mono: float  # time.monotonic() when the frame arrived (s)
+    utc: float  # time.time() then (s since the epoch)
+    pts: float = math.nan  # the source's timestamp (s), NaN when it gives none
+    dropped: bool = False  # captured, then dropped because tracking was behind
+    gap: bool = False  # never captured: the source was down (numbered by time)
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """How a source is read.
+
+    Attributes:
+        queue_size: frames waiting for the tracker at most (>= 1).
+        drop: ``"oldest"`` drops the longest-waiting frame when the queue is full,
+            ``"newest"`` the frame just captured.
+        realtime: pace a video file at its frame rate (a rehearsal of a camera).
+        loop: start a video file again at its end (soak runs).
+        duration_s: stop after this many seconds of capture (None: until stopped).
+        reconnect: reopen a camera or stream that fails (files end instead).
+        backoff_s: first and longest wait between reopening tries.
+        open_timeout_s: how long one open or read of a stream may block.
+        fps: the frame rate to assume when the source reports none (gaps, pacing).
+    """
+
+    queue_size: int = 2
+    drop: str = "oldest"
+    realtime: bool = False
+    loop: bool = False
+    duration_s: float | None = None
+    reconnect: bool = True
+    backoff_s: tuple[float, float] = (0.25, 8.0)
+    open_timeout_s: float = 5.0
+    fps: float = 25.0
+
+    def __post_init__(self) -> None:
+        if self.queue_size < 1:
+            raise InputError(f"queue size must be >= 1, got {self.queue_size}")
+        if self.drop not in DROP_POLICIES:
+            raise InputError(f"drop policy must be one of {', '.join(DROP_POLICIES)}, "
+                             f"got {self.drop!r}")  # fmt: skip
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise InputError(f"duration must be > 0 s, got {self.duration_s}")
+
+
+def source_kind(source: str) -> str:
+    """``"camera"`` (an index or /dev/video*), ``"stream"`` (a URL) or ``"file"``."""
+    if source.isdigit() or source.startswith("/dev/video"):
+        return "camera"
+    if source.lower().startswith(STREAM_SCHEMES):
+        return "stream"
+    return "file"
+
+
+def open_capture(source: str, timeout_s: float) -> Any:
+    """An opened ``cv2.VideoCapture`` for ``source`` (streams through FFmpeg), or None."""
+    import cv2
+
+    kind = source_kind(source)
+    ms = int(timeout_s * 1000)
+    params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms]
+    if kind == "camera":
+        cap = cv2.VideoCapture(int(source) if source.isdigit() else source, cv2.CAP_ANY, params)
+    elif kind == "stream":
+        cap = cv2.VideoCapture(source, cv2.CAP_FFMPEG, params)
+    else:
+        cap = cv2.VideoCapture(source)
+    if not cap.isOpened():
+        cap.release()
+        return None
+    return cap
+
+
+Opener = Callable[[str, float], Any]
+
+
+class Capture:
+    """The reader thread: open, read, stamp, queue; reopen with backoff (module doc).
+
+    Args:
+        source: camera index or device, stream URL, or video file.
+        config: see :class:`CaptureConfig`.
+        opener: ``(source, timeout_s) -> capture or None`` (tests pass fakes).
+    """
+
+    def __init__(self, source: str, config: CaptureConfig, opener: Opener = open_capture,
+                 first_index: int = 0) -> None:
+        self.source, self.config, self.opener = str(source), config, opener
+        self.first_index = first_index  # the first frame's number (a resumed run goes on)
+        self.kind = source_kind(self.source)
+        self._queue: deque[tuple[Stamp, np.ndarray]] = deque()
+        self._ledger: dict[int, Stamp] = {}  # dropped frames' stamps, by index
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._done = False
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self.fps = config.fps
+        self.width = self.height = 0
+        self.captured = self.dropped = self.gap_frames = self.reconnects = 0
+        self.t0 = math.nan  # monotonic time of the first frame
+
+    # -- the thread ---------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the source (InputError when it never opens) and start the reader thread."""
+        cap = self.opener(self.source, self.config.open_timeout_s)
+        if cap is None:
+            raise InputError(f"{self.source}: cannot open this {self.kind}")
+        self._remember(cap)
+        self._thread = threading.Thread(target=self._run, args=(cap,), name="steptrack-capture",
+                                        daemon=True)  # fmt: skip
+        self._thread.start()
+
+    def _remember(self, cap: Any) -> None:
+        import cv2
+
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        if 0 < fps < 1000:
+            self.fps = fps
+
+    def stop(self) -> None:
+        """Ask the thread to stop; the frames already queued are still yielded."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def join(self, timeout: float = 10.0) -> None:
+        """Stop and wait for the thread (its capture is released by it)."""
+        self.stop()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def _run(self, cap: Any) -> None:
+        try:
+            self._read_all(cap)
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer, raised there
+            self._error = e
+        finally:
+            with self._cond:
+                self._done = True
+                self._cond.notify_all()
+
+    def _expired(self) -> bool:
+        d = self.config.duration_s
+        return d is not None and not math.isnan(self.t0) and time.monotonic() - self.t0 >= d
+
+    def _read_all(self, cap: Any) -> None:
+        import cv2
+
+        index, paced_from = self.first_index, math.nan
+        try:
+            while not self._stop.is_set() and not self._expired():
+                if self.config.realtime and self.kind == "file":
+                    if math.isnan(paced_from):
+                        paced_from = time.monotonic()
+                    wait = paced_from + (index - self.first_index) / self.fps - time.monotonic()
+                    if wait > 0 and self._stop.wait(wait):
+                        break
+                ok, frame = cap.read()
+                now, utc = time.monotonic(), time.time()
+                if not ok or frame is None:
+                    cap.release()
+                    if self.kind == "file" and self.config.loop and index > self.first_index:
+                        cap = self.opener(self.source, self.config.open_timeout_s)
+                        if cap is not None:
+                            continue
+                    if self.kind == "file" or not self.config.reconnect:
+                        return
+                    cap, index = self._reopen(index, now)
+                    if cap is None:
+                        return
+                    continue
+                if math.isnan(self.t0):
+                    self.t0 = now
+                pts = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
+                self._put(Stamp(index, now, utc, pts if math.isfinite(pts) else math.nan), frame)
+                index += 1
+        finally:
+            cap.release()
+
+    def _reopen(self, index: int, lost_at: float) -> tuple[Any, int]:
+        """Reopen with backoff until it works or the run ends; (capture or None, next index)."""
+        wait, longest = self.config.backoff_s
+        log.warning("%s: the %s stopped sending frames; reopening", self.source, self.kind)
+        while not self._stop.is_set() and not self._expired():
+            cap = self.opener(self.source, self.config.open_timeout_s)
+            if cap is not None:
+                self.reconnects += 1
+                missing = max(0, round((time.monotonic() - lost_at) * self.fps) - 1)
+                self.gap_frames += missing
+                log.warning("%s: reopened after %.1f s (%d frame(s) marked as a gap)",
+                            self.source, time.monotonic() - lost_at, missing)  # fmt: skip
+                return cap, index + missing
+            if self._stop.wait(wait):
+                break
+            wait = min(longest, wait * 2)
+        return None, index
+
+    def _put(self, stamp: Stamp, frame: np.ndarray) -> None:
+        with self._cond:
+            self.captured += 1
+            if len(self._queue) >= self.config.queue_size:
+                if self.config.drop == "newest":
+                    self._drop(stamp)
+                    return
+                old, _ = self._queue.popleft()
+                self._drop(old)
+            self._queue.append((stamp, frame))
+            self._cond.notify_all()
+
+    def _drop(self, stamp: Stamp) -> None:
+        self.dropped += 1
+        if len(self._ledger) < MAX_LEDGER:
+            self._ledger[stamp.index] = Stamp(stamp.index, stamp.mono, stamp.utc, stamp.pts,
+                                              dropped=True)  # fmt: skip
+
+    # -- the consumer -------------------------------------------------------------------
+    def get(self) -> tuple[Stamp, np.ndarray] | None:
+        """The next queued frame, waiting for one; None when the source has ended."""
+        with self._cond:
+            while not self._queue:
+                if self._done:
+                    if self._error is not None:
+                        raise self._error
+                    return None
+                self._cond.wait(0.5)
+            return self._queue.popleft()
+
+    def missing(self, index: int) -> Stamp:
+        """The stamp of a frame index the queue skipped: a dropped frame's, else a gap's."""
+        with self._cond:
+            st = self._ledger.pop(index, None)
+        if st is not None:
+            return st
+        t = self.t0 + (index - self.first_index) / self.fps if not math.isnan(self.t0) else time.monotonic()
+        return Stamp(index, t, time.time() - (time.monotonic() - t), gap=True)
+
+
+class LiveSource:
+    """A :class:`~steptrack.pipeline.FrameSource` over a :class:`Capture` (module doc).
+
+    ``current`` is the stamp of the frame last yielded, for the sinks of the same run.
+    While it is iterated in the main thread, SIGINT and SIGTERM end it after the frame in
+    hand (a second signal interrupts at once).
+    """
+
+    def __init__(self, capture: Capture) -> None:
+        self.capture = capture
+        self.path = Path(capture.source)
+        self.current = Stamp(-1, math.nan, math.nan)
+        self.stopped_by: str | None = None
+
+    @property
+    def fps(self) -> float:
+        return self.capture.fps
+
+    def stop(self, reason: str = "stop") -> None:
+        """End the run after the frame in hand."""
+        self.stopped_by = self.stopped_by or reason
+        self.capture.stop()
+
+    def _handler(self, signum: int, frame: object) -> None:
+        if self.stopped_by is not None:
+            raise KeyboardInterrupt
+        self.stop(signal.Signals(signum).name)
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
+        main = threading.current_thread() is threading.main_thread()
+        old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)} \
+            if main else {}  # fmt: skip
+        try:
+            if self.capture._thread is None:
+                self.capture.start()
+            nxt: int | None = None
+            while True:
+                item = self.capture.get()
+                if item is None:
+                    return
+                stamp, frame = item
+                nxt = stamp.index if nxt is None else nxt  # the first frame always decodes
+                for i in range(nxt, stamp.index):
+                    self.current = self.capture.missing(i)
+                    yield i, None
+                self.current, nxt = stamp, stamp.index + 1
+                yield stamp.index, frame
+        finally:
+            self.capture.join()
+            for s, h in old.items():
+                signal.signal(s, h)

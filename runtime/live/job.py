@@ -1,0 +1,255 @@
+"""A live run: source, tracker and sinks built in one place, then :func:`steptrack.pipeline.run`.
+
+:func:`build` makes every part from :class:`LiveOptions` (the one function a front end or
+the library job re-wires); :func:`run_live` locks the output folder, runs the pipeline and
+finishes or aborts every sink. The folder holds the segments, ``live.json`` (the run
+record: source, model, ids, boxes, segments, starts and ends) and ``state.npz`` (the
+snapshot ``--resume`` continues from).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..bundle import Bundle
+from ..errors import InputError
+from ..io.atomic import OutputLock, write_text
+from ..io.boxes import BoxSpec
+from ..pipeline import RunStats, Sink, SteppingTracker
+from .capture import Capture, CaptureConfig, LiveSource
+from .publish import ProcessorSink, UdpPublisher, load_processor
+from .segments import SegmentedTracks, recover_partials
+from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
+from .status import StatusBoard, StatusServer, parse_serve
+from .timing import FrameClock
+
+log = logging.getLogger(__name__)
+
+RECORD = "live.json"
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """Everything one live run needs (the command's options, checked)."""
+
+    source: str
+    out_dir: Path
+    boxes: tuple[BoxSpec, ...] = ()  # on the first frame; empty with resume
+    model: str | None = None
+    precision: str | None = None
+    threads: int | None = None
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
+    segment_s: float = 3600.0
+    publish: tuple[str, ...] = ()  # udp://HOST:PORT
+    processors: tuple[str, ...] = ()  # module:Class
+    serve: str | None = None  # [HOST:]PORT
+    dlc: str | None = None  # "h5" or "csv": a DeepLabCut file per finished segment
+    slp: bool = False  # a SLEAP file per finished segment
+    resume: bool = False
+    snapshot_s: float = 5.0
+    pcutoff: float | None = None
+    quiet: bool = False
+
+
+@dataclass
+class Live:
+    """The built parts of a run."""
+
+    options: LiveOptions
+    bundle: Bundle
+    source: LiveSource
+    tracker: SteppingTracker
+    sinks: list[Sink]
+    boxes: np.ndarray
+    ids: list[str]
+    clock: FrameClock
+    segments: SegmentedTracks
+    board: StatusBoard | None = None
+    record: dict[str, Any] = field(default_factory=dict)
+    extras: Any = None
+
+
+def _last_frame(paths: Sequence[Path]) -> int:
+    from ..io.tracks_read import read_tracks
+
+    last = -1
+    for p in paths:
+        t = read_tracks(p)
+        if len(t.frames):
+            last = max(last, int(t.frames[-1]))
+    return last
+
+
+class Extras:
+    """DLC / SLEAP files of finished segments, written by one worker thread."""
+
+    def __init__(self, bundle: Bundle, options: LiveOptions) -> None:
+        self.bundle, self.options = bundle, options
+        self.jobs: queue.Queue[Path | None] = queue.Queue()
+        self.thread = threading.Thread(target=self._work, daemon=True, name="steptrack-extras")
+        self.thread.start()
+
+    def _work(self) -> None:
+        while (path := self.jobs.get()) is not None:
+            try:
+                self.write(path)
+            except Exception as e:  # noqa: BLE001 - the CSV is safe; say what is missing
+                log.error("%s: DLC/SLEAP files not written (%s)", path, e)
+
+    def write(self, path: Path) -> None:
+        from ..io.tracks_read import read_tracks
+
+        t, o, stem = read_tracks(path), self.options, path.name[: -len(".tracks.csv")]
+        if o.dlc:
+            from ..io.dlc import scorer_name, write_dlc
+
+            write_dlc(path.with_name(f"{stem}.dlc.{o.dlc}"), t.frames, t.keypoints, t.target_ids,
+                      t.keypoint_names, scorer_name(self.bundle.name))  # fmt: skip
+        if o.slp:
+            from ..io.slp import write_slp
+
+            write_slp(path.with_name(f"{stem}.slp"), t.frames, t.keypoints, t.box_score,
+                      t.target_ids, t.keypoint_names, self.bundle.spec.skeleton, o.source,
+                      skeleton_name=self.bundle.name)  # fmt: skip
+
+    def close(self) -> None:
+        self.jobs.put(None)
+        self.thread.join()
+
+
+def build(options: LiveOptions) -> Live:
+    """Source, tracker and sinks of a live run; the output folder must exist and be locked."""
+    from .. import bundle as bundles
+    from ..tracker import Tracker
+
+    o, out = options, Path(options.out_dir)
+    bundle = bundles.load(o.model or bundles.DEFAULT_MODEL)
+    tracker = Tracker(bundle, threads=o.threads, precision=o.precision)
+    stepping: SteppingTracker = tracker
+    record_path = out / RECORD
+    if o.resume:
+        if not record_path.exists():
+            raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
+        record = json.loads(record_path.read_text(encoding="utf-8"))
+        meta, states = load_state(out / STATE_FILE)
+        stepping = ResumedTracker(tracker, meta, states)
+        ids = [s.target_id for s in states]
+        recovered = recover_partials(out, len(ids))
+        first = max(int(meta["frame"]), _last_frame(recovered), int(record.get("last_frame", -1))) + 1
+        boxes = np.zeros((len(ids), 4))
+        record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
+        record["segments"] = sorted({*record.get("segments", []), *(p.name for p in recovered)})
+        log.info("resuming %s from frame %d with targets %s", out, first, ", ".join(ids))
+    else:
+        if record_path.exists():
+            raise InputError(f"{out} holds a live run already: --resume to continue it, or "
+                             "choose another --out")  # fmt: skip
+        if not o.boxes:
+            raise InputError("live needs --boxes (or --box) for the first frame, or --resume")
+        ids, first = [b.target_id for b in o.boxes], 0
+        boxes = np.stack([b.box for b in o.boxes])
+        record = {"record": 1, "steptrack": __version__, "source": o.source,
+                  "model": {"name": bundle.name, "path": str(bundle.path)},
+                  "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
+                  "runs": [{"started_utc": time.time(), "first_frame": 0}], "segments": []}  # fmt: skip
+    source = LiveSource(Capture(o.source, o.capture, first_index=first))
+    clock = FrameClock(source)
+    extras = Extras(bundle, o) if (o.dlc or o.slp) else None
+    live_record = record
+
+    def finished(path: Path) -> None:
+        live_record["segments"] = sorted({*live_record["segments"], path.name})
+        write_text(record_path, json.dumps(live_record, indent=1) + "\n")
+        if extras is not None:
+            extras.jobs.put(path)
+
+    segments = SegmentedTracks(out, bundle.spec.keypoints, ids, clock, o.segment_s, o.pcutoff,
+                               on_finished=finished)  # fmt: skip
+    sinks: list[Sink] = [clock]
+    sinks += [UdpPublisher(url, clock) for url in o.publish]
+    sinks += [ProcessorSink(load_processor(p)) for p in o.processors]
+    board = None
+    if o.serve is not None:
+        board = StatusBoard(clock, source, out, bundle.spec.skeleton)
+        sinks.append(board)
+    sinks += [segments, SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s)]
+    write_text(record_path, json.dumps(record, indent=1) + "\n")
+    return Live(o, bundle, source, stepping, sinks, boxes, ids, clock, segments, board, record,
+                extras)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class LiveSummary:
+    """What a finished live run did."""
+
+    stats: RunStats
+    latency: dict[str, Any]
+    segments: tuple[Path, ...]
+    captured: int
+    dropped: int
+    gap_frames: int
+    reconnects: int
+    stopped_by: str | None
+
+
+def run_live(options: LiveOptions) -> LiveSummary:
+    """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
+
+    Raises:
+        InputError / OutputError: bad options, a source that never opens, a folder in use.
+        KeyboardInterrupt: a second Ctrl-C / SIGTERM (the first one ends the run cleanly).
+    """
+    from tqdm import tqdm
+
+    from .. import pipeline
+
+    out = Path(options.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with ExitStack() as stack:
+        stack.enter_context(OutputLock(out / "live"))
+        live = build(options)
+        server = None
+        if options.serve is not None and live.board is not None:
+            server = StatusServer(live.board, *parse_serve(options.serve))
+            stack.callback(server.stop)
+        try:
+            with tqdm(disable=options.quiet, unit="frame", file=sys.stderr, mininterval=1.0,
+                      dynamic_ncols=True) as bar:  # fmt: skip
+                stats = pipeline.run(live.source, live.tracker, live.sinks, live.boxes, live.ids,
+                                     progress=bar.update)  # fmt: skip
+        except BaseException:
+            for s in live.sinks:
+                s.abort()
+            if live.extras is not None:
+                live.extras.close()
+            raise
+        for s in live.sinks:
+            s.close()
+        if live.extras is not None:
+            live.extras.close()
+        if stats.last_index is not None:
+            live.record["last_frame"] = int(stats.last_index)
+        live.record["runs"][-1]["ended_utc"] = time.time()
+        write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
+    cap = live.source.capture
+    summary = LiveSummary(stats, live.clock.latencies.summary(), tuple(live.segments.finished),
+                          cap.captured, cap.dropped, cap.gap_frames, cap.reconnects,
+                          live.source.stopped_by)  # fmt: skip
+    log.info("%d frames (%d dropped, %d in gaps, %d reconnect(s)); capture->pose p50 %s ms, "
+             "p95 %s ms; %d segment(s) in %s", stats.frames, cap.dropped, cap.gap_frames,
+             cap.reconnects, summary.latency.get("pose_p50_ms"),
+             summary.latency.get("pose_p95_ms"), len(summary.segments), out)  # fmt: skip
+    return summary
