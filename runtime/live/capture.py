@@ -269,6 +269,11 @@ class Capture:
                 self._cond.wait(0.5)
             return self._queue.popleft()
 
+    def dropped_after(self, index: int) -> list[int]:
+        """The dropped frames numbered ``index`` or later that have not had their row."""
+        with self._cond:
+            return sorted(i for i in self._ledger if i >= index)
+
     def missing(self, index: int) -> Stamp:
         """The stamp of a frame index the queue skipped: a dropped frame's, else a gap's."""
         with self._cond:
@@ -317,7 +322,10 @@ class LiveSource:
             nxt: int | None = None
             while True:
                 item = self.capture.get()
-                if item is None:
+                if item is None:  # the frames dropped after the last one queued
+                    for i in self.capture.dropped_after(-1 if nxt is None else nxt):
+                        self.current = self.capture.missing(i)
+                        yield i, None
                     return
                 stamp, frame = item
                 nxt = stamp.index if nxt is None else nxt  # the first frame always decodes

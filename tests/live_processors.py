@@ -1,0 +1,29 @@
+"""Processors the live tests load by ``--processor tests/live_processors.py:Recorder``."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+
+class Recorder:
+    """Keeps (frame number, ids, frame shape) of every call; instances are kept for the test."""
+
+    instances: ClassVar[list[Recorder]] = []
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, tuple[str, ...], tuple[int, ...]]] = []
+        self.closed = 0
+        Recorder.instances.append(self)
+
+    def process(self, result, frame) -> None:
+        self.calls.append((result.frame_index, tuple(t.target_id for t in result), frame.shape))
+
+    def close(self) -> None:
+        self.closed += 1
+
+
+class NoClose:
+    """Not a processor: no close()."""
+
+    def process(self, result, frame) -> None:
+        pass
