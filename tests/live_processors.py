@@ -27,3 +27,21 @@ class NoClose:
 
     def process(self, result, frame) -> None:
         pass
+
+
+class Hasher:
+    """Keeps (frame number, md5 of the frame's pixels) of every call."""
+
+    instances: ClassVar[list[Hasher]] = []
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, str]] = []
+        Hasher.instances.append(self)
+
+    def process(self, result, frame) -> None:
+        import hashlib
+
+        self.calls.append((result.frame_index, hashlib.md5(frame.tobytes()).hexdigest()))
+
+    def close(self) -> None:
+        pass

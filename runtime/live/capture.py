@@ -219,7 +219,8 @@ class Capture:
                 self._put(Stamp(index, now, utc, pts if math.isfinite(pts) else math.nan), frame)
                 index += 1
         finally:
-            cap.release()
+            if cap is not None:
+                cap.release()
 
     def _reopen(self, index: int, lost_at: float) -> tuple[Any, int]:
         """Reopen with backoff until it works or the run ends; (capture or None, next index)."""
