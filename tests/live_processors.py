@@ -45,3 +45,22 @@ class Hasher:
 
     def close(self) -> None:
         pass
+
+
+class HashLog:
+    """Appends "frame md5" lines for every call to the file named by $STEPTRACK_TEST_HASHES
+    (for runs in a subprocess)."""
+
+    def __init__(self) -> None:
+        import os
+
+        self.f = open(os.environ["STEPTRACK_TEST_HASHES"], "a")
+
+    def process(self, result, frame) -> None:
+        import hashlib
+
+        self.f.write(f"{result.frame_index} {hashlib.md5(frame.tobytes()).hexdigest()}\n")
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()

@@ -152,3 +152,10 @@ def test_config_is_checked():
     with pytest.raises(InputError):
         CaptureConfig(drop="random")
     assert math.isnan(CaptureConfig().duration_s or math.nan)
+
+
+def test_drop_none_makes_the_reader_wait():
+    cap = Capture("x.mp4", CaptureConfig(queue_size=2, drop="none"),
+                  opener=lambda s, t: FakeCap(30, 0.001))
+    got = drain(LiveSource(cap), delay=0.01)
+    assert [i for i, f, _ in got if f is not None] == list(range(30)) and cap.dropped == 0

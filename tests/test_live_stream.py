@@ -2,13 +2,13 @@
 TCP on 127.0.0.1; ``steptrack live tcp://...`` tracks it. The server is killed mid-run and
 started again: live reconnects, the outage gets ``gap`` rows, and the rows (before and after
 the outage) equal an offline Tracker run over exactly the frames it received and tracked
-(which source frame each one was is found by its pixels: the stream is lossless); after the
-restart both flies are followed again under their own ids.
+(which source frame each one was is found by its pixels: the stream is lossless). The
+restarted server goes on 0.6 s after the last frame received (as a camera that kept
+recording would); both flies are then followed again under their own ids.
 """
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import os
 import signal
@@ -16,7 +16,6 @@ import socket
 import subprocess
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,10 +24,8 @@ from steptrack.io.boxes import load_boxes_file
 from steptrack.live import CaptureConfig, LiveOptions, run_live
 
 from .live_processors import Hasher
+from .live_support import BOXES, CLIP, assert_identities, clip_index, read_rows
 from .support import read_frames
-
-DATA = Path(steptrack.__file__).parent / "data"
-CLIP, BOXES = DATA / "demo_flies.mp4", DATA / "demo_flies_boxes.json"
 
 
 def ffmpeg() -> str:
@@ -42,43 +39,48 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def serve(port: int) -> subprocess.Popen:
-    """ffmpeg looping the clip at its rate (-re), lossless H.264 (qp 0), MPEG-TS, TCP listener."""
+def serve(port: int, start: int = 0) -> subprocess.Popen:
+    """ffmpeg looping the clip from frame ``start`` at its rate (-re), lossless H.264 (qp 0),
+    MPEG-TS, TCP listener."""
     cmd = [ffmpeg(), "-hide_banner", "-loglevel", "error", "-re", "-stream_loop", "-1",
-           "-i", str(CLIP),
+           "-ss", f"{start / 25:.2f}", "-i", str(CLIP),
            "-c:v", "libx264", "-qp", "0", "-preset", "ultrafast", "-tune", "zerolatency",
            "-pix_fmt", "yuv420p", "-g", "10", "-f", "mpegts",
            f"tcp://127.0.0.1:{port}?listen=1"]  # fmt: skip
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
 
 
-def centers(boxes):
-    b = np.asarray(boxes, float)
-    return (b[..., :2] + b[..., 2:]) / 2
-
-
 @pytest.mark.slow
 def test_a_tcp_stream_with_a_server_restart(tmp_path):
+    source = read_frames(CLIP, 0, 150)
+    which_now = {hashlib.md5(f.tobytes()).hexdigest(): i for i, f in enumerate(source)}.get
     port = free_port()
     servers = [serve(port)]
     Hasher.instances.clear()
     events: dict[str, float] = {}
 
-    def tracked(n: int, timeout: float = 60.0) -> None:
+    def wait_for(done, timeout: float = 90.0) -> None:
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and (
-            not Hasher.instances or len(Hasher.instances[0].calls) < n
-        ):
+        while time.monotonic() < deadline and not (Hasher.instances and done(
+                [n for n, _ in Hasher.instances[0].calls])):
             time.sleep(0.05)
 
+    def after_gap(frames: list[int]) -> int:
+        jumps = [i for i in range(1, len(frames)) if frames[i] > frames[i - 1] + 1]
+        return len(frames) - jumps[-1] if jumps else 0
+
     def chaos():
-        tracked(8)
+        wait_for(lambda f: len(f) >= 8)
         servers[0].kill()  # the server dies mid-stream
         servers[0].wait(10)
         events["killed"] = time.monotonic()
         time.sleep(1.5)
-        servers.append(serve(port))  # and comes back; the clip starts again at frame 0
-        tracked(len(Hasher.instances[0].calls) + 30)  # 30 tracked frames after the outage
+        # ... and comes back, the scene 0.6 s on from the last frame received (a camera
+        # keeps recording through an outage; the flies moved meanwhile)
+        last = which_now(Hasher.instances[0].calls[-1][1])
+        events["restart_at"] = last + 15
+        servers.append(serve(port, start=last + 15))
+        wait_for(lambda f: after_gap(f) >= 30)  # 30 frames tracked after the outage
         os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C: the run ends cleanly after the frame
 
     t = threading.Thread(target=chaos, daemon=True)
@@ -87,7 +89,7 @@ def test_a_tcp_stream_with_a_server_restart(tmp_path):
         opts = LiveOptions(
             source=f"tcp://127.0.0.1:{port}", out_dir=tmp_path / "run",
             boxes=tuple(load_boxes_file(BOXES)),
-            capture=CaptureConfig(duration_s=90.0, queue_size=2, backoff_s=(0.2, 1.0)),
+            capture=CaptureConfig(duration_s=90.0, queue_size=2, drop="none", backoff_s=(0.2, 1.0)),
             processors=("tests.live_processors:Hasher",), quiet=True,
         )  # fmt: skip
         summary = run_live(opts)
@@ -97,10 +99,7 @@ def test_a_tcp_stream_with_a_server_restart(tmp_path):
             s.kill()
             s.wait(10)
     assert "killed" in events and summary.reconnects >= 1 and summary.stopped_by == "SIGINT"
-    rows = []
-    for p in sorted((tmp_path / "run").glob("*.tracks.csv")):
-        with open(p, newline="") as f:
-            rows += list(csv.DictReader(f))
+    rows = read_rows(sorted((tmp_path / "run").glob("*.tracks.csv")))
     frames = [int(r["frame"]) for r in rows]
     assert frames == [f for f in range(frames[-1] + 1) for _ in range(2)]
     gap = [int(r["frame"]) for r in rows[::2] if r["gap"] == "1"]
@@ -108,15 +107,12 @@ def test_a_tcp_stream_with_a_server_restart(tmp_path):
     assert all(r["x1"] == "nan" for r in rows if r["gap"] == "1")
 
     # Which source frame each tracked frame was: the stream is lossless, so by its pixels.
-    source = read_frames(CLIP, 0, 150)
-    by_hash = {hashlib.md5(f.tobytes()).hexdigest(): i for i, f in enumerate(source)}
     (h,) = Hasher.instances
-    which = {n: by_hash.get(md5) for n, md5 in h.calls}
-    assert None not in which.values(), "every received frame is a frame of the clip"
+    which = clip_index(source, h.calls)
     before = [n for n in which if n < gap[0]]
     after = [n for n in which if n > gap[-1]]
     assert len(before) >= 5 and len(after) >= 5
-    assert which[after[0]] < 25, "the restarted server plays the clip from its start"
+    assert which[after[0]] == events["restart_at"] % 150, "the restarted server's first frame"
 
     # Parity: an offline Tracker over the same frames in the same order.
     specs = load_boxes_file(BOXES)
@@ -133,16 +129,5 @@ def test_a_tcp_stream_with_a_server_restart(tmp_path):
             got = [float(r[k]) for k in ("x1", "y1", "x2", "y2")]
             np.testing.assert_allclose(got, t_.box_xyxy, atol=2e-3)
 
-    # Identities after the restart: each fly's box is on its own animal, compared with an
-    # offline run that tracks every frame of the clip.
-    tr2 = steptrack.Tracker(steptrack.load("flies"))
-    full = [tr2.init(source[0], np.stack([s.box for s in specs]), ids=["fly0", "fly1"])]
-    last = max(which[n] for n in after)
-    full += [tr2.step(source[i]) for i in range(1, last + 1)]  # the truth of each frame
-    for n in after[-3:]:
-        truth = full[which[n]]
-        for tid, other in (("fly0", "fly1"), ("fly1", "fly0")):
-            c = centers([float(live[(n, tid)][k]) for k in ("x1", "y1", "x2", "y2")])
-            own = np.linalg.norm(c - centers(truth.by_id(tid).box_xyxy))
-            alien = np.linalg.norm(c - centers(truth.by_id(other).box_xyxy))
-            assert own < 30 and own < alien, (n, tid, own, alien)
+    # Identities after the restart: each fly is on its own animal again.
+    assert_identities(rows, which, source, gap[-1])

@@ -46,8 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--loop", action="store_true", help="start a video file again at its end")
     parser.add_argument("--queue", type=int, default=2, metavar="N",
                         help="frames waiting for the tracker at most (2)")
-    parser.add_argument("--drop", choices=["oldest", "newest"], default="oldest",
-                        help="which frame to drop when the queue is full (oldest)")
+    parser.add_argument("--drop", choices=["oldest", "newest", "none"], default="oldest",
+                        help="which frame to drop when the queue is full (oldest); none: the "
+                        "reader waits (files, TCP streams: every frame tracked, late)")
     parser.add_argument("--publish", action="append", metavar="udp://HOST:PORT", default=[],
                         help="send one JSON datagram per frame there (repeatable)")
     parser.add_argument("--processor", action="append", metavar="MODULE:CLASS", default=[],

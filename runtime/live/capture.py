@@ -4,7 +4,7 @@
 every frame when it arrives (:class:`Stamp`: ``time.monotonic()``, UTC and the source's own
 timestamp). Frames wait in a queue of ``queue_size``; when tracking falls behind, the oldest
 waiting frame is dropped (``drop="oldest"``, the default) or the new one is
-(``drop="newest"``), and the stamp of every dropped frame is kept so it still gets its row.
+(``drop="newest"``; ``"none"`` makes the reader wait instead), and the stamp of every dropped frame is kept so it still gets its row.
 A lost camera or stream is reopened with exponential backoff; the frames the outage cost
 (its length times the frame rate) are numbered and yielded as ``gap`` frames, so frame
 numbers stay true to time. :class:`LiveSource` is the :class:`~steptrack.pipeline.FrameSource`:
@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 STREAM_SCHEMES = ("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://", "rtmp://",
                   "srt://")  # fmt: skip
-DROP_POLICIES = ("oldest", "newest")
+DROP_POLICIES = ("oldest", "newest", "none")
 MAX_LEDGER = 1_000_000  # stamps of dropped frames waiting for their rows (a bound, never hit)
 
 
@@ -56,7 +56,8 @@ class CaptureConfig:
     Attributes:
         queue_size: frames waiting for the tracker at most (>= 1).
         drop: ``"oldest"`` drops the longest-waiting frame when the queue is full,
-            ``"newest"`` the frame just captured.
+            ``"newest"`` the frame just captured, ``"none"`` makes the reader wait (a
+            file, or a TCP sender that waits too: every frame is tracked, late).
         realtime: pace a video file at its frame rate (a rehearsal of a camera).
         loop: start a video file again at its end (soak runs).
         duration_s: stop after this many seconds of capture (None: until stopped).
@@ -243,6 +244,9 @@ class Capture:
     def _put(self, stamp: Stamp, frame: np.ndarray) -> None:
         with self._cond:
             self.captured += 1
+            while self.config.drop == "none" and len(self._queue) >= self.config.queue_size \
+                    and not self._stop.is_set():  # fmt: skip
+                self._cond.wait(0.5)
             if len(self._queue) >= self.config.queue_size:
                 if self.config.drop == "newest":
                     self._drop(stamp)
@@ -268,7 +272,9 @@ class Capture:
                         raise self._error
                     return None
                 self._cond.wait(0.5)
-            return self._queue.popleft()
+            item = self._queue.popleft()
+            self._cond.notify_all()  # a reader waiting for room (drop="none")
+            return item
 
     def dropped_after(self, index: int) -> list[int]:
         """The dropped frames numbered ``index`` or later that have not had their row."""
