@@ -139,18 +139,26 @@ class Capture:
         self._done = False
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
+        self._cap: Any = None  # opened by open(), handed to the thread by start()
         self.fps = config.fps
         self.width = self.height = 0
         self.captured = self.dropped = self.gap_frames = self.reconnects = 0
         self.t0 = math.nan  # monotonic time of the first frame
 
     # -- the thread ---------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the source (InputError when it does not open); reading starts at :meth:`start`."""
+        if self._cap is None:
+            cap = self.opener(self.source, self.config.open_timeout_s)
+            if cap is None:
+                raise InputError(f"{self.source}: cannot open this {self.kind}")
+            self._remember(cap)
+            self._cap = cap
+
     def start(self) -> None:
-        """Open the source (InputError when it never opens) and start the reader thread."""
-        cap = self.opener(self.source, self.config.open_timeout_s)
-        if cap is None:
-            raise InputError(f"{self.source}: cannot open this {self.kind}")
-        self._remember(cap)
+        """Start the reader thread (opening the source first if needed)."""
+        self.open()
+        cap, self._cap = self._cap, None
         self._thread = threading.Thread(target=self._run, args=(cap,), name="steptrack-capture",
                                         daemon=True)  # fmt: skip
         self._thread.start()

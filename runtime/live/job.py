@@ -25,7 +25,7 @@ import numpy as np
 
 from .. import __version__
 from ..bundle import Bundle
-from ..errors import InputError
+from ..errors import InputError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..pipeline import RunStats, Sink, SteppingTracker
@@ -165,7 +165,9 @@ def build(options: LiveOptions) -> Live:
                   "model": {"name": bundle.name, "path": str(bundle.path)},
                   "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
                   "runs": [{"started_utc": time.time(), "first_frame": 0}], "segments": []}  # fmt: skip
-    source = LiveSource(Capture(o.source, o.capture, first_index=first))
+    capture = Capture(o.source, o.capture, first_index=first)
+    capture.open()  # a source that does not open fails before anything is written
+    source = LiveSource(capture)
     clock = FrameClock(source)
     extras = Extras(bundle, o) if (o.dlc or o.slp) else None
     live_record = record
@@ -185,6 +187,8 @@ def build(options: LiveOptions) -> Live:
     if o.serve is not None:
         board = StatusBoard(clock, source, out, bundle.spec.skeleton)
         sinks.append(board)
+    if board is not None:
+        board.segments = segments
     sinks += [segments, SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s)]
     write_text(record_path, json.dumps(record, indent=1) + "\n")
     return Live(o, bundle, source, stepping, sinks, boxes, ids, clock, segments, board, record,
@@ -230,11 +234,13 @@ def run_live(options: LiveOptions) -> LiveSummary:
                       dynamic_ncols=True) as bar:  # fmt: skip
                 stats = pipeline.run(live.source, live.tracker, live.sinks, live.boxes, live.ids,
                                      progress=bar.update)  # fmt: skip
-        except BaseException:
+        except BaseException as e:
             for s in live.sinks:
                 s.abort()
             if live.extras is not None:
                 live.extras.close()
+            if isinstance(e, StepError) and not options.resume and live.segments.path is None:
+                (out / RECORD).unlink(missing_ok=True)  # nothing tracked: no run to resume
             raise
         for s in live.sinks:
             s.close()

@@ -39,7 +39,7 @@ img{max-width:60vw;border:1px solid #444}td{padding:2px 10px}
 <script>
 const rows=[["fps","FPS"],["pose_p50_ms","capture-pose p50 ms"],["pose_p95_ms","p95 ms"],
 ["pose_p99_ms","p99 ms"],["publish_p95_ms","capture-publish p95 ms"],["frames","frames"],
-["dropped","dropped"],["gap_frames","gap frames"],["reconnects","reconnects"],
+["dropped","dropped"],["dropped_pct","dropped %"],["gap_frames","gap frames"],["reconnects","reconnects"],
 ["disk_free_gb","disk free GB"],["uptime_s","uptime s"],["segment","segment"]];
 async function tick(){try{const s=await (await fetch('/status')).json();
 document.getElementById('source').textContent=s.source;
@@ -69,7 +69,7 @@ class StatusBoard:
         self.started = time.monotonic()
         self.jpeg: bytes = b""
         self.targets: list[dict[str, Any]] = []
-        self.segment: str | None = None
+        self.segments: Any = None  # the run's SegmentedTracks (its open segment is shown)
         self._drawn = 0.0
         self._lock = threading.Lock()
 
@@ -102,6 +102,8 @@ class StatusBoard:
         """The ``/status`` JSON."""
         out: dict[str, Any] = {"source": str(getattr(self.source, "path", self.source))}
         out.update(self.clock.latencies.summary())
+        frames = out.get("frames") or 0
+        out["dropped_pct"] = round(100.0 * (out.get("dropped") or 0) / frames, 2) if frames else 0.0
         cap = getattr(self.source, "capture", None)
         out["reconnects"] = getattr(cap, "reconnects", 0)
         out["captured"] = getattr(cap, "captured", 0)
@@ -109,7 +111,9 @@ class StatusBoard:
         out["uptime_s"] = round(time.monotonic() - self.started, 1)
         with self._lock:
             out["targets"] = list(self.targets)
-        out["segment"] = self.segment
+        seg = getattr(self.segments, "path", None)
+        out["segment"] = seg.name if seg is not None else None
+        out["segments_finished"] = len(getattr(self.segments, "finished", ()))
         return out
 
 

@@ -1,0 +1,60 @@
+"""``steptrack live`` options: bad input is one line and exit status 2, before any output."""
+
+from __future__ import annotations
+
+import pytest
+from steptrack.cli import main
+from steptrack.cli.live import parse_duration
+from steptrack.errors import InputError
+from steptrack.live.status import parse_serve
+
+from .live_support import BOXES, CLIP
+
+
+def test_durations_and_serve_addresses():
+    assert parse_duration("90", "--duration") == 90.0
+    assert parse_duration("1.5h", "--segment") == 5400.0
+    assert parse_duration("5m", "--segment") == 300.0
+    for bad in ("0s", "-1h", "soon", "5 parsecs"):
+        with pytest.raises(InputError, match="--segment"):
+            parse_duration(bad, "--segment")
+    assert parse_serve("8080") == ("127.0.0.1", 8080)  # local unless a host is given
+    assert parse_serve("0.0.0.0:8080") == ("0.0.0.0", 8080)
+    assert parse_serve("[::1]:8080") == ("::1", 8080)
+    with pytest.raises(InputError):
+        parse_serve("localhost:http")
+
+
+@pytest.mark.parametrize("args, message", [
+    ([str(CLIP), "--out", "{out}"], "exactly one of --box, --boxes or --resume"),
+    ([str(CLIP), "--boxes", str(BOXES), "--out", "{out}", "--publish", "tcp://1.2.3.4:5"],
+     "udp://HOST:PORT"),
+    ([str(CLIP), "--boxes", str(BOXES), "--out", "{out}", "--segment", "never"], "--segment"),
+    (["rtsp://127.0.0.1:9/none", "--boxes", str(BOXES), "--out", "{out}", "--realtime"],
+     "--realtime paces a video file"),
+    ([str(CLIP), "--resume", "--out", "{out}"], "no live.json"),
+    (["/no/such/clip.mp4", "--boxes", str(BOXES), "--out", "{out}"], "cannot open"),
+    ([str(CLIP), "--boxes", str(BOXES), "--out", "{out}", "--processor", "nope:X"],
+     "--processor nope:X"),
+])  # fmt: skip
+def test_bad_input_is_one_line_and_status_2(tmp_path, capsys, args, message):
+    out = tmp_path / "run"
+    rc = main(["live", *[a.replace("{out}", str(out)) for a in args], "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "Traceback" not in err
+    assert not list(out.glob("*.tracks.csv*"))
+
+
+def test_a_second_run_on_the_folder_is_refused(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "live.json").write_text("{}")
+    rc = main(["live", str(CLIP), "--boxes", str(BOXES), "--out", str(out), "--quiet"])
+    assert rc == 2 and "--resume to continue it" in capsys.readouterr().err
+
+
+def test_boxes_off_the_frame_fail_without_leaving_a_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["live", str(CLIP), "--box", "5000,5000,10,10", "--out", str(out), "--quiet"])
+    assert rc == 2 and "outside" in capsys.readouterr().err
+    assert not (out / "live.json").exists() and not list(out.glob("*.tracks.csv*"))
