@@ -65,6 +65,8 @@ class CaptureConfig:
         backoff_s: first and longest wait between reopening tries.
         open_timeout_s: how long one open or read of a stream may block.
         fps: the frame rate to assume when the source reports none (gaps, pacing).
+        pace_fps: with ``realtime``, pace at this rate instead of the file's (benchmarks).
+        max_frames: stop after capturing this many frames (None: no limit).
     """
 
     queue_size: int = 2
@@ -76,6 +78,8 @@ class CaptureConfig:
     backoff_s: tuple[float, float] = (0.25, 8.0)
     open_timeout_s: float = 5.0
     fps: float = 25.0
+    pace_fps: float | None = None
+    max_frames: int | None = None
 
     def __post_init__(self) -> None:
         if self.queue_size < 1:
@@ -167,7 +171,9 @@ class Capture:
         import cv2
 
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        if 0 < fps < 1000:
+        if self.config.realtime and self.config.pace_fps:
+            self.fps = self.config.pace_fps  # frames are numbered at the paced rate
+        elif 0 < fps < 1000:
             self.fps = fps
 
     def stop(self) -> None:
@@ -193,6 +199,8 @@ class Capture:
                 self._cond.notify_all()
 
     def _expired(self) -> bool:
+        if self.config.max_frames is not None and self.captured >= self.config.max_frames:
+            return True
         d = self.config.duration_s
         return d is not None and not math.isnan(self.t0) and time.monotonic() - self.t0 >= d
 
@@ -205,7 +213,8 @@ class Capture:
                 if self.config.realtime and self.kind == "file":
                     if math.isnan(paced_from):
                         paced_from = time.monotonic()
-                    wait = paced_from + (index - self.first_index) / self.fps - time.monotonic()
+                    rate = self.config.pace_fps or self.fps
+                    wait = paced_from + (index - self.first_index) / rate - time.monotonic()
                     if wait > 0 and self._stop.wait(wait):
                         break
                 ok, frame = cap.read()

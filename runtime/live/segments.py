@@ -20,6 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
@@ -109,7 +110,7 @@ class SegmentedTracks:
         self.head = ",".join(header(self.names) + list(LIVE_COLUMNS)) + "\n"
         self.path: Path | None = None
         self.finished: list[Path] = []
-        self._file = None
+        self._file: TextIO | None = None
         self._start = math.nan
         self._dirty = False
         self._lock = threading.Lock()

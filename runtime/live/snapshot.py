@@ -53,7 +53,7 @@ def save_state(path: Path, tracker: Tracker, frame_index: int, utc: float) -> No
             "border": list(np.atleast_1d(tracker._border).astype(float)), "targets": targets}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     with atomic_output(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+        np.savez(f, **arrays)  # type: ignore[arg-type]
 
 
 def load_state(path: Path) -> tuple[dict[str, Any], list[TargetState]]:

@@ -1,0 +1,242 @@
+"""Latency of ``steptrack live``: capture -> pose and -> publish p50/p95/p99, drops, CPU.
+
+A video file paced at 25 and 30 fps stands in for a camera (``CaptureConfig(realtime=True,
+pace_fps=...)``, looping), with 1, 2 and 4 targets: the demo fly clip (784 x 800, two
+flies; 1 target = fly0 only) and, for 4, the clip side by side with itself 75 frames later
+(1568 x 800, four flies; the right half's boxes come from tracking the clip to frame 75).
+Each run publishes every frame over UDP to a local socket. The first ``--warmup`` seconds
+(model start, first frames) are left out of the numbers. CPU is this process's user +
+system time over the wall time, in cores. The load average before and after each run is
+recorded: the machine is shared.
+
+``--soak``: one looping, unpaced run of ``--frames`` frames (drop-oldest queue, 5 min
+segments, UDP on), RSS sampled every ``--sample-s`` seconds; growth after warm-up.
+
+    python benchmarks/latency.py --json benchmarks/results/latency.json \
+        --md benchmarks/results/latency.md
+    python benchmarks/latency.py --soak --frames 100000 --json benchmarks/results/latency_soak.json
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import resource
+import socket
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import steptrack
+from _common import machine, parser, write_json
+from steptrack.io.boxes import BoxSpec, load_boxes_file
+from steptrack.live import CaptureConfig, LiveOptions, run_live
+
+DATA = Path(steptrack.__file__).parent / "data"
+CLIP, BOXES = DATA / "demo_flies.mp4", DATA / "demo_flies_boxes.json"
+
+
+def four_fly_clip(folder: Path) -> tuple[Path, list[BoxSpec]]:
+    """The clip beside itself 75 frames later (4 flies) and the four first-frame boxes."""
+    import cv2
+    from steptrack.geometry import xyxy_to_xywh
+    from steptrack.io.video import VideoReader
+
+    with VideoReader(CLIP) as reader:
+        frames = [f for _, f in reader if f is not None]
+    specs = load_boxes_file(BOXES)
+    tr = steptrack.Tracker(steptrack.load("flies"))
+    res = tr.init(frames[0], np.stack([s.box for s in specs]), ids=["fly0", "fly1"])
+    for f in frames[1:76]:
+        res = tr.step(f)
+    w = frames[0].shape[1]
+    right = [BoxSpec(f"fly{2 + i}", xyxy_to_xywh(t.box_xyxy) + [w, 0, 0, 0])
+             for i, t in enumerate(res.targets)]
+    path = folder / "four_flies.mp4"
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (2 * w, frames[0].shape[0]))
+    n = len(frames)
+    for i in range(n):
+        out.write(np.hstack([frames[i], frames[(i + 75) % n]]))
+    out.release()
+    return path, [*specs, *right]
+
+
+class Listener:
+    """A UDP socket on 127.0.0.1 that counts the datagrams it receives."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.received = 0
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"udp://127.0.0.1:{self.sock.getsockname()[1]}"
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.sock.recv(65536)
+                self.received += 1
+            except TimeoutError:
+                continue
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(2)
+        self.sock.close()
+
+
+def pct(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"p50": None, "p95": None, "p99": None}
+    return {f"p{q}": round(float(np.percentile(values, q)), 1) for q in (50, 95, 99)}
+
+
+def measure(clip: Path, boxes: list[BoxSpec], fps: float, seconds: float, warmup: float,
+            ) -> dict[str, Any]:
+    """One paced run; latencies and drops from its rows after the warm-up."""
+    with tempfile.TemporaryDirectory() as tmp:
+        udp = Listener()
+        opts = LiveOptions(
+            source=str(clip), out_dir=Path(tmp) / "run", boxes=tuple(boxes), quiet=True,
+            capture=CaptureConfig(realtime=True, loop=True, pace_fps=fps, queue_size=2,
+                                  duration_s=seconds + warmup),
+            publish=(udp.url,), segment_s=3600.0,
+        )  # fmt: skip
+        load0 = os.getloadavg()[0]
+        r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+        summary = run_live(opts)
+        r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+        udp.close()
+        rows = []
+        for p in sorted((Path(tmp) / "run").glob("*.tracks.csv")):
+            with open(p, newline="") as f:
+                rows += list(csv.DictReader(f))[:: len(boxes)]  # one row per frame
+    start = float(rows[0]["capture_s"]) + warmup
+    kept = [r for r in rows if float(r["capture_s"]) >= start]
+    tracked = [r for r in kept if r["dropped"] == "0" and r["gap"] == "0"]
+    cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (t1 - t0)
+    return {
+        "fps": fps, "targets": len(boxes), "frames": len(kept), "tracked": len(tracked),
+        "dropped_pct": round(100.0 * (len(kept) - len(tracked)) / max(1, len(kept)), 2),
+        "dropped_pct_all": round(100.0 * summary.dropped / max(1, summary.captured), 2),
+        "pose_ms": pct([float(r["pose_ms"]) for r in tracked]),
+        "publish_ms": pct([float(r["publish_ms"]) for r in tracked]),
+        "datagrams": udp.received, "datagrams_expected": summary.stats.frames,
+        "cpu_cores": round(cpu, 2), "loadavg_before": round(load0, 2),
+        "loadavg_after": round(os.getloadavg()[0], 2),
+    }  # fmt: skip
+
+
+def table(results: list[dict[str, Any]]) -> str:
+    head = ("| fps | targets | frames | dropped % | pose p50 / p95 / p99 ms | "
+            "publish p50 / p95 / p99 ms | CPU cores | load avg |\n"
+            "|---|---|---|---|---|---|---|---|\n")  # fmt: skip
+    lines = []
+    for r in results:
+        p, q = r["pose_ms"], r["publish_ms"]
+        lines.append(f"| {r['fps']:g} | {r['targets']} | {r['frames']} | {r['dropped_pct']} | "
+                     f"{p['p50']} / {p['p95']} / {p['p99']} | {q['p50']} / {q['p95']} / "
+                     f"{q['p99']} | {r['cpu_cores']} | {r['loadavg_before']} -> "
+                     f"{r['loadavg_after']} |")  # fmt: skip
+    return head + "\n".join(lines) + "\n"
+
+
+def rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def soak(frames: int, sample_s: float) -> dict[str, Any]:
+    """One long looping run; RSS over time."""
+    samples: list[tuple[float, float]] = []
+    stop = threading.Event()
+    t0 = time.monotonic()
+
+    def sample() -> None:
+        while not stop.wait(sample_s):
+            samples.append((round(time.monotonic() - t0, 1), round(rss_mb(), 1)))
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    with tempfile.TemporaryDirectory() as tmp:
+        udp = Listener()
+        opts = LiveOptions(
+            source=str(CLIP), out_dir=Path(tmp) / "run", boxes=tuple(load_boxes_file(BOXES)),
+            capture=CaptureConfig(loop=True, queue_size=2, max_frames=frames),
+            publish=(udp.url,), segment_s=300.0, quiet=True,
+        )  # fmt: skip
+        summary = run_live(opts)
+        udp.close()
+        segments = len(summary.segments)
+    stop.set()
+    th.join(2)
+    wall = time.monotonic() - t0
+    warm = [s for s in samples if s[0] >= 0.1 * wall] or samples
+    rss = [s[1] for s in warm]
+    return {
+        "frames": summary.stats.frames, "tracked": summary.stats.tracked,
+        "dropped": summary.dropped, "segments": segments, "seconds": round(wall, 1),
+        "rss_mb_after_warmup": rss[0] if rss else None, "rss_mb_end": rss[-1] if rss else None,
+        "rss_mb_max": max(rss) if rss else None,
+        "rss_growth_mb": round(rss[-1] - rss[0], 1) if rss else None,
+        "pose_ms": summary.latency, "samples": samples,
+    }  # fmt: skip
+
+
+def main() -> int:
+    p = parser(__doc__)
+    p.add_argument("--fps", type=float, nargs="+", default=[25.0, 30.0])
+    p.add_argument("--targets", type=int, nargs="+", default=[1, 2, 4], choices=[1, 2, 4])
+    p.add_argument("--seconds", type=float, default=20.0, help="measured seconds per run")
+    p.add_argument("--warmup", type=float, default=3.0, help="seconds left out at the start")
+    p.add_argument("--md", metavar="OUT", help="also write the table as Markdown")
+    p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
+    p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
+    p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
+    a = p.parse_args()
+    if a.soak:
+        out: dict[str, Any] = {"machine": machine(), "soak": soak(a.frames, a.sample_s)}
+        write_json(a.json, out)
+        s = out["soak"]
+        print(f"{s['frames']} frames ({s['tracked']} tracked) in {s['seconds']} s; RSS "
+              f"{s['rss_mb_after_warmup']} -> {s['rss_mb_end']} MB (max {s['rss_mb_max']})")
+        return 0
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        clips: dict[int, tuple[Path, list[BoxSpec]]] = {}
+        specs = load_boxes_file(BOXES)
+        if 4 in a.targets:
+            clips[4] = four_fly_clip(Path(tmp))
+        clips[1], clips[2] = (CLIP, specs[:1]), (CLIP, specs)
+        for fps in a.fps:
+            for n in a.targets:
+                clip, boxes = clips[n]
+                r = measure(clip, boxes, fps, a.seconds, a.warmup)
+                results.append(r)
+                print(f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
+                      f"{r['pose_ms']['p95']} ms, CPU {r['cpu_cores']}", file=sys.stderr)
+    out = {"machine": machine(), "seconds": a.seconds, "warmup": a.warmup, "results": results}
+    write_json(a.json, out)
+    md = table(results)
+    if a.md:
+        from steptrack.io.atomic import write_text
+
+        write_text(a.md, md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
