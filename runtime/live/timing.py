@@ -100,8 +100,10 @@ class FrameClock:
         self._pending = True
 
     def published(self) -> None:
-        """A message about the frame has just left (the last publisher's time counts)."""
-        self.publish_ms = (time.monotonic() - self.stamp.mono) * 1000.0
+        """A message about the frame has just left (the last publisher's time counts; only a
+        tracked frame's: a dropped frame has no pose to publish)."""
+        if math.isfinite(self.pose_ms):
+            self.publish_ms = (time.monotonic() - self.stamp.mono) * 1000.0
 
     def settle(self) -> None:
         """Count the frame in hand into the latencies (once)."""
