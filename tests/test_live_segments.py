@@ -1,0 +1,55 @@
+"""Segments: rows reach the disk within a second while open, rotation by capture time
+finishes the old segment atomically, a killed run's ``.partial`` is cut to whole frames."""
+
+from __future__ import annotations
+
+import math
+import time
+from types import SimpleNamespace
+
+from steptrack.io.tracks_read import read_tracks
+from steptrack.live.capture import Stamp
+from steptrack.live.segments import SegmentedTracks, recover_partials
+
+NAMES = ("head", "tail")
+
+
+def clock_at(mono: float, index: int, dropped: bool = False) -> SimpleNamespace:
+    return SimpleNamespace(stamp=Stamp(index, mono, 1.8e9 + mono, dropped=dropped),
+                           pose_ms=math.nan if dropped else 12.5, publish_ms=math.nan)
+
+
+def test_rows_are_on_disk_within_a_second_and_segments_rotate(tmp_path):
+    clock = clock_at(0.0, 0)
+    seg = SegmentedTracks(tmp_path, NAMES, ["a", "b"], clock, segment_s=10.0)  # type: ignore[arg-type]
+    for i in range(3):
+        clock.stamp = Stamp(i, 0.04 * i, 1.8e9 + 0.04 * i, dropped=i == 1)
+        clock.pose_ms = math.nan if i == 1 else 12.5
+        seg.write(i, None, None)
+    part = next(tmp_path.glob("*.tracks.csv.partial"))
+    time.sleep(1.0)
+    lines = part.read_text().splitlines()  # read through another handle: what is on disk
+    assert len(lines) == 1 + 3 * 2
+    assert lines[3].split(",")[0] == "1" and lines[3].endswith(",1,0,nan,nan")  # dropped
+    assert lines[1].split(",")[9] == "1"  # a frame that came without an image: decode_failed
+    clock.stamp = Stamp(3, 10.5, 1.8e9 + 10.5)  # 10 s later: a new segment
+    seg.write(3, None, None)
+    seg.close()
+    finals = sorted(tmp_path.glob("*.tracks.csv"))
+    assert len(finals) == 2 and not list(tmp_path.glob("*.partial"))
+    assert [list(read_tracks(p).frames) for p in finals] == [[0, 1, 2], [3]]
+    assert seg.finished == finals
+
+
+def test_a_killed_runs_partial_is_cut_to_whole_frames(tmp_path):
+    clock = clock_at(0.0, 0)
+    seg = SegmentedTracks(tmp_path, NAMES, ["a", "b"], clock)  # type: ignore[arg-type]
+    for i in range(4):
+        clock.stamp = Stamp(i, 0.04 * i, 1.8e9)
+        seg.write(i, None, None)
+    seg.abort()  # as after a crash: the .partial stays
+    part = next(tmp_path.glob("*.partial"))
+    text = part.read_text()
+    part.write_text(text[: text.rindex("\n", 0, len(text) - 1) - 5])  # torn: frame 3 half gone
+    (done,) = recover_partials(tmp_path, 2)
+    assert list(read_tracks(done).frames) == [0, 1, 2]
