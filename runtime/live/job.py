@@ -178,7 +178,12 @@ def build(options: LiveOptions) -> Live:
         if extras is not None:
             extras.jobs.put(path)
 
-    segments = SegmentedTracks(out, bundle.spec.keypoints, ids, clock, o.segment_s, o.pcutoff,
+    pcutoff = o.pcutoff
+    if pcutoff is None:  # as steptrack track: the pcutoff the bundle recorded, if any
+        from ..cli.track_checks import recorded_pcutoff
+
+        pcutoff = recorded_pcutoff(bundle.spec)
+    segments = SegmentedTracks(out, bundle.spec.keypoints, ids, clock, o.segment_s, pcutoff,
                                on_finished=finished)  # fmt: skip
     sinks: list[Sink] = [clock]
     sinks += [UdpPublisher(url, clock) for url in o.publish]
