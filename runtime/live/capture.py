@@ -207,7 +207,7 @@ class Capture:
     def _read_all(self, cap: Any) -> None:
         import cv2
 
-        index, paced_from = self.first_index, math.nan
+        index, paced_from, last_good = self.first_index, math.nan, time.monotonic()
         try:
             while not self._stop.is_set() and not self._expired():
                 if self.config.realtime and self.kind == "file":
@@ -227,12 +227,13 @@ class Capture:
                             continue
                     if self.kind == "file" or not self.config.reconnect:
                         return
-                    cap, index = self._reopen(index, now)
+                    cap, index = self._reopen(index, last_good)
                     if cap is None:
                         return
                     continue
                 if math.isnan(self.t0):
                     self.t0 = now
+                last_good = now
                 pts = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
                 self._put(Stamp(index, now, utc, pts if math.isfinite(pts) else math.nan), frame)
                 index += 1
@@ -241,7 +242,10 @@ class Capture:
                 cap.release()
 
     def _reopen(self, index: int, lost_at: float) -> tuple[Any, int]:
-        """Reopen with backoff until it works or the run ends; (capture or None, next index)."""
+        """Reopen with backoff until it works or the run ends; (capture or None, next index).
+
+        ``lost_at``: the monotonic time of the last frame before the outage.
+        """
         wait, longest = self.config.backoff_s
         log.warning("%s: the %s stopped sending frames; reopening", self.source, self.kind)
         while not self._stop.is_set() and not self._expired():

@@ -214,6 +214,21 @@ class LiveSummary:
     stopped_by: str | None
 
 
+def _close_all(live: Live) -> None:
+    """Close every sink (then the DLC / SLEAP worker) even when one fails; the first error
+    is raised after the rest are closed."""
+    error: BaseException | None = None
+    for s in live.sinks:
+        try:
+            s.close()
+        except Exception as e:  # noqa: BLE001 - re-raised below, once the rest are closed
+            error = error or e
+    if live.extras is not None:
+        live.extras.close()
+    if error is not None:
+        raise error
+
+
 def run_live(options: LiveOptions) -> LiveSummary:
     """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
 
@@ -247,10 +262,7 @@ def run_live(options: LiveOptions) -> LiveSummary:
             if isinstance(e, StepError) and not options.resume and live.segments.path is None:
                 (out / RECORD).unlink(missing_ok=True)  # nothing tracked: no run to resume
             raise
-        for s in live.sinks:
-            s.close()
-        if live.extras is not None:
-            live.extras.close()
+        _close_all(live)
         if stats.last_index is not None:
             live.record["last_frame"] = int(stats.last_index)
         live.record["runs"][-1]["ended_utc"] = time.time()
