@@ -9,8 +9,9 @@ Each run publishes every frame over UDP to a local socket. The first ``--warmup`
 system time over the wall time, in cores. The load average before and after each run is
 recorded: the machine is shared.
 
-``--soak``: one looping, unpaced run of ``--frames`` frames (drop-oldest queue, 5 min
-segments, UDP on), RSS sampled every ``--sample-s`` seconds; growth after warm-up.
+``--soak``: one looping run of ``--frames`` frames paced at ``--soak-fps`` (25; 0:
+unpaced), drop-oldest queue, 5 min segments, UDP on; RSS sampled every ``--sample-s``
+seconds; growth after warm-up (the first 10% of the run).
 
     python benchmarks/latency.py --json benchmarks/results/latency.json \
         --md benchmarks/results/latency.md
@@ -158,8 +159,8 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def soak(frames: int, sample_s: float) -> dict[str, Any]:
-    """One long looping run; RSS over time."""
+def soak(frames: int, sample_s: float, fps: float | None) -> dict[str, Any]:
+    """One long looping run (paced at ``fps``, None: unpaced); RSS over time."""
     samples: list[tuple[float, float]] = []
     stop = threading.Event()
     t0 = time.monotonic()
@@ -174,7 +175,8 @@ def soak(frames: int, sample_s: float) -> dict[str, Any]:
         udp = Listener()
         opts = LiveOptions(
             source=str(CLIP), out_dir=Path(tmp) / "run", boxes=tuple(load_boxes_file(BOXES)),
-            capture=CaptureConfig(loop=True, queue_size=2, max_frames=frames),
+            capture=CaptureConfig(loop=True, queue_size=2, max_frames=frames,
+                                  realtime=fps is not None, pace_fps=fps),
             publish=(udp.url,), segment_s=300.0, quiet=True,
         )  # fmt: skip
         summary = run_live(opts)
@@ -186,7 +188,7 @@ def soak(frames: int, sample_s: float) -> dict[str, Any]:
     warm = [s for s in samples if s[0] >= 0.1 * wall] or samples
     rss = [s[1] for s in warm]
     return {
-        "frames": summary.stats.frames, "tracked": summary.stats.tracked,
+        "frames": summary.stats.frames, "tracked": summary.stats.tracked, "paced_fps": fps,
         "dropped": summary.dropped, "segments": segments, "seconds": round(wall, 1),
         "rss_mb_after_warmup": rss[0] if rss else None, "rss_mb_end": rss[-1] if rss else None,
         "rss_mb_max": max(rss) if rss else None,
@@ -205,9 +207,11 @@ def main() -> int:
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
+    p.add_argument("--soak-fps", type=float, default=25.0,
+                   help="pace of the soak's source (0: unpaced, as fast as it decodes)")
     a = p.parse_args()
     if a.soak:
-        out: dict[str, Any] = {"machine": machine(), "soak": soak(a.frames, a.sample_s)}
+        out: dict[str, Any] = {"machine": machine(), "soak": soak(a.frames, a.sample_s, a.soak_fps or None)}
         write_json(a.json, out)
         s = out["soak"]
         print(f"{s['frames']} frames ({s['tracked']} tracked) in {s['seconds']} s; RSS "
