@@ -1,5 +1,6 @@
-"""A real network stream: ffmpeg serves the demo fly clip as lossless H.264 in MPEG-TS over
-TCP on 127.0.0.1; ``steptrack live tcp://...`` tracks it. The server is killed mid-run and
+"""Real network streams: ffmpeg serves the demo fly clip as lossless H.264 in MPEG-TS over
+TCP on 127.0.0.1, and GStreamer's gst-rtsp-server serves it over RTSP (Debian packages;
+skipped without them); ``steptrack live tcp://...`` / ``rtsp://...`` tracks it. The server is killed mid-run and
 started again: live reconnects, the outage gets ``gap`` rows, and the rows (before and after
 the outage) equal an offline Tracker run over exactly the frames it received and tracked
 (which source frame each one was is found by its pixels: the stream is lossless). The
@@ -16,6 +17,7 @@ import socket
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -50,12 +52,53 @@ def serve(port: int, start: int = 0) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
 
 
+def has_rtsp_server() -> bool:
+    """Debian's python3 with gst-rtsp-server's bindings (see tests/rtsp_server.py)."""
+    code = ("import gi; gi.require_version('GstRtspServer', '1.0'); "
+            "from gi.repository import GstRtspServer")
+    try:
+        return subprocess.run([SYSTEM_PYTHON, "-c", code], capture_output=True,
+                              timeout=30).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def serve_rtsp(port: int, start: int, folder) -> subprocess.Popen:
+    """gst-rtsp-server on 127.0.0.1 (lossless H.264 over RTP); from frame ``start`` by a
+    lossless (FFV1) copy of the clip cut there."""
+    clip = CLIP
+    if start:
+        clip = folder / f"from_{start}.mkv"
+        subprocess.run([ffmpeg(), "-hide_banner", "-loglevel", "error", "-y", "-ss",
+                        f"{start / 25:.2f}", "-i", str(CLIP), "-c:v", "ffv1", "-pix_fmt",
+                        "yuv420p", str(clip)], check=True, timeout=120)  # fmt: skip
+    return subprocess.Popen([SYSTEM_PYTHON, str(HERE / "rtsp_server.py"), str(clip.resolve()),
+                             str(port)], stdout=subprocess.DEVNULL)  # fmt: skip
+
+
+SYSTEM_PYTHON = "/usr/bin/python3"
+HERE = Path(__file__).parent
+PROTOCOLS = [
+    pytest.param("tcp", id="mpegts-over-tcp"),
+    pytest.param("rtsp", id="rtsp", marks=pytest.mark.skipif(
+        not has_rtsp_server(), reason="no gst-rtsp-server (.ci/install-system-deps)")),
+]
+
+
 @pytest.mark.slow
-def test_a_tcp_stream_with_a_server_restart(tmp_path):
+@pytest.mark.parametrize("protocol", PROTOCOLS)
+def test_a_stream_with_a_server_restart(tmp_path, protocol):
     source = read_frames(CLIP, 0, 150)
     which_now = {hashlib.md5(f.tobytes()).hexdigest(): i for i, f in enumerate(source)}.get
     port = free_port()
-    servers = [serve(port)]
+
+    def start_server(start: int = 0) -> subprocess.Popen:
+        if protocol == "rtsp":
+            return serve_rtsp(port, start, tmp_path)
+        return serve(port, start)
+
+    url = f"rtsp://127.0.0.1:{port}/live" if protocol == "rtsp" else f"tcp://127.0.0.1:{port}"
+    servers = [start_server()]
     Hasher.instances.clear()
     events: dict[str, float] = {}
 
@@ -78,8 +121,8 @@ def test_a_tcp_stream_with_a_server_restart(tmp_path):
         # ... and comes back, the scene 0.6 s on from the last frame received (a camera
         # keeps recording through an outage; the flies moved meanwhile)
         last = which_now(Hasher.instances[0].calls[-1][1])
-        events["restart_at"] = last + 15
-        servers.append(serve(port, start=last + 15))
+        events["restart_at"] = (last + 15) % 150
+        servers.append(start_server((last + 15) % 150))
         wait_for(lambda f: after_gap(f) >= 30)  # 30 frames tracked after the outage
         os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C: the run ends cleanly after the frame
 
@@ -87,7 +130,7 @@ def test_a_tcp_stream_with_a_server_restart(tmp_path):
     t.start()
     try:
         opts = LiveOptions(
-            source=f"tcp://127.0.0.1:{port}", out_dir=tmp_path / "run",
+            source=url, out_dir=tmp_path / "run",
             boxes=tuple(load_boxes_file(BOXES)),
             capture=CaptureConfig(duration_s=90.0, queue_size=2, drop="none", backoff_s=(0.2, 1.0)),
             processors=("tests.live_processors:Hasher",), quiet=True,
@@ -112,7 +155,7 @@ def test_a_tcp_stream_with_a_server_restart(tmp_path):
     before = [n for n in which if n < gap[0]]
     after = [n for n in which if n > gap[-1]]
     assert len(before) >= 5 and len(after) >= 5
-    assert which[after[0]] == events["restart_at"] % 150, "the restarted server's first frame"
+    assert which[after[0]] == events["restart_at"], "the restarted server's first frame"
 
     # Parity: an offline Tracker over the same frames in the same order.
     specs = load_boxes_file(BOXES)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -110,6 +111,10 @@ def open_capture(source: str, timeout_s: float) -> Any:
     if kind == "camera":
         cap = cv2.VideoCapture(int(source) if source.isdigit() else source, cv2.CAP_ANY, params)
     elif kind == "stream":
+        if source.lower().startswith(("rtsp://", "rtsps://")):
+            # RTP over the RTSP connection: no packet loss on a busy host, a clean EOF
+            # when the server goes; OPENCV_FFMPEG_CAPTURE_OPTIONS set by the user wins
+            os.environ.setdefault("OPENCV_FFMPEG_CAPTURE_OPTIONS", "rtsp_transport;tcp")
         cap = cv2.VideoCapture(source, cv2.CAP_FFMPEG, params)
     else:
         cap = cv2.VideoCapture(source)
