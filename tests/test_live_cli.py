@@ -58,3 +58,15 @@ def test_boxes_off_the_frame_fail_without_leaving_a_run(tmp_path, capsys):
     rc = main(["live", str(CLIP), "--box", "5000,5000,10,10", "--out", str(out), "--quiet"])
     assert rc == 2 and "outside" in capsys.readouterr().err
     assert not (out / "live.json").exists() and not list(out.glob("*.tracks.csv*"))
+
+
+def test_live_imports_without_torch():
+    from .test_import_no_torch import _run
+
+    r = _run("""
+        import steptrack.live, steptrack.live.job, steptrack.live.status, steptrack.cli.live
+        bad = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch."))
+        assert not bad, bad
+        print("OK")
+        """)
+    assert r.returncode == 0 and "OK" in r.stdout, r.stderr
