@@ -26,7 +26,7 @@ def test_durations_and_serve_addresses():
 
 
 @pytest.mark.parametrize("args, message", [
-    ([str(CLIP), "--out", "{out}"], "exactly one of --box, --boxes or --resume"),
+    ([str(CLIP), "--out", "{out}"], "exactly one of --box, --boxes, --init auto or --resume"),
     ([str(CLIP), "--boxes", str(BOXES), "--out", "{out}", "--publish", "tcp://1.2.3.4:5"],
      "udp://HOST:PORT"),
     ([str(CLIP), "--boxes", str(BOXES), "--out", "{out}", "--segment", "never"], "--segment"),

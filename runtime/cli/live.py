@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     init.add_argument("--box", action="append", metavar="X,Y,W,H",
                       help="a target's box on the first frame (repeat; ids 0, 1, ...)")
     init.add_argument("--boxes", metavar="FILE", help="boxes JSON or CSV (as steptrack track)")
+    init.add_argument("--init", choices=["auto"],
+                      help="watch a static camera --init-seconds, then box the animals")
+    init.add_argument("--targets", type=int, metavar="N", help="number of animals (--init auto)")
     init.add_argument("--resume", action="store_true",
                       help="continue the run in --out from its snapshot (same ids)")
     parser.add_argument("--out", metavar="DIR", required=True, help="folder for the segments")
@@ -57,6 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="status page (binds 127.0.0.1 unless HOST is given)")
     parser.add_argument("--dlc", choices=["h5", "csv"], help="a DeepLabCut file per segment")
     parser.add_argument("--slp", action="store_true", help="a SLEAP file per finished segment")
+    parser.add_argument("--init-seconds", default="10s", metavar="T",
+                        help="how long --init auto watches the scene (10s)")
     parser.add_argument("--snapshot-every", default="5s", metavar="T",
                         help="how often the targets are snapshotted for --resume (5s)")
     parser.add_argument("--pcutoff", type=float, metavar="P", help="keypoints below P as NaN")
@@ -68,9 +73,11 @@ def options_from(args: argparse.Namespace) -> object:
     from ..io.boxes import BoxSpec, load_boxes_file, parse_box
     from ..live import CaptureConfig, LiveOptions
 
-    given = sum(bool(v) for v in (args.box, args.boxes, args.resume))
+    given = sum(bool(v) for v in (args.box, args.boxes, args.resume, args.init))
     if given != 1:
-        raise InputError("give exactly one of --box, --boxes or --resume")
+        raise InputError("give exactly one of --box, --boxes, --init auto or --resume")
+    if args.init and (args.targets is None or args.targets < 1):
+        raise InputError("--init auto needs --targets N (N >= 1)")
     boxes: list[BoxSpec] = []
     if args.boxes:
         boxes = load_boxes_file(args.boxes)
@@ -102,7 +109,8 @@ def options_from(args: argparse.Namespace) -> object:
         precision=args.precision, threads=args.threads, capture=capture,
         segment_s=parse_duration(args.segment, "--segment"), publish=tuple(args.publish),
         processors=tuple(args.processor), serve=args.serve, dlc=args.dlc, slp=args.slp,
-        resume=args.resume, snapshot_s=parse_duration(args.snapshot_every, "--snapshot-every"),
+        resume=args.resume, auto_targets=args.targets if args.init else None,
+        auto_seconds=parse_duration(args.init_seconds, "--init-seconds"), snapshot_s=parse_duration(args.snapshot_every, "--snapshot-every"),
         pcutoff=args.pcutoff, quiet=args.quiet,
     )  # fmt: skip
 

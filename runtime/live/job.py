@@ -59,6 +59,8 @@ class LiveOptions:
     dlc: str | None = None  # "h5" or "csv": a DeepLabCut file per finished segment
     slp: bool = False  # a SLEAP file per finished segment
     resume: bool = False
+    auto_targets: int | None = None  # --init auto --targets N: find the animals first
+    auto_seconds: float = 10.0  # how long auto-init watches the scene
     snapshot_s: float = 5.0
     pcutoff: float | None = None
     quiet: bool = False
@@ -157,16 +159,28 @@ def build(options: LiveOptions) -> Live:
         if record_path.exists():
             raise InputError(f"{out} holds a live run already: --resume to continue it, or "
                              "choose another --out")  # fmt: skip
-        if not o.boxes:
-            raise InputError("live needs --boxes (or --box) for the first frame, or --resume")
+        if not o.boxes and not o.auto_targets:
+            raise InputError("live needs --boxes (or --box) for the first frame, --init auto "
+                             "--targets N, or --resume")  # fmt: skip
         ids, first = [b.target_id for b in o.boxes], 0
-        boxes = np.stack([b.box for b in o.boxes])
+        boxes = np.stack([b.box for b in o.boxes]) if o.boxes else np.zeros((0, 4))
         record = {"record": 1, "steptrack": __version__, "source": o.source,
                   "model": {"name": bundle.name, "path": str(bundle.path)},
                   "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
                   "runs": [{"started_utc": time.time(), "first_frame": 0}], "segments": []}  # fmt: skip
     capture = Capture(o.source, o.capture, first_index=first)
     capture.open()  # a source that does not open fails before anything is written
+    if o.auto_targets and not o.resume:
+        from .autostart import auto_boxes
+
+        capture.start()
+        try:
+            boxes = auto_boxes(capture, o.auto_targets, bundle.spec.box_rule, o.auto_seconds)
+        except BaseException:
+            capture.join()
+            raise
+        ids = [str(i) for i in range(len(boxes))]
+        record.update(ids=ids, boxes=boxes.tolist(), init="auto")
     source = LiveSource(capture)
     clock = FrameClock(source)
     extras = Extras(bundle, o) if (o.dlc or o.slp) else None
