@@ -159,8 +159,10 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def soak(frames: int, sample_s: float, fps: float | None) -> dict[str, Any]:
-    """One long looping run (paced at ``fps``, None: unpaced); RSS over time."""
+def soak(frames: int, sample_s: float, fps: float | None, drop: str = "oldest",
+         seconds: float | None = None) -> dict[str, Any]:
+    """One long looping run (paced at ``fps``, None: unpaced; at most ``seconds``); RSS over
+    time."""
     samples: list[tuple[float, float]] = []
     stop = threading.Event()
     t0 = time.monotonic()
@@ -175,8 +177,8 @@ def soak(frames: int, sample_s: float, fps: float | None) -> dict[str, Any]:
         udp = Listener()
         opts = LiveOptions(
             source=str(CLIP), out_dir=Path(tmp) / "run", boxes=tuple(load_boxes_file(BOXES)),
-            capture=CaptureConfig(loop=True, queue_size=2, max_frames=frames,
-                                  realtime=fps is not None, pace_fps=fps),
+            capture=CaptureConfig(loop=True, queue_size=2, max_frames=frames, drop=drop,
+                                  realtime=fps is not None, pace_fps=fps, duration_s=seconds),
             publish=(udp.url,), segment_s=300.0, quiet=True,
         )  # fmt: skip
         summary = run_live(opts)
@@ -189,6 +191,7 @@ def soak(frames: int, sample_s: float, fps: float | None) -> dict[str, Any]:
     rss = [s[1] for s in warm]
     return {
         "frames": summary.stats.frames, "tracked": summary.stats.tracked, "paced_fps": fps,
+        "drop": drop, "seconds_limit": seconds,
         "dropped": summary.dropped, "segments": segments, "seconds": round(wall, 1),
         "rss_mb_after_warmup": rss[0] if rss else None, "rss_mb_end": rss[-1] if rss else None,
         "rss_mb_max": max(rss) if rss else None,
@@ -209,9 +212,14 @@ def main() -> int:
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
     p.add_argument("--soak-fps", type=float, default=25.0,
                    help="pace of the soak's source (0: unpaced, as fast as it decodes)")
+    p.add_argument("--soak-drop", choices=["oldest", "newest", "none"], default="oldest",
+                   help="the soak's drop policy (none: every frame tracked)")
+    p.add_argument("--soak-seconds", type=float, help="stop the soak after this long")
     a = p.parse_args()
     if a.soak:
-        out: dict[str, Any] = {"machine": machine(), "soak": soak(a.frames, a.sample_s, a.soak_fps or None)}
+        out: dict[str, Any] = {"machine": machine(), "soak": soak(a.frames, a.sample_s,
+                                                             a.soak_fps or None, a.soak_drop,
+                                                             a.soak_seconds)}
         write_json(a.json, out)
         s = out["soak"]
         print(f"{s['frames']} frames ({s['tracked']} tracked) in {s['seconds']} s; RSS "

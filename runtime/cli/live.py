@@ -99,6 +99,14 @@ def options_from(args: argparse.Namespace) -> object:
         from ..live.status import parse_serve
 
         parse_serve(args.serve)
+    if args.dlc:  # a missing optional dependency fails now, not at the first segment
+        from ..io.dlc import check_dlc_path
+
+        check_dlc_path(f"segment.{args.dlc}")
+    if args.slp:
+        from ..io.slp import check_slp_path
+
+        check_slp_path("segment.slp")
     if args.publish:
         from ..live.publish import parse_udp
 
