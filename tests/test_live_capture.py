@@ -159,3 +159,14 @@ def test_drop_none_makes_the_reader_wait():
                   opener=lambda s, t: FakeCap(30, 0.001))
     got = drain(LiveSource(cap), delay=0.01)
     assert [i for i, f, _ in got if f is not None] == list(range(30)) and cap.dropped == 0
+
+
+def test_the_first_frame_waits_for_the_consumer():
+    """However late the consumer starts, frame 0 (the tracker's init) is delivered first."""
+    cap = Capture("x.mp4", CaptureConfig(queue_size=2), opener=lambda s, t: FakeCap(30))
+    cap.start()
+    time.sleep(0.3)  # the reader is done before the consumer takes anything
+    got = drain(LiveSource(cap))
+    assert got[0][0] == 0 and got[0][1] is not None
+    assert [i for i, _, _ in got] == list(range(30))
+    assert got[-1][1] is not None and cap.dropped == 28  # 0 kept, and the newest

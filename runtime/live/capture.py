@@ -149,6 +149,7 @@ class Capture:
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._cap: Any = None  # opened by open(), handed to the thread by start()
+        self._delivered = False  # the consumer has taken its first frame
         self.fps = config.fps
         self.width = self.height = 0
         self.captured = self.dropped = self.gap_frames = self.reconnects = 0
@@ -274,10 +275,14 @@ class Capture:
                     and not self._stop.is_set():  # fmt: skip
                 self._cond.wait(0.5)
             if len(self._queue) >= self.config.queue_size:
-                if self.config.drop == "newest":
+                # the first frame starts the tracker: it waits for the consumer whatever
+                # the policy (the one after it goes instead)
+                first_waits = not self._delivered
+                if self.config.drop == "newest" or (first_waits and len(self._queue) == 1):
                     self._drop(stamp)
                     return
-                old, _ = self._queue.popleft()
+                old, _ = self._queue[1] if first_waits else self._queue[0]
+                self._queue.remove(self._queue[1] if first_waits else self._queue[0])
                 self._drop(old)
             self._queue.append((stamp, frame))
             self._cond.notify_all()
@@ -299,6 +304,7 @@ class Capture:
                     return None
                 self._cond.wait(0.5)
             item = self._queue.popleft()
+            self._delivered = True
             self._cond.notify_all()  # a reader waiting for room (drop="none")
             return item
 
@@ -352,7 +358,7 @@ class LiveSource:
         try:
             if self.capture._thread is None:
                 self.capture.start()
-            nxt: int | None = None
+            nxt: int | None = None  # the first frame (never dropped: it starts the tracker)
             while True:
                 item = self.capture.get()
                 if item is None:  # the frames dropped after the last one queued
@@ -361,7 +367,7 @@ class LiveSource:
                         yield i, None
                     return
                 stamp, frame = item
-                nxt = stamp.index if nxt is None else nxt  # the first frame always decodes
+                nxt = stamp.index if nxt is None else nxt
                 for i in range(nxt, stamp.index):
                     self.current = self.capture.missing(i)
                     yield i, None
