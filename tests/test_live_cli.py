@@ -26,7 +26,7 @@ def test_durations_and_serve_addresses():
 
 
 @pytest.mark.parametrize("args, message", [
-    ([str(CLIP), "--out", "{out}"], "exactly one of --box, --boxes, --init auto or --resume"),
+    ([str(CLIP), "--out", "{out}"], "give one of --box, --boxes or --init auto"),
     ([str(CLIP), "--boxes", str(BOXES), "--out", "{out}", "--publish", "tcp://1.2.3.4:5"],
      "udp://HOST:PORT"),
     ([str(CLIP), "--boxes", str(BOXES), "--out", "{out}", "--segment", "never"], "--segment"),
@@ -70,3 +70,22 @@ def test_live_imports_without_torch():
         print("OK")
         """)
     assert r.returncode == 0 and "OK" in r.stdout, r.stderr
+
+
+def test_one_command_line_starts_then_resumes(tmp_path, capsys):
+    """``--resume --boxes``: boxes when the folder has no run, the snapshot when it has one
+    (a service manager restarts the same command)."""
+    from steptrack.io.tracks_read import read_tracks
+
+    out = tmp_path / "run"
+    cmd = ["live", str(CLIP), "--realtime", "--boxes", str(BOXES), "--resume", "--out",
+           str(out), "--duration", "1.5s", "--quiet"]  # fmt: skip
+    assert main(cmd) == 0
+    first = sorted(out.glob("*.tracks.csv"))
+    assert len(first) == 1 and "resuming" not in capsys.readouterr().err
+    assert main(cmd) == 0
+    segs = sorted(out.glob("*.tracks.csv"))
+    assert len(segs) == 2
+    a, b = read_tracks(segs[0]), read_tracks(segs[1])
+    assert a.target_ids == b.target_ids == ["fly0", "fly1"]
+    assert int(b.frames[0]) == int(a.frames[-1]) + 1  # numbers go on

@@ -38,7 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="watch a static camera --init-seconds, then box the animals")
     init.add_argument("--targets", type=int, metavar="N", help="number of animals (--init auto)")
     init.add_argument("--resume", action="store_true",
-                      help="continue the run in --out from its snapshot (same ids)")
+                      help="continue the run in --out from its snapshot (same ids); with "
+                      "boxes or --init auto, start with those when there is none (one command "
+                      "line for a service that restarts)")
     parser.add_argument("--out", metavar="DIR", required=True, help="folder for the segments")
     parser.add_argument("--model", metavar="NAME|DIR", help="model bundle (default: flies)")
     parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
@@ -73,9 +75,10 @@ def options_from(args: argparse.Namespace) -> object:
     from ..io.boxes import BoxSpec, load_boxes_file, parse_box
     from ..live import CaptureConfig, LiveOptions
 
-    given = sum(bool(v) for v in (args.box, args.boxes, args.resume, args.init))
-    if given != 1:
-        raise InputError("give exactly one of --box, --boxes, --init auto or --resume")
+    given = sum(bool(v) for v in (args.box, args.boxes, args.init))
+    if given > 1 or (given == 0 and not args.resume):
+        raise InputError("give one of --box, --boxes or --init auto (with --resume: used "
+                         "when there is no run to resume), or --resume alone")  # fmt: skip
     if args.init and (args.targets is None or args.targets < 1):
         raise InputError("--init auto needs --targets N (N >= 1)")
     boxes: list[BoxSpec] = []

@@ -82,6 +82,7 @@ class Live:
     board: StatusBoard | None = None
     record: dict[str, Any] = field(default_factory=dict)
     extras: Any = None
+    resumed: bool = False  # continues an earlier run of the folder
 
 
 def _last_frame(paths: Sequence[Path]) -> int:
@@ -142,7 +143,8 @@ def build(options: LiveOptions) -> Live:
     tracker = Tracker(bundle, threads=o.threads, precision=o.precision)
     stepping: SteppingTracker = tracker
     record_path = out / RECORD
-    if o.resume:
+    resuming = o.resume and (record_path.exists() or not (o.boxes or o.auto_targets))
+    if resuming:  # (--resume with boxes or --init auto starts afresh when there is no run)
         if not record_path.exists():
             raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
         record = json.loads(record_path.read_text(encoding="utf-8"))
@@ -170,7 +172,7 @@ def build(options: LiveOptions) -> Live:
                   "runs": [{"started_utc": time.time(), "first_frame": 0}], "segments": []}  # fmt: skip
     capture = Capture(o.source, o.capture, first_index=first)
     capture.open()  # a source that does not open fails before anything is written
-    if o.auto_targets and not o.resume:
+    if o.auto_targets and not resuming:
         from .autostart import auto_boxes
 
         capture.start()
@@ -211,7 +213,7 @@ def build(options: LiveOptions) -> Live:
     sinks += [segments, SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s)]
     write_text(record_path, json.dumps(record, indent=1) + "\n")
     return Live(o, bundle, source, stepping, sinks, boxes, ids, clock, segments, board, record,
-                extras)  # fmt: skip
+                extras, resuming)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -273,7 +275,7 @@ def run_live(options: LiveOptions) -> LiveSummary:
                 s.abort()
             if live.extras is not None:
                 live.extras.close()
-            if isinstance(e, StepError) and not options.resume and live.segments.path is None:
+            if isinstance(e, StepError) and not live.resumed and live.segments.path is None:
                 (out / RECORD).unlink(missing_ok=True)  # nothing tracked: no run to resume
             raise
         _close_all(live)

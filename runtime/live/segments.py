@@ -46,8 +46,10 @@ def utc_text(utc: float) -> str:
 
 
 def segment_name(out_dir: Path, utc: float) -> Path:
-    """A new segment's path from its first frame's UTC time (``-2``... when taken)."""
-    stem = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(utc if math.isfinite(utc) else time.time()))
+    """A new segment's path from its first frame's UTC time to the millisecond, e.g.
+    ``20261217T080000.040Z.tracks.csv`` (names sort in time order; ``-2``... when taken)."""
+    ms = int(round((utc if math.isfinite(utc) else time.time()) * 1000.0))
+    stem = time.strftime("%Y%m%dT%H%M%S", time.gmtime(ms // 1000)) + f".{ms % 1000:03d}Z"
     path, n = out_dir / f"{stem}{SUFFIX}", 1
     while path.exists() or partial_path(path).exists():
         n += 1
