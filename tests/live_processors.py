@@ -1,0 +1,66 @@
+"""Processors the live tests load by ``--processor tests/live_processors.py:Recorder``."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+
+class Recorder:
+    """Keeps (frame number, ids, frame shape) of every call; instances are kept for the test."""
+
+    instances: ClassVar[list[Recorder]] = []
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, tuple[str, ...], tuple[int, ...]]] = []
+        self.closed = 0
+        Recorder.instances.append(self)
+
+    def process(self, result, frame) -> None:
+        self.calls.append((result.frame_index, tuple(t.target_id for t in result), frame.shape))
+
+    def close(self) -> None:
+        self.closed += 1
+
+
+class NoClose:
+    """Not a processor: no close()."""
+
+    def process(self, result, frame) -> None:
+        pass
+
+
+class Hasher:
+    """Keeps (frame number, md5 of the frame's pixels) of every call."""
+
+    instances: ClassVar[list[Hasher]] = []
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, str]] = []
+        Hasher.instances.append(self)
+
+    def process(self, result, frame) -> None:
+        import hashlib
+
+        self.calls.append((result.frame_index, hashlib.md5(frame.tobytes()).hexdigest()))
+
+    def close(self) -> None:
+        pass
+
+
+class HashLog:
+    """Appends "frame md5" lines for every call to the file named by $STEPTRACK_TEST_HASHES
+    (for runs in a subprocess)."""
+
+    def __init__(self) -> None:
+        import os
+
+        self.f = open(os.environ["STEPTRACK_TEST_HASHES"], "a")
+
+    def process(self, result, frame) -> None:
+        import hashlib
+
+        self.f.write(f"{result.frame_index} {hashlib.md5(frame.tobytes()).hexdigest()}\n")
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
