@@ -194,11 +194,8 @@ def build(options: LiveOptions) -> Live:
         if extras is not None:
             extras.jobs.put(path)
 
-    pcutoff = o.pcutoff
-    if pcutoff is None:  # as steptrack track: the pcutoff the bundle recorded, if any
-        from ..cli.track_checks import recorded_pcutoff
-
-        pcutoff = recorded_pcutoff(bundle.spec)
+    # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
+    pcutoff = o.pcutoff if o.pcutoff is not None else tracker.config.pcutoff
     segments = SegmentedTracks(out, bundle.spec.keypoints, ids, clock, o.segment_s, pcutoff,
                                on_finished=finished)  # fmt: skip
     sinks: list[Sink] = [clock]
