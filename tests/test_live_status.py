@@ -1,10 +1,11 @@
 """The status page in a real headless browser (Debian's chromium): the page's script fills
 in the numbers from ``/status`` and shows the latest overlay frame; ``/status`` is JSON.
-Skipped where no chromium is installed (``.ci/install-system-deps`` installs it)."""
+Skipped where no chromium is installed, except in CI (``.ci/install-system-deps`` installs it there)."""
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import socket
@@ -39,7 +40,8 @@ def get(url: str) -> bytes:
         return r.read()
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)")
+@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"),  # CI installs it: fail there
+                    reason="no chromium (.ci/install-system-deps)")
 def test_status_page_in_headless_chromium(tmp_path):
     port = free_port()
     cmd = [sys.executable, "-m", "steptrack.cli", "live", str(CLIP), "--realtime", "--loop",

@@ -81,7 +81,8 @@ HERE = Path(__file__).parent
 PROTOCOLS = [
     pytest.param("tcp", id="mpegts-over-tcp"),
     pytest.param("rtsp", id="rtsp", marks=pytest.mark.skipif(
-        not has_rtsp_server(), reason="no gst-rtsp-server (.ci/install-system-deps)")),
+        not has_rtsp_server() and not os.environ.get("CI"),  # CI installs it: fail there
+        reason="no gst-rtsp-server (.ci/install-system-deps)")),
 ]
 
 
