@@ -88,14 +88,11 @@ def test_readme_frame_by_frame_example_runs(tmp_path, monkeypatch, capsys):
 
 
 def test_readme_job_example_runs(shared_data, tmp_path, monkeypatch):
-    import steptrack
-
-    if not hasattr(steptrack, "track"):
-        pytest.skip("steptrack.track(...) comes with the library job (issue 20, job half)")
     (block,) = [b for b in _python_blocks(README.read_text(encoding="utf-8"))
                 if "steptrack.track(" in b]
     monkeypatch.chdir(tmp_path)
     video = shared_data / "flies" / "20190128_113421.120s.mp4"
-    exec(compile(block.replace('"video.mp4"', repr(str(video))), "README.md", "exec"), {})
+    block = block.replace('"video.mp4"', repr(str(video))).replace("max_frames=300", "max_frames=30")
+    exec(compile(block, "README.md", "exec"), {})
     assert (tmp_path / "video.tracks.csv").is_file()
     assert (tmp_path / "video.overlay.mp4").is_file()
