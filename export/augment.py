@@ -1,14 +1,18 @@
-"""Augmentations of training samples: left/right mirroring, rotation, label-spike masking.
+"""Augmentations of training samples: left/right mirroring, rotation, label-spike masking,
+and other-rig renderings.
 
 Mirroring swaps paired keypoints (pairs inferred from names such as wingL/wingR or
 left_ear/right_ear); rotation turns all views of a sample alike; label spikes are one-frame
-label excursions of a track, masked so no loss is taken on them.
+label excursions of a track, masked so no loss is taken on them. A rig rendering
+(:class:`RigRendering`) films a sample as another camera would: fewer pixels on the animal,
+blur, noise, a contrast change and block compression, the same camera for all three views.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -16,11 +20,14 @@ from steptrack.geometry import xyxy_center_size
 from steptrack.trajectory import affine_points
 
 __all__ = [
+    "RigRendering",
     "draw_flip_rotation",
+    "draw_rig",
     "flip_permutation",
     "flip_rotation_affine",
     "infer_flip_pairs",
     "label_spikes",
+    "render_rig",
     "warp_box",
 ]
 
@@ -110,3 +117,60 @@ def warp_box(box: np.ndarray, m: np.ndarray, angle: float, scale: float) -> np.n
     hw = np.sqrt((a * ca) ** 2 + (b * sa) ** 2)
     hh = np.sqrt((a * sa) ** 2 + (b * ca) ** 2)
     return np.array([c2[0] - hw, c2[1] - hh, c2[0] + hw, c2[1] + hh])
+
+
+@dataclass(frozen=True)
+class RigRendering:
+    """How another camera films the animal, relative to the training rig.
+
+    ``scale`` is its resolution (0.375: a 1024 px frame filmed at 384 px); blur and noise
+    are in that camera's pixels; ``jpeg_quality`` 0 means no re-encoding (JPEG stands in for
+    H.264's block artefacts too); ``contrast`` scales grey levels about the crop's mean.
+    """
+
+    scale: float = 1.0
+    blur_sigma: float = 0.0
+    jpeg_quality: int = 0
+    noise_sigma: float = 0.0
+    contrast: float = 1.0
+
+
+def draw_rig(rng: np.random.Generator, prob: float, min_scale: float) -> RigRendering | None:
+    """A random rig with probability ``prob`` (None: film as the training rig): scale
+    log-uniform in [min_scale, 1], each degradation on or off independently."""
+    if prob <= 0 or rng.random() >= prob:
+        return None
+    u = rng.random(5)
+    lo = np.log(min(max(min_scale, 0.05), 1.0))
+    return RigRendering(
+        scale=float(np.exp(rng.uniform(lo, 0.0))),
+        blur_sigma=float(rng.uniform(0.3, 1.5)) if u[0] < 0.5 else 0.0,
+        jpeg_quality=int(rng.integers(15, 80)) if u[1] < 0.6 else 0,
+        noise_sigma=float(rng.uniform(1.0, 8.0)) if u[2] < 0.4 else 0.0,
+        contrast=float(np.clip(np.exp(rng.normal(0.0, 0.3)), 0.5, 1.6)) if u[3] < 0.5 else 1.0,
+    )
+
+
+def render_rig(crop: np.ndarray, rig: RigRendering, rng: np.random.Generator) -> np.ndarray:
+    """The uint8 (S, S, 3) crop as ``rig`` would give it at the same crop size: sampled down
+    to its resolution (area), blurred, contrast, noise, JPEG, then sampled back up (bilinear,
+    as the tracker's crop warp does)."""
+    s = crop.shape[0]
+    n = max(8, int(round(s * rig.scale)))
+    img = cv2.resize(crop, (n, n), interpolation=cv2.INTER_AREA) if n < s else crop.copy()
+    if rig.blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), rig.blur_sigma)
+    if rig.contrast != 1.0 or rig.noise_sigma > 0:
+        x = img.astype(np.float32)
+        if rig.contrast != 1.0:
+            x = x.mean() + rig.contrast * (x - x.mean())
+        if rig.noise_sigma > 0:
+            x = x + rng.normal(0.0, rig.noise_sigma, x.shape).astype(np.float32)
+        img = np.clip(x + 0.5, 0, 255).astype(np.uint8)
+    if rig.jpeg_quality > 0:
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, rig.jpeg_quality])
+        if ok:
+            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if n < s:
+        img = cv2.resize(img, (s, s), interpolation=cv2.INTER_LINEAR)
+    return img

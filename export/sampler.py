@@ -29,10 +29,12 @@ from steptrack.trajectory import DEFAULT_MOTION, Motion, affine_points, similari
 
 from .augment import (
     draw_flip_rotation,
+    draw_rig,
     flip_permutation,
     flip_rotation_affine,
     infer_flip_pairs,
     label_spikes,
+    render_rig,
     warp_box,
 )
 from .frames import FrameStore
@@ -55,6 +57,8 @@ class SamplerConfig:
     flip_prob: float = 0.0  # mirror whole samples left-right, swapping paired keypoints
     rotate_deg: float = 0.0  # natural samples: rotate all three views by U(-r, r) degrees
     spike_frac: float = 0.0  # >0: drop one-frame label excursions > frac x box diagonal
+    rig_prob: float = 0.0  # film a sample as another rig (augment.draw_rig) this often
+    rig_min_scale: float = 0.3  # the lowest rig resolution, relative to the training video
     mem_center_jitter: float = 0.4
     mem_scale_jitter: float = 0.1
     test_center_jitter: float = 0.8
@@ -368,6 +372,7 @@ class SequenceSampler:
         cfg = self.cfg
         views = self._natural_views(rng) if self.mode == "natural" else self._synthetic_views(rng)
         views = self._augment(views, rng)
+        rig = draw_rig(rng, cfg.rig_prob, cfg.rig_min_scale)
         out_mem = {"crops": [], "box": [], "bom": [], "bgm": [], "kgmsp": []}
         for n, v in enumerate(views):
             raw = self.store.get_raw(v.frame.source, v.frame.frame_index)
@@ -377,6 +382,8 @@ class SequenceSampler:
             sj = cfg.test_scale_jitter if is_test else cfg.mem_scale_jitter
             # box and kps are in moved-image coordinates; the image is moved by m_img
             img, box_c, crop_m = self._render(raw, border, v.m_img, v.box, cj, sj, rng)
+            if rig is not None:
+                img = render_rig(img, rig, rng)
             kps_c = affine_points(crop_m, v.kps)
             bom, bgm = self._box_maps(box_c)
             gmsp = self._gmsp(kps_c)

@@ -87,7 +87,8 @@ def build_samplers(cfg: TrainConfig, split: Split | None = None, data: PoseData 
     span = _video_span(data, lambda lf: tr_f(lf) or va_f(lf))  # decode only what is used
     frames = FrameStore(cache_dir=cfg.data.cache_dir, frame_range=span)
     train_s = SequenceSampler(data, frames, cfg.sampler, frame_filter=tr_f, mode=cfg.data.mode)
-    val_s = SequenceSampler(data, frames, cfg.sampler, frame_filter=va_f, mode=cfg.data.mode)
+    clean = dataclasses.replace(cfg.sampler, rig_prob=0.0)  # validate on the training rig
+    val_s = SequenceSampler(data, frames, clean, frame_filter=va_f, mode=cfg.data.mode)
     return data, train_s, val_s
 
 
