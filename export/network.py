@@ -52,10 +52,19 @@ class NetConfig:
     num_memory: int = 2
     norm_mean: float = 127.0
     norm_std: float = 128.0
+    # Crop size the weights learnt at (0: crop_size). Another crop size at the same pixel
+    # scale then keeps the meaning of LTRB, offsets (normalised by the crop size) and cell
+    # positions, so v5's weights run at crop 192 unchanged (issue 22).
+    trained_crop: int = 0
 
     @property
     def feature_size(self) -> int:
         return self.crop_size // self.stride
+
+    @property
+    def norm_ratio(self) -> float:
+        """trained_crop / crop_size: graph LTRB and offsets are rescaled by it."""
+        return (self.trained_crop or self.crop_size) / self.crop_size
 
     @property
     def kp_size(self) -> int:
@@ -111,7 +120,8 @@ class StepNet(nn.Module):
             nn.BatchNorm2d(g), nn.ReLU(),
             nn.Conv2d(g, k, 1),
         )
-        self.register_buffer("pos", sine_position_encoding(d, hw, hw), persistent=False)
+        self.register_buffer("pos", sine_position_encoding(
+            d, hw, hw, (cfg.trained_crop or cfg.crop_size) // cfg.stride), persistent=False)
         self.encoder = nn.ModuleList(
             [EncoderLayer(d, cfg.num_heads, cfg.ffn_dim) for _ in range(cfg.num_layers)]
         )
@@ -186,7 +196,8 @@ class StepNet(nn.Module):
 
     def encode_memory(self, x, bom, bgm, kmaps) -> torch.Tensor:
         """Eq. 4: f = X + Psi_b(B_om) + phi_loc B_gm + sum_j phi_kp[j] K_gmsp_hat[j] -> tokens."""
-        f = x + self.psi_b(bom)
+        r = self.cfg.norm_ratio
+        f = x + self.psi_b(bom if r == 1.0 else bom / r)
         f = f + bgm[:, None] * self.phi_loc[None, :, None, None]
         f = f + torch.einsum("nkhw,kd->ndhw", kmaps, self.phi_kp)
         return f.flatten(2).transpose(1, 2)  # (N, HW, d)
@@ -214,7 +225,9 @@ class StepNet(nn.Module):
         att = torch.einsum("bdhw,bnd->bnhw", z, w) * scale
         a_loc, a_br = att[:, 0:1], att[:, 1:2]
         bgm = (a_loc + self.box_loc(a_loc))[:, 0]
+        r = self.cfg.norm_ratio
         ltrb = torch.exp(self.box_reg(a_br * z).clamp(max=5.0))
+        ltrb = ltrb if r == 1.0 else ltrb * r
         zk, kmaps = z, test_kmaps
         if self.cfg.fine:
             n = self.cfg.kp_size
@@ -230,6 +243,7 @@ class StepNet(nn.Module):
         kgm = a_kloc + self.kp_loc(a_kloc)
         t = torch.cat([self.omra_t1(a_kp * zk), self.omra_t2(kmaps)], dim=1)
         kom = self.omra_out(t)
+        kom = kom if r == 1.0 else kom * r
         return {"bgm": bgm, "kgm": kgm, "ltrb": ltrb, "kom": kom}
 
     def _mem_tokens(self, mem_feat, mem_bom, mem_bgm):

@@ -9,11 +9,16 @@ import torch
 from torch import nn
 
 
-def sine_position_encoding(d: int, h: int, w: int) -> torch.Tensor:
-    """DETR-style 2D sine encoding, (h*w, d): half the channels for y, half for x."""
+def sine_position_encoding(d: int, h: int, w: int, grid: int = 0) -> torch.Tensor:
+    """DETR-style 2D sine encoding, (h*w, d): half the channels for y, half for x.
+
+    ``grid`` > h: the centre h x w cells of a grid x grid encoding, so a smaller crop at the
+    same pixel scale gives each cell the position it had at the larger crop.
+    """
     npf = d // 2
-    y = (torch.arange(h, dtype=torch.float32) + 1) / h * 2 * math.pi
-    x = (torch.arange(w, dtype=torch.float32) + 1) / w * 2 * math.pi
+    gh, gw = max(grid, h), max(grid, w)
+    y = (torch.arange(h, dtype=torch.float32) + 1 + (gh - h) / 2) / gh * 2 * math.pi
+    x = (torch.arange(w, dtype=torch.float32) + 1 + (gw - w) / 2) / gw * 2 * math.pi
     dim_t = 10000 ** (2 * (torch.arange(npf) // 2) / npf)
     py = y[:, None] / dim_t
     px = x[:, None] / dim_t
