@@ -135,19 +135,30 @@ def refine_peak(m: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
 KP_DECODERS = ("offset", "vote")
 
 
-def _vote(kgm_j: np.ndarray, off_j: np.ndarray, iy: int, ix: int, stride: int,
-          crop_size: int) -> tuple[float, float]:
-    h, w = kgm_j.shape
-    y0, y1, x0, x1 = max(iy - 1, 0), min(iy + 2, h), max(ix - 1, 0), min(ix + 2, w)
-    wts = np.clip(kgm_j[y0:y1, x0:x1].astype(np.float64), 0.0, None)
-    if not np.isfinite(wts).all() or wts.sum() <= 0:
-        wts = np.zeros_like(wts)
-        wts[iy - y0, ix - x0] = 1.0
-    gy, gx = np.mgrid[y0:y1, x0:x1]
-    px = stride // 2 + stride * gx + off_j[0, y0:y1, x0:x1] * crop_size
-    py = stride // 2 + stride * gy + off_j[1, y0:y1, x0:x1] * crop_size
-    tot = wts.sum()
-    return float((wts * px).sum() / tot), float((wts * py).sum() / tot)
+def vote_keypoints(kgm: np.ndarray, off: np.ndarray, ky: np.ndarray, kx: np.ndarray,
+                   stride: int, crop_size: int) -> np.ndarray:
+    """(K, 2) ``vote`` positions of all keypoints at once (one vectorised pass per frame).
+
+    Keypoint j: the positions predicted by the 3 x 3 cells around its maximum (ky[j], kx[j])
+    inside the map, averaged with the clipped map values as weights; where those weights
+    are not finite or sum to <= 0, the maximum's own prediction.
+    """
+    k, h, w = kgm.shape
+    d = np.arange(-1, 2)
+    yy = np.asarray(ky)[:, None, None] + d[None, :, None]
+    xx = np.asarray(kx)[:, None, None] + d[None, None, :]
+    inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+    yc, xc = np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)
+    j = np.arange(k)[:, None, None]
+    wts = np.where(inside, np.clip(kgm[j, yc, xc].astype(np.float64), 0.0, None), 0.0)
+    bad = ~np.isfinite(wts).all(axis=(1, 2)) | (wts.sum(axis=(1, 2)) <= 0)
+    if bad.any():
+        wts[bad] = 0.0
+        wts[bad, 1, 1] = 1.0
+    px = np.where(inside, stride // 2 + stride * xc + off[j, 0, yc, xc] * crop_size, 0.0)
+    py = np.where(inside, stride // 2 + stride * yc + off[j, 1, yc, xc] * crop_size, 0.0)
+    tot = wts.sum(axis=(1, 2))
+    return np.stack([(wts * px).sum(axis=(1, 2)) / tot, (wts * py).sum(axis=(1, 2)) / tot], 1)
 
 
 def decode(
@@ -185,8 +196,7 @@ def decode(
     off = kom.reshape(k, 2, *kom.shape[1:])
     j = np.arange(k)
     if kp_decoder == "vote":
-        for i in range(k):
-            kps[i, 0], kps[i, 1] = _vote(kgm[i], off[i], int(ky[i]), int(kx[i]), ks, crop_size)
+        kps[:, :2] = vote_keypoints(kgm, off, ky, kx, ks, crop_size)
     else:
         kps[:, 0] = ks // 2 + ks * kx + off[j, 0, ky, kx] * crop_size
         kps[:, 1] = ks // 2 + ks * ky + off[j, 1, ky, kx] * crop_size
