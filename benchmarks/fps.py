@@ -1,20 +1,24 @@
 """What tracking speed to expect on this machine: FPS and T_100 for a steptrack bundle.
 
     python benchmarks/fps.py [--model NAME_OR_DIR] [--video PATH] [--frames N] [--targets N]
-                             [--threads N] [--precision fp32 [int8]] [--repeats R] [--json OUT]
+                             [--threads N] [--precision fp32 [int8]] [--repeats R] [--full]
+                             [--json OUT]
 
 Frames are decoded up front (decode is timed separately), the tracker is warmed up, and each
-variant runs --repeats times; reported numbers are medians over repeats. Variants, all in
-one process run so they can be compared as ratios:
+variant runs --repeats times; reported numbers are medians over repeats, one line per
+section as soon as it is measured. The default run (a minute or two on 2 cores):
   cached     one target, memory graph only on memory updates (the shipped path)
-  full       one target, memory graph rerun on every frame (the same results, slower)
   batched    N targets through one batched tracker (frames/s; per-target = x N)
+  GFLOP      per graph call, and the frame graph's achieved GFLOP/s
+--full adds the long sections, all in one process run so they can be compared as ratios:
+  full       one target, memory graph rerun on every frame (the same results, slower)
   sequential N targets as N single-target trackers stepped one after another
   reacquire  N targets batched with re-acquisition (and close-contact claims) on vs off,
              stepped side by side frame by frame, on a clip where nobody is lost (the FPS
              ratio on/off should be ~1: median over passes);
              then the last target's animal painted out after the first frame, so it is
              lost and searching on every frame: ms per lost frame vs a normal frame
+  reader     (with --video) decode + track with and without the reader thread
 Without --video, synthetic 1024x1024 frames with moving bright ellipses are used.
 """
 
@@ -216,18 +220,64 @@ def graph_flops_or_none(bundle, precision: str) -> dict | None:
         return None
 
 
+def say(line: str) -> None:
+    """One result line, flushed at once (a section's line appears as it is measured)."""
+    print(line, flush=True)
+
+
 def bench_precision(bundle, frames, boxes, args) -> dict:
-    one = boxes[:1]
+    """The sections for one precision, each printed as soon as it is measured."""
+    tag, one, n = f"[{args.prec}]", boxes[:1], len(boxes)
     cached, st = median_fps(bundle, frames, one, args.threads, args.prec, args.repeats)
-    full, _ = median_fps(bundle, frames, one, args.threads, args.prec, args.repeats, full=True)
     out = {
         "cached": cached,
-        "full": full,
-        "cached_over_full": cached / full,
         "t100_s": 100.0 / cached,
         "stages_ms_per_frame": stage_ms(st, st.frames),
         "memory_update_rate": st.memory_target_updates / max(1, st.target_frames),
+        "lost_frame_rate": st.search_frames / max(1, st.frames),
     }
+    say(f"{tag} 1 target: cached {cached:.1f} FPS (T_100 {out['t100_s']:.2f} s), memory updates "
+        f"{100 * out['memory_update_rate']:.0f}% of frames, lost on "
+        f"{100 * out['lost_frame_rate']:.0f}%; per frame (ms): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in out["stages_ms_per_frame"].items()))
+    if n > 1:
+        batched, stb = median_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
+        out.update({"batched": batched, "batched_per_target": batched * n,
+                    "batched_cost_vs_one_target": cached / batched,
+                    "batched_stages_ms_per_frame": stage_ms(stb, stb.frames)})
+        say(f"{tag} {n} targets batched: {batched:.1f} FPS ({batched * n:.1f} target-frames/s), "
+            f"cost vs one target {cached / batched:.2f}x")
+    flops = graph_flops_or_none(bundle, args.prec)
+    if flops:
+        out["gflop_per_call"] = flops
+        fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000
+        out["frame_graph_gflops_per_s"] = flops["frame"] / fg_s if fg_s else None
+        say(f"{tag} frame graph {flops['frame']:.2f} GFLOP/call "
+            f"({out['frame_graph_gflops_per_s']:.0f} GFLOP/s achieved), "
+            f"memory graph {flops['memory']:.2f} GFLOP/call")
+    if args.full:
+        full_sections(bundle, frames, boxes, args, out)
+    return out
+
+
+def full_sections(bundle, frames, boxes, args, out: dict) -> None:
+    """The long sections (--full): full recompute, sequential targets, re-acquisition, reader."""
+    tag, one, n = f"[{args.prec}]", boxes[:1], len(boxes)
+    full, _ = median_fps(bundle, frames, one, args.threads, args.prec, args.repeats, full=True)
+    out.update({"full": full, "cached_over_full": out["cached"] / full})
+    say(f"{tag} 1 target: full recompute {full:.1f} FPS, cached/full {out['cached_over_full']:.2f}x")
+    if n > 1:
+        seq = sequential_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
+        out.update({"sequential": seq, "batched_over_sequential": out["batched"] / seq})
+        say(f"{tag} {n} targets one after another {seq:.1f} FPS, batched/sequential "
+            f"{out['batched_over_sequential']:.2f}x")
+    ra = out["reacquire"] = reacquire_costs(bundle, frames, boxes, args)
+    say(f"{tag} {n} targets, re-acquisition on {ra['cached_on']:.1f} FPS vs off "
+        f"{ra['cached_off']:.1f} FPS: ratio {ra['on_over_off']:.3f} (nobody lost: "
+        f"{not ra['lost_on_clip']}); one target hidden: {ra['ms_per_lost_frame']:.1f} ms "
+        f"per lost frame ({ra['crops_per_lost_frame']:.1f} search crops) vs "
+        f"{ra['ms_per_frame_nobody_lost']:.1f} ms; full sweep "
+        f"{ra['full_sweep_frames']} frames at {ra['search_budget']} crops a frame")
     if args.video:
         for name, pf in (("end_to_end_reader_thread", 4), ("end_to_end_same_thread", 0)):
             out[name] = statistics.median(
@@ -235,24 +285,9 @@ def bench_precision(bundle, frames, boxes, args) -> dict:
                                args.threads, args.prec, pf) for _ in range(args.repeats))
         out["reader_thread_speedup"] = (out["end_to_end_reader_thread"]
                                         / out["end_to_end_same_thread"])
-    flops = graph_flops_or_none(bundle, args.prec)
-    if flops:
-        out["gflop_per_call"] = flops
-        fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000
-        out["frame_graph_gflops_per_s"] = flops["frame"] / fg_s if fg_s else None
-    out["reacquire"] = reacquire_costs(bundle, frames, boxes, args)
-    if len(boxes) > 1:
-        batched, stb = median_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
-        seq = sequential_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
-        out.update({
-            "batched": batched,
-            "batched_per_target": batched * len(boxes),
-            "sequential": seq,
-            "batched_over_sequential": batched / seq,
-            "batched_cost_vs_one_target": cached / batched,
-            "batched_stages_ms_per_frame": stage_ms(stb, stb.frames),
-        })
-    return out
+        say(f"{tag} decode + track: {out['end_to_end_reader_thread']:.1f} FPS with a reader "
+            f"thread, {out['end_to_end_same_thread']:.1f} FPS without "
+            f"({out['reader_thread_speedup']:.2f}x)")
 
 
 def main(argv=None) -> int:
@@ -261,11 +296,15 @@ def main(argv=None) -> int:
     p.add_argument("--video", default=None)
     p.add_argument("--box", action="append", default=None, help="x,y,w,h (repeat per target)")
     p.add_argument("--start-frame", type=int, default=0)
-    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--frames", type=int, default=100)
     p.add_argument("--targets", type=int, default=2)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--precision", nargs="+", default=None)
+    p.add_argument("--precision", nargs="+", default=None,
+                   help="default: the bundle's own; int8 only where the bundle ships it")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--full", action="store_true",
+                   help="also the long sections: full recompute, sequential targets, "
+                        "re-acquisition costs, reader-thread variants")
     args = p.parse_args(argv)
     bundle = steptrack.load(args.model)
     decode_ms = None
@@ -282,10 +321,15 @@ def main(argv=None) -> int:
         frames, boxes = synthetic_frames(args.frames, args.targets)
     boxes = np.asarray(boxes, dtype=np.float64)[: args.targets]
     precisions = args.precision or [bundle.spec.default_precision]
+    say(f"{bundle.spec.name} ({bundle.path}): {len(frames)} {args.video or 'synthetic'} frames, "
+        f"{len(boxes)} targets, {args.threads} threads, median of {args.repeats}"
+        + ("" if args.full else " (--full for the long sections)"))
+    if decode_ms is not None:
+        say(f"video decode: {decode_ms:.2f} ms per frame")
     report = {
         "model": str(bundle.path), "video": args.video or "synthetic", "frames": len(frames),
         "targets": len(boxes), "threads": args.threads, "repeats": args.repeats,
-        **machine(), "decode_ms_per_frame": decode_ms, "precision": {},
+        "full": args.full, **machine(), "decode_ms_per_frame": decode_ms, "precision": {},
     }
     for prec in precisions:
         args.prec = prec
@@ -293,36 +337,7 @@ def main(argv=None) -> int:
     main_p = report["precision"][precisions[0]]
     report["fps"] = {k: main_p[k] for k in ("cached", "full", "batched_per_target") if k in main_p}
     report["t100_s"] = main_p["t100_s"]
-    for prec, r in report["precision"].items():
-        print(f"[{prec}] cached {r['cached']:.1f} FPS (T_100 {r['t100_s']:.2f} s), "
-              f"full recompute {r['full']:.1f} FPS, cached/full {r['cached_over_full']:.2f}x, "
-              f"memory updates {100 * r['memory_update_rate']:.0f}% of frames")
-        if "batched" in r:
-            print(f"[{prec}] {len(boxes)} targets: batched {r['batched']:.1f} FPS "
-                  f"({r['batched_per_target']:.1f} target-frames/s), one after another "
-                  f"{r['sequential']:.1f} FPS, batched/sequential {r['batched_over_sequential']:.2f}x, "
-                  f"cost vs one target {r['batched_cost_vs_one_target']:.2f}x")
-        ra = r["reacquire"]
-        print(f"[{prec}] {len(boxes)} targets, re-acquisition on {ra['cached_on']:.1f} FPS vs off "
-              f"{ra['cached_off']:.1f} FPS: ratio {ra['on_over_off']:.3f} (nobody lost: "
-              f"{not ra['lost_on_clip']}); one target hidden: {ra['ms_per_lost_frame']:.1f} ms "
-              f"per lost frame ({ra['crops_per_lost_frame']:.1f} search crops) vs "
-              f"{ra['ms_per_frame_nobody_lost']:.1f} ms; full sweep "
-              f"{ra['full_sweep_frames']} frames at {ra['search_budget']} crops a frame")
-        print(f"[{prec}] per frame (ms): " + ", ".join(
-            f"{k} {v:.2f}" for k, v in r["stages_ms_per_frame"].items()))
-        if "end_to_end_reader_thread" in r:
-            print(f"[{prec}] decode + track: {r['end_to_end_reader_thread']:.1f} FPS with a reader "
-                  f"thread, {r['end_to_end_same_thread']:.1f} FPS without "
-                  f"({r['reader_thread_speedup']:.2f}x)")
-        if r.get("gflop_per_call"):
-            g = r["gflop_per_call"]
-            print(f"[{prec}] frame graph {g['frame']:.2f} GFLOP/call "
-                  f"({r['frame_graph_gflops_per_s']:.0f} GFLOP/s achieved), "
-                  f"memory graph {g['memory']:.2f} GFLOP/call")
-    if decode_ms is not None:
-        print(f"video decode: {decode_ms:.2f} ms per frame")
-    print(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} repeats")
+    say(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} repeats")
     write_json(args.json, report)
     return 0
 

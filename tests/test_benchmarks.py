@@ -9,14 +9,28 @@ import sys
 from .support import ROOT
 
 
-def test_fps_json_fields(tmp_path):
+def _fps(tmp_path, *extra: str):
     out = tmp_path / "fps.json"
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "fps.py"), "--frames", "6",
                         "--repeats", "1", "--targets", "2", "--precision", "fp32",
-                        "--json", str(out)], capture_output=True, text=True, cwd=ROOT,
+                        "--json", str(out), *extra], capture_output=True, text=True, cwd=ROOT,
                        timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
-    d = json.loads(out.read_text())
+    return json.loads(out.read_text()), r.stdout.splitlines()
+
+
+def test_fps_default_run_is_the_short_one(tmp_path):
+    """Without --full: cached, batched and GFLOP lines in that order, no long sections."""
+    d, lines = _fps(tmp_path)
+    assert lines[1].startswith("[fp32] 1 target: cached") and "batched" in lines[2]
+    assert "GFLOP/call" in lines[3] and lines[-1].startswith("cpu:")
+    p = d["precision"]["fp32"]
+    assert {"cached", "batched_per_target"} == set(d["fps"]) and d["full"] is False
+    assert not {"full", "reacquire", "sequential"} & set(p) and p["cached"] > 0
+
+
+def test_fps_json_fields(tmp_path):
+    d, _ = _fps(tmp_path, "--full")
     assert {"cached", "full", "batched_per_target"} <= set(d["fps"])
     assert d["t100_s"] > 0 and d["threads"] == 2 and d["cpu"]
     p = d["precision"]["fp32"]
