@@ -145,6 +145,8 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
         raise ConfigError(f"[model] kp_trunk must be 'shared' or 'own', not {m.kp_trunk!r}")
     if m.kp_trunk == "own" and (not m.fine or m.backbone != "lite0"):
         raise ConfigError("[model] kp_trunk = 'own' needs kp_stride = stride / 2 and lite0")
+    if m.trained_crop and (m.trained_crop < m.crop_size or m.trained_crop % m.stride):
+        raise ConfigError("[model] trained_crop must be 0 or a multiple of the stride >= crop_size")
     if cfg.optim.train_keypoints_only and not (m.fine and m.kp_trunk == "own"):
         raise ConfigError("[optim] train_keypoints_only needs [model] kp_trunk = 'own'")
     return cfg
