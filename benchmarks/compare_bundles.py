@@ -5,11 +5,14 @@
 
 Frames are decoded once up front, so only tracking is timed (init excluded). Runs alternate
 OLD, NEW, OLD, NEW, ... so load on this shared machine hits both alike; the medians and
-their ratio NEW/OLD are reported per target count.
+their ratio NEW/OLD are reported per target count. Beside wall-clock FPS each run records
+frames per CPU-second of this process (``time.process_time``, all its threads): on a
+machine loaded by other work, wall time also counts the waits for a core, CPU time not.
 """
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 from pathlib import Path
@@ -36,13 +39,15 @@ def _frames(video: Path, n: int) -> list[np.ndarray]:
     return out
 
 
-def _fps(bundle, frames, boxes, threads: int) -> float:
+def _fps(bundle, frames, boxes, threads: int) -> tuple[float, float]:
+    """(wall-clock FPS, frames per CPU-second of this process) of one tracking pass."""
     with steptrack.Tracker(bundle, threads=threads) as tr:
         tr.init(frames[0], boxes)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for f in frames[1:]:
             tr.step(f)
-        return (len(frames) - 1) / (time.perf_counter() - t0)
+        n = len(frames) - 1
+        return n / (time.perf_counter() - t0), n / max(time.process_time() - c0, 1e-9)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,19 +64,29 @@ def main(argv: list[str] | None = None) -> int:
     frames = _frames(Path(a.video), a.frames)
     bundles = {"old": steptrack.load(a.old), "new": steptrack.load(a.new)}
     result: dict = {"old": a.old, "new": a.new, "frames": len(frames) - 1,
-                    "threads": a.threads, "repeats": a.repeats, **machine(), "targets": {}}
+                    "threads": a.threads, "repeats": a.repeats, **machine(),
+                    "loadavg_start": os.getloadavg(), "targets": {}}
     for n in range(1, len(boxes) + 1):
         runs: dict[str, list[float]] = {"old": [], "new": []}
+        cpu: dict[str, list[float]] = {"old": [], "new": []}
         for name in runs:  # warm-up
             _fps(bundles[name], frames[:11], boxes[:n], a.threads)
         for _ in range(a.repeats):
             for name in runs:
-                runs[name].append(_fps(bundles[name], frames, boxes[:n], a.threads))
+                wall, per_cpu = _fps(bundles[name], frames, boxes[:n], a.threads)
+                runs[name].append(wall)
+                cpu[name].append(per_cpu)
         med = {k: statistics.median(v) for k, v in runs.items()}
+        mc = {k: statistics.median(v) for k, v in cpu.items()}
         result["targets"][n] = {"fps_old": med["old"], "fps_new": med["new"],
-                                "ratio_new_over_old": med["new"] / med["old"], "runs": runs}
+                                "ratio_new_over_old": med["new"] / med["old"], "runs": runs,
+                                "cpu_fps_old": mc["old"], "cpu_fps_new": mc["new"],
+                                "cpu_ratio_new_over_old": mc["new"] / mc["old"], "cpu_runs": cpu}
         print(f"{n} target(s): old {med['old']:.1f} FPS, new {med['new']:.1f} FPS, "
-              f"new/old {med['new'] / med['old']:.3f} (median of {a.repeats})")
+              f"new/old {med['new'] / med['old']:.3f} (median of {a.repeats}); per CPU-second: "
+              f"old {mc['old']:.1f}, new {mc['new']:.1f} frames, new/old "
+              f"{mc['new'] / mc['old']:.3f}", flush=True)
+    result["loadavg_end"] = os.getloadavg()
     write_json(a.json, result)
     return 0
 
