@@ -39,7 +39,7 @@ def test_manifest_round_trip_writes_one_geometry_object():
     assert not {"crop_size", "stride", "box_rule", "sigma_cells"} & set(d)
     again = ModelSpec.from_dict(d)
     assert again == spec
-    assert again.geometry.kp_feature_size == 28 and again.kp_stride == 8
+    assert again.geometry.kp_feature_size == spec.geometry.crop_size // 8 and again.kp_stride == 8
 
 
 def test_flat_constructor_keywords_and_export_style_rebuild():
@@ -58,7 +58,7 @@ def test_geometry_and_flat_keys_must_agree():
     d = json.loads(ModelSpec.load(FLIES).to_json())
     ModelSpec.from_dict({**d, "crop_size": d["geometry"]["crop_size"]})  # same value: fine
     with pytest.raises(BundleError, match="disagree"):
-        ModelSpec.from_dict({**d, "crop_size": 192})
+        ModelSpec.from_dict({**d, "crop_size": d["geometry"]["crop_size"] + 32})
     with pytest.raises(BundleError, match="disagree"):
         ModelSpec.from_dict({**d, "box_rule": {"pad_frac": 0.3, "min_pad_px": 8.0}})
 
