@@ -200,12 +200,14 @@ def test_frame_cache_inputs_must_come_from_the_memory_graph():
     from steptrack.bundle import load
 
     spec = load("flies").spec
-    mem = _Graph([("mem_feat", ["n", 2, 128, 14, 14]), ("mem_bom", ["n", 2, 4, 14, 14]),
-                  ("mem_bgm", ["n", 2, 14, 14])], [("weights", ["n", 16, 128])])
-    frame = _Graph([("crop", ["n", 224, 224, 3]), ("weights", ["n", 7, 128])],
-                   [("feat", ["n", 128, 14, 14]), ("bgm", ["n", 14, 14]),
-                    ("ltrb", ["n", 4, 14, 14]), ("kgm", ["n", 13, 28, 28]),
-                    ("kom", ["n", 26, 28, 28])])  # fmt: skip
+    c = spec.geometry.crop_size
+    h, f = c // spec.geometry.stride, c // spec.geometry.kp_stride  # box and keypoint grids
+    mem = _Graph([("mem_feat", ["n", 2, 128, h, h]), ("mem_bom", ["n", 2, 4, h, h]),
+                  ("mem_bgm", ["n", 2, h, h])], [("weights", ["n", 16, 128])])
+    frame = _Graph([("crop", ["n", c, c, 3]), ("weights", ["n", 7, 128])],
+                   [("feat", ["n", 128, h, h]), ("bgm", ["n", h, h]),
+                    ("ltrb", ["n", 4, h, h]), ("kgm", ["n", 13, f, f]),
+                    ("kom", ["n", 26, f, f])])  # fmt: skip
     with pytest.raises(BundleError, match="memory graph's 'weights' has shape"):
         check_graphs(spec, mem, frame)
 
