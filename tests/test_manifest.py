@@ -172,9 +172,9 @@ def test_another_bundles_graphs_are_caught(openfield_sessions):
 @pytest.mark.parametrize(
     "change, words",
     [
-        ({"crop_size": 256}, "'crop' has shape (?, 192, 192, 3), model.json (crop_size 256)"),
+        ({"crop_size": 256}, "'crop' has shape (?, 224, 224, 3), model.json (crop_size 256)"),
         ({"num_memory": 3}, "'mem_feat' has shape"),
-        ({"keypoints": 12}, "'kgm' has shape (?, 13, 24, 24), model.json (12 keypoints)"),
+        ({"keypoints": 12}, "'kgm' has shape (?, 13, 28, 28), model.json (12 keypoints)"),
     ],
 )
 def test_graph_shapes_against_the_manifest(change, words, flies_sessions):
