@@ -1,0 +1,162 @@
+"""Rig benchmark: STEP on the fly validation frames re-rendered as other rigs would film them.
+
+    python benchmarks/rigs.py [--model NAME|DIR] [--renderings clean x0.5_jpeg50 ...]
+                              [--frames N] [--cache DIR] [--json OUT] [--quiet]
+
+Each rendering (``rigs_render.py``: downscaled 0.5x / 0.375x with area resampling, blurred,
+contrast change, noise, JPEG 50 / 25, H.264; alone and combined) of validation frames
+2400-2999 of the shared recording is tracked from the label boxes on its first frame (the
+same boxes as ``benchmarks/report.py flies``, mapped into the rendering), and scored against
+the labels mapped the same way with ``steptrack.analysis.evaluation.evaluate_arrays``:
+PDJ@0.05, OKS and swap frames (a track overlapping the other fly's box more than its own),
+lost frames, and ``one_animal`` frames: both targets' box centres nearest the same fly's
+label box centre. PDJ and OKS are relative to the label boxes, so a rendering's numbers
+compare with the clean one directly. Rendered frames are cached under ``.cache/rigs``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import steptrack
+from steptrack.analysis.evaluation import evaluate_arrays
+from steptrack.geometry import xyxy_to_xywh
+from steptrack.tracker import Tracker
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import FLY_VIDEO, ROOT, machine, parser, write_json  # noqa: E402
+from report import rule_boxes  # noqa: E402
+from rigs_render import (  # noqa: E402
+    DEFAULT_CACHE,
+    RENDERINGS,
+    Rendering,
+    by_name,
+    frames_of,
+    map_boxes,
+    map_points,
+)
+from stress_clips import load_keypoints  # noqa: E402
+
+START, STOP = 2400, 3000  # the validation split of the shared recording
+DEFAULT_JSON = ROOT / "benchmarks" / "results" / "rigs_flies.json"
+COLUMNS = ("pdj@0.05", "oks", "swap_frames", "one_animal", "lost_frames")
+
+
+def one_animal_frames(boxes: np.ndarray, gt_boxes: np.ndarray) -> int:
+    """Frames on which every target's box centre is nearest the same animal's label centre.
+
+    Only frames with every target boxed and every animal labelled count (2+ targets).
+    """
+    c = (boxes[..., :2] + boxes[..., 2:]) / 2  # (F, T, 2)
+    g = (gt_boxes[..., :2] + gt_boxes[..., 2:]) / 2  # (F, G, 2)
+    ok = np.all(np.isfinite(c), axis=(1, 2)) & np.all(np.isfinite(g), axis=(1, 2))
+    if boxes.shape[1] < 2 or not ok.any():
+        return 0
+    d = np.linalg.norm(c[ok][:, :, None] - g[ok][:, None], axis=-1)  # (F', T, G)
+    nearest = d.argmin(axis=2)
+    return int(np.sum(np.all(nearest == nearest[:, :1], axis=1)))
+
+
+def track(bundle, frames, boxes0_xyxy: np.ndarray, ids: list[str], threads: int,
+          quiet: bool) -> dict:
+    """Boxes (F, T, 4), keypoints (F, T, K, 3) and lost flags of STEP from first-frame boxes."""
+    tr = Tracker(bundle, threads=threads)
+    it = iter(frames)
+    res = [tr.init(next(it), xyxy_to_xywh(boxes0_xyxy), ids=ids)]
+    t0 = time.perf_counter()
+    for k, f in enumerate(it, start=1):
+        res.append(tr.step(f))
+        if not quiet and k % 100 == 0:
+            print(f"  frame {k}", file=sys.stderr, flush=True)
+    dt = (time.perf_counter() - t0) / max(1, len(res) - 1)
+    return {"boxes": np.stack([[t.box_xyxy for t in r.targets] for r in res]),
+            "keypoints": np.stack([[t.keypoints for t in r.targets] for r in res]),
+            "lost": np.array([[t.lost for t in r.targets] for r in res]),
+            "ms_per_frame": 1000 * dt, "reacquired": tr.stats.reacquired}
+
+
+def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], n: int,
+                  threads: int, cache: Path, quiet: bool) -> dict:
+    """One row of the table: track rendering ``r`` and score it against the mapped labels."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(FLY_VIDEO))
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    cap.release()
+    ow, oh = r.size(w, h)
+    s = (ow / w, oh / h)
+    frames = range(START, START + n)
+    gt_kp = kp[START:START + n]  # (F, G, K, 2) source pixels
+    gt_boxes = np.stack([rule_boxes(k, bundle.spec.box_rule) for k in gt_kp])  # xywh
+    gt_xyxy = gt_boxes.copy()
+    gt_xyxy[..., 2:] += gt_xyxy[..., :2]
+    gt_xyxy, gt_kp = map_boxes(gt_xyxy, s), map_points(gt_kp, s)
+    if not quiet:
+        print(f"{r.name}: {r.describe()} ({ow}x{oh})", file=sys.stderr, flush=True)
+    t = track(bundle, frames_of(r, FLY_VIDEO, frames, cache), gt_xyxy[0], ids, threads, quiet)
+    ev = evaluate_arrays(t["boxes"], t["keypoints"], gt_xyxy, gt_kp,
+                         assignment=list(range(len(ids))), lost=t["lost"],
+                         sigmas=bundle.spec.oks_sigmas or None,
+                         keypoint_names=bundle.spec.keypoints, target_ids=ids, gt_ids=ids,
+                         frames=list(frames))
+    o = ev["overall"]
+    body = np.nanmedian(np.linalg.norm(gt_kp[:, :, 0] - gt_kp[:, :, 2], axis=-1))
+    return {"rendering": r.name, "description": r.describe(), "size": [ow, oh],
+            "fly_length_px": float(body), "frames": len(t["boxes"]),
+            **{k: o[k] for k in ("pdj@0.05", "pdj@0.08", "oks", "mean_iou", "swap_frames",
+                                 "lost_frames")},
+            "one_animal": one_animal_frames(t["boxes"], gt_xyxy),
+            "per_target": {d["target"]: {k: d[k] for k in ("pdj@0.05", "oks", "swap_frames")}
+                           for d in ev["targets"]},
+            "reacquired": t["reacquired"], "ms_per_frame": t["ms_per_frame"]}
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown table, each rendering beside the clean one (delta PDJ when clean was run)."""
+    clean = next((r for r in rows if r["rendering"] == "clean"), None)
+    head = ["rendering", "size", "fly px", *COLUMNS] + (["PDJ - clean"] if clean else [])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [f"{r['rendering']} ({r['description']})", f"{r['size'][0]}x{r['size'][1]}",
+                 f"{r['fly_length_px']:.0f}"]
+        cells += [f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k in COLUMNS]
+        if clean:
+            cells.append(f"{r['pdj@0.05'] - clean['pdj@0.05']:+.3f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = parser(__doc__)
+    p.set_defaults(json=str(DEFAULT_JSON))
+    p.add_argument("--model", default="flies", help="bundle name or folder (default: flies)")
+    p.add_argument("--renderings", nargs="+", default=[r.name for r in RENDERINGS],
+                   help="which renderings (default: all, in table order)")
+    p.add_argument("--frames", type=int, default=STOP - START,
+                   help=f"frames from {START} (default: the whole validation split)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered frames (reused)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    a = p.parse_args(argv)
+    try:
+        chosen = by_name(a.renderings)
+    except ValueError as e:
+        p.error(str(e))
+    if not 1 <= a.frames <= STOP - START:
+        p.error(f"--frames must be 1..{STOP - START}, got {a.frames}")
+    bundle = steptrack.load(a.model)
+    kp = load_keypoints()
+    ids = [str(i) for i in range(kp.shape[1])]
+    rows = [run_rendering(bundle, r, kp, ids, a.frames, a.threads, Path(a.cache), a.quiet)
+            for r in chosen]
+    print(table(rows))
+    write_json(a.json, {"model": str(bundle.path), "frames": [START, START + a.frames],
+                        "machine": machine(), "results": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
