@@ -1,7 +1,8 @@
 """Rig benchmark: STEP on the fly validation frames re-rendered as other rigs would film them.
 
     python benchmarks/rigs.py [--model NAME|DIR] [--renderings clean x0.5_jpeg50 ...]
-                              [--frames N] [--cache DIR] [--json OUT] [--quiet]
+                              [--split validation|train] [--frames N] [--cache DIR]
+                              [--json OUT] [--quiet]
 
 Each rendering (``rigs_render.py``: downscaled 0.5x / 0.375x with area resampling, blurred,
 contrast change, noise, JPEG 50 / 25, H.264; alone and combined) of validation frames
@@ -24,6 +25,7 @@ import numpy as np
 import steptrack
 from steptrack.analysis.evaluation import evaluate_arrays
 from steptrack.geometry import xyxy_to_xywh
+from steptrack.rescale import rescale_box, rescale_points
 from steptrack.tracker import Tracker
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -35,12 +37,10 @@ from rigs_render import (  # noqa: E402
     Rendering,
     by_name,
     frames_of,
-    map_boxes,
-    map_points,
 )
 from stress_clips import load_keypoints  # noqa: E402
 
-START, STOP = 2400, 3000  # the validation split of the shared recording
+SPLITS = {"validation": (2400, 3000), "train": (0, 2400)}  # frames of the shared recording
 DEFAULT_JSON = ROOT / "benchmarks" / "results" / "rigs_flies.json"
 COLUMNS = ("pdj@0.05", "oks", "swap_frames", "one_animal", "lost_frames")
 
@@ -78,8 +78,8 @@ def track(bundle, frames, boxes0_xyxy: np.ndarray, ids: list[str], threads: int,
             "ms_per_frame": 1000 * dt, "reacquired": tr.stats.reacquired}
 
 
-def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], n: int,
-                  threads: int, cache: Path, quiet: bool) -> dict:
+def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: range,
+                  threads: int, cache: Path, quiet: bool, keep: Path | None = None) -> dict:
     """One row of the table: track rendering ``r`` and score it against the mapped labels."""
     import cv2
 
@@ -87,13 +87,12 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], n: int,
     w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
     cap.release()
     ow, oh = r.size(w, h)
-    s = (ow / w, oh / h)
-    frames = range(START, START + n)
-    gt_kp = kp[START:START + n]  # (F, G, K, 2) source pixels
+    s = np.array([ow / w, oh / h])
+    gt_kp = kp[frames.start:frames.stop]  # (F, G, K, 2) source pixels
     gt_boxes = np.stack([rule_boxes(k, bundle.spec.box_rule) for k in gt_kp])  # xywh
     gt_xyxy = gt_boxes.copy()
     gt_xyxy[..., 2:] += gt_xyxy[..., :2]
-    gt_xyxy, gt_kp = map_boxes(gt_xyxy, s), map_points(gt_kp, s)
+    gt_xyxy, gt_kp = rescale_box(gt_xyxy, s), rescale_points(gt_kp, s)
     if not quiet:
         print(f"{r.name}: {r.describe()} ({ow}x{oh})", file=sys.stderr, flush=True)
     t = track(bundle, frames_of(r, FLY_VIDEO, frames, cache), gt_xyxy[0], ids, threads, quiet)
@@ -103,6 +102,11 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], n: int,
                          keypoint_names=bundle.spec.keypoints, target_ids=ids, gt_ids=ids,
                          frames=list(frames))
     o = ev["overall"]
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(keep / f"{r.name}_{frames.start}-{frames.stop}.npz",
+                            boxes=t["boxes"], lost=t["lost"], gt_boxes=gt_xyxy,
+                            frames=np.arange(frames.start, frames.stop))
     body = np.nanmedian(np.linalg.norm(gt_kp[:, :, 0] - gt_kp[:, :, 2], axis=-1))
     return {"rendering": r.name, "description": r.describe(), "size": [ow, oh],
             "fly_length_px": float(body), "frames": len(t["boxes"]),
@@ -131,29 +135,39 @@ def table(rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     p = parser(__doc__)
-    p.set_defaults(json=str(DEFAULT_JSON))
     p.add_argument("--model", default="flies", help="bundle name or folder (default: flies)")
     p.add_argument("--renderings", nargs="+", default=[r.name for r in RENDERINGS],
                    help="which renderings (default: all, in table order)")
-    p.add_argument("--frames", type=int, default=STOP - START,
-                   help=f"frames from {START} (default: the whole validation split)")
+    p.add_argument("--split", choices=list(SPLITS), default="validation",
+                   help="validation: frames 2400-2999 (the table); train: 0-2399 (for fixing "
+                        "thresholds)")
+    p.add_argument("--frames", type=int, default=None,
+                   help="only the first N frames of the split (default: all)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered frames (reused)")
+    p.add_argument("--tracks", default=None, metavar="DIR",
+                   help="also save each rendering's boxes, lost flags and label boxes (.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     a = p.parse_args(argv)
     try:
         chosen = by_name(a.renderings)
     except ValueError as e:
         p.error(str(e))
-    if not 1 <= a.frames <= STOP - START:
-        p.error(f"--frames must be 1..{STOP - START}, got {a.frames}")
+    start, stop = SPLITS[a.split]
+    if a.frames is not None and not 1 <= a.frames <= stop - start:
+        p.error(f"--frames must be 1..{stop - start}, got {a.frames}")
+    frames = range(start, stop if a.frames is None else start + a.frames)
     bundle = steptrack.load(a.model)
     kp = load_keypoints()
     ids = [str(i) for i in range(kp.shape[1])]
-    rows = [run_rendering(bundle, r, kp, ids, a.frames, a.threads, Path(a.cache), a.quiet)
+    tracks = Path(a.tracks) if a.tracks else None
+    rows = [run_rendering(bundle, r, kp, ids, frames, a.threads, Path(a.cache), a.quiet, tracks)
             for r in chosen]
     print(table(rows))
-    write_json(a.json, {"model": str(bundle.path), "frames": [START, START + a.frames],
+    out = a.json or (DEFAULT_JSON if a.split == "validation"
+                     else DEFAULT_JSON.with_name(f"rigs_flies_{a.split}.json"))
+    write_json(out, {"model": str(bundle.path), "split": a.split,
+                        "frames": [frames.start, frames.stop],
                         "machine": machine(), "results": rows})
     return 0
 

@@ -5,12 +5,13 @@ downscale (``cv2.INTER_AREA``), Gaussian blur (sigma in output pixels), a contra
 about the frame's mean, Gaussian noise (seeded by the frame index), then lossy encoding:
 JPEG at a quality, or the whole clip through H.264 (ffmpeg from ``imageio-ffmpeg``, libx264
 at a constant rate factor). The encoded files are what such a rig would record, so they are
-the cache: ``<cache>/<name>/`` holds ``recipe.json`` and the frames as JPEG (JPEG renderings),
+the cache: ``<cache>/<name>_<first>-<stop>/`` holds ``recipe.json`` and the frames as JPEG (JPEG renderings),
 one ``clip.mp4`` (H.264) or lossless PNG (the rest). A cache whose recipe or source differs
 is rendered again; the clean rendering is read from the source video itself.
 
 Labels follow the frames: a point x in source pixels is ``(x + 0.5) * s - 0.5`` in a
-rendering of scale ``s`` (pixel centres of an area resize), boxes likewise.
+rendering of scale ``s`` (pixel centres of an area resize), boxes likewise
+(:func:`steptrack.rescale.rescale_points` / ``rescale_box``).
 """
 
 from __future__ import annotations
@@ -96,19 +97,6 @@ def by_name(names: list[str]) -> list[Rendering]:
     return [known[n] for n in names]
 
 
-def map_points(xy: np.ndarray, scale_xy: tuple[float, float]) -> np.ndarray:
-    """Source-pixel coordinates (..., 2) in a rendering's pixels (pixel centres kept)."""
-    s = np.asarray(scale_xy, dtype=np.float64)
-    return (np.asarray(xy, dtype=np.float64) + 0.5) * s - 0.5
-
-
-def map_boxes(xyxy: np.ndarray, scale_xy: tuple[float, float]) -> np.ndarray:
-    """xyxy boxes (..., 4) in source pixels -> rendering pixels (both corners mapped)."""
-    b = np.asarray(xyxy, dtype=np.float64)
-    return np.concatenate([map_points(b[..., :2], scale_xy), map_points(b[..., 2:], scale_xy)],
-                          axis=-1)
-
-
 def degrade(frame: np.ndarray, r: Rendering, index: int) -> np.ndarray:
     """Everything but the encoding, on one BGR uint8 frame (``index`` seeds the noise)."""
     h, w = frame.shape[:2]
@@ -169,14 +157,14 @@ def _encode_h264(frames: Iterator[np.ndarray], size: tuple[int, int], crf: int,
 
 def render(r: Rendering, video: Path, frames: range, cache: Path = DEFAULT_CACHE) -> Path:
     """Render ``frames`` of ``video`` as ``r`` into ``cache/<name>`` (kept if up to date)."""
-    folder = cache / r.name
+    folder = cache / f"{r.name}_{frames.start}-{frames.stop}"
     recipe = _recipe(r, video, frames)
     rec = folder / "recipe.json"
     if rec.is_file() and json.loads(rec.read_text()) == recipe:
         return folder
     if folder.exists():
         shutil.rmtree(folder)  # our own cache folder (made below), out of date
-    tmp = cache / f".{r.name}.partial"
+    tmp = cache / f".{folder.name}.partial"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)

@@ -19,6 +19,7 @@ class TargetResult:
     memory_updated: bool
     lost: bool
     reacquired: bool = False  # left the lost state on this frame by the wide search
+    contested: bool = False  # its decoding slid onto another target's animal and was refused
 
 
 @dataclass(frozen=True)

@@ -37,15 +37,17 @@ class TrackerConfig:
     search_budget: int = 8  # extra crops per frame for all lost targets together
     search_stride: float = 0.6  # sweep tile spacing, in crop sides (steptrack.reacquire)
     confirm_frames: int = 2  # consecutive confident frames before a candidate is taken
+    refuse_drift: bool = True  # a decoding past the midpoint to a holder (steptrack.drift)
+    min_size_ratio: float = 0.1  # decoded box sides count as >= this x the search size
 
     def __post_init__(self) -> None:
-        if self.min_update_interval < 1:
-            raise ValueError(f"min_update_interval must be >= 1, got {self.min_update_interval}")
-        if self.search_budget < 1 or self.confirm_frames < 1:
-            raise ValueError("search_budget and confirm_frames must be >= 1, got "
-                             f"{self.search_budget} and {self.confirm_frames}")
-        if not 0 < self.search_stride <= 1:
-            raise ValueError(f"search_stride must be in (0, 1], got {self.search_stride}")
+        if min(self.min_update_interval, self.search_budget, self.confirm_frames) < 1:
+            raise ValueError("min_update_interval, search_budget and confirm_frames must be >= 1, "
+                             f"got {self.min_update_interval}, {self.search_budget} and "
+                             f"{self.confirm_frames}")
+        if not 0 < self.search_stride <= 1 or not 0 < self.min_size_ratio <= 1:
+            raise ValueError("search_stride and min_size_ratio must be in (0, 1], got "
+                             f"{self.search_stride} and {self.min_size_ratio}")
 
     @classmethod
     def from_spec(cls, spec: ModelSpec, **overrides: object) -> TrackerConfig:
@@ -115,6 +117,7 @@ class Estimate:
     hold: bool = False  # collapsed onto another target: keep the last position
     blocked: bool = False  # overlaps another target: no memory update
     reacquired: bool = False  # a lost target taken back by the wide search on this frame
+    contested: bool = False  # slid onto another target's animal: refused (steptrack.drift)
 
 
 @dataclass(frozen=True, eq=False)
@@ -419,20 +422,21 @@ def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
             cfg: TrackerConfig) -> TargetState:
     """The state after one frame.
 
-    A target is lost while its box score is below ``cfg.lost_threshold``. Unless lost or held,
-    it moves to its anchor box, with the search size smoothed, and that position becomes the
-    last confident one when the score exceeds tau or memory is updated. ``update`` (the new
-    recent memory frame, when :func:`update_due` held) replaces the most recent slot. A lost
-    target gets a :class:`Search` when ``cfg.reacquire`` (kept while it stays lost).
+    A target is lost while its box score is below ``cfg.lost_threshold`` (a ``contested``
+    frame holds it instead, :mod:`steptrack.drift`). Unless lost or held, it moves to its
+    anchor box, with the search size smoothed (sides floored at ``cfg.min_size_ratio`` of it,
+    scale-free); that position becomes the last confident one when the score exceeds tau or
+    memory is updated. ``update`` (the new recent memory frame, when update_due held)
+    replaces the last slot; a lost target gets a :class:`Search` when ``cfg.reacquire``.
     """
-    lost = est.box_score < cfg.lost_threshold
+    lost = est.box_score < cfg.lost_threshold and not est.contested
     center, size = state.center, state.size
     good_center, good_size = state.last_good_center, state.last_good_size
     if not lost and not est.hold:
         c, sz = xyxy_center_size(est.anchor_xyxy)
         a = cfg.size_smoothing
         center = c
-        size = a * np.maximum(sz, 1.0) + (1 - a) * state.size
+        size = a * np.maximum(sz, cfg.min_size_ratio * state.size) + (1 - a) * state.size
         if update is not None or est.box_score > cfg.tau:
             good_center, good_size = c.copy(), size.copy()
     memory, since, updates = state.memory, state.frames_since_update + 1, state.updates

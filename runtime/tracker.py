@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .bundle import Bundle
+from .drift import refuse_drift
 from .errors import InputError, ParameterError
 from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
 from .reacquire import (
@@ -107,6 +108,7 @@ class Stats:
     search_frames: int = 0  # steps with at least one target searching (lost)
     search_crops: int = 0  # extra crops scored by the search
     reacquired: int = 0  # targets taken back by the wide search
+    contested: int = 0  # target frames refused for sliding onto a held animal (drift.py)
     search_seconds: float = 0.0  # time of those steps, whole (ms per lost frame)
 
     def add(self, key: str, t0: float) -> float:
@@ -313,8 +315,12 @@ class Tracker:
         estimates = [decode_target(out, i, c, g, anchor=b)
                      for i, (c, b) in enumerate(zip(crops, given))]
         estimates, held = self._claims(estimates, searching, out, crops, top_down)
-        estimates = resolve_collisions(estimates, np.stack([st.center for st in self.states]),
-                                       out, crops, g, cfg, top_down=top_down)
+        prev = np.stack([st.center for st in self.states])
+        estimates = resolve_collisions(estimates, prev, out, crops, g, cfg, top_down=top_down)
+        if not top_down:
+            holds = [not st.lost and not e.hold and e.box_score >= cfg.lost_threshold
+                     for st, e in zip(self.states, estimates)]
+            estimates = refuse_drift(estimates, prev, holds, out, crops, g, cfg)
         outcomes = {}
         if searching:
             outcomes = settle(self.states, searching, estimates, crops, plan, out, held, g, cfg)
@@ -335,8 +341,10 @@ class Tracker:
             self.states[i] = new = advance(st, est, slot, cfg)
             reacquired = oc is not None and oc.reacquired
             self.stats.reacquired += int(reacquired)
+            self.stats.contested += int(est.contested)
             results.append(TargetResult(st.target_id, est.box_xyxy, float(est.box_score),
-                                        est.keypoints, slot is not None, new.lost, reacquired))
+                                        est.keypoints, slot is not None, new.lost, reacquired,
+                                        est.contested))
         results = self._report_lost(results)
         self.stats.add("postprocess", t0)
         self.stats.memory_target_updates += len(to_update)

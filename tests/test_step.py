@@ -115,9 +115,12 @@ def test_advance_hold_and_anchor():
     # top-down: the state follows the anchor (the given box), not the decoded box
     top = advance(_state(), _est([102, 104, 126, 124], anchor=[40, 50, 60, 70]), None, CFG)
     np.testing.assert_array_equal(top.center, [50, 60])
-    # a degenerate anchor still gives a size of at least 1 px
+    # a degenerate anchor counts as a tenth of the search size (min_size_ratio), at any scale
     flat = advance(_state(), _est([0, 0, 1, 1], anchor=[40, 50, 40, 70]), None, CFG)
-    np.testing.assert_array_equal(flat.size, [0.5 * 1 + 0.5 * 20, 20])
+    np.testing.assert_array_equal(flat.size, [0.5 * 0.1 * 20 + 0.5 * 20, 20])
+    tiny = advance(_state(size=(0.2, 0.2)), _est([0, 0, 1, 1], anchor=[40, 50, 40, 50.2]),
+                   None, CFG)
+    np.testing.assert_allclose(tiny.size, flat.size / 100)
 
 
 def test_advance_keeps_the_first_slot_and_drops_the_oldest_recent_one():
