@@ -25,8 +25,9 @@ import numpy as np
 import steptrack
 from steptrack.analysis.evaluation import evaluate_arrays
 from steptrack.geometry import xyxy_to_xywh
+from steptrack.io.atomic import write_text
 from steptrack.rescale import rescale_box, rescale_points
-from steptrack.tracker import Tracker
+from steptrack.tracker import Tracker, TrackerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import FLY_VIDEO, ROOT, machine, parser, write_json  # noqa: E402
@@ -42,7 +43,7 @@ from stress_clips import load_keypoints  # noqa: E402
 
 SPLITS = {"validation": (2400, 3000), "train": (0, 2400)}  # frames of the shared recording
 DEFAULT_JSON = ROOT / "benchmarks" / "results" / "rigs_flies.json"
-COLUMNS = ("pdj@0.05", "oks", "swap_frames", "one_animal", "lost_frames")
+COLUMNS = ("pdj@0.05", "oks", "swap_frames", "one_animal", "lost_frames", "contested_frames")
 
 
 def one_animal_frames(boxes: np.ndarray, gt_boxes: np.ndarray) -> int:
@@ -61,9 +62,9 @@ def one_animal_frames(boxes: np.ndarray, gt_boxes: np.ndarray) -> int:
 
 
 def track(bundle, frames, boxes0_xyxy: np.ndarray, ids: list[str], threads: int,
-          quiet: bool) -> dict:
+          quiet: bool, cfg: TrackerConfig | None = None) -> dict:
     """Boxes (F, T, 4), keypoints (F, T, K, 3) and lost flags of STEP from first-frame boxes."""
-    tr = Tracker(bundle, threads=threads)
+    tr = Tracker(bundle, threads=threads, config=cfg)
     it = iter(frames)
     res = [tr.init(next(it), xyxy_to_xywh(boxes0_xyxy), ids=ids)]
     t0 = time.perf_counter()
@@ -75,11 +76,13 @@ def track(bundle, frames, boxes0_xyxy: np.ndarray, ids: list[str], threads: int,
     return {"boxes": np.stack([[t.box_xyxy for t in r.targets] for r in res]),
             "keypoints": np.stack([[t.keypoints for t in r.targets] for r in res]),
             "lost": np.array([[t.lost for t in r.targets] for r in res]),
+            "contested": np.array([[t.contested for t in r.targets] for r in res]),
             "ms_per_frame": 1000 * dt, "reacquired": tr.stats.reacquired}
 
 
 def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: range,
-                  threads: int, cache: Path, quiet: bool, keep: Path | None = None) -> dict:
+                  threads: int, cache: Path, quiet: bool, keep: Path | None = None,
+                  cfg: TrackerConfig | None = None) -> dict:
     """One row of the table: track rendering ``r`` and score it against the mapped labels."""
     import cv2
 
@@ -95,7 +98,8 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: 
     gt_xyxy, gt_kp = rescale_box(gt_xyxy, s), rescale_points(gt_kp, s)
     if not quiet:
         print(f"{r.name}: {r.describe()} ({ow}x{oh})", file=sys.stderr, flush=True)
-    t = track(bundle, frames_of(r, FLY_VIDEO, frames, cache), gt_xyxy[0], ids, threads, quiet)
+    t = track(bundle, frames_of(r, FLY_VIDEO, frames, cache), gt_xyxy[0], ids, threads, quiet,
+              cfg)
     ev = evaluate_arrays(t["boxes"], t["keypoints"], gt_xyxy, gt_kp,
                          assignment=list(range(len(ids))), lost=t["lost"],
                          sigmas=bundle.spec.oks_sigmas or None,
@@ -106,6 +110,7 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: 
         keep.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(keep / f"{r.name}_{frames.start}-{frames.stop}.npz",
                             boxes=t["boxes"], lost=t["lost"], gt_boxes=gt_xyxy,
+                            contested=t["contested"],
                             frames=np.arange(frames.start, frames.stop))
     body = np.nanmedian(np.linalg.norm(gt_kp[:, :, 0] - gt_kp[:, :, 2], axis=-1))
     return {"rendering": r.name, "description": r.describe(), "size": [ow, oh],
@@ -115,6 +120,7 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: 
             "one_animal": one_animal_frames(t["boxes"], gt_xyxy),
             "per_target": {d["target"]: {k: d[k] for k in ("pdj@0.05", "oks", "swap_frames")}
                            for d in ev["targets"]},
+            "contested_frames": int(t["contested"].sum()),
             "reacquired": t["reacquired"], "ms_per_frame": t["ms_per_frame"]}
 
 
@@ -133,6 +139,18 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+DOC_BEGIN, DOC_END = "<!-- rigs table: benchmarks/rigs.py --doc -->", "<!-- end rigs table -->"
+
+
+def write_doc_table(doc: Path, text: str) -> None:
+    """Replace the table between the page's markers (ValueError when they are missing)."""
+    page = doc.read_text()
+    a, b = page.find(DOC_BEGIN), page.find(DOC_END)
+    if a < 0 or b < a:
+        raise ValueError(f"{doc}: no {DOC_BEGIN!r} ... {DOC_END!r} markers")
+    write_text(doc, page[: a + len(DOC_BEGIN)] + "\n" + text + "\n" + page[b:])
+
+
 def main(argv=None) -> int:
     p = parser(__doc__)
     p.add_argument("--model", default="flies", help="bundle name or folder (default: flies)")
@@ -147,6 +165,10 @@ def main(argv=None) -> int:
     p.add_argument("--cache", default=str(DEFAULT_CACHE), help="rendered frames (reused)")
     p.add_argument("--tracks", default=None, metavar="DIR",
                    help="also save each rendering's boxes, lost flags and label boxes (.npz)")
+    p.add_argument("--doc", default=None, metavar="PAGE",
+                   help="also write the table into this Markdown page (docs/rigs.md)")
+    p.add_argument("--no-drift-rule", action="store_true",
+                   help="track without the drift rule (steptrack.drift), for comparison")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     a = p.parse_args(argv)
     try:
@@ -161,14 +183,21 @@ def main(argv=None) -> int:
     kp = load_keypoints()
     ids = [str(i) for i in range(kp.shape[1])]
     tracks = Path(a.tracks) if a.tracks else None
-    rows = [run_rendering(bundle, r, kp, ids, frames, a.threads, Path(a.cache), a.quiet, tracks)
-            for r in chosen]
-    print(table(rows))
+    cfg = TrackerConfig.from_spec(bundle.spec, refuse_drift=False if a.no_drift_rule else None)
     out = a.json or (DEFAULT_JSON if a.split == "validation"
                      else DEFAULT_JSON.with_name(f"rigs_flies_{a.split}.json"))
-    write_json(out, {"model": str(bundle.path), "split": a.split,
-                        "frames": [frames.start, frames.stop],
-                        "machine": machine(), "results": rows})
+    rows: list[dict] = []
+    for r in chosen:  # the JSON is rewritten after each rendering (a long run keeps its rows)
+        rows.append(run_rendering(bundle, r, kp, ids, frames, a.threads, Path(a.cache),
+                                  a.quiet, tracks, cfg))
+        if not a.quiet:
+            print(table(rows).splitlines()[-1], file=sys.stderr, flush=True)
+        write_json(out, {"model": str(bundle.path), "split": a.split,
+                         "frames": [frames.start, frames.stop], "drift_rule": cfg.refuse_drift,
+                         "machine": machine(), "results": rows})
+    print(table(rows))
+    if a.doc:
+        write_doc_table(Path(a.doc), table(rows))
     return 0
 
 

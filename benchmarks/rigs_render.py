@@ -17,6 +17,7 @@ rendering of scale ``s`` (pixel centres of an area resize), boxes likewise
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 from collections.abc import Iterator
@@ -162,9 +163,7 @@ def render(r: Rendering, video: Path, frames: range, cache: Path = DEFAULT_CACHE
     rec = folder / "recipe.json"
     if rec.is_file() and json.loads(rec.read_text()) == recipe:
         return folder
-    if folder.exists():
-        shutil.rmtree(folder)  # our own cache folder (made below), out of date
-    tmp = cache / f".{folder.name}.partial"
+    tmp = cache / f".{folder.name}.{os.getpid()}.partial"  # one per process: runs may overlap
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
@@ -181,7 +180,12 @@ def render(r: Rendering, video: Path, frames: range, cache: Path = DEFAULT_CACHE
             if not cv2.imwrite(str(tmp / f"{f:06d}{ext}"), img, params):
                 raise RuntimeError(f"cannot write {tmp / f'{f:06d}{ext}'}")
     (tmp / "recipe.json").write_text(json.dumps(recipe, indent=2) + "\n")
-    tmp.rename(folder)
+    if folder.exists():
+        shutil.rmtree(folder)  # our own cache folder (made here before), out of date
+    try:
+        tmp.rename(folder)
+    except OSError:  # another run finished the same rendering meanwhile: keep its copy
+        shutil.rmtree(tmp)
     return folder
 
 

@@ -7,19 +7,19 @@ catches a target whose decoding slides toward its neighbour while the boxes stil
 little -- on a small or blurred animal the target model scores the neighbour nearly as high
 as its own (:mod:`steptrack.reacquire`), and a crop holding both lets its peak wander.
 
-The rule here is geometric and scale-free. On each frame, target i *slid onto* holder j
-when its decoded centre lies past the midpoint of the two targets' previous centres (nearer
-j's previous centre than its own) while j's decoded centre stays on j's side. An animal does
-not cover half the distance to its neighbour in one frame, so such a decoding is the
-neighbour's animal. The target is decoded again with its own model on its own side only
-(every cell nearer j's previous centre than its own masked): its score there against the
+The rule here is geometric and scale-free. On each frame, two holders *slid together* when
+the distance between their decoded centres is less than half the distance between their
+previous centres; the one that moved further slid onto the other's animal. Animals in
+contact close their gap gradually, so a gap halved in one frame is a decoding that jumped
+onto the neighbour (a pair moving fast side by side keeps its gap and is not touched). The
+target is decoded again with its own model on its own side only (every cell nearer the
+neighbour's decoding than its own previous centre masked): its score there against the
 neighbour's side it had. A sighting there (at least the lost threshold) is taken; otherwise
 the target holds its last position, not lost (its animal is likely hidden by the touching
 neighbour), reported there with no keypoints. Either way the frame is *contested*: no
 memory update, and the result says so (``TargetResult.contested``), instead of following
-the wrong animal.
-When both targets crossed (positions exchanged, a real crossing or a double mistake)
-nothing is decided here; the collision rule sees them if they overlap.
+the wrong animal. Targets that overlap beyond the collision threshold are settled first by
+the collision rule (the one held there is not checked here).
 """
 
 from __future__ import annotations
@@ -44,24 +44,23 @@ def slid_onto(new_centers: np.ndarray, prev_centers: np.ndarray,
         holders: which targets hold an animal (tracked, not lost); others are neither
             checked nor checked against.
 
-    Of several such holders the one whose previous centre is nearest the decoding is named.
+    Two holders slid together when the distance between their centres fell below half of
+    what it was; the one that moved further did the sliding (none on a tie). Of several
+    such neighbours the nearest decoding is named.
     """
     new = np.asarray(new_centers, dtype=np.float64).reshape(-1, 2)
     prev = np.asarray(prev_centers, dtype=np.float64).reshape(-1, 2)
     n = len(new)
-    d_new = np.linalg.norm(new[:, None] - prev[None], axis=-1)  # (i, j): new i to prev j
+    moved = np.linalg.norm(new - prev, axis=1)
+    gap_new = np.linalg.norm(new[:, None] - new[None], axis=-1)
+    gap_prev = np.linalg.norm(prev[:, None] - prev[None], axis=-1)
     onto = [-1] * n
     for i in range(n):
-        if not holders[i]:
-            continue
         best = np.inf
         for j in range(n):
-            if j == i or not holders[j]:
-                continue
-            crossed = d_new[i, j] < d_new[i, i]
-            stays = d_new[j, j] < d_new[j, i]
-            if crossed and stays and d_new[i, j] < best:
-                onto[i], best = j, d_new[i, j]
+            if (i != j and holders[i] and holders[j] and gap_new[i, j] < 0.5 * gap_prev[i, j]
+                    and moved[i] > moved[j] and gap_new[i, j] < best):
+                onto[i], best = j, gap_new[i, j]
     return onto
 
 
@@ -92,9 +91,9 @@ def refuse_drift(estimates: Sequence[Estimate], prev_centers: np.ndarray,
     new = np.stack([(e.anchor_xyxy[:2] + e.anchor_xyxy[2:]) / 2 for e in estimates])
     resolved = []
     for i, (est, j) in enumerate(zip(estimates, slid_onto(new, prev, holders))):
-        if j >= 0:
+        if j >= 0:  # keep the cells nearer where it was than where the neighbour is now
             again = decode_target(out, i, crops[i], geometry,
-                                  claims=[own_side_claim(crops[i], prev[j])],
+                                  claims=[own_side_claim(crops[i], new[j])],
                                   own_center=prev[i])
             est = dataclasses.replace(again, contested=True, blocked=True)
             if again.box_score < cfg.lost_threshold:

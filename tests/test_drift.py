@@ -1,5 +1,5 @@
-"""A tracked target never slides onto a held animal (steptrack.drift): the midpoint rule as a
-pure function, and the Tracker over a scripted runner whose decodings slide, stay or cross."""
+"""A tracked target never slides onto a held animal (steptrack.drift): the halved-gap rule as a
+pure function, and the Tracker over a scripted runner whose decodings slide or move together."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ FRAME = np.zeros((240, 320, 3), np.uint8)
 # Two 20 px targets side by side: centres (50, 50) and (72, 50). Target 0's crop is 40 px
 # wide (scale 2), its cells' centres at image x 34, 42, 50, 58, 66.
 BESIDE = np.array([[40.0, 40.0, 20.0, 20.0], [62.0, 40.0, 20.0, 20.0]])  # xywh
-SLID = Look(cell=(4, 2), half=(10.0, 10.0))  # target 0 decodes at x 66: past the midpoint 61
+SLID = Look(cell=(4, 2), half=(10.0, 10.0))  # target 0 decodes at x 66, 6 px from target 1
 PREV = np.array([[50.0, 50.0], [72.0, 50.0]])
 
 
@@ -31,26 +31,32 @@ def _center(box: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("scale", [1.0, 0.37, 4.0])
-def test_slid_onto_names_the_neighbour_past_the_midpoint_at_any_scale(scale):
+def test_slid_onto_names_the_neighbour_when_the_gap_halves_at_any_scale(scale):
     both = [True, True]
-    # target 0 crossed the midpoint (x 61) toward target 1, which stayed
-    assert slid_onto(np.array([[66.0, 50.0], [72.0, 50.0]]) * scale, PREV * scale,
-                     both) == [1, -1]
-    # short of the midpoint: each is still on its own side
-    assert slid_onto(np.array([[60.0, 50.0], [72.0, 50.0]]) * scale, PREV * scale,
-                     both) == [-1, -1]
-    # positions exchanged (a crossing): nobody is named
-    assert slid_onto(np.array([[70.0, 50.0], [52.0, 50.0]]) * scale, PREV * scale,
-                     both) == [-1, -1]
-    # the neighbour holds nothing (lost): not checked against
-    assert slid_onto(np.array([[66.0, 50.0], [72.0, 50.0]]) * scale, PREV * scale,
-                     [True, False]) == [-1, -1]
+
+    def onto(new, holders=both):
+        return slid_onto(np.array(new) * scale, PREV * scale, holders)
+
+    # target 0 jumped to 6 px from target 1 (the gap was 22): it slid onto 1's animal
+    assert onto([[66.0, 50.0], [72.0, 50.0]]) == [1, -1]
+    # the other way round: target 1 moved
+    assert onto([[50.0, 50.0], [55.0, 50.0]]) == [-1, 0]
+    # the gap shrank, but not by half (12 of 22): each is still on its own animal
+    assert onto([[60.0, 50.0], [72.0, 50.0]]) == [-1, -1]
+    # positions exchanged (gap 18) or both moving fast side by side (gap kept): nothing
+    assert onto([[70.0, 50.0], [52.0, 50.0]]) == [-1, -1]
+    assert onto([[66.0, 50.0], [88.0, 50.0]]) == [-1, -1]
+    # the neighbour holds nothing (lost): not checked against, nor is a lost target checked
+    assert onto([[66.0, 50.0], [72.0, 50.0]], [True, False]) == [-1, -1]
+    assert onto([[66.0, 50.0], [72.0, 50.0]], [False, True]) == [-1, -1]
 
 
 def test_slid_onto_names_the_nearest_of_several_holders():
-    prev = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 12.0]])
-    new = np.array([[7.0, 4.0], [10.0, 0.0], [0.0, 12.0]])  # nearer both; target 1's nearest
+    prev = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 4.0]])
+    new = np.array([[9.0, 1.5], [10.0, 0.0], [10.0, 4.0]])  # within half of both gaps
     assert slid_onto(new, prev, [True] * 3) == [1, -1, -1]
+    new[0] = [9.0, 2.5]  # now nearer target 2
+    assert slid_onto(new, prev, [True] * 3) == [2, -1, -1]
 
 
 def test_a_target_sliding_onto_its_neighbour_takes_its_own_side_and_is_contested():
@@ -90,10 +96,10 @@ def test_without_the_rule_the_target_follows_the_neighbours_animal():
     np.testing.assert_allclose(tr.states[0].center, [66, 50], atol=0.5)  # on target 1's side
 
 
-def test_a_crossing_is_left_alone():
+def test_a_pair_moving_together_is_left_alone():
     tr, r = _tracker()
-    # both move past the midpoint (positions exchanged): not a slide onto a held animal
-    r.show(SLID, Look(cell=(0, 2), half=(10.0, 10.0)))
+    r.show(SLID, Look(cell=(4, 2)))  # both 16 px to the right: the gap is kept
     res = tr.step(FRAME)
     assert [t.contested for t in res] == [False, False]
     np.testing.assert_allclose(tr.states[0].center, [66, 50], atol=0.5)
+    np.testing.assert_allclose(tr.states[1].center, [88, 50], atol=0.5)
