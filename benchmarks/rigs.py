@@ -2,7 +2,8 @@
 
     python benchmarks/rigs.py [--model NAME|DIR] [--renderings clean x0.5_jpeg50 ...]
                               [--split validation|train] [--frames N] [--cache DIR]
-                              [--json OUT] [--quiet]
+                              [--no-drift-rule] [--doc docs/rigs.md] [--json OUT] [--quiet]
+    python benchmarks/rigs.py --merge A.json B.json ... [--json OUT] [--doc docs/rigs.md]
 
 Each rendering (``rigs_render.py``: downscaled 0.5x / 0.375x with area resampling, blurred,
 contrast change, noise, JPEG 50 / 25, H.264; alone and combined) of validation frames
@@ -17,6 +18,7 @@ compare with the clean one directly. Rendered frames are cached under ``.cache/r
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -151,6 +153,22 @@ def write_doc_table(doc: Path, text: str) -> None:
     write_text(doc, page[: a + len(DOC_BEGIN)] + "\n" + text + "\n" + page[b:])
 
 
+def merge(paths: list[str]) -> dict:
+    """One results dict from runs of single renderings (e.g. run in parallel), in table
+    order; the runs must agree on model, split, frames and drift rule (ValueError)."""
+    runs = [json.loads(Path(q).read_text()) for q in paths]
+    keys = ("model", "split", "frames", "drift_rule")
+    for q, run in zip(paths[1:], runs[1:]):
+        diff = [k for k in keys if run.get(k) != runs[0].get(k)]
+        if diff:
+            raise ValueError(f"{q}: another {diff[0]} than {paths[0]}")
+    order = [r.name for r in RENDERINGS]
+    rows = sorted((row for run in runs for row in run["results"]),
+                  key=lambda row: order.index(row["rendering"]))
+    return {**{k: runs[0].get(k) for k in keys}, "machine": runs[0].get("machine"),
+            "merged_from": len(runs), "results": rows}
+
+
 def main(argv=None) -> int:
     p = parser(__doc__)
     p.add_argument("--model", default="flies", help="bundle name or folder (default: flies)")
@@ -170,7 +188,19 @@ def main(argv=None) -> int:
     p.add_argument("--no-drift-rule", action="store_true",
                    help="track without the drift rule (steptrack.drift), for comparison")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                   help="track nothing: join these runs' JSON files into --json (and --doc)")
     a = p.parse_args(argv)
+    if a.merge:
+        try:
+            merged = merge(a.merge)
+        except (OSError, ValueError, KeyError) as e:
+            p.error(str(e))
+        write_json(a.json or DEFAULT_JSON, merged)
+        print(table(merged["results"]))
+        if a.doc:
+            write_doc_table(Path(a.doc), table(merged["results"]))
+        return 0
     try:
         chosen = by_name(a.renderings)
     except ValueError as e:

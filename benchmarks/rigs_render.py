@@ -123,7 +123,7 @@ def _recipe(r: Rendering, video: Path, frames: range) -> dict:
 
 
 def source_frames(video: Path, frames: range) -> Iterator[np.ndarray]:
-    """The source video's ``frames`` (a contiguous range), read in one pass."""
+    """A video's ``frames`` (a contiguous range), read in one pass."""
     cap = cv2.VideoCapture(str(video))
     try:
         cap.set(cv2.CAP_PROP_POS_FRAMES, frames.start)
@@ -180,8 +180,8 @@ def render(r: Rendering, video: Path, frames: range, cache: Path = DEFAULT_CACHE
             if not cv2.imwrite(str(tmp / f"{f:06d}{ext}"), img, params):
                 raise RuntimeError(f"cannot write {tmp / f'{f:06d}{ext}'}")
     (tmp / "recipe.json").write_text(json.dumps(recipe, indent=2) + "\n")
-    if folder.exists():
-        shutil.rmtree(folder)  # our own cache folder (made here before), out of date
+    if rec.is_file():
+        shutil.rmtree(folder)  # a cache folder this script made (its recipe), out of date
     try:
         tmp.rename(folder)
     except OSError:  # another run finished the same rendering meanwhile: keep its copy
@@ -198,15 +198,7 @@ def frames_of(r: Rendering, video: Path, frames: range,
     folder = render(r, video, frames, cache)
     clip = folder / "clip.mp4"
     if clip.is_file():
-        cap = cv2.VideoCapture(str(clip))
-        try:
-            for f in frames:
-                ok, img = cap.read()
-                if not ok:
-                    raise RuntimeError(f"{clip}: cannot read frame {f - frames.start}")
-                yield img
-        finally:
-            cap.release()
+        yield from source_frames(clip, range(len(frames)))
         return
     for f in frames:
         path = next(folder.glob(f"{f:06d}.*"))

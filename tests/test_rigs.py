@@ -123,3 +123,27 @@ def test_rigs_benchmark_runs_and_writes_its_table(tmp_path):
     assert rows["x0.5_jpeg50"]["fly_length_px"] == pytest.approx(
         rows["clean"]["fly_length_px"] / 2, rel=0.02)
     assert 0 <= rows["clean"]["pdj@0.05"] <= 1 and "| x0.5_jpeg50" in r.stdout
+
+
+def test_merge_joins_single_rendering_runs_in_table_order(tmp_path):
+    from rigs import merge
+
+    def run(name, **kw):
+        d = {"model": "m", "split": "validation", "frames": [2400, 3000], "drift_rule": True,
+             "results": [{"rendering": name}], **kw}
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(d))
+        return str(path)
+
+    m = merge([run("x0.375"), run("clean"), run("x0.5_jpeg50")])
+    assert [r["rendering"] for r in m["results"]] == ["clean", "x0.5_jpeg50", "x0.375"]
+    with pytest.raises(ValueError, match="another drift_rule"):
+        merge([run("clean"), run("x0.375", drift_rule=False)])
+
+
+def test_the_docs_table_is_the_results_files():
+    from rigs import DEFAULT_JSON, DOC_BEGIN, DOC_END, table
+
+    rows = json.loads(DEFAULT_JSON.read_text())["results"]
+    page = (ROOT / "docs" / "rigs.md").read_text()
+    assert page[page.index(DOC_BEGIN) + len(DOC_BEGIN):page.index(DOC_END)].strip() == table(rows)
