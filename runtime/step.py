@@ -75,6 +75,7 @@ class Estimate:
     hold: bool = False  # collapsed onto another target: keep the last position
     blocked: bool = False  # overlaps another target: no memory update
     reacquired: bool = False  # a lost target taken back by the wide search on this frame
+    contested: bool = False  # slid onto another target's animal: refused (steptrack.drift)
 
 
 @dataclass(frozen=True, eq=False)
@@ -379,20 +380,21 @@ def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
             cfg: TrackerConfig) -> TargetState:
     """The state after one frame.
 
-    A target is lost while its box score is below ``cfg.lost_threshold``. Unless lost or held,
-    it moves to its anchor box, with the search size smoothed, and that position becomes the
-    last confident one when the score exceeds tau or memory is updated. ``update`` (the new
-    recent memory frame, when :func:`update_due` held) replaces the most recent slot. A lost
-    target gets a :class:`Search` when ``cfg.reacquire`` (kept while it stays lost).
+    A target is lost while its box score is below ``cfg.lost_threshold`` (a ``contested``
+    frame holds it instead, :mod:`steptrack.drift`). Unless lost or held, it moves to its
+    anchor box, with the search size smoothed (sides floored at ``cfg.min_size_ratio`` of it,
+    scale-free); that position becomes the last confident one when the score exceeds tau or
+    memory is updated. ``update`` (the new recent memory frame, when update_due held)
+    replaces the last slot; a lost target gets a :class:`Search` when ``cfg.reacquire``.
     """
-    lost = est.box_score < cfg.lost_threshold
+    lost = est.box_score < cfg.lost_threshold and not est.contested
     center, size = state.center, state.size
     good_center, good_size = state.last_good_center, state.last_good_size
     if not lost and not est.hold:
         c, sz = xyxy_center_size(est.anchor_xyxy)
         a = cfg.size_smoothing
         center = c
-        size = a * np.maximum(sz, 1.0) + (1 - a) * state.size
+        size = a * np.maximum(sz, cfg.min_size_ratio * state.size) + (1 - a) * state.size
         if update is not None or est.box_score > cfg.tau:
             good_center, good_size = c.copy(), size.copy()
     memory, since, updates = state.memory, state.frames_since_update + 1, state.updates

@@ -132,6 +132,8 @@ class TrackerConfig:
     search_budget: int = setting(8, kind=int, low=1)  # extra crops per frame, all lost targets
     search_stride: float = setting(0.6, low=0.0, high=1.0, low_open=True)  # in crop sides
     confirm_frames: int = setting(2, kind=int, low=1)  # confident frames before a take-back
+    refuse_drift: bool = setting(True, kind=bool)  # a decoding past the midpoint to a holder
+    min_size_ratio: float = setting(0.1, low=0.0, high=1.0, low_open=True)  # sides >= x search
 
     def __post_init__(self) -> None:
         for name, s in settings().items():
