@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from .errors import BundleError
+from .io import jsonsafe
 
 GRAPH_KINDS = ("memory", "frame")
 
@@ -217,7 +218,7 @@ def read_manifest(path: Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError) as e:
         raise BundleError(f"{path}: cannot read ({getattr(e, 'strerror', None) or e})") from None
     try:
-        d = json.loads(text)
+        d = jsonsafe.loads(text)
     except json.JSONDecodeError as e:
         raise BundleError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None
     if not isinstance(d, dict):

@@ -18,6 +18,7 @@ from typing import Any
 
 from .encoding import KP_DECODERS
 from .errors import BundleError
+from .io import jsonsafe
 
 FORMAT_VERSION = 2  # 2: a "geometry" object, flip_pairs; 1: flat geometry keys
 SUPPORTED_VERSIONS = (1, 2)
@@ -296,7 +297,7 @@ class ModelSpec:
     def load(cls, path: str | Path) -> ModelSpec:
         p = Path(path)
         try:
-            d = json.loads(p.read_text())
+            d = jsonsafe.loads(p.read_text())
         except FileNotFoundError:
             raise BundleError(f"{p.parent} is not a model bundle (no model.json)") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:

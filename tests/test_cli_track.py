@@ -144,6 +144,7 @@ def test_fake_run_writes_all_outputs(fake, video, tmp_path):
         "o.mp4",
         "o.slp",
         "syn.tracks.csv",
+        "syn.tracks.csv.run.json",  # the run record a finished CSV keeps (issue 23)
     ]
     t = read_tracks(tmp_path / "syn.tracks.csv")
     assert t.frames.tolist() == list(range(12)) and t.target_ids == ["0", "1"]
@@ -254,7 +255,7 @@ def write_run_record(*argv: object) -> None:
 
     parser = argparse.ArgumentParser()
     track_cmd.add_arguments(parser)
-    args = parser.parse_args([str(a) for a in argv])
+    args = parser.parse_args([str(a) for a in argv] + ["--resume"])  # the .partial exists
     specs = given_boxes(args)
     start = resolve_start_frame(args, specs)
     with VideoReader(args.video, start_frame=start, max_frames=args.max_frames) as reader:
@@ -338,11 +339,14 @@ def test_fake_image_folder_run_records_each_frames_file(fake, tmp_path, monkeypa
             raise KeyboardInterrupt
         return orig(self, frame)
 
-    (tmp_path / "r.frames.json").write_text("stale")  # an older run's, replaced at the end
+    (tmp_path / "r.frames.json").write_text("stale")  # not a run's: never replaced (issue 23)
+    assert _track(*common, "--out", "r.csv") == 2
+    assert (tmp_path / "r.frames.json").read_text() == "stale"
+    (tmp_path / "r.frames.json").unlink()
     monkeypatch.setattr(FakeTracker, "step", boom)
     assert _track(*common, "--out", "r.csv") == 130
     assert partial_path(tmp_path / "r.csv").exists()
-    assert (tmp_path / "r.frames.json").read_text() == "stale"  # only with a finished CSV
+    assert not (tmp_path / "r.frames.json").exists()  # only with a finished CSV
     monkeypatch.setattr(FakeTracker, "step", orig)
     assert _track(*common, "--out", "r.csv", "--resume") == 0
     assert (tmp_path / "r.csv").read_bytes() == (tmp_path / "full.csv").read_bytes()

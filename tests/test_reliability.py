@@ -84,7 +84,7 @@ def test_d1_input_named_like_the_overlay_temp_survives(fake, tmp_path):
     cap = cv2.VideoCapture(str(tmp_path / "rec.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 20
     cap.release()
-    assert files_in(tmp_path) == ["rec.csv", "rec.mp4", "rec.partial.mp4"]
+    assert files_in(tmp_path) == ["rec.csv", "rec.csv.run.json", "rec.mp4", "rec.partial.mp4"]
 
 
 # -- 2. one output's temporary name equal to another output --------------------------------
@@ -96,7 +96,7 @@ def test_d2_tracks_named_like_the_dlc_temp(fake, clip, tmp_path):
     assert rc == 0
     assert read_tracks(tmp_path / "x.partial.csv").frames.tolist() == list(range(12))
     assert (tmp_path / "x.csv").read_text().startswith("scorer,")
-    assert files_in(tmp_path) == ["x.csv", "x.partial.csv"]
+    assert files_in(tmp_path) == ["x.csv", "x.partial.csv", "x.partial.csv.run.json"]
 
 
 def _collision_cases(tmp: Path, clip: Path) -> dict[str, tuple[list[object], str]]:
@@ -267,7 +267,8 @@ def test_d4_resume_with_the_same_options_equals_an_uninterrupted_run(
     part = _interrupted(tmp_path, clip, monkeypatch, RESUME_BASE, at=13)
     assert track(clip, *RESUME_BASE, "--resume", "--quiet") == 0
     assert (tmp_path / "r.csv").read_bytes() == (tmp_path / "full.csv").read_bytes()
-    assert not part.exists() and files_in(tmp_path) == ["full.csv", "r.csv"]
+    assert not part.exists() and files_in(tmp_path) == [
+        "full.csv", "full.csv.run.json", "r.csv", "r.csv.run.json"]
 
 
 def test_d4_resume_without_a_run_record_is_refused(fake, clip, tmp_path, capsys):
@@ -589,7 +590,12 @@ def test_temps_of_dead_runs_are_removed_under_the_lock(tmp_path):
     other = tmp_path / f".other.{dead.pid}-0123abcd.tmp.mp4"  # another output's
     for p in (stale, live, other):
         p.write_bytes(b"x")
+    lookalike = tmp_path / f".o.{dead.pid}-89abcdef.tmp.mp4"  # named like one, not listed
+    lookalike.write_bytes(b"user")
+    # The dead run's lock lists the temps it made (issue 23, defect 4: only those go).
+    (tmp_path / "o.mp4.lock").write_text(f"{dead.pid}\n{stale.name}\n{live.name}\n")
     with OutputLock(tmp_path / "o.mp4"):
         assert (tmp_path / "o.mp4.lock").read_text() == f"{os.getpid()}\n"
     assert not stale.exists() and live.exists() and other.exists()
+    assert lookalike.read_bytes() == b"user"
     assert not (tmp_path / "o.mp4.lock").exists()

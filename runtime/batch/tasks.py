@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..errors import StepError
+from ..io import jsonsafe
 from ..io.atomic import write_text
 from ..io.tracks import partial_path
 from .manifest import Entry
@@ -210,7 +211,7 @@ def make_tasks(
 def read_record(task: Task) -> dict | None:
     """The record of the task's finished run, or None."""
     try:
-        return json.loads(task.record.read_text(encoding="utf-8"))
+        return jsonsafe.loads(task.record.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
 

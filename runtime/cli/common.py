@@ -1,7 +1,9 @@
-"""What several commands share: library errors in option words, the training extra, --quiet."""
+"""What several commands share: library errors in option words, the training extra, --quiet,
+--overwrite."""
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import logging
 from collections.abc import Iterator, Mapping
@@ -37,6 +39,16 @@ def import_train_side(module: str) -> ModuleType:
                 "pip install 'steptrack[train]'"
             ) from None
         raise
+
+
+def add_overwrite(parser: argparse.ArgumentParser, what: str = "outputs") -> None:
+    """The ``--overwrite`` option: replace existing steptrack outputs of the same kind."""
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help=f"replace existing {what} when they are steptrack outputs of the same kind "
+        "(never anything else: see docs/reliability.md)",
+    )
 
 
 def log_level(quiet: bool) -> None:

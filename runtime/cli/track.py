@@ -17,8 +17,10 @@ record for ``--resume``.
 ``--resume`` refuses a ``.partial`` whose run record differs from this run (another video,
 model, boxes or option), replays the frames already in it through the tracker without
 writing them (this costs as much as tracking them again, but rebuilds the tracker's memory
-exactly), then appends the rest, so the final CSV equals an uninterrupted run's. On a
-finished output it says so and does nothing.
+exactly), then appends the rest, so the final CSV equals an uninterrupted run's. A finished
+CSV keeps its run record as ``<out>.run.json``: ``--resume`` on it checks that record like
+any resume, then says it is complete and does nothing. An existing output is replaced only
+with ``--overwrite`` (:mod:`steptrack.io.outputs`).
 """
 
 from __future__ import annotations
@@ -58,7 +60,14 @@ from .track_checks import (
     resolve_start_frame,
 )
 from .track_outputs import write_extras, write_sources
-from .track_record import check_record, make_record, record_path, video_identity
+from .track_record import (
+    check_done_record,
+    check_record,
+    finish_record,
+    make_record,
+    record_path,
+    video_identity,
+)
 
 __all__ = ["TrackJob", "add_arguments", "build_job", "execute", "make_tracker", "run"]
 
@@ -207,6 +216,7 @@ def _check_finished(job: TrackJob) -> None:
     from ..io.tracks_read import read_tracks
 
     out = job.outputs
+    check_done_record(out.tracks, job.record, job.max_frames)
     t = read_tracks(out.tracks)
     if t.keypoint_names != tuple(job.bundle.spec.keypoints) or t.target_ids != list(job.ids) or (
         len(t.frames) and int(t.frames[0]) != job.start
@@ -262,7 +272,7 @@ def execute(job: TrackJob, reader: VideoReader, tracker: SteppingTracker) -> int
         log.info("%s is complete; writing the rest of the outputs", out.tracks)
         write_sources(out, reader)
         written = write_extras(out, job.bundle, job.video, job.reserved)
-        record.unlink(missing_ok=True)
+        finish_record(out.tracks, [p for _, p in out.extras()], job.record, job.max_frames)
         log.info("wrote %s", ", ".join(written))
         return 0
     fresh = job.resume_after is None
@@ -325,7 +335,7 @@ def execute(job: TrackJob, reader: VideoReader, tracker: SteppingTracker) -> int
     written = [str(out.tracks)] + ([str(out.frames)] if out.frames is not None else [])
     if out.dlc is not None or out.slp is not None:
         written += write_extras(out, job.bundle, job.video, job.reserved)
-    record.unlink(missing_ok=True)
+    finish_record(out.tracks, [p for _, p in out.extras()], job.record, job.max_frames)
     if overlay is not None:
         written.append(str(overlay.path))
     _log_summary(len(job.ids), stats, written)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..bundle import DEFAULT_MODEL
+from .common import add_overwrite
 
 OVERLAY_PCUTOFF = 0.5  # keypoints below this are drawn hollow when no pcutoff applies
 
@@ -89,4 +90,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="continue an interrupted run from <out>.partial (replays finished frames); "
         "refused when the video, model, boxes or an option differ from that run's",
     )
+    add_overwrite(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")

@@ -22,6 +22,7 @@ import numpy as np
 from ..errors import BundleError, InputError
 from ..io.atomic import lock_path
 from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file, parse_box
+from ..io.outputs import claim_tracks_outputs, done_record_path
 from ..io.tracks import partial_path
 from .track_record import record_path
 
@@ -49,6 +50,13 @@ class Outputs:
                  ("SLEAP output", self.slp), ("overlay video", self.overlay)]
         return [(w, p) for w, p in named if p is not None]
 
+    def extras(self) -> list[tuple[str, Path]]:
+        """(what, path) of every file made with the tracks CSV (the overlay's .avi fallback too)."""
+        out = self.finals()[1:]
+        if self.overlay is not None and self.overlay.suffix.lower() != ".avi":
+            out.append(("overlay video (.avi fallback)", self.overlay.with_suffix(".avi")))
+        return out + ([("tracks CSV's frame record", self.frames)] if self.frames else [])
+
     def every_path(self) -> list[tuple[str, Path]]:
         """The final outputs, then every file a run writes beside them."""
         finals = self.finals()
@@ -56,6 +64,7 @@ class Outputs:
         return finals + [
             ("tracks CSV's .partial", partial_path(self.tracks)),
             ("tracks CSV's run record", record_path(self.tracks)),
+            ("finished tracks CSV's run record", done_record_path(self.tracks)),
             *beside,
         ] + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
 
@@ -193,6 +202,8 @@ def check_outputs(
         raise InputError(f"{o.overlay}: overlay video must end in {', '.join(VIDEO_OUT_SUFFIXES)}")
     for what, p in o.finals():
         check_writable(p, what)
+    claim_tracks_outputs(o.tracks, o.extras(), partial_path(o.tracks), record_path(o.tracks),
+                         bool(getattr(args, "overwrite", False)), bool(args.resume))
     return o
 
 

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..io import jsonsafe
+from ..io.outputs import done_record_path, read_done_record
 from ..io.tracks import partial_path
 
 RECORD_VERSION = 2  # 2: records --static-camera
@@ -112,7 +114,7 @@ def make_record(
 def read_record(path: Path) -> dict[str, Any] | None:
     """A run record, or None when there is none."""
     try:
-        d = json.loads(path.read_text(encoding="utf-8"))
+        d = jsonsafe.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -174,3 +176,31 @@ def check_record(tracks: Path, record: Mapping[str, Any], subject: Path) -> None
     if diff is not None:
         raise InputError(f"{subject}: was made with {diff}; use the same inputs and options "
                          "or drop --resume")
+
+
+def finish_record(tracks: Path, outputs: Sequence[Path], record: Mapping[str, Any],
+                  max_frames: int | None) -> None:
+    """Keep the run record of a finished CSV as ``<out>.run.json`` (with the outputs it
+    made and ``--max-frames``): what ``--resume`` and ``--overwrite`` check later. Then
+    the ``.partial`` record goes."""
+    from ..io.atomic import write_text
+
+    done = {**record, "max_frames": max_frames,
+            "outputs": [os.path.abspath(p) for p in outputs if os.path.lexists(p)]}
+    write_text(done_record_path(tracks), json.dumps(done, indent=1) + "\n")
+    record_path(tracks).unlink(missing_ok=True)
+
+
+def check_done_record(tracks: Path, record: Mapping[str, Any], max_frames: int | None) -> None:
+    """``--resume`` on a finished CSV: its kept run record matches this run, else one line."""
+    old = read_done_record(tracks)
+    if old is None:
+        raise InputError(f"{tracks}: a finished CSV without its run record "
+                         f"({done_record_path(tracks).name}), so it cannot be checked against "
+                         "this run; drop --resume (and pass --overwrite) to track again")
+    diff = record_difference(old, record)
+    if diff is None and old.get("max_frames") != max_frames:
+        diff = f"--max-frames {_show(old.get('max_frames'))}; this run --max-frames {_show(max_frames)}"
+    if diff is not None:
+        raise InputError(f"{tracks}: is complete but was made with {diff}; use the same inputs "
+                         "and options, or drop --resume and pass --overwrite to track again")

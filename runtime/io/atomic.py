@@ -8,7 +8,13 @@
   h5py) can crash the whole process when a write fails on a full disk.
 - :class:`OutputLock` is an exclusive lock per output: a ``<output>.lock`` file holding the
   PID of the run that writes it, locked with ``flock`` (so a lock left by a dead process is
-  free again and is taken over; the PID is what the refusal names).
+  free again and is taken over; the PID is what the refusal names). Every temp name made for
+  a locked output is listed in its lock file: a run that takes over a dead run's lock
+  removes only the temps that lock lists (a file that merely looks like a temp name is
+  never touched).
+- Outputs are regular files: :func:`atomic_output` refuses (before writing and again before
+  the rename) a path that is a symlink, FIFO or device
+  (:func:`steptrack.io.outputs.check_special`).
 
 Every failure here is an :class:`~steptrack.errors.OutputError` with one line.
 """
@@ -22,12 +28,14 @@ import secrets
 import select
 import shutil
 import signal
+import stat
 import time
 from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import OutputError
+from .outputs import check_special
 
 try:
     import fcntl
@@ -65,28 +73,46 @@ def unique_temp(path: str | Path, reserved: Collection[Path] = ()) -> Path:
         except OSError as e:
             raise OutputError(f"{p}: cannot write there ({e.strerror})") from None
         os.close(fd)
+        _note_temp(p, tmp)
         return tmp
     raise OutputError(f"{p}: no free temporary name in {p.parent}")  # pragma: no cover
 
 
-def remove_stale_temps(path: str | Path) -> list[Path]:
-    """Delete the temp files of ``path`` (any suffix) left by runs that died (SIGKILL, power
-    loss): their PID, in the name, is no longer alive. Returns what was removed."""
+def _note_temp(path: Path, tmp: Path) -> None:
+    """List ``tmp`` in ``path``'s lock file when this process holds it (the proof that a
+    later run may remove it should this one die)."""
+    lock = lock_path(path)
+    try:
+        if _read_pid(lock) != os.getpid():
+            return
+        with open(lock, "a", encoding="utf-8") as f:
+            f.write(tmp.name + "\n")
+    except OSError:
+        pass
+
+
+def remove_stale_temps(path: str | Path, listed: Collection[str] = (),
+                       pid: int | None = None) -> list[Path]:
+    """Delete the temp files of ``path`` that a dead run's lock file listed (``listed``,
+    made by process ``pid``, which is no longer alive). A name not listed there, or not of
+    ``path``'s temp pattern with that PID, is never removed. Returns what was removed."""
     p = Path(path)
+    if pid is None or pid == os.getpid() or _pid_alive(pid):
+        return []
     pattern = re.compile(re.escape(f".{p.stem}.") + r"(\d+)-[0-9a-f]{8}\.tmp(\.[^.]*)?$")
     removed: list[Path] = []
-    try:
-        names = os.listdir(p.parent)
-    except OSError:
-        return removed
-    for name in names:
+    for name in listed:
         m = pattern.match(name)
-        if m and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
-            try:
-                (p.parent / name).unlink()
-                removed.append(p.parent / name)
-            except OSError:
-                pass
+        if m is None or int(m.group(1)) != pid or os.path.basename(name) != name:
+            continue
+        q = p.parent / name
+        try:
+            if not stat.S_ISREG(os.lstat(q).st_mode):
+                continue
+            q.unlink()
+            removed.append(q)
+        except OSError:
+            pass
     return removed
 
 
@@ -121,10 +147,12 @@ def atomic_output(path: str | Path, reserved: Collection[Path] = ()) -> Iterator
     An ``OSError`` while writing, syncing or renaming becomes a one-line OutputError.
     """
     p = Path(path)
+    check_special(p)
     tmp = unique_temp(p, reserved)
     try:
         yield tmp
         fsync_path(tmp)
+        check_special(p)
         os.replace(tmp, p)
     except OSError as e:
         tmp.unlink(missing_ok=True)
@@ -226,16 +254,22 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _read_pid(fd_or_path: int | Path) -> int | None:
+def _read_lock(fd_or_path: int | Path) -> tuple[int | None, list[str]]:
+    """(PID, temp names listed) of a lock file; (None, []) when unreadable."""
     try:
         if isinstance(fd_or_path, int):
             os.lseek(fd_or_path, 0, os.SEEK_SET)
-            text = os.read(fd_or_path, 64).decode("ascii", "replace")
+            text = os.read(fd_or_path, 1 << 16).decode("utf-8", "replace")
         else:
-            text = fd_or_path.read_text(encoding="ascii", errors="replace")
-        return int(text.split()[0])
+            text = fd_or_path.read_text(encoding="utf-8", errors="replace")
+        lines = text.splitlines()
+        return int(lines[0].split()[0]), [n for n in lines[1:] if n]
     except (OSError, ValueError, IndexError):
-        return None
+        return None, []
+
+
+def _read_pid(fd_or_path: int | Path) -> int | None:
+    return _read_lock(fd_or_path)[0]
 
 
 class OutputLock:
@@ -291,6 +325,7 @@ class OutputLock:
                     os.close(fd)
                     continue
             # Ours now; a PID left in it belongs to a run that died (a stale lock).
+            dead_pid, dead_temps = _read_lock(fd)
             try:
                 os.ftruncate(fd, 0)
                 os.lseek(fd, 0, os.SEEK_SET)
@@ -299,7 +334,7 @@ class OutputLock:
                 os.close(fd)
                 raise OutputError(f"{self.lock}: cannot write the lock file ({e.strerror})") from None
             self._fd = fd
-            remove_stale_temps(self.path)  # safe now: no live run writes this output
+            remove_stale_temps(self.path, dead_temps, dead_pid)  # only what it listed
             return
         raise self._busy(_read_pid(self.lock))  # pragma: no cover
 

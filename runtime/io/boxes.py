@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from . import jsonsafe
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ def _frame_value(value: Any, where: str) -> int | None:
 
 def _read_json_list(path: Path, what: str) -> list:
     try:
-        data = json.loads(path.read_text(encoding="utf-8-sig"))  # Excel / Notepad add a BOM
+        data = jsonsafe.loads(path.read_text(encoding="utf-8-sig"))  # Excel / Notepad add a BOM
     except FileNotFoundError:
         raise InputError(f"{path}: no such {what} file") from None
     except (OSError, UnicodeDecodeError) as e:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
+from . import jsonsafe
 from .atomic import write_text
 
 __all__ = ["FrameRecord", "read_frame_record", "record_path", "write_frame_record"]
@@ -60,7 +61,7 @@ def read_frame_record(tracks_csv: str | os.PathLike) -> FrameRecord | None:
     if not p.is_file():
         return None
     try:
-        d = json.loads(p.read_text(encoding="utf-8"))
+        d = jsonsafe.loads(p.read_text(encoding="utf-8"))
         return FrameRecord(str(d["video"]), str(d.get("kind", "video")),
                            tuple(str(f) for f in d.get("files") or ()))
     except (OSError, ValueError, KeyError, TypeError) as e:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
+from . import jsonsafe
 
 log = logging.getLogger(__name__)
 
@@ -200,7 +201,7 @@ def read_coco(
     p = _check_file(json_path)
     try:
         with open(p, encoding="utf-8") as fh:
-            d = json.load(fh)
+            d = jsonsafe.loads(fh.read())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputError(f"cannot read JSON {p}: {e}") from e
     if not isinstance(d, dict) or not isinstance(d.get("images"), list):

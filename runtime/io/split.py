@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from . import jsonsafe
 from .atomic import write_text
 
 __all__ = [
@@ -219,7 +220,7 @@ def read_split(path: str | os.PathLike) -> Split:
     """Read a ``split.json``."""
     p = Path(path)
     try:
-        d = json.loads(p.read_text(encoding="utf-8"))
+        d = jsonsafe.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(f"{p}: no such split file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:

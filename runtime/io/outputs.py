@@ -1,0 +1,240 @@
+"""The one output rule: a command writes only paths it creates in this run.
+
+A path that already exists is never deleted, emptied or replaced, unless the user passed
+``--overwrite`` *and* the path holds a steptrack output of the same kind (a bundle folder
+with its model.json, a train run folder with its config.toml, a tracks CSV with its run
+record...). Outputs are regular files or folders: a symbolic link, FIFO, socket or device
+given as an output is refused whatever the options, so a write can never follow a link or
+replace a device node. :func:`claim_output` is the check every command runs on each of its
+outputs before any work; :func:`check_special` is what the low-level writers
+(:func:`steptrack.io.atomic.atomic_output`) check again just before a rename.
+
+Every refusal is an :class:`~steptrack.errors.OutputError` with one line (exit status 2).
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import OutputError
+
+TRACKS_HEADER_START = "frame,target,x1,y1,x2,y2,"
+DONE_RECORD_SUFFIX = ".run.json"
+
+
+def _special(mode: int) -> str | None:
+    if stat.S_ISLNK(mode):
+        return "a symbolic link"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return None
+
+
+def check_special(path: str | Path, what: str = "output") -> None:
+    """Refuse an output path that is a symlink, FIFO, socket or device (one line).
+
+    Raises:
+        OutputError: ``path`` exists and is not a regular file or folder.
+    """
+    try:
+        mode = os.lstat(path).st_mode
+    except OSError:
+        return
+    kind = _special(mode)
+    if kind is not None:
+        raise OutputError(
+            f"{path}: the {what} is {kind}; outputs are regular files or folders: "
+            "give a new path"
+        )
+
+
+@dataclass(frozen=True)
+class OutputKind:
+    """A kind of steptrack output, and how to recognise one already on disk.
+
+    Attributes:
+        name: how messages name it (e.g. "model bundle").
+        folder: whether the output is a folder (else a regular file).
+        proof: whether an existing path holds a steptrack output of this kind (only then
+            may ``--overwrite`` replace it).
+    """
+
+    name: str
+    folder: bool
+    proof: Callable[[Path], bool]
+
+
+def _has_file(*names: str) -> Callable[[Path], bool]:
+    return lambda p: all((p / n).is_file() for n in names)
+
+
+def _first_line(path: Path, limit: int = 4096) -> str:
+    try:
+        with open(path, "rb") as f:
+            return f.read(limit).decode("utf-8", "replace").lstrip("\ufeff").split("\n")[0]
+    except OSError:
+        return ""
+
+
+def done_record_path(tracks: str | Path) -> Path:
+    """The run record a finished tracks CSV keeps beside it: ``<out>.run.json``."""
+    p = Path(tracks)
+    return p.with_name(p.name + DONE_RECORD_SUFFIX)
+
+
+def read_done_record(tracks: str | Path) -> dict | None:
+    """The run record of a finished tracks CSV (None: missing or unreadable)."""
+    from .jsonsafe import loads
+
+    try:
+        d = loads(done_record_path(tracks).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) else None
+
+
+def _tracks_proof(p: Path) -> bool:
+    return _first_line(p).startswith(TRACKS_HEADER_START) and read_done_record(p) is not None
+
+
+def _train_run_proof(p: Path) -> bool:
+    return "Written by steptrack train" in _first_line(p / "config.toml")
+
+
+def _json_with(*keys: str) -> Callable[[Path], bool]:
+    def proof(p: Path) -> bool:
+        from .jsonsafe import loads
+
+        try:
+            d = loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return False
+        return isinstance(d, dict) and any(k in d for k in keys)
+
+    return proof
+
+
+def _boxes_proof(p: Path) -> bool:
+    from .jsonsafe import loads
+
+    try:
+        d = loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, list) and all(isinstance(b, dict) and "box" in b for b in d)
+
+
+def _torch_file(p: Path) -> bool:
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(p) as z:
+            return any(n.endswith("data.pkl") for n in z.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+BUNDLE = OutputKind("model bundle (a folder with model.json)", True, _has_file("model.json"))
+TRAIN_RUN = OutputKind("train run folder (with its config.toml)", True, _train_run_proof)
+TRACKS = OutputKind("tracks CSV (with its run record)", False, _tracks_proof)
+EVAL_JSON = OutputKind("eval JSON", False, _json_with("overall", "ground_truth"))
+BOXES_JSON = OutputKind("boxes JSON", False, _boxes_proof)
+CHECKPOINT = OutputKind("PyTorch checkpoint", False, _torch_file)
+
+
+def of_run(record_outputs: Callable[[], list[str]], name: str) -> OutputKind:
+    """A file kind proven by a run record that lists it (a track run's DLC / SLEAP / overlay)."""
+
+    def proof(p: Path) -> bool:
+        return os.path.abspath(p) in record_outputs()
+
+    return OutputKind(name, False, proof)
+
+
+def claim_output(path: str | Path, kind: OutputKind, overwrite: bool = False,
+                 what: str | None = None) -> bool:
+    """Check that this run may write ``path``; whether it exists (and will be replaced).
+
+    A missing path (in an existing folder or not) may always be written; an empty folder may
+    become a folder output. An existing path may be replaced only with ``overwrite`` and
+    only when ``kind.proof`` recognises it as a steptrack output of that kind.
+
+    Raises:
+        OutputError: a symlink / FIFO / device; a file where a folder is wanted or the other
+            way round; an existing path without ``overwrite``; one that is not of ``kind``.
+    """
+    p = Path(path)
+    label = what or kind.name.split(" (")[0]
+    check_special(p, label)
+    if not os.path.lexists(p):
+        return False
+    is_dir = p.is_dir()
+    if is_dir != kind.folder:
+        shape = "a folder" if is_dir else "a file"
+        raise OutputError(f"{p}: the {label} path is {shape}, not a {kind.name}: give a new path")
+    if is_dir and not any(os.scandir(p)):
+        return False  # nothing to destroy
+    if not kind.proof(p):
+        raise OutputError(
+            f"{p} already exists and is not a steptrack {kind.name}: steptrack never "
+            "replaces what it did not make; give a new path"
+        )
+    if not overwrite:
+        raise OutputError(f"{p} already exists (a steptrack {kind.name}): pass --overwrite to "
+                          "replace it, or give a new path")
+    return True
+
+
+def claim_container(path: str | Path, what: str = "output folder") -> Path:
+    """A folder that will hold outputs (created when missing): not a link, file or device.
+
+    Raises:
+        OutputError: it is a symlink, device or file, or cannot be made.
+    """
+    p = Path(path)
+    check_special(p, what)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{p}: the {what} is a file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{p}: cannot make the {what} ({e.strerror})") from None
+    return p
+
+
+def claim_tracks_outputs(tracks: Path, extras: list[tuple[str, Path]], partial: Path,
+                         partial_record: Path, overwrite: bool, resume: bool) -> None:
+    """Claim a track run's outputs: the tracks CSV, the files made with it (``extras``:
+    DLC, SLEAP, overlay, frame record) and its ``.partial``.
+
+    An existing tracks CSV is replaceable when it has its run record; an existing extra
+    when that record lists it; an existing ``.partial`` when its own run record is beside
+    it. ``resume`` lets existing ones through to the resume checks, which compare records.
+
+    Raises:
+        OutputError: see :func:`claim_output`.
+    """
+    ok = overwrite or resume
+    rec = read_done_record(tracks) if os.path.lexists(tracks) else None
+    listed = [os.path.abspath(p) for p in (rec or {}).get("outputs", []) if isinstance(p, str)]
+    claim_output(tracks, TRACKS, ok, "tracks CSV")
+    for what, p in extras:
+        claim_output(p, of_run(lambda: listed, what), ok, what)
+    check_special(partial, "tracks CSV's .partial")
+    if resume or not os.path.lexists(partial):
+        return
+    if not partial_record.is_file():
+        raise OutputError(f"{partial} already exists and has no run record "
+                          f"({partial_record.name}), so it is not a steptrack .partial: give "
+                          "another --out")
+    if not overwrite:
+        raise OutputError(f"{partial} holds the rows of an unfinished run: pass --resume to "
+                          "continue it or --overwrite to start again")
