@@ -12,6 +12,7 @@ import threading
 
 import numpy as np
 import torch
+from steptrack.errors import StepError
 
 
 def photometric(batch: dict, rng: np.random.Generator) -> None:
@@ -47,30 +48,53 @@ def make_batch(sampler, seed: int, step: int, batch_size: int, photo: bool) -> d
 class Prefetcher:
     """Makes the batches of steps ``first, first + 1, ...`` in a background thread (OpenCV
     releases the GIL); each batch depends only on (seed, step), never on how far ahead the
-    thread ran."""
+    thread ran. A failure in the thread (a labelled image missing on disk) fails the run
+    at the next :meth:`get` with one line, instead of a thread traceback and a hang."""
 
     def __init__(self, sampler, seed: int, first: int, batch_size: int, photo: bool,
                  depth: int = 3) -> None:
         self.q: queue.Queue = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._error_step = first
 
         def work():
             step = first
-            while not self._stop.is_set():
-                batch = make_batch(sampler, seed, step, batch_size, photo)
-                step += 1
+            try:
                 while not self._stop.is_set():
-                    try:
-                        self.q.put(batch, timeout=0.2)
-                        break
-                    except queue.Full:
-                        continue
+                    batch = make_batch(sampler, seed, step, batch_size, photo)
+                    step += 1
+                    while not self._stop.is_set():
+                        try:
+                            self.q.put(batch, timeout=0.2)
+                            break
+                        except queue.Full:
+                            continue
+            except BaseException as e:  # noqa: BLE001 - reported by get() in the main thread
+                self._error = e
+                self._error_step = step
 
         self.t = threading.Thread(target=work, daemon=True)
         self.t.start()
 
     def get(self) -> dict:
-        return self.q.get()
+        """The next batch; raises StepError (one line) once the thread failed or stopped."""
+        while True:
+            try:
+                return self.q.get(timeout=0.2)
+            except queue.Empty:
+                if self._error is not None:
+                    raise self._failure() from None
+                if not self.t.is_alive():
+                    raise StepError("training batches stopped: the batch thread ended") from None
+
+    def _failure(self) -> StepError:
+        e = self._error
+        text = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        if isinstance(e, StepError):
+            return StepError(f"training batch of step {self._error_step}: {text}")
+        return StepError(f"training batch of step {self._error_step} failed "
+                         f"({type(e).__name__}: {text})")
 
     def close(self) -> None:
         self._stop.set()

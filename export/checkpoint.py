@@ -50,12 +50,25 @@ def save_checkpoint(path: Path, net, opt, step: int, cfg: TrainConfig, best: flo
     tmp.replace(path)
 
 
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint without unpickling classes."""
+def load_checkpoint(path: str | Path, needs: tuple[str, ...] = ("model",)) -> dict:
+    """Load a checkpoint without unpickling classes; it must be a dict holding ``needs``.
+
+    Raises:
+        StepError: missing, unreadable, not a PyTorch file, or not a steptrack checkpoint
+            (one line: a garbage .pt or /etc/passwd is an expected input error).
+    """
     try:
-        return torch.load(Path(path), map_location="cpu", weights_only=True)
+        ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise StepError(f"checkpoint not found: {path}") from None
+    except IsADirectoryError:
+        raise StepError(f"{path}: a folder, not a checkpoint .pt") from None
+    except Exception as e:  # noqa: BLE001 - UnpicklingError, RuntimeError, EOFError, zip errors
+        raise StepError(f"{path}: not a readable PyTorch checkpoint ({type(e).__name__})") from None
+    missing = [k for k in needs if not isinstance(ckpt, dict) or k not in ckpt]
+    if missing or not isinstance(ckpt.get("model"), dict):
+        raise StepError(f"{path}: not a steptrack checkpoint (no {', '.join(missing or ['model'])})")
+    return ckpt
 
 
 def upgrade_state_dict(state: dict) -> dict:

@@ -21,6 +21,7 @@ import numpy as np
 import onnx
 import torch
 from steptrack.errors import StepError
+from steptrack.io.outputs import BUNDLE, check_special, claim_output
 from steptrack.spec import CropGeometry, ModelSpec
 from torch import nn
 from tqdm import tqdm
@@ -144,17 +145,46 @@ def spec_from(cfg: TrainConfig, name: str, keypoints, skeleton, sigmas, provenan
     )
 
 
+def _put_in_place(tmp: Path, bundle_dir: Path, replace: bool) -> None:
+    """Rename the finished bundle into place; an old bundle (``replace``: claimed as one, a
+    folder with model.json) is moved aside first and deleted only once the new one is in."""
+    if not replace:
+        check_special(bundle_dir, "bundle")
+        if bundle_dir.exists() and any(bundle_dir.iterdir()):  # appeared while we worked
+            raise StepError(f"{bundle_dir} appeared while exporting; the bundle is not written")
+        tmp.rename(bundle_dir)  # a missing or empty folder
+        return
+    aside = Path(tempfile.mkdtemp(prefix=".export-old-", dir=bundle_dir.parent))
+    aside.rmdir()
+    bundle_dir.rename(aside)
+    try:
+        tmp.rename(bundle_dir)
+    except OSError:
+        aside.rename(bundle_dir)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
+
+
 def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
                   name: str | None = None, quiet: bool = False,
                   verify_samples: int = 4, min_update_interval: int = 1,
-                  kp_decoder: str = "offset", with_weights: bool = False) -> ModelSpec:
+                  kp_decoder: str = "offset", with_weights: bool = False,
+                  overwrite: bool = False) -> ModelSpec:
     """Export, verify and write a bundle atomically (temp folder, then rename).
 
     ``checkpoint`` may be a run folder (its best.pt). ``with_weights`` also stores the
     compact PyTorch checkpoint as BUNDLE/reference.pt (``train --init-from BUNDLE``).
+    ``bundle_dir`` must not exist (or be an empty folder); with ``overwrite`` it may be an
+    existing bundle (a folder with model.json), replaced only once the new one is verified.
+
+    Raises:
+        OutputError: ``bundle_dir`` exists and may not be replaced (checked first).
+        StepError: the checkpoint is unreadable or the export check fails.
     """
+    bundle_dir = Path(bundle_dir)
+    replace = claim_output(bundle_dir, BUNDLE, overwrite, "bundle")  # before any work
     checkpoint = resolve_checkpoint(checkpoint)
-    ckpt = load_checkpoint(checkpoint)
+    ckpt = load_checkpoint(checkpoint, needs=("model", "config", "step"))
     net, cfg = net_from_checkpoint(ckpt)
     steps = tqdm(total=3, desc="export", disable=quiet)
     data, _, val_s = build_samplers(cfg)
@@ -173,7 +203,6 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
     spec = spec_from(cfg, name or cfg.name, data.keypoint_names, data.skeleton,
                      resolve_sigmas(cfg), provenance, dict(ckpt.get("extra", {})), kp_decoder)
     spec = dataclasses.replace(spec, min_update_interval=int(min_update_interval))
-    bundle_dir = Path(bundle_dir)
     bundle_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=bundle_dir.parent))
     try:
@@ -191,10 +220,8 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
                             f"{check['max_abs_diff']:.2e} > {EXPORT_TOLERANCE:g}")
         spec = dataclasses.replace(spec, export_check=check)
         (tmp / "model.json").write_text(spec.to_json())
-        if bundle_dir.exists():
-            shutil.rmtree(bundle_dir)
         tmp.chmod(0o755)
-        tmp.rename(bundle_dir)
+        _put_in_place(tmp, bundle_dir, replace)
         steps.update(1)
     finally:
         steps.close()

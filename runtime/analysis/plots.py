@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MissingDependencyError
+from ..io.atomic import atomic_output
 from .behaviour import Event, TargetSeries, frame_step
 
 
@@ -40,6 +41,12 @@ def _extent(series: Sequence[TargetSeries]) -> tuple[float, float, float, float]
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     pad = np.maximum(0.05 * (hi - lo), 1e-6)
     return lo[0] - pad[0], hi[0] + pad[0], lo[1] - pad[1], hi[1] + pad[1]
+
+
+def _save(fig, path: str | Path) -> None:
+    """Save a figure as PNG whole or not at all (a temp file renamed into place)."""
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
 
 
 def plot_trajectories(path: Path, series: Sequence[TargetSeries], fps: float, unit: str) -> None:
@@ -73,7 +80,7 @@ def plot_trajectories(path: Path, series: Sequence[TargetSeries], fps: float, un
         ax.axis("off")
     if lc is not None:
         fig.colorbar(lc, ax=axes.ravel().tolist(), label="time (s)", shrink=0.8)
-    fig.savefig(path, dpi=110)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -111,7 +118,7 @@ def plot_speed(
     axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path)
     plt.close(fig)
 
 
@@ -145,5 +152,5 @@ def plot_occupancy(
     for ax in list(axes.flat)[len(series) :]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path)
     plt.close(fig)

@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from ..errors import InputError
-from .common import option_names
+from ..io.outputs import ANALYSIS, claim_container, claim_in_folder
+from .common import add_overwrite, option_names
+
+#: What analyze writes into --out (nothing else there is touched).
+OUTPUT_NAMES = ["speed.csv", "summary.csv", "trajectories.png", "speed.png", "occupancy.png"]
 
 OPTIONS = {
     "fps": "--fps",
@@ -44,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--events", metavar="FILE", help="CSV of events: a frame or time_s column, optional label"
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    add_overwrite(parser, "analysis files in --out")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from ..analysis import plots
     from ..io.tracks_read import read_tracks
 
+    claim_in_folder(args.out, OUTPUT_NAMES, ANALYSIS, args.overwrite)  # before any work
     if args.unit and not args.px_per_unit:
         raise InputError("--unit needs --px-per-unit (pixels per unit)")
     with option_names(OPTIONS):
@@ -69,11 +74,7 @@ def run(args: argparse.Namespace) -> int:
             smooth_frames=args.smooth,
         )
     thr = summary[0]["moving_threshold"]
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot create output folder {out}: {e}") from None
+    out = claim_container(args.out)
     B.write_speed_csv(out / "speed.csv", series, args.fps, thr)
     B.write_summary_csv(out / "summary.csv", summary, unit)
     plots.plot_trajectories(out / "trajectories.png", series, args.fps, unit)

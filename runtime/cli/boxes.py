@@ -12,7 +12,7 @@ import json
 import sys
 
 from ..errors import InputError
-from .common import option_names
+from .common import add_overwrite, option_names
 
 OPTIONS = {"image": "--image", "frame": "--frame", "source": "--source"}
 
@@ -36,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--model", metavar="NAME|DIR", help="bundle whose box rule to use")
     parser.add_argument("--out", metavar="FILE", help="write the JSON here instead of stdout")
+    add_overwrite(parser, "--out (a boxes JSON)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,6 +45,10 @@ def run(args: argparse.Namespace) -> int:
     from ..io.label_boxes import label_boxes
     from ..io.labels import read_labels
 
+    if args.out:
+        from ..io.outputs import BOXES_JSON, claim_output
+
+        claim_output(args.out, BOXES_JSON, args.overwrite, "--out file")
     if args.frame is not None and args.frame < 0:
         raise InputError(f"--frame must be >= 0, got {args.frame}")
     rule = None

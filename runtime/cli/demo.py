@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 from contextlib import ExitStack
 from importlib import resources
-from pathlib import Path
 
-from ..errors import InputError
+from ..io.outputs import claim_container
 from . import track
+from .common import add_overwrite
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", metavar="DIR", default=".", help="output folder (created; default: here)"
     )
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted demo (as `steptrack track --resume`)")
+    add_overwrite(parser, "demo.tracks.csv and demo.overlay.mp4 of an earlier demo")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -28,11 +31,7 @@ def run(args: argparse.Namespace) -> int:
     """Track the sample clip into ``--out``; returns the exit status of the run."""
     from ..data import DEMO_BOXES, DEMO_VIDEO
 
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot create output folder {out}: {e.strerror}") from None
+    out = claim_container(args.out)
     data = resources.files("steptrack.data")
     with ExitStack() as stack:
         video = stack.enter_context(resources.as_file(data / DEMO_VIDEO))
@@ -40,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
         argv = [
             str(video), "--boxes", str(boxes), "--out", str(out / "demo.tracks.csv"),
             "--video-out", str(out / "demo.overlay.mp4"), *(["--quiet"] if args.quiet else []),
+            *(["--overwrite"] if args.overwrite else []), *(["--resume"] if args.resume else []),
         ]  # fmt: skip
         parser = argparse.ArgumentParser(prog="steptrack demo")
         track.add_arguments(parser)

@@ -15,7 +15,7 @@ import argparse
 import sys
 
 from ..errors import InputError
-from .common import option_names
+from .common import add_overwrite, option_names
 
 OPTIONS = {"targets": "--targets", "frames": "--frames", "source": "--source",
            "split": "--split"}
@@ -35,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="with a tracks CSV: its labels (SLEAP .slp, DeepLabCut project/CSV/H5, COCO JSON)",
     )
     parser.add_argument("--json", metavar="OUT", help="write every number to this JSON file")
+    add_overwrite(parser, "--json / --images outputs")
     parser.add_argument(
         "--model", metavar="NAME|DIR", help="the bundle to run (LABELS form); with a tracks "
         "CSV: the bundle whose OKS sigmas and box rule to use"
@@ -137,7 +138,12 @@ def _run_labels(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     """Print the evaluation table (and write ``--json``); returns 0."""
     from ..analysis.report import format_label_table, format_table, write_json
+    from ..io.outputs import DRAWINGS, EVAL_JSON, claim_output
 
+    if args.json:  # before any work: an existing file is replaced only as --overwrite allows
+        claim_output(args.json, EVAL_JSON, args.overwrite, "--json file")
+    if args.images:
+        claim_output(args.images, DRAWINGS, args.overwrite, "--images folder")
     if args.ground_truth is None:
         res = _run_labels(args)
         text = format_label_table(res)

@@ -13,7 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import import_train_side
+from ..io.atomic import atomic_output
+from ..io.outputs import BUNDLE, CHECKPOINT, claim_output
+from .common import add_overwrite, import_train_side
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,11 +49,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also store the compact PyTorch weights as BUNDLE/reference.pt "
         "(so `steptrack train --init-from BUNDLE` can start from this bundle)",
     )
+    add_overwrite(parser, "BUNDLE_DIR (a folder with model.json) and --reference")
     parser.add_argument("--quiet", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     """Export and verify the bundle (and the ``--reference`` checkpoint); returns 0."""
+    # Both outputs are checked before any work (a refusal costs nothing).
+    claim_output(args.bundle_dir, BUNDLE, args.overwrite, "bundle")
+    if args.reference:
+        claim_output(args.reference, CHECKPOINT, args.overwrite, "--reference checkpoint")
     onnx_export = import_train_side("onnx_export")
     spec = onnx_export.export_bundle(
         args.checkpoint,
@@ -62,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         min_update_interval=args.min_update_interval,
         kp_decoder=args.kp_decoder,
         with_weights=args.with_weights,
+        overwrite=args.overwrite,
     )
     if args.reference:
         import torch  # present: the import above needed it
@@ -69,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         checkpoints = import_train_side("checkpoint")
         ckpt = checkpoints.load_checkpoint(checkpoints.resolve_checkpoint(args.checkpoint))
         compact = checkpoints.compact_checkpoint(ckpt)
-        torch.save(compact, args.reference)
+        with atomic_output(args.reference) as tmp:
+            torch.save(compact, tmp)
     if not args.quiet:
         sys.stdout.write(
             f"wrote {args.bundle_dir}: max |ort - torch| = "

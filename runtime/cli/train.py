@@ -15,7 +15,7 @@ import shlex
 from pathlib import Path
 
 from ..errors import InputError
-from .common import import_train_side, log_level
+from .common import add_overwrite, import_train_side, log_level
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume", action="store_true", help="continue from RUN/checkpoint.pt (RUN/config.toml)"
     )
+    add_overwrite(parser, "--out (a steptrack train run folder: its own files only)")
     parser.add_argument("--seed", type=int, default=0, help="training and split seed")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     parser.add_argument("--quiet", action="store_true", help="no progress, probe or summary")
@@ -62,7 +63,7 @@ def command_line(args: argparse.Namespace) -> str:
         words += ["--seed", str(args.seed)]
     if args.device != "auto":
         words += ["--device", args.device]
-    words += [flag for flag, on in (("--resume", args.resume), ("--quiet", args.quiet)) if on]
+    words += [flag for flag, on in (("--resume", args.resume), ("--overwrite", args.overwrite), ("--quiet", args.quiet)) if on]
     return " ".join(shlex.quote(str(w)) for w in words)
 
 
@@ -80,8 +81,18 @@ def run(args: argparse.Namespace) -> int:
             budget = progress.parse_duration(args.time_budget)
         except ValueError as e:
             raise InputError(f"--time-budget: {e}") from None
+        if not budget > 0:  # 0 would read as "no limit"
+            raise InputError(f"--time-budget must be longer than 0, got {args.time_budget!r}")
+    if args.resume and args.overwrite:
+        raise InputError("--resume continues a run and --overwrite starts it again: give one")
+    checks = import_train_side("run_checks")
     out = Path(args.out)
     over = config.read_toml(args.config) if args.config else {}
+    if args.init_from:  # a garbage .pt is refused before the run folder is touched
+        init_source = import_train_side("init_source")
+        checkpoint = import_train_side("checkpoint")
+        checkpoint.load_checkpoint(init_source.resolve_init_source(args.init_from))
+    use = checks.claim_run_folder(out, args.resume, args.overwrite)
     opt = dict(over.get("optim", {}))
     if args.init_from:
         opt["init_from"] = args.init_from
@@ -91,8 +102,8 @@ def run(args: argparse.Namespace) -> int:
         over["optim"] = opt
     split, notes, data = None, (), None
     labels = Path(args.labels)
-    if args.resume and (out / "config.toml").is_file() and (out / "checkpoint.pt").is_file():
-        cfg = config.load_config(out / "config.toml", over or None)
+    if use == "resume" and (out / "checkpoint.pt").is_file():
+        cfg = checks.check_resume(out, args.labels, over)
         logging.getLogger(__name__).info("resuming with %s", out / "config.toml")
     elif labels.suffix.lower() == ".toml":
         cfg = config.load_config(labels, over or None)

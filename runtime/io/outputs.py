@@ -188,7 +188,7 @@ def claim_output(path: str | Path, kind: OutputKind, overwrite: bool = False,
             "replaces what it did not make; give a new path"
         )
     if not overwrite:
-        raise OutputError(f"{p} already exists (a steptrack {kind.name}): pass --overwrite to "
+        raise OutputError(f"{p} already exists (a steptrack {label}): pass --overwrite to "
                           "replace it, or give a new path")
     return True
 
@@ -238,3 +238,36 @@ def claim_tracks_outputs(tracks: Path, extras: list[tuple[str, Path]], partial: 
     if not overwrite:
         raise OutputError(f"{partial} holds the rows of an unfinished run: pass --resume to "
                           "continue it or --overwrite to start again")
+
+
+def _analysis_proof(folder: Path) -> bool:
+    return _first_line(folder / "speed.csv") == "frame,time_s,target,x,y,speed,moving"
+
+
+def _drawings_proof(folder: Path) -> bool:
+    return all(e.is_file() and e.name.endswith(".png") for e in os.scandir(folder))
+
+
+ANALYSIS = OutputKind("analysis folder (with its speed.csv)", True, _analysis_proof)
+DRAWINGS = OutputKind("folder of drawn images (.png files only)", True, _drawings_proof)
+
+
+def claim_in_folder(folder: str | Path, names: list[str], kind: OutputKind,
+                    overwrite: bool = False) -> Path:
+    """Claim the files ``names`` a command writes into ``folder`` (made later by
+    :func:`claim_container`, once the inputs have been checked).
+
+    Other files in the folder are never touched; one of ``names`` that exists may be
+    replaced only with ``overwrite`` and when ``kind.proof(folder)`` holds.
+
+    Raises:
+        OutputError: see :func:`claim_output` and :func:`claim_container`.
+    """
+    f = Path(folder)
+    check_special(f, "output folder")
+    if f.exists() and not f.is_dir():
+        raise OutputError(f"{f}: the output folder is a file, not a folder")
+    for name in names:
+        claim_output(f / name, OutputKind(kind.name, False, lambda _p: kind.proof(f)),
+                     overwrite, name)
+    return f
