@@ -119,7 +119,8 @@ def test_batch_outputs_equal_single_track_runs_and_the_missing_one_fails(batch, 
     assert miss["status"] == "failed" and miss["frames"] == ""
     assert "missing.avi" in miss["error"] and "no such file" in miss["error"], miss["error"]
     left = {n for n in files if not n.startswith(".batch/")}
-    assert left == {f"{n}.tracks.csv" for n in NAMES} | {"summary.csv"}  # no .partial, no lock
+    assert left == {f"{n}.tracks.csv{s}" for n in NAMES for s in ("", ".run.json")} | {
+        "summary.csv"}  # no .partial, no lock; each CSV keeps its run record (issue 23)
 
 
 def test_resume_redoes_nothing(batch, clips):
@@ -209,7 +210,8 @@ def test_a_killed_worker_is_retried_and_the_outputs_are_identical(clips, referen
     assert int(tries[0].split()[0]) == pid and int(tries[1].split()[0]) != pid
     assert all(rows[n]["attempts"] == "1" for n in NAMES if n != name)
     left = {p.name for p in out.iterdir() if p.is_file()}
-    assert left == {f"{n}.tracks.csv" for n in NAMES} | {"summary.csv"}  # no .partial, no lock
+    assert left == {f"{n}.tracks.csv{s}" for n in NAMES for s in ("", ".run.json")} | {
+        "summary.csv"}  # no .partial, no lock; each CSV keeps its run record (issue 23)
 
 
 # -- without the extra; import cost ------------------------------------------------------------

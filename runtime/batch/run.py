@@ -11,6 +11,7 @@ is imported here only, when a batch starts.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import time
 import uuid
@@ -22,6 +23,8 @@ from types import ModuleType
 from typing import Any
 
 from ..errors import InputError, MissingDependencyError, OutputError
+from ..io.atomic import OutputLock
+from ..io.outputs import SUMMARY, claim_container, claim_output, claim_tracks_outputs
 from ..io.tracks import partial_path
 from ..pipeline import sigterm_as_interrupt
 from .manifest import Entry
@@ -62,6 +65,8 @@ class BatchOptions:
         retries: how many more times a video is tried after its task failed.
         formats: the outputs besides the tracks CSV.
         quiet: no progress bar.
+        overwrite: replace existing outputs that are steptrack outputs of the same kind
+            (:mod:`steptrack.io.outputs`); without it an existing output is refused.
     """
 
     out_dir: Path
@@ -72,6 +77,7 @@ class BatchOptions:
     retries: int = 2
     formats: Formats = field(default_factory=Formats)
     quiet: bool = False
+    overwrite: bool = False
 
 
 @dataclass
@@ -114,6 +120,7 @@ def _log_level(name: str, level: int) -> Iterator[None]:
 def _client(distributed: ModuleType, dask: ModuleType, options: BatchOptions,
             level: int) -> Iterator[Any]:
     if options.scheduler:
+        probe_scheduler(options.scheduler)
         try:
             client = distributed.Client(options.scheduler, timeout="30s")
         except (OSError, TimeoutError, ValueError) as e:
@@ -135,6 +142,68 @@ def _client(distributed: ModuleType, dask: ModuleType, options: BatchOptions,
         )
     with cluster, distributed.Client(cluster) as client:
         yield client
+
+
+#: Seconds to wait for a scheduler's first handshake bytes, and the largest handshake read.
+HANDSHAKE_TIMEOUT_S = 10.0
+HANDSHAKE_MAX_BYTES = 1 << 20
+
+
+def probe_scheduler(address: str, timeout: float = HANDSHAKE_TIMEOUT_S) -> None:
+    """Check that a ``tcp://`` address speaks Dask before ``distributed.Client`` meets it.
+
+    A Dask scheduler sends its handshake as soon as a connection opens: an 8-byte length,
+    then that many bytes. Anything else (an HTTP server waiting for a request, a server
+    replying text, whose first bytes would read as an exabyte length) is refused in one
+    line within ``timeout`` seconds, before any allocation. Other schemes (tls://, ws://)
+    are left to ``distributed``.
+
+    Raises:
+        InputError: unreachable, silent, or not a Dask scheduler.
+    """
+    import socket
+    import struct
+
+    scheme, _, rest = address.rpartition("://")
+    if scheme not in ("", "tcp"):
+        return
+    host, _, port = rest.rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        raise InputError(f"--scheduler {address}: expected tcp://HOST:PORT") from None
+    host = host.strip("[]") or "127.0.0.1"
+
+    def read(sock: socket.socket, n: int) -> bytes:
+        buf = b""
+        while len(buf) < n:
+            chunk = sock.recv(min(n - len(buf), 65536))
+            if not chunk:
+                break
+            buf += chunk
+        return buf
+
+    try:
+        with socket.create_connection((host, port_n), timeout=timeout) as sock:
+            sock.settimeout(timeout)
+            head = read(sock, 8)
+            if len(head) < 8:
+                raise InputError(f"--scheduler {address}: not a Dask scheduler (it closed the "
+                                 "connection without a handshake)")
+            (size,) = struct.unpack("<Q", head)
+            if not 0 < size <= HANDSHAKE_MAX_BYTES:
+                shown = head.decode("ascii", "replace").strip()
+                raise InputError(f"--scheduler {address}: not a Dask scheduler (it sent "
+                                 f"{shown!r}..., not a Dask handshake)")
+            if len(read(sock, size)) < size:
+                raise InputError(f"--scheduler {address}: not a Dask scheduler (its handshake "
+                                 "was cut short)")
+    except TimeoutError:
+        raise InputError(f"--scheduler {address}: not a Dask scheduler (no handshake within "
+                         f"{timeout:g} s)") from None
+    except OSError as e:
+        raise InputError(f"cannot reach the Dask scheduler at {address} "
+                         f"({e.strerror or e})") from None
 
 
 def _error_text(exc: BaseException) -> str:
@@ -173,18 +242,49 @@ def run_batch(entries: Sequence[Entry], options: BatchOptions) -> BatchResult:
             videos (their ``.partial`` files are left for ``resume``).
     """
     require_distributed()
-    from tqdm import tqdm
-
     from .worker import run_task
 
-    out = Path(options.out_dir)
+    out = claim_container(options.out_dir)
+    summary = out / SUMMARY_NAME
+    with OutputLock(summary):  # one batch per output folder at a time
+        return _run_locked(entries, options, out, summary, run_task)
+
+
+def _claim(tasks: Sequence[Task], todo: Sequence[Task], entries: Sequence[Entry],
+           summary: Path, options: BatchOptions) -> None:
+    """No output is an input; existing outputs only as --resume / --overwrite allow."""
+    from ..cli.track_record import record_path
+
+    inputs = {os.path.abspath(e.video): e.video for e in entries}
+    for t in tasks:
+        for p in t.outputs():
+            if os.path.abspath(p) in inputs:
+                raise InputError(f"{p}: the output of {t.video} would overwrite the input "
+                                 f"video {p}; give another --out")
+    claim_output(summary, SUMMARY, options.overwrite or options.resume, "batch summary")
+    for t in todo:
+        extras = [("output", p) for p in t.outputs()[1:]]
+        if t.formats.overlay:
+            extras.append(("overlay video (.avi fallback)", t.path(".overlay.avi")))
+        claim_tracks_outputs(t.tracks, extras, partial_path(t.tracks), record_path(t.tracks),
+                             options.overwrite, t.resume)
+
+
+def _run_locked(entries: Sequence[Entry], options: BatchOptions, out: Path, summary: Path,
+                run_task: Any) -> BatchResult:
+    from tqdm import tqdm
+
     try:
         (out / STATE_DIR).mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"{out}: cannot make the output folder ({e.strerror})") from None
     tasks = make_tasks(entries, out, options.formats, options.threads_per_worker)
     rows, todo = plan(tasks, options.resume)
-    summary = out / SUMMARY_NAME
+    _claim(tasks, todo, entries, summary, options)
+    # Every output was claimed above, under this batch's lock: each try of a task may
+    # replace what this batch made (a killed worker's .partial), never anything else (the
+    # track run's own claim still refuses a file that is not a steptrack output).
+    todo = [replace(t, argv=(*t.argv, "--overwrite")) for t in todo]
     t0 = time.perf_counter()
 
     def save() -> None:
@@ -224,8 +324,15 @@ def run_batch(entries: Sequence[Entry], options: BatchOptions) -> BatchResult:
                 bar.set_postfix_str(f"{frames / elapsed:.1f} frames/s", refresh=False)
         except BaseException:
             for t in todo:
-                if rows[t.index]["status"] == "pending":
-                    rows[t.index] = summary_row(t, "failed", error="the batch was interrupted")
+                if rows[t.index]["status"] != "pending":
+                    continue
+                rec = complete(t)  # finished (its record written) before the interrupt
+                rows[t.index] = (
+                    summary_row(t, "done", rec.get("frames"), rec.get("targets"),
+                                rec.get("seconds"))
+                    if rec is not None
+                    else summary_row(t, "failed", error="the batch was interrupted")
+                )
             save()
             raise
     return BatchResult([rows[i] for i in sorted(rows)], summary, time.perf_counter() - t0)

@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 
 from ..errors import InputError
-from .common import log_level
+from .common import add_overwrite, log_level
 
 log = logging.getLogger("steptrack.batch")
 
@@ -62,6 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     each.add_argument("--model", metavar="NAME|DIR", help="shipped model name or bundle folder")
     each.add_argument("--start-frame", type=int, metavar="N", help="first frame")
     each.add_argument("--max-frames", type=int, metavar="N", help="track at most N frames")
+    add_overwrite(parser, "outputs in --out (each video's, and summary.csv)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -125,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         retries=args.retries,
         formats=Formats(dlc=args.dlc, slp=args.slp, overlay=args.video_out),
         quiet=args.quiet,
+        overwrite=args.overwrite,
     )
     result = run_batch(entries, options)
     done, failed, skipped = (result.count(s) for s in ("done", "failed", "skipped"))

@@ -148,6 +148,8 @@ TRACKS = OutputKind("tracks CSV (with its run record)", False, _tracks_proof)
 EVAL_JSON = OutputKind("eval JSON", False, _json_with("overall", "ground_truth"))
 BOXES_JSON = OutputKind("boxes JSON", False, _boxes_proof)
 CHECKPOINT = OutputKind("PyTorch checkpoint", False, _torch_file)
+SUMMARY = OutputKind("batch summary.csv", False,
+                     lambda p: _first_line(p).startswith("video,output,status,"))
 
 
 def of_run(record_outputs: Callable[[], list[str]], name: str) -> OutputKind:
