@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -50,6 +51,8 @@ class Bundle:
 
 def load(name_or_dir: str | Path = DEFAULT_MODEL) -> Bundle:
     """Load a shipped bundle by name or a bundle folder; BundleError names what is wrong."""
+    if not isinstance(name_or_dir, str | os.PathLike):
+        raise BundleError(f"a model is a shipped name or a bundle folder, got {name_or_dir!r}")
     p = Path(name_or_dir)
     if not p.is_dir():
         shipped = models_dir() / str(name_or_dir)

@@ -101,6 +101,10 @@ def tile_side(size: np.ndarray, geometry: CropGeometry) -> float:
     return geometry.search_area_factor * math.sqrt(w * h)
 
 
+#: Most tiles of one whole-frame sweep (the grid's step grows to stay under it).
+MAX_SWEEP_TILES = 4096
+
+
 def sweep_centers(center: np.ndarray, size: np.ndarray, frame_wh: tuple[int, int],
                   geometry: CropGeometry, cfg: TrackerConfig) -> np.ndarray:
     """(T, 2) centres of the whole-frame sweep, nearest to ``center`` first.
@@ -109,7 +113,11 @@ def sweep_centers(center: np.ndarray, size: np.ndarray, frame_wh: tuple[int, int
     to cover it (at least one per axis). Ties keep grid order, so the order is
     deterministic.
     """
-    step = cfg.search_stride * tile_side(size, geometry)
+    step = float(cfg.search_stride * tile_side(size, geometry))
+    # Bound the grid before it is allocated: a target shrunk to a speck would otherwise
+    # ask for billions of tiles (issue 23); normal targets are far below the bound.
+    floor = math.sqrt(frame_wh[0] * frame_wh[1] / MAX_SWEEP_TILES)
+    step = step if math.isfinite(step) and step >= floor else floor
     axes = []
     for extent in frame_wh:
         n = max(1, math.ceil(extent / step))

@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .bundle import Bundle
+from .checks import is_int, is_number, max_threads, validate_boxes
 from .errors import InputError, ParameterError
 from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
 from .reacquire import (
@@ -127,24 +128,6 @@ def _validate_frame(frame: Any) -> np.ndarray:
     return frame
 
 
-def validate_boxes(boxes_xywh: Any, width: int, height: int) -> np.ndarray:
-    """(N, 4) float boxes with positive size that overlap the frame, else InputError."""
-    b = np.asarray(boxes_xywh, dtype=np.float64)
-    if b.ndim == 1:
-        b = b[None]
-    if b.ndim != 2 or b.shape[1] != 4 or len(b) == 0:
-        raise InputError(f"boxes must be (N, 4) x,y,w,h, got shape {b.shape}")
-    for x, y, w, h in b:
-        if not np.all(np.isfinite([x, y, w, h])) or w <= 0 or h <= 0:
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} must have a positive width and height")
-        if x >= width or y >= height or x + w <= 0 or y + h <= 0:
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} lies outside the {width}x{height} frame")
-        if w > 2 * width or h > 2 * height:
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} is larger than twice the "
-                             f"{width}x{height} frame")
-    return b
-
-
 class Tracker:
     """Tracks one or many targets from first-frame boxes; one state per target, batched graphs.
 
@@ -165,14 +148,19 @@ class Tracker:
         config: TrackerConfig | None = None,
         proposer: Proposer | None = None,
     ) -> None:
-        if threads is not None and (isinstance(threads, bool) or int(threads) != threads
-                                    or threads < 1):
-            raise ParameterError("threads", f"{{name}} must be an integer >= 1, got {threads!r}")
-        if tau is not None and not 0.0 < float(tau) < 1.0:
+        if threads is not None and not (is_int(threads) and 1 <= threads <= max_threads()):
+            raise ParameterError("threads", f"{{name}} must be an integer between 1 and "
+                                 f"{max_threads()} (4 x the CPUs), got {threads!r}")
+        if tau is not None and not (is_number(tau) and 0.0 < float(tau) < 1.0):
             raise ParameterError("tau", f"{{name}} must be between 0 and 1 (exclusive), got {tau!r}")
+        if min_update_interval is not None and not (
+            is_int(min_update_interval) and min_update_interval >= 1
+        ):  # 1.7 would silently become 1
+            raise ParameterError("min_update_interval", "{name} must be an integer >= 1, got "
+                                 f"{min_update_interval!r}")
         if runner is None:
             if bundle is None:
-                raise ValueError("Tracker needs a bundle or a runner")
+                raise ParameterError("bundle", "Tracker needs a bundle or a runner ({name})")
             from .manifest import check_graphs
             from .session import OrtRunner
 
@@ -413,7 +401,7 @@ class Tracker:
         """
         if self._size is None:
             raise InputError("Tracker.rescale() called before init()")
-        if int(width) < 1 or int(height) < 1:
+        if not (is_number(width) and is_number(height)) or int(width) < 1 or int(height) < 1:
             raise InputError(f"frame size must be positive, got {width}x{height}")
         ratio = size_ratio((self._size[1], self._size[0]), (int(width), int(height)))
         self.states = [rescale_state(st, ratio) for st in self.states]

@@ -214,7 +214,10 @@ def test_cli_on_sleap_labels(tmp_path: Path, capsys):
     assert res["overall"]["swap_frames"] == 0
     # forcing the wrong pairing shows swaps
     wrong = "track_0=track_0,track_1=track_1"
-    assert main(["eval", str(tr), str(SLP), "--targets", wrong, "--json", str(out)]) == 0
+    assert main(["eval", str(tr), str(SLP), "--targets", wrong, "--json", str(out)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err  # an existing output (issue 23)
+    assert main(["eval", str(tr), str(SLP), "--targets", wrong, "--json", str(out),
+                 "--overwrite"]) == 0
     res = json.loads(out.read_text())
     assert res["overall"]["swap_frames"] == 20 and res["overall"]["mean_iou"] < 0.1
     assert main(["eval", str(tr), str(SLP), "--targets", "track_0=nope"]) == 2

@@ -313,8 +313,8 @@ def test_tracker_input_errors(runner):
         tr.init(f, BOXES, ids=["x", "x"])
     with pytest.raises(InputError, match="outside"):
         tr.init(f, [[500, 10, 10, 10]])
-    with pytest.raises(ValueError):
-        Tracker(runner=runner, min_update_interval=0)
+    with pytest.raises(InputError, match="min_update_interval must be an integer"):
+        Tracker(runner=runner, min_update_interval=0)  # a StepError, not ValueError (issue 23)
     # grayscale frames are accepted
     res = tr.init(f[:, :, 0], BOXES)
     _check_result(res, 0)

@@ -190,7 +190,9 @@ def check_settings(
         raise ParameterError(
             "smooth_frames", f"{{name}} must be at least 1 frame, got {smooth_frames}"
         )
-    if moving_threshold is not None and moving_threshold < 0:
+    if moving_threshold is not None and not (
+        moving_threshold >= 0 and math.isfinite(moving_threshold)
+    ):  # NaN compares False with everything: it would mean "never moving"
         raise ParameterError(
             "moving_threshold", f"{{name}} must be >= 0, got {moving_threshold}"
         )

@@ -128,6 +128,9 @@ def read_manifest(path: str | Path, defaults: Entry | None = None) -> list[Entry
         raise InputError(f"{p}: not a CSV manifest ({e})") from None
     if "video" not in fields:
         raise InputError(f"{p}: the manifest needs a header with a 'video' column")
+    twice = sorted({c for c in fields if fields.count(c) > 1})
+    if twice:  # csv.DictReader would silently keep the last one
+        raise InputError(f"{p}: column {twice[0]!r} appears more than once in the header")
     unknown = [c for c in fields if c not in COLUMNS]
     if unknown:
         raise InputError(

@@ -30,8 +30,10 @@ VIDEO_OUT_SUFFIXES = (".mp4", ".avi", ".mov", ".m4v", ".mkv")
 
 
 def max_threads() -> int:
-    """The largest ``--threads``: 4 x the CPU count (more threads only oversubscribe)."""
-    return 4 * (os.cpu_count() or 1)
+    """The largest ``--threads``: the library's bound (:func:`steptrack.tracker.max_threads`)."""
+    from ..tracker import max_threads as bound
+
+    return bound()
 
 
 @dataclass(frozen=True)

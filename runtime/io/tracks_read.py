@@ -48,6 +48,15 @@ def _num(text: str) -> float:
     return float(text)
 
 
+def _no_duplicate_rows(p: Path, keys: np.ndarray, frames: list[int], tids: list[str]) -> None:
+    """One row per (frame, target): a second one would silently replace the first."""
+    order = np.argsort(keys, kind="stable")
+    again = np.flatnonzero(keys[order][1:] == keys[order][:-1])
+    if len(again):
+        r = int(order[1:][again[0]])
+        raise InputError(f"{p}: frame {frames[r]}, target {tids[r]!r} has more than one row")
+
+
 def read_tracks(path: str | os.PathLike[str]) -> Tracks:
     """Read a tidy tracks CSV into arrays (frames sorted, targets in first-seen order).
 
@@ -105,6 +114,8 @@ def _read_tracks(p: Path) -> Tracks:
                 raise InputError(f"{p}:{lineno}: expected {len(head)} fields, got {len(fields)}")
             try:
                 frame_list.append(int(fields[0]))
+                if frame_list[-1] < 0:
+                    raise InputError(f"{p}:{lineno}: frame {frame_list[-1]} is negative")
                 buf_v.append([_num(v) for v in fields[2:7]] + [_num(v) for v in fields[nb:]])
                 buf_f.append([int(v or 0) for v in fields[7:nb]])
             except ValueError as e:
@@ -134,6 +145,7 @@ def _read_tracks(p: Path) -> Tracks:
     if n_rows:
         fi = np.array([fpos[fr] for fr in frame_list])
         ti = np.array([tpos[t] for t in tid_list])
+        _no_duplicate_rows(p, fi * nt + ti, frame_list, tid_list)
         boxes[fi, ti] = values[:, 0:4]
         box_score[fi, ti] = values[:, 4]
         flag_cols = base[7:]
