@@ -274,13 +274,13 @@ def _run_locked(entries: Sequence[Entry], options: BatchOptions, out: Path, summ
                 run_task: Any) -> BatchResult:
     from tqdm import tqdm
 
+    tasks = make_tasks(entries, out, options.formats, options.threads_per_worker)
+    rows, todo = plan(tasks, options.resume)
+    _claim(tasks, todo, entries, summary, options)  # before anything is written
     try:
         (out / STATE_DIR).mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"{out}: cannot make the output folder ({e.strerror})") from None
-    tasks = make_tasks(entries, out, options.formats, options.threads_per_worker)
-    rows, todo = plan(tasks, options.resume)
-    _claim(tasks, todo, entries, summary, options)
     # Every output was claimed above, under this batch's lock: each try of a task may
     # replace what this batch made (a killed worker's .partial), never anything else (the
     # track run's own claim still refuses a file that is not a steptrack output).
