@@ -14,6 +14,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -288,6 +290,26 @@ def _child_main(argv: list[str]) -> int:
 
         tracks.TracksWriter.__init__ = patched  # type: ignore[method-assign]
     return cli.main(rest)
+
+
+# -- a bound on hangs ------------------------------------------------------------------------
+
+
+@contextmanager
+def alarm_after(seconds: int) -> Iterator[None]:
+    """Raise TimeoutError in the main thread after ``seconds`` (a hang fails, not blocks;
+    SIGALRM also interrupts a blocking open() of a FIFO)."""
+
+    def boom(*_: object) -> None:
+        raise TimeoutError(f"hung for more than {seconds} s")
+
+    old = signal.signal(signal.SIGALRM, boom)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
 
 
 # -- a small disk ---------------------------------------------------------------------------

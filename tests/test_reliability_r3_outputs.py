@@ -12,7 +12,6 @@ a broken command would open blocks, so every case runs under an alarm.
 from __future__ import annotations
 
 import os
-import signal
 import stat
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import pytest
 import steptrack.bundle
 from steptrack import cli
 
-from .reliability_support import install_fakes, write_clip
+from .reliability_support import alarm_after, install_fakes, write_clip
 from .support import FLY_SLP
 
 CASES = ["user_file", "user_folder", "symlink", "fifo", "device"]
@@ -43,15 +42,8 @@ def clip(tmp_path_factory) -> Path:
 @pytest.fixture(autouse=True)
 def alarm():
     """A command that opens a FIFO for writing blocks: fail it instead of hanging."""
-
-    def boom(*_):
-        raise TimeoutError("the command blocked (it opened the FIFO?)")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(240)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+    with alarm_after(240):
+        yield
 
 
 def make_case(path: Path, case: str, folder_output: bool, inner: str = "speed.csv") -> None:

@@ -149,13 +149,13 @@ HANDSHAKE_TIMEOUT_S = 10.0
 HANDSHAKE_MAX_BYTES = 1 << 20
 
 
-def probe_scheduler(address: str, timeout: float = HANDSHAKE_TIMEOUT_S) -> None:
+def probe_scheduler(address: str, timeout: float | None = None) -> None:
     """Check that a ``tcp://`` address speaks Dask before ``distributed.Client`` meets it.
 
     A Dask scheduler sends its handshake as soon as a connection opens: an 8-byte length,
     then that many bytes. Anything else (an HTTP server waiting for a request, a server
     replying text, whose first bytes would read as an exabyte length) is refused in one
-    line within ``timeout`` seconds, before any allocation. Other schemes (tls://, ws://)
+    line within ``timeout`` seconds (default :data:`HANDSHAKE_TIMEOUT_S`), before any allocation. Other schemes (tls://, ws://)
     are left to ``distributed``.
 
     Raises:
@@ -164,6 +164,7 @@ def probe_scheduler(address: str, timeout: float = HANDSHAKE_TIMEOUT_S) -> None:
     import socket
     import struct
 
+    timeout = HANDSHAKE_TIMEOUT_S if timeout is None else timeout
     scheme, _, rest = address.rpartition("://")
     if scheme not in ("", "tcp"):
         return
