@@ -277,19 +277,20 @@ def test_d6_the_sweep_grid_is_bounded_for_any_target_size():
 # -- 7. train's prefetch thread ------------------------------------------------------------
 
 
-def test_d7_a_missing_labelled_image_fails_train_in_one_line(tiny, tmp_path):
-    pytest.importorskip("torch")
+def test_d7_a_missing_labelled_image_fails_train_in_one_line(run_dir, tiny, tmp_path):
     project = tmp_path / "openfield"
     shutil.copytree(OPENFIELD, project)
-    images = sorted((project / "labeled-data").rglob("img*.png"))
-    for img in images[: len(images) // 2]:  # half the labelled images gone
-        img.unlink()
+    test_side = {e["source"] for e in json.loads((run_dir / "split.json").read_text())["test"]}
+    for img in (project / "labeled-data").rglob("img*.png"):
+        if img.name not in test_side:  # validation still reads; the batch thread does not
+            img.unlink()
     r = subprocess.run([sys.executable, "-m", "steptrack.cli", "train", str(project), "--out",
                         str(tmp_path / "run"), "--config", str(tiny), "--max-steps", "3",
                         "--quiet"], capture_output=True, text=True, timeout=240, env=child_env())
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("steptrack")]
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+    assert "training batch of step 1: image not found" in lines[0], r.stderr
 
 
 def test_d7_prefetcher_errors_reach_the_main_thread():
