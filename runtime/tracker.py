@@ -149,8 +149,8 @@ class Tracker:
         proposer: Proposer | None = None,
     ) -> None:
         if threads is not None and not (is_int(threads) and 1 <= threads <= max_threads()):
-            raise ParameterError("threads", f"{{name}} must be an integer between 1 and "
-                                 f"{max_threads()} (4 x the CPUs), got {threads!r}")
+            raise ParameterError("threads", f"{{name}} must be an integer >= 1, got {threads!r} "
+                                 f"(and at most {max_threads()}: 4 x the CPUs)")
         if tau is not None and not (is_number(tau) and 0.0 < float(tau) < 1.0):
             raise ParameterError("tau", f"{{name}} must be between 0 and 1 (exclusive), got {tau!r}")
         if min_update_interval is not None and not (

@@ -1,4 +1,5 @@
-"""Shared fixtures: the real data in ../shared/data is required (CI fails loudly without it)."""
+"""Shared fixtures: the real data in ../shared/data is required (CI fails loudly without it);
+the fake tracker, a barcode clip and a hang alarm of the reliability tests."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from .reliability_support import alarm_after, install_fakes, write_clip
 from .support import FLY_SLP, FLY_VIDEO
 
 
@@ -23,3 +25,24 @@ def fly_labels(shared_data):
     import sleap_io as sio
 
     return sio.load_slp(str(FLY_SLP)).numpy()
+
+
+@pytest.fixture()
+def fake(monkeypatch, tmp_path):
+    """The fake bundles and tracker (tests.reliability_support); runs happen in tmp_path."""
+    made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
+    monkeypatch.chdir(tmp_path)
+    return made
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory) -> Path:
+    """30 barcode frames, MJPG in .avi."""
+    return write_clip(tmp_path_factory.mktemp("clip") / "clip.avi", 30)
+
+
+@pytest.fixture()
+def alarm():
+    """A hang (a blocked FIFO open, a thread that never answers) fails after 300 s."""
+    with alarm_after(300):
+        yield

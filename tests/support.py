@@ -12,6 +12,24 @@ FLY_VIDEO = DATA / "flies" / "20190128_113421.120s.mp4"
 FLY_SLP = DATA / "flies" / "20190128_113421.120s.predictions.slp"
 OPENFIELD = DATA / "openfield"
 
+#: A tiny network and optimiser for training tests (a 32-wide model, batches of 2).
+TINY = """
+[model]
+d_model = 32
+ffn_dim = 64
+tower_width = 16
+omra_map_width = 8
+gmsp_width = 16
+
+[optim]
+batch_size = 2
+val_samples = 2
+warmup_steps = 1
+log_every = 1
+checkpoint_every = 5
+threads = 1
+"""
+
 
 def fly_boxes_xywh(labels: np.ndarray, frame: int) -> np.ndarray:
     """Both flies' keypoint-extent boxes (the training box rule) as x, y, w, h."""

@@ -26,7 +26,6 @@ from .reliability_support import (
     barcode,
     barcode_frame,
     drop_packets,
-    install_fakes,
     write_clip,
 )
 
@@ -34,18 +33,7 @@ BOX = "10,20,30,24"
 BOX2 = "70,40,20,20"
 
 
-@pytest.fixture()
-def fake(monkeypatch, tmp_path):
-    """The fake bundles and tracker; runs happen in ``tmp_path``; the trackers made."""
-    made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
-    monkeypatch.chdir(tmp_path)
-    return made
-
-
-@pytest.fixture(scope="module")
-def clip(tmp_path_factory) -> Path:
-    """30 barcode frames, MJPG in .avi."""
-    return write_clip(tmp_path_factory.mktemp("clip") / "clip.avi", 30)
+# The fake tracker (`fake`) and the 30-frame clip (`clip`) are fixtures of conftest.py.
 
 
 def track(*args: object) -> int:

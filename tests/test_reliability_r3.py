@@ -21,45 +21,11 @@ import pytest
 from steptrack import cli
 from steptrack.errors import InputError, OutputError, StepError
 
-from .reliability_support import alarm_after, child_env, install_fakes, write_clip
-from .support import FLY_SLP, OPENFIELD
+from .reliability_support import child_env, write_clip
+from .support import FLY_SLP, OPENFIELD, TINY
 
 BOX = "10,20,30,24"
-TINY = """
-[model]
-d_model = 32
-ffn_dim = 64
-tower_width = 16
-omra_map_width = 8
-gmsp_width = 16
-
-[optim]
-batch_size = 2
-val_samples = 2
-warmup_steps = 1
-log_every = 1
-checkpoint_every = 5
-threads = 1
-"""
-
-
-@pytest.fixture()
-def fake(monkeypatch, tmp_path):
-    made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
-    monkeypatch.chdir(tmp_path)
-    return made
-
-
-@pytest.fixture(scope="module")
-def clip(tmp_path_factory) -> Path:
-    return write_clip(tmp_path_factory.mktemp("clip") / "clip.avi", 30)
-
-
-@pytest.fixture(autouse=True)
-def alarm():
-    """The defects include hangs: fail a hung test instead of hanging the suite."""
-    with alarm_after(300):
-        yield
+pytestmark = pytest.mark.usefixtures("alarm")  # the defects include hangs
 
 
 def one_line(capsys, rc: int) -> str:

@@ -15,27 +15,11 @@ import pytest
 from steptrack import cli
 from steptrack.errors import BundleError, InputError, ParameterError, StepError
 
-from .reliability_support import KEYPOINTS, alarm_after, fake_bundle, install_fakes, write_clip
+from .reliability_support import KEYPOINTS, fake_bundle, write_clip
 from .support import OPENFIELD
 from .test_reliability_r3 import BOX, one_line
 
-
-@pytest.fixture()
-def fake(monkeypatch, tmp_path):
-    made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
-    monkeypatch.chdir(tmp_path)
-    return made
-
-
-@pytest.fixture(scope="module")
-def clip(tmp_path_factory) -> Path:
-    return write_clip(tmp_path_factory.mktemp("clip") / "clip.avi", 30)
-
-
-@pytest.fixture(autouse=True)
-def alarm():
-    with alarm_after(300):
-        yield
+pytestmark = pytest.mark.usefixtures("alarm")
 
 
 # -- 9. track --resume on a finished output ------------------------------------------------

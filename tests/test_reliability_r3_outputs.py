@@ -6,7 +6,7 @@ command must exit 2 with one line naming that path, and leave it exactly as it w
 bytes, link target, listing). With ``--overwrite`` a steptrack output of the same kind is
 replaced (track, boxes, analyze here; eval in test_evaluate.py; train and export in
 test_reliability_r3.py). Refusals come before any work, so the inputs are tiny; a FIFO that
-a broken command would open blocks, so every case runs under an alarm.
+a broken command would open blocks, so every case runs under an alarm (conftest).
 """
 
 from __future__ import annotations
@@ -19,31 +19,13 @@ import pytest
 import steptrack.bundle
 from steptrack import cli
 
-from .reliability_support import alarm_after, install_fakes, write_clip
+from .reliability_support import write_clip
 from .support import FLY_SLP
 
 CASES = ["user_file", "user_folder", "symlink", "fifo", "device"]
 USER = b"the user's own bytes\n"
 REAL_LOAD = steptrack.bundle.load  # demo tracks with the shipped model
-
-
-@pytest.fixture()
-def fake(monkeypatch, tmp_path):
-    made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
-    monkeypatch.chdir(tmp_path)
-    return made
-
-
-@pytest.fixture(scope="module")
-def clip(tmp_path_factory) -> Path:
-    return write_clip(tmp_path_factory.mktemp("clip") / "clip.avi", 12)
-
-
-@pytest.fixture(autouse=True)
-def alarm():
-    """A command that opens a FIFO for writing blocks: fail it instead of hanging."""
-    with alarm_after(240):
-        yield
+pytestmark = pytest.mark.usefixtures("alarm")  # a FIFO opened for writing blocks
 
 
 def make_case(path: Path, case: str, folder_output: bool, inner: str = "speed.csv") -> None:
@@ -172,7 +154,7 @@ def test_track_overwrite_replaces_only_its_own_output(fake, clip, tmp_path, caps
     assert cli.main(base) == 2  # exists: refused without --overwrite
     assert "pass --overwrite" in capsys.readouterr().err and out.read_bytes() == first
     assert cli.main([*base, "--overwrite"]) == 0
-    assert out.read_bytes() != first and len(out.read_text().splitlines()) == 13
+    assert out.read_bytes() != first and len(out.read_text().splitlines()) == 31  # 30 frames
     # A CSV without its run record is not provably ours: --overwrite refuses it too.
     (tmp_path / "t.csv.run.json").unlink()
     kept = out.read_bytes()

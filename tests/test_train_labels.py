@@ -9,26 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from .support import DATA, FLY_SLP, OPENFIELD, ROOT
+from .support import DATA, FLY_SLP, OPENFIELD, ROOT, TINY
 
 torch = pytest.importorskip("torch")
-
-TINY = """
-[model]
-d_model = 32
-ffn_dim = 64
-tower_width = 16
-omra_map_width = 8
-gmsp_width = 16
-
-[optim]
-batch_size = 2
-val_samples = 2
-warmup_steps = 1
-log_every = 1
-checkpoint_every = 5
-threads = 1
-"""
 
 
 def _tiny(tmp_path: Path, extra: str = "") -> Path:
