@@ -78,7 +78,8 @@ def test_kill_at_a_random_frame_then_resume_is_byte_identical(seed, clip, refere
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == N
     cap.release()
     left = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".fake"))
-    assert left == ["d.csv", "o.avi", "t.csv"]  # no temp, lock or run record left
+    assert left == ["d.csv", "o.avi", "t.csv", "t.csv.run.json"]  # no temp, lock or .partial
+    # record left; the finished CSV keeps its run record (issue 23)
 
 
 # -- 3. two runs on one output ---------------------------------------------------------------
@@ -171,4 +172,6 @@ def test_d6_a_full_disk_is_a_one_line_error_and_no_final_file(kind, clip, small_
     assert final_path.exists()
     tracks = final_path if kind == "tracks_csv" else tmp_path / "t.csv"
     assert read_tracks(tracks).frames.tolist() == list(range(N))
-    assert not list(tmp_path.glob("t.csv.*")) and not list(small_disk.glob(".*"))
+    assert [p.name for p in final_path.parent.glob("t.csv.*")] == (  # only its run record
+        ["t.csv.run.json"] if kind == "tracks_csv" else [])
+    assert not list(tmp_path.glob("t.csv.partial*")) and not list(small_disk.glob(".*"))

@@ -251,6 +251,7 @@ def run(
         with ExitStack() as locks:
             for _, p in job.outputs.finals():
                 locks.enter_context(OutputLock(p))
+            job.outputs.claim(bool(getattr(args, "overwrite", False)), job.resume)
             todo = resolve_resume(job, reader)
             if todo is None:
                 return 0

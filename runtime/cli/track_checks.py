@@ -59,6 +59,16 @@ class Outputs:
             out.append(("overlay video (.avi fallback)", self.overlay.with_suffix(".avi")))
         return out + ([("tracks CSV's frame record", self.frames)] if self.frames else [])
 
+    def claim(self, overwrite: bool, resume: bool) -> None:
+        """The output rule (:func:`steptrack.io.outputs.claim_tracks_outputs`), checked under
+        the run's locks (so a live run on them is named by its lock, not by its .partial).
+
+        Raises:
+            OutputError: an existing output this run may not replace.
+        """
+        claim_tracks_outputs(self.tracks, self.extras(), partial_path(self.tracks),
+                             record_path(self.tracks), overwrite, resume)
+
     def every_path(self) -> list[tuple[str, Path]]:
         """The final outputs, then every file a run writes beside them."""
         finals = self.finals()
@@ -204,8 +214,6 @@ def check_outputs(
         raise InputError(f"{o.overlay}: overlay video must end in {', '.join(VIDEO_OUT_SUFFIXES)}")
     for what, p in o.finals():
         check_writable(p, what)
-    claim_tracks_outputs(o.tracks, o.extras(), partial_path(o.tracks), record_path(o.tracks),
-                         bool(getattr(args, "overwrite", False)), bool(args.resume))
     return o
 
 

@@ -102,7 +102,11 @@ def read_done_record(tracks: str | Path) -> dict | None:
 
 
 def _tracks_proof(p: Path) -> bool:
-    return _first_line(p).startswith(TRACKS_HEADER_START) and read_done_record(p) is not None
+    """The tracks header, and the run record of a finished run (``<out>.run.json``) or of one
+    whose DLC / SLEAP files are still to write (``<out>.partial.json``, as named by
+    :func:`steptrack.cli.track_record.record_path`)."""
+    recorded = read_done_record(p) is not None or Path(f"{p}.partial.json").is_file()
+    return recorded and _first_line(p).startswith(TRACKS_HEADER_START)
 
 
 def _train_run_proof(p: Path) -> bool:
@@ -228,8 +232,14 @@ def claim_tracks_outputs(tracks: Path, extras: list[tuple[str, Path]], partial: 
     rec = read_done_record(tracks) if os.path.lexists(tracks) else None
     listed = [os.path.abspath(p) for p in (rec or {}).get("outputs", []) if isinstance(p, str)]
     claim_output(tracks, TRACKS, ok, "tracks CSV")
+    # A finished CSV whose extras failed (a full disk): --resume writes them, under the same
+    # record (checked next), as the run that claimed these paths.
+    pending = resume and os.path.lexists(tracks) and partial_record.is_file()
     for what, p in extras:
-        claim_output(p, of_run(lambda: listed, what), ok, what)
+        if pending:
+            check_special(p, what)
+        else:
+            claim_output(p, of_run(lambda: listed, what), ok, what)
     check_special(partial, "tracks CSV's .partial")
     if resume or not os.path.lexists(partial):
         return
