@@ -52,7 +52,7 @@ def test_d11_a_duplicate_manifest_column_is_refused(tmp_path):
 
     a, b = write_clip(tmp_path / "a.avi", 2), write_clip(tmp_path / "b.avi", 2)
     m = tmp_path / "m.csv"
-    m.write_text(f"video,video,targets\n{a},{b},1\n")
+    m.write_text(f"video,video,init,targets\n{a},{b},auto,1\n")  # valid but for the column
     with pytest.raises(InputError, match="'video' appears more than once"):
         load_entries(m)
 
