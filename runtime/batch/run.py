@@ -262,7 +262,13 @@ def _claim(tasks: Sequence[Task], todo: Sequence[Task], entries: Sequence[Entry]
             if os.path.abspath(p) in inputs:
                 raise InputError(f"{p}: the output of {t.video} would overwrite the input "
                                  f"video {p}; give another --out")
-    claim_output(summary, SUMMARY, options.overwrite or options.resume, "batch summary")
+    try:
+        claim_output(summary, SUMMARY, options.overwrite or options.resume, "batch summary")
+    except OutputError as e:
+        if "pass --overwrite" not in str(e):
+            raise
+        raise OutputError(f"{summary.parent} holds an earlier batch: pass --resume to continue "
+                          "it or --overwrite to track it again, or give another --out") from None
     for t in todo:
         extras = [("output", p) for p in t.outputs()[1:]]
         if t.formats.overlay:
