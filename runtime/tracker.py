@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .bundle import Bundle
+from .checks import is_number, validate_boxes
 from .drift import refuse_drift
 from .errors import InputError
 from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
@@ -127,24 +128,6 @@ def _validate_frame(frame: Any) -> np.ndarray:
     if frame.ndim != 3 or frame.shape[2] != 3:
         raise InputError(f"frame must be HxWx3 (BGR), got shape {frame.shape}")
     return frame
-
-
-def validate_boxes(boxes_xywh: Any, width: int, height: int) -> np.ndarray:
-    """(N, 4) float boxes with positive size that overlap the frame, else InputError."""
-    b = np.asarray(boxes_xywh, dtype=np.float64)
-    if b.ndim == 1:
-        b = b[None]
-    if b.ndim != 2 or b.shape[1] != 4 or len(b) == 0:
-        raise InputError(f"boxes must be (N, 4) x,y,w,h, got shape {b.shape}")
-    for x, y, w, h in b:
-        if not np.all(np.isfinite([x, y, w, h])) or w <= 0 or h <= 0:
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} must have a positive width and height")
-        if x >= width or y >= height or x + w <= 0 or y + h <= 0:
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} lies outside the {width}x{height} frame")
-        if w > 2 * width or h > 2 * height:
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} is larger than twice the "
-                             f"{width}x{height} frame")
-    return b
 
 
 class Tracker:
@@ -414,7 +397,7 @@ class Tracker:
         """
         if self._size is None:
             raise InputError("Tracker.rescale() called before init()")
-        if int(width) < 1 or int(height) < 1:
+        if not (is_number(width) and is_number(height)) or int(width) < 1 or int(height) < 1:
             raise InputError(f"frame size must be positive, got {width}x{height}")
         ratio = size_ratio((self._size[1], self._size[0]), (int(width), int(height)))
         self.states = [rescale_state(st, ratio) for st in self.states]

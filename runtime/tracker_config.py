@@ -17,20 +17,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-import os
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .checks import max_threads
 from .errors import BundleError, ParameterError
 
 __all__ = ["Setting", "TrackerConfig", "check_block", "max_threads", "recorded_pcutoff",
            "settings"]
-
-
-def max_threads() -> int:
-    """The largest thread count: 4 x the CPU count (more threads only oversubscribe)."""
-    return 4 * (os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)

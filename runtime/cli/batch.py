@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 
 from ..errors import InputError
-from .common import log_level
+from .common import add_overwrite, log_level
 
 log = logging.getLogger("steptrack.batch")
 
@@ -67,6 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--static-camera", action="store_true",
         help="the cameras do not move: lost targets are looked for on background blobs first",
     )  # fmt: skip
+    add_overwrite(parser, "outputs in --out (each video's, and summary.csv)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -131,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         formats=Formats(dlc=args.dlc, slp=args.slp, overlay=args.video_out),
         static_camera=args.static_camera,
         quiet=args.quiet,
+        overwrite=args.overwrite,
     )
     result = run_batch(entries, options)
     done, failed, skipped = (result.count(s) for s in ("done", "failed", "skipped"))

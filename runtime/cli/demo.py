@@ -1,4 +1,4 @@
-"""``steptrack demo [--out DIR] [--quiet]``: track the bundled sample clip.
+"""``steptrack demo [--out DIR] [--resume] [--overwrite] [--quiet]``: track the bundled sample clip.
 
 The clip (150 frames of two flies, see ``steptrack/data/README.md``) is tracked from its
 boxes file with the default bundle by the job ``steptrack track`` runs
@@ -11,10 +11,9 @@ from __future__ import annotations
 import argparse
 from contextlib import ExitStack
 from importlib import resources
-from pathlib import Path
 
-from ..errors import InputError
-from .common import log_level
+from ..io.outputs import claim_container
+from .common import add_overwrite, log_level
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,25 +21,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", metavar="DIR", default=".", help="output folder (created; default: here)"
     )
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted demo (as `steptrack track --resume`)")
+    add_overwrite(parser, "demo.tracks.csv and demo.overlay.mp4 of an earlier demo")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
 def run(args: argparse.Namespace) -> int:
     """Track the sample clip into ``--out``; returns the exit status of the run."""
     from ..data import DEMO_BOXES, DEMO_VIDEO
+    from ..job import TrackJob, run
 
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot create output folder {out}: {e.strerror}") from None
+    out = claim_container(args.out)
     data = resources.files("steptrack.data")
     with ExitStack() as stack:
         video = stack.enter_context(resources.as_file(data / DEMO_VIDEO))
         boxes = stack.enter_context(resources.as_file(data / DEMO_BOXES))
-        from ..job import TrackJob, run
-
         log_level(bool(args.quiet))
         run(TrackJob(video, boxes, out=out / "demo.tracks.csv",
-                     video_out=out / "demo.overlay.mp4", quiet=bool(args.quiet)))
+                     video_out=out / "demo.overlay.mp4", quiet=bool(args.quiet),
+                     resume=bool(args.resume), overwrite=bool(args.overwrite)))
         return 0

@@ -43,7 +43,8 @@ def job_from_args(args: argparse.Namespace) -> TrackJob:
         model=args.model or DEFAULT_MODEL, precision=args.precision, out=args.out,
         dlc=args.dlc, slp=args.slp, video_out=args.video_out, start_frame=args.start_frame,
         max_frames=args.max_frames, reinit=args.reinit, static_camera=bool(args.static_camera),
-        resume=bool(args.resume), quiet=bool(args.quiet), settings=settings,
+        resume=bool(args.resume), overwrite=bool(args.overwrite), quiet=bool(args.quiet),
+        settings=settings,
     )  # fmt: skip
 
 

@@ -11,6 +11,7 @@ import argparse
 from ..bundle import DEFAULT_MODEL
 from ..job.execute import OVERLAY_PCUTOFF
 from ..tracker_config import settings
+from .common import add_overwrite
 
 
 def option(name: str) -> str:
@@ -95,4 +96,5 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="continue an interrupted run from <out>.partial (replays finished frames); "
         "refused when the video, model, boxes or an option differ from that run's",
     )
+    add_overwrite(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")

@@ -21,6 +21,7 @@ import numpy as np
 from ..errors import InputError, ParameterError
 from ..io.atomic import lock_path
 from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file
+from ..io.outputs import claim_tracks_outputs, done_record_path
 from ..io.tracks import partial_path
 from .record import record_path
 from .request import TrackJob
@@ -44,6 +45,23 @@ class Outputs:
                  ("SLEAP output", self.slp), ("overlay video", self.overlay)]
         return [(w, p) for w, p in named if p is not None]
 
+    def extras(self) -> list[tuple[str, Path]]:
+        """(what, path) of every file made with the tracks CSV (the overlay's .avi fallback too)."""
+        out = self.finals()[1:]
+        if self.overlay is not None and self.overlay.suffix.lower() != ".avi":
+            out.append(("overlay video (.avi fallback)", self.overlay.with_suffix(".avi")))
+        return out + ([("tracks CSV's frame record", self.frames)] if self.frames else [])
+
+    def claim(self, overwrite: bool, resume: bool) -> None:
+        """The output rule (:func:`steptrack.io.outputs.claim_tracks_outputs`), checked under
+        the run's locks (so a live run on them is named by its lock, not by its .partial).
+
+        Raises:
+            OutputError: an existing output this run may not replace.
+        """
+        claim_tracks_outputs(self.tracks, self.extras(), partial_path(self.tracks),
+                             record_path(self.tracks), overwrite, resume)
+
     def every_path(self) -> list[tuple[str, Path]]:
         """The final outputs, then every file a run writes beside them."""
         finals = self.finals()
@@ -51,6 +69,7 @@ class Outputs:
         return finals + [
             ("tracks CSV's .partial", partial_path(self.tracks)),
             ("tracks CSV's run record", record_path(self.tracks)),
+            ("finished tracks CSV's run record", done_record_path(self.tracks)),
             *beside,
         ] + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
 

@@ -29,7 +29,7 @@ from ..pipeline import RunStats, Sink, SteppingTracker
 from .checks import given_boxes, resolve_start_frame
 from .outputs import write_extras, write_sources
 from .plan import Plan, build_plan, resolve_resume
-from .record import record_path
+from .record import finish_record, record_path
 from .request import RunSummary, TrackJob
 
 if TYPE_CHECKING:  # onnxruntime loads when a tracker is made, not on import
@@ -95,6 +95,7 @@ def run(job: TrackJob, runners: RunnerCache | None = None) -> RunSummary:
         with ExitStack() as locks:
             for _, p in plan.outputs.finals():
                 locks.enter_context(OutputLock(p))
+            plan.outputs.claim(job.overwrite, job.resume)  # the output rule, under the locks
             todo = resolve_resume(plan, reader)
             if todo is None:
                 return RunSummary(plan.outputs.tracks, status="complete",
@@ -116,7 +117,7 @@ def execute(plan: Plan, reader: VideoReader, tracker: SteppingTracker) -> RunSum
         log.info("%s is complete; writing the rest of the outputs", out.tracks)
         write_sources(out, reader)
         written = write_extras(out, plan.bundle, plan.video, plan.reserved)
-        record.unlink(missing_ok=True)
+        finish_record(out.tracks, [p for _, p in out.extras()], plan.record, job.max_frames)
         log.info("wrote %s", ", ".join(map(str, written)))
         return RunSummary(out.tracks, tuple(written), "extras", targets=len(plan.targets))
     fresh = plan.resume_after is None
@@ -173,7 +174,7 @@ def execute(plan: Plan, reader: VideoReader, tracker: SteppingTracker) -> RunSum
     written = [out.tracks] + ([out.frames] if out.frames is not None else [])
     if out.dlc is not None or out.slp is not None:
         written += write_extras(out, plan.bundle, plan.video, plan.reserved)
-    record.unlink(missing_ok=True)
+    finish_record(out.tracks, [p for _, p in out.extras()], plan.record, job.max_frames)
     if overlay is not None:
         written.append(overlay.path)
     summary = _summary(out.tracks, written, len(plan.targets), stats)

@@ -24,7 +24,7 @@ from ..io.tracks import partial_path
 from ..io.video import VideoReader
 from ..tracker_config import TrackerConfig
 from .checks import Outputs, check_boxes, check_outputs, check_partial, input_paths, load_reinit
-from .record import check_record, make_record, record_path, recorded
+from .record import check_done_record, check_record, make_record, record_path, recorded
 from .request import TrackJob
 
 __all__ = ["Plan", "build_plan", "resolve_resume"]
@@ -145,6 +145,7 @@ def _check_finished(plan: Plan) -> None:
     from ..io.tracks_read import read_tracks
 
     out = plan.outputs
+    check_done_record(out.tracks, plan.record, plan.job.max_frames, recorded(plan))
     t = read_tracks(out.tracks)
     if t.keypoint_names != tuple(plan.bundle.spec.keypoints) or t.target_ids != list(
         plan.targets

@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError, ParameterError
+from ..io import jsonsafe
+from ..io.outputs import done_record_path, read_done_record
 from ..io.tracks import partial_path
 
 RECORD_VERSION = 3  # 2: records --static-camera; 3: every tracker setting under "tracker"
@@ -102,7 +104,7 @@ def _plain(v: Any) -> Any:
 def read_record(path: Path) -> dict[str, Any] | None:
     """A run record, or None when there is none."""
     try:
-        d = json.loads(path.read_text(encoding="utf-8"))
+        d = jsonsafe.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -183,3 +185,36 @@ def check_record(tracks: Path, record: Mapping[str, Any], subject: Path,
     if diff is not None:
         raise InputError(f"{subject}: was made with {diff}; use the same inputs and options "
                          "or drop --resume")
+
+
+def finish_record(tracks: Path, outputs: Sequence[Path], record: Mapping[str, Any],
+                  max_frames: int | None) -> None:
+    """Keep the run record of a finished CSV as ``<out>.run.json`` (with the outputs it
+    made and ``--max-frames``): what ``--resume`` and ``--overwrite`` check later. Then
+    the ``.partial`` record goes."""
+    from ..io.atomic import write_text
+
+    done = {**record, "max_frames": max_frames,
+            "outputs": [os.path.abspath(p) for p in outputs if os.path.lexists(p)]}
+    write_text(done_record_path(tracks), json.dumps(done, indent=1) + "\n")
+    record_path(tracks).unlink(missing_ok=True)
+
+
+def check_done_record(tracks: Path, record: Mapping[str, Any], max_frames: int | None,
+                      params: Mapping[str, str]) -> None:
+    """``--resume`` on a finished CSV: its kept run record matches this run, else one line."""
+    old = read_done_record(tracks)
+    if old is None:
+        raise InputError(f"{tracks}: a finished CSV without its run record "
+                         f"({done_record_path(tracks).name}), so it cannot be checked against "
+                         "this run; drop --resume (and pass --overwrite) to track again")
+    hint = "use the same inputs and options, or drop --resume and pass --overwrite to track again"
+    try:
+        diff = record_difference(old, record, params)
+    except ParameterError as e:
+        raise ParameterError(e.parameter, f"{tracks}: is complete but {e.template}; {hint}"
+                             ) from None
+    if diff is None and old.get("max_frames") != max_frames:
+        diff = f"--max-frames {_show(old.get('max_frames'))}; this run --max-frames {_show(max_frames)}"
+    if diff is not None:
+        raise InputError(f"{tracks}: is complete but was made with {diff}; {hint}")

@@ -45,6 +45,8 @@ class TrackJob:
         reinit: a reinit file (restart targets from new boxes on later frames).
         static_camera: look for a lost target on a background model's foreground first.
         resume: continue the ``.partial`` of an interrupted run with the same record.
+        overwrite: replace existing outputs that are steptrack outputs of the same kind
+            (:mod:`steptrack.io.outputs`); without it an existing output is refused.
         quiet: no progress bar.
         settings: :class:`~steptrack.TrackerConfig` settings over the bundle's (``tau``...).
     """
@@ -64,6 +66,7 @@ class TrackJob:
     reinit: Path | None = None
     static_camera: bool = False
     resume: bool = False
+    overwrite: bool = False
     quiet: bool = False
     settings: Mapping[str, Any] = field(default_factory=dict)
 
