@@ -53,7 +53,7 @@ class OptimConfig:
     checkpoint_every: int = 100
     photometric: bool = True
     threads: int = 0  # 0: torch default
-    bf16_backbone: bool = True  # frozen-trunk forward under bf16 autocast (AVX-512 BF16 / AMX)
+    bf16_backbone: bool = True  # frozen-trunk bf16 autocast, where native (AVX-512 BF16 / AMX, GPU)
     init_from: str = ""  # checkpoint .pt, run folder or bundle to start from (shape-matched)
     time_budget_s: float = 0.0  # >0: stop after this many seconds of training, keep best.pt
     train_keypoints_only: bool = False  # freeze the box/memory path (needs kp_trunk = "own")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import re
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,6 +44,19 @@ log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------ data
+def native_bf16(device: torch.device) -> bool:
+    """Whether bf16 autocast is native on ``device``: a CUDA GPU with bf16, or a CPU with
+    AVX-512 BF16 / AMX. Elsewhere it is emulated, and the frozen trunk ran 8x slower under
+    it than in fp32 (measured on an AVX2-only EPYC), so ``bf16_backbone`` is not applied."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    try:
+        flags = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    return bool(re.search(r"\b(avx512_bf16|amx_bf16)\b", flags))
+
+
 def split_for(cfg: TrainConfig, data: PoseData, seed: int = 0) -> Split:
     """The train/test split of a config: its split.json, else its ``val_every`` or frame
     ranges (:func:`steptrack.export.autoconfig.split_from_rules`)."""
@@ -253,7 +267,9 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
         init_weights(net, init_src)
     if cfg.optim.train_keypoints_only:
         log.info("training the keypoint branch only: %d parameters", freeze_box_path(net))
-    net.bf16_backbone = cfg.optim.bf16_backbone
+    net.bf16_backbone = cfg.optim.bf16_backbone and native_bf16(dev)
+    if cfg.optim.bf16_backbone and not net.bf16_backbone:
+        log.info("bf16 trunk off: %s computes bf16 only by emulation (slower than fp32)", dev)
     opt = make_optimizer(net, cfg)
     step, best = 0, -1.0
     metrics = out / "metrics.jsonl"

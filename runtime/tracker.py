@@ -21,7 +21,7 @@ import numpy as np
 from .bundle import Bundle
 from .checks import is_number, validate_boxes
 from .drift import refuse_drift
-from .errors import InputError
+from .errors import InputError, ParameterError
 from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
 from .reacquire import (
     SearchPlan,
@@ -141,7 +141,7 @@ class Tracker:
 
     def __init__(
         self,
-        runner: Runner | Bundle,
+        runner: Runner | Bundle | None = None,
         config: TrackerConfig | None = None,
         proposer: Proposer | None = None,
         *,
@@ -156,6 +156,8 @@ class Tracker:
         Raises:
             ParameterError: a setting out of its range, or an unknown one.
         """
+        if runner is None:
+            raise ParameterError("runner", "Tracker needs a bundle or a runner ({name})")
         spec = runner.spec
         config = (config.replace(**options) if config is not None
                   else TrackerConfig.from_spec(spec, **options))

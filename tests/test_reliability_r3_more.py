@@ -149,20 +149,20 @@ def test_d15_api_errors_are_step_errors():
     from steptrack.spec import ModelSpec
     from steptrack.tracker import Tracker
 
+    class Runner:
+        spec = ModelSpec(name="r", keypoints=KEYPOINTS, skeleton=((0, 1),))
+
     with pytest.raises(ParameterError, match="threads"):
-        Tracker(threads=1000 + max_threads())
+        Tracker(Runner(), threads=1000 + max_threads())  # type: ignore[arg-type]
     for bad in (0, 1.7):
         with pytest.raises(ParameterError, match="min_update_interval"):
-            Tracker(min_update_interval=bad)
+            Tracker(Runner(), min_update_interval=bad)  # type: ignore[arg-type]
     with pytest.raises(ParameterError, match="bundle or a runner"):
-        Tracker()
+        Tracker()  # type: ignore[call-arg]
     with pytest.raises(InputError, match="numbers"):
         validate_boxes([[1, 2, 3, 4], [1, 2]], 100, 100)
     with pytest.raises(BundleError, match="None"):
         load(None)  # type: ignore[arg-type]
-
-    class Runner:
-        spec = ModelSpec(name="r", keypoints=KEYPOINTS, skeleton=((0, 1),))
 
     tr = Tracker(runner=Runner())  # type: ignore[arg-type]
     tr._size = (96, 128)  # as after init()

@@ -190,10 +190,10 @@ def test_analyze_overwrite_replaces_its_files_and_keeps_the_users(fake, clip, tm
 
 
 def test_demo_passes_overwrite_and_resume_to_track(monkeypatch, tmp_path):
-    import steptrack.cli.demo as demo
+    import steptrack.job
 
-    seen = []
-    monkeypatch.setattr(demo.track, "run", lambda args: seen.append(args) or 0)
+    seen = []  # the TrackJob demo runs
+    monkeypatch.setattr(steptrack.job, "run", lambda job: seen.append(job))
     assert cli.main(["demo", "--out", str(tmp_path), "--overwrite", "--resume"]) == 0
     assert seen[0].overwrite and seen[0].resume
     assert cli.main(["demo", "--out", str(tmp_path)]) == 0
