@@ -34,3 +34,13 @@ def test_soak_samples_rss(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(out.read_text())["soak"]
     assert s["frames"] == 60 and s["samples"] and s["rss_mb_max"] >= s["rss_mb_after_warmup"] > 0
+
+
+def test_the_docs_latency_table_is_the_results_file():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    page = (root / "docs" / "live.md").read_text(encoding="utf-8")
+    table = page.split("<!-- latency_quiet.md -->\n", 1)[1].split("\n<!-- /latency_quiet.md -->")[0]
+    results = (root / "benchmarks" / "results" / "latency_quiet.md").read_text(encoding="utf-8")
+    assert table.strip() == results.strip()
