@@ -12,12 +12,11 @@ memory graph produces. Keys this module does not know are left to
 from __future__ import annotations
 
 import json
-import math
-import numbers
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
+from .checks import is_int, is_number
 from .errors import BundleError
 from .io import jsonsafe
 
@@ -40,22 +39,14 @@ def _where(path: str) -> str:
     return f"model.json: {path}"
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
-
-
 def _check_int(v: Any, path: str, minimum: int = 1) -> None:
-    if not _is_int(v) or v < minimum:
+    if not is_int(v) or v < minimum:
         raise BundleError(f"{_where(path)} must be an integer >= {minimum}, got {v!r}")
 
 
 def _check_number(v: Any, path: str, low: float | None = None, low_ok: bool = True,
                   high: float | None = None, high_ok: bool = True) -> None:
-    ok = _is_number(v)
+    ok = is_number(v)
     if ok and low is not None:
         ok = v >= low if low_ok else v > low
     if ok and high is not None:
@@ -79,7 +70,7 @@ def _check_pairs(v: Any, path: str, k: int) -> None:
         raise BundleError(f"{_where(path)} must be a list of [a, b] keypoint index pairs, "
                           f"got {v!r}")
     for n, e in enumerate(v):
-        if (not isinstance(e, list) or len(e) != 2 or not all(_is_int(i) for i in e)
+        if (not isinstance(e, list) or len(e) != 2 or not all(is_int(i) for i in e)
                 or not all(0 <= i < k for i in e)):
             raise BundleError(f"{_where(path)}[{n}] must be two keypoint indices in 0..{k - 1}, "
                               f"got {e!r}")
@@ -97,7 +88,7 @@ def _check_geometry(g: Mapping[str, Any], path: str) -> None:
         _check_str(g["kp_decoder"], f"{path}kp_decoder")
     crop: Any = g.get("crop_size")
     stride: Any = g.get("stride")
-    if _is_int(crop) and _is_int(stride) and crop % stride:
+    if is_int(crop) and is_int(stride) and crop % stride:
         raise BundleError(f"{_where(path + 'crop_size')} {crop} is not a multiple of "
                           f"stride {stride}")
 
@@ -246,7 +237,7 @@ class GraphIO(Protocol):
 
 
 def _shapes(nodes: Sequence[_NodeArg]) -> dict[str, list[int | None]]:
-    return {n.name: [d if _is_int(d) else None for d in (n.shape or [])] for n in nodes}
+    return {n.name: [d if is_int(d) else None for d in (n.shape or [])] for n in nodes}
 
 
 def check_graphs(spec: Any, memory: GraphIO, frame: GraphIO, where: str = "bundle") -> None:

@@ -21,7 +21,7 @@ from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .checks import max_threads
+from .checks import is_int, max_threads
 from .errors import BundleError, ParameterError
 
 __all__ = ["Setting", "TrackerConfig", "check_block", "max_threads", "recorded_pcutoff",
@@ -62,8 +62,7 @@ class Setting:
             if not isinstance(value, bool):
                 raise ParameterError(name, f"{{name}} must be true or false, got {value!r}")
             return value
-        integral = isinstance(value, numbers.Integral) and not isinstance(value, bool)
-        if self.kind is int and not integral:
+        if self.kind is int and not is_int(value):
             raise ParameterError(name, f"{{name}} must be an integer, got {value!r}")
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ParameterError(name, f"{{name}} must be a number, got {value!r}")
