@@ -72,8 +72,22 @@ def serve_rtsp(port: int, start: int, folder) -> subprocess.Popen:
         subprocess.run([ffmpeg(), "-hide_banner", "-loglevel", "error", "-y", "-ss",
                         f"{start / 25:.2f}", "-i", str(CLIP), "-c:v", "ffv1", "-pix_fmt",
                         "yuv420p", str(clip)], check=True, timeout=120)  # fmt: skip
-    return subprocess.Popen([SYSTEM_PYTHON, str(HERE / "rtsp_server.py"), str(clip.resolve()),
-                             str(port)], stdout=subprocess.DEVNULL)  # fmt: skip
+    server = subprocess.Popen([SYSTEM_PYTHON, str(HERE / "rtsp_server.py"), str(clip.resolve()),
+                               str(port)], stdout=subprocess.DEVNULL)  # fmt: skip
+    wait_listening(port, server)
+    return server
+
+
+def wait_listening(port: int, server: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Block until the server accepts TCP connections: gst's python needs seconds to start on a
+    loaded machine, and live (rightly) refuses a source that does not open at the start."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and server.poll() is None:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise AssertionError(f"the RTSP server on port {port} did not start")
 
 
 SYSTEM_PYTHON = "/usr/bin/python3"
