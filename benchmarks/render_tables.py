@@ -118,10 +118,69 @@ def history_table(results: Path) -> str:
                    "STEP* PDJ@0.05"], rows)
 
 
+def _stems(results: Path, pattern: str) -> list[tuple[str, dict]]:
+    """(file stem, JSON) of every result file matching ``pattern``, by name."""
+    return [(p.stem, json.loads(p.read_text())) for p in sorted(results.glob(pattern))]
+
+
+def compare_table(results: Path) -> str:
+    """Bundle against bundle: every compare_*.json of benchmarks/compare_bundles.py."""
+    rows = _stems(results, "compare_*.json")
+    out = ["| comparison | targets | old FPS | new FPS | new/old (wall) | new/old (CPU time) "
+           "| load avg |", "|---|---|---|---|---|---|---|"]
+    for stem, d in rows:
+        load = d.get("loadavg_start")
+        for n, t in d["targets"].items():
+            cpu = t.get("cpu_ratio_new_over_old")
+            out.append(f"| `{stem}`: {Path(d['old']).name} -> {Path(d['new']).name} | {n} | "
+                       f"{t['fps_old']:.1f} | {t['fps_new']:.1f} | {t['ratio_new_over_old']:.3f} | "
+                       + (f"{cpu:.3f}" if cpu else "-") + " | "
+                       + (f"{load[0]:.1f}" if load else "-") + " |")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def roofline_table(results: Path) -> str:
+    """FLOPs per call, achieved GFLOP/s and the CPU's peak: roofline_*.json."""
+    out: list[str] = []
+    rows = _stems(results, "roofline_*.json")
+    for stem, d in rows:
+        out += [f"`{stem}` ({d['model']}): {d['cores']} cores x {d['clock_mhz']:.0f} MHz x "
+                f"{d['flops_per_cycle_per_core']} FLOP/cycle = **{d['peak_gflops']:.0f} GFLOP/s** "
+                f"fp32 peak; NumPy sgemm reached {d['numpy_sgemm_gflops']:.0f} GFLOP/s.", "",
+                "| graph | targets | GFLOP/call | ms/call | GFLOP/s | share of peak |",
+                "|---|---|---|---|---|---|"]
+        for r in d["graphs"]:
+            share = r.get("share_of_peak")
+            out.append(f"| {r['graph']} | {r['targets']} | {r['gflop_per_call']:.3f} | "
+                       f"{r['ms_per_call']:.2f} | {r['gflops_per_s']:.1f} | "
+                       + (f"{100 * share:.0f}%" if share else "-") + " |")
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def profile_table(results: Path) -> str:
+    """Frame-graph time by op and session options: graph_profile_*.json."""
+    out: list[str] = []
+    rows = _stems(results, "graph_profile_*.json")
+    for stem, d in rows:
+        prof = d["profile"]
+        out += [f"`{stem}` ({d['model']}, {d['targets']} target, {d['threads']} threads): "
+                f"{prof['node_ms_per_call']:.2f} ms of node time per call.", "",
+                "| op | ms/call | share |", "|---|---|---|"]
+        out += [f"| {op} | {r['ms']:.2f} | {100 * r['share']:.1f}% |"
+                for op, r in list(prof["by_op"].items())[:8]]
+        out += ["", "| session options | ms/call | x shipped |", "|---|---|---|"]
+        out += [f"| {k} | {r['ms']:.2f} | {r['ratio']:.3f} |"
+                for k, r in d["session_options"].items()]
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
 def tables() -> dict[str, Callable[[Path], str]]:
     """Every table a page can hold, by the name in its marker."""
     return {"models": models_table, "accuracy": accuracy_table, "speed": speed_table,
-            "keypoints": keypoints_table, "flies-history": history_table}
+            "keypoints": keypoints_table, "flies-history": history_table,
+            "compare": compare_table, "roofline": roofline_table, "graph-profile": profile_table}
 
 
 def render(text: str, results: Path = RESULTS) -> str:
