@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="status page (binds 127.0.0.1 unless HOST is given)")
     parser.add_argument("--dlc", choices=["h5", "csv"], help="a DeepLabCut file per segment")
     parser.add_argument("--slp", action="store_true", help="a SLEAP file per finished segment")
+    parser.add_argument("--record-video", action="store_true",
+                        help="an MP4 (mp4v) beside each segment: its frame k is the row frame "
+                        "k (dropped frames too; gap rows black)")
     parser.add_argument("--init-seconds", default="10s", metavar="T",
                         help="how long --init auto watches the scene (10s)")
     parser.add_argument("--snapshot-every", default="5s", metavar="T",
@@ -122,7 +125,7 @@ def options_from(args: argparse.Namespace) -> object:
         processors=tuple(args.processor), serve=args.serve, dlc=args.dlc, slp=args.slp,
         resume=args.resume, auto_targets=args.targets if args.init else None,
         auto_seconds=parse_duration(args.init_seconds, "--init-seconds"), snapshot_s=parse_duration(args.snapshot_every, "--snapshot-every"),
-        pcutoff=args.pcutoff, quiet=args.quiet,
+        pcutoff=args.pcutoff, quiet=args.quiet, record_video=args.record_video,
     )  # fmt: skip
 
 

@@ -9,7 +9,9 @@ A lost camera or stream is reopened with exponential backoff; the frames the out
 (its length times the frame rate) are numbered and yielded as ``gap`` frames, so frame
 numbers stay true to time. :class:`LiveSource` is the :class:`~steptrack.pipeline.FrameSource`:
 it yields ``(index, frame)`` for every captured frame and ``(index, None)`` for every
-dropped or missing one, and tells the sinks the :class:`Stamp` of the frame being handled.
+dropped or missing one, and tells the sinks the :class:`Stamp` of the frame being handled
+(with ``keep_dropped``, also a dropped frame's image, ``current_image``: the video recorder
+writes it).
 """
 
 from __future__ import annotations
@@ -68,6 +70,9 @@ class CaptureConfig:
         fps: the frame rate to assume when the source reports none (gaps, pacing).
         pace_fps: with ``realtime``, pace at this rate instead of the file's (benchmarks).
         max_frames: stop after capturing this many frames (None: no limit).
+        keep_dropped: keep the images of up to this many dropped frames until their rows
+            are written (``--record-video`` writes them; 0: keep none). Keeping one costs
+            the reader a dict insert (the image is the one it already holds, not a copy).
     """
 
     queue_size: int = 2
@@ -81,6 +86,7 @@ class CaptureConfig:
     fps: float = 25.0
     pace_fps: float | None = None
     max_frames: int | None = None
+    keep_dropped: int = 0
 
     def __post_init__(self) -> None:
         if self.queue_size < 1:
@@ -143,6 +149,7 @@ class Capture:
         self.kind = source_kind(self.source)
         self._queue: deque[tuple[Stamp, np.ndarray]] = deque()
         self._ledger: dict[int, Stamp] = {}  # dropped frames' stamps, by index
+        self._images: dict[int, np.ndarray] = {}  # dropped frames' images (keep_dropped)
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._done = False
@@ -154,6 +161,7 @@ class Capture:
         self.width = self.height = 0
         self.captured = self.dropped = self.gap_frames = self.reconnects = 0
         self.t0 = math.nan  # monotonic time of the first frame
+        self.missing_image: np.ndarray | None = None  # of the frame last given by missing()
 
     # -- the thread ---------------------------------------------------------------------
     def open(self) -> None:
@@ -279,16 +287,18 @@ class Capture:
                 # the policy (the one after it goes instead)
                 first_waits = not self._delivered
                 if self.config.drop == "newest" or (first_waits and len(self._queue) == 1):
-                    self._drop(stamp)
+                    self._drop(stamp, frame)
                     return
-                old, _ = self._queue[1] if first_waits else self._queue[0]
-                self._queue.remove(self._queue[1] if first_waits else self._queue[0])
-                self._drop(old)
+                victim = self._queue[1] if first_waits else self._queue[0]
+                self._queue.remove(victim)
+                self._drop(*victim)
             self._queue.append((stamp, frame))
             self._cond.notify_all()
 
-    def _drop(self, stamp: Stamp) -> None:
+    def _drop(self, stamp: Stamp, frame: np.ndarray) -> None:
         self.dropped += 1
+        if len(self._images) < self.config.keep_dropped:
+            self._images[stamp.index] = frame
         if len(self._ledger) < MAX_LEDGER:
             self._ledger[stamp.index] = Stamp(stamp.index, stamp.mono, stamp.utc, stamp.pts,
                                               dropped=True)  # fmt: skip
@@ -314,9 +324,11 @@ class Capture:
             return sorted(i for i in self._ledger if i >= index)
 
     def missing(self, index: int) -> Stamp:
-        """The stamp of a frame index the queue skipped: a dropped frame's, else a gap's."""
+        """The stamp of a frame index the queue skipped: a dropped frame's, else a gap's
+        (:attr:`missing_image` is then the dropped frame's image, when it was kept)."""
         with self._cond:
             st = self._ledger.pop(index, None)
+            self.missing_image = self._images.pop(index, None)
         if st is not None:
             return st
         t = self.t0 + (index - self.first_index) / self.fps if not math.isnan(self.t0) else time.monotonic()
@@ -335,6 +347,7 @@ class LiveSource:
         self.capture = capture
         self.path = Path(capture.source)
         self.current = Stamp(-1, math.nan, math.nan)
+        self.current_image: np.ndarray | None = None  # a dropped frame's kept image
         self.stopped_by: str | None = None
 
     @property
@@ -351,6 +364,11 @@ class LiveSource:
             raise KeyboardInterrupt
         self.stop(signal.Signals(signum).name)
 
+    def _skip(self, index: int) -> None:
+        """Make a frame the queue skipped (dropped, or in a gap) the one in hand."""
+        self.current = self.capture.missing(index)
+        self.current_image = self.capture.missing_image
+
     def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
         main = threading.current_thread() is threading.main_thread()
         old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)} \
@@ -363,15 +381,15 @@ class LiveSource:
                 item = self.capture.get()
                 if item is None:  # the frames dropped after the last one queued
                     for i in self.capture.dropped_after(-1 if nxt is None else nxt):
-                        self.current = self.capture.missing(i)
+                        self._skip(i)
                         yield i, None
                     return
                 stamp, frame = item
                 nxt = stamp.index if nxt is None else nxt
                 for i in range(nxt, stamp.index):
-                    self.current = self.capture.missing(i)
+                    self._skip(i)
                     yield i, None
-                self.current, nxt = stamp, stamp.index + 1
+                self.current, self.current_image, nxt = stamp, None, stamp.index + 1
                 yield stamp.index, frame
         finally:
             self.capture.join()

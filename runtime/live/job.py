@@ -2,13 +2,14 @@
 
 :func:`build` makes every part from :class:`LiveOptions` (the one function a front end or
 the library job re-wires); :func:`run_live` locks the output folder, runs the pipeline and
-finishes or aborts every sink. The folder holds the segments, ``live.json`` (the run
-record: source, model, ids, boxes, segments, starts and ends) and ``state.npz`` (the
-snapshot ``--resume`` continues from).
+finishes or aborts every sink. The folder holds the segments (with ``--record-video`` a
+video beside each), ``live.json`` (the run record: source, model, ids, boxes, segments,
+videos, starts and ends) and ``state.npz`` (the snapshot ``--resume`` continues from).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import queue
@@ -31,6 +32,7 @@ from ..io.boxes import BoxSpec
 from ..pipeline import RunStats, Sink, SteppingTracker
 from .capture import Capture, CaptureConfig, LiveSource
 from .publish import ProcessorSink, UdpPublisher, load_processor
+from .record import KEEP_DROPPED, VideoRecorder, recover_videos
 from .segments import SegmentedTracks, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .status import StatusBoard, StatusServer, parse_serve
@@ -64,6 +66,7 @@ class LiveOptions:
     snapshot_s: float = 5.0
     pcutoff: float | None = None
     quiet: bool = False
+    record_video: bool = False  # an MP4 beside each segment, frame k = row frame k
 
 
 @dataclass
@@ -83,6 +86,7 @@ class Live:
     record: dict[str, Any] = field(default_factory=dict)
     extras: Any = None
     resumed: bool = False  # continues an earlier run of the folder
+    recorder: VideoRecorder | None = None
 
 
 def _last_frame(paths: Sequence[Path]) -> int:
@@ -156,6 +160,7 @@ def build(options: LiveOptions) -> Live:
         boxes = np.zeros((len(ids), 4))
         record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
         record["segments"] = sorted({*record.get("segments", []), *(p.name for p in recovered)})
+        record["videos"] = [*record.get("videos", []), *recover_videos(out)]
         log.info("resuming %s from frame %d with targets %s", out, first, ", ".join(ids))
     else:
         if record_path.exists():
@@ -170,7 +175,12 @@ def build(options: LiveOptions) -> Live:
                   "model": {"name": bundle.name, "path": str(bundle.path)},
                   "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
                   "runs": [{"started_utc": time.time(), "first_frame": 0}], "segments": []}  # fmt: skip
-    capture = Capture(o.source, o.capture, first_index=first)
+    if o.record_video:
+        record.setdefault("videos", [])
+    cfg = o.capture
+    if o.record_video and not cfg.keep_dropped:  # dropped frames' images go to the video
+        cfg = dataclasses.replace(cfg, keep_dropped=KEEP_DROPPED)
+    capture = Capture(o.source, cfg, first_index=first)
     capture.open()  # a source that does not open fails before anything is written
     if o.auto_targets and not resuming:
         from .autostart import auto_boxes
@@ -186,13 +196,19 @@ def build(options: LiveOptions) -> Live:
     source = LiveSource(capture)
     clock = FrameClock(source)
     extras = Extras(bundle, o) if (o.dlc or o.slp) else None
-    live_record = record
+    live_record, record_lock = record, threading.Lock()  # the video thread writes it too
 
     def finished(path: Path) -> None:
-        live_record["segments"] = sorted({*live_record["segments"], path.name})
-        write_text(record_path, json.dumps(live_record, indent=1) + "\n")
+        with record_lock:
+            live_record["segments"] = sorted({*live_record["segments"], path.name})
+            write_text(record_path, json.dumps(live_record, indent=1) + "\n")
         if extras is not None:
             extras.jobs.put(path)
+
+    def video_finished(entry: dict[str, Any]) -> None:
+        with record_lock:
+            live_record["videos"].append(entry)
+            write_text(record_path, json.dumps(live_record, indent=1) + "\n")
 
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
     pcutoff = o.pcutoff if o.pcutoff is not None else tracker.config.pcutoff
@@ -207,10 +223,17 @@ def build(options: LiveOptions) -> Live:
         sinks.append(board)
     if board is not None:
         board.segments = segments
-    sinks += [segments, SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s)]
+    sinks.append(segments)
+    recorder = None
+    if o.record_video:  # after the segments: it sees a rotation on the segment's first frame
+        recorder = VideoRecorder(segments, source, clock, source.fps, on_finished=video_finished)
+        sinks.append(recorder)
+        if board is not None:
+            board.recorder = recorder
+    sinks.append(SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s))
     write_text(record_path, json.dumps(record, indent=1) + "\n")
     return Live(o, bundle, source, stepping, sinks, boxes, ids, clock, segments, board, record,
-                extras, resuming)  # fmt: skip
+                extras, resuming, recorder)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -225,6 +248,8 @@ class LiveSummary:
     gap_frames: int
     reconnects: int
     stopped_by: str | None
+    videos: tuple[Path, ...] = ()  # --record-video: this run's finished videos
+    video: dict[str, Any] = field(default_factory=dict)  # the recorder's counters
 
 
 def _close_all(live: Live) -> None:
@@ -279,11 +304,17 @@ def run_live(options: LiveOptions) -> LiveSummary:
         if stats.last_index is not None:
             live.record["last_frame"] = int(stats.last_index)
         live.record["runs"][-1]["ended_utc"] = time.time()
+        if live.recorder is not None:  # this run's overflows, repeated and black frames
+            live.record["runs"][-1]["video"] = live.recorder.status()
         write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
     cap = live.source.capture
     summary = LiveSummary(stats, live.clock.latencies.summary(), tuple(live.segments.finished),
                           cap.captured, cap.dropped, cap.gap_frames, cap.reconnects,
                           live.source.stopped_by)  # fmt: skip
+    if live.recorder is not None:
+        summary = dataclasses.replace(
+            summary, videos=tuple(out / e["video"] for e in live.recorder.finished),
+            video=live.recorder.status())  # fmt: skip
     log.info("%d frames (%d dropped, %d in gaps, %d reconnect(s)); capture->pose p50 %s ms, "
              "p95 %s ms; %d segment(s) in %s", stats.frames, cap.dropped, cap.gap_frames,
              cap.reconnects, summary.latency.get("pose_p50_ms"),

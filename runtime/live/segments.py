@@ -45,16 +45,30 @@ def utc_text(utc: float) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(ms // 1000)) + f".{ms % 1000:03d}Z"
 
 
+def stem_of(path: Path) -> str:
+    """``DIR/<stem>.tracks.csv`` -> ``<stem>``."""
+    return path.name[: -len(SUFFIX)]
+
+
 def segment_name(out_dir: Path, utc: float) -> Path:
     """A new segment's path from its first frame's UTC time to the millisecond, e.g.
-    ``20261217T080000.040Z.tracks.csv`` (names sort in time order; ``-2``... when taken)."""
+    ``20261217T080000.040Z.tracks.csv`` (names sort in time order; ``-2``... when taken,
+    as a name or by a file beside it: :func:`siblings`)."""
     ms = int(round((utc if math.isfinite(utc) else time.time()) * 1000.0))
     stem = time.strftime("%Y%m%dT%H%M%S", time.gmtime(ms // 1000)) + f".{ms % 1000:03d}Z"
     path, n = out_dir / f"{stem}{SUFFIX}", 1
-    while path.exists() or partial_path(path).exists():
+    while any(os.path.lexists(p) for p in siblings(path)):
         n += 1
         path = out_dir / f"{stem}-{n}{SUFFIX}"
     return path
+
+
+def siblings(path: Path) -> tuple[Path, ...]:
+    """The files a segment may have beside it: its ``.partial`` and its video and the
+    video's temp (``--record-video``); a new segment's name is free of all of them."""
+    from .record import partial_video, video_path
+
+    return path, partial_path(path), video_path(path), partial_video(path)
 
 
 def live_fields(stamp: Stamp, pose_ms: float, publish_ms: float) -> str:

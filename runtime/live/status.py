@@ -2,9 +2,9 @@
 
 ``/`` is a small page for the person at the station (or behind an SSH tunnel) that polls
 ``/status`` (JSON: FPS, capture -> pose and -> publish p50/p95/p99, dropped and gap frames,
-each target's state, disk free, uptime, the open segment) and shows ``/frame.jpg``, the
-latest overlay frame (redrawn at most twice a second). It binds 127.0.0.1 unless a host is
-given.
+each target's state, disk free, uptime, the open segment, the video recorder's queue and
+repeated frames) and shows ``/frame.jpg``, the latest overlay frame (redrawn at most twice a
+second). It binds 127.0.0.1 unless a host is given.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ img{max-width:60vw;border:1px solid #444}td{padding:2px 10px}
 const rows=[["fps","FPS"],["pose_p50_ms","capture-pose p50 ms"],["pose_p95_ms","p95 ms"],
 ["pose_p99_ms","p99 ms"],["publish_p95_ms","capture-publish p95 ms"],["frames","frames"],
 ["dropped","dropped"],["dropped_pct","dropped %"],["gap_frames","gap frames"],["reconnects","reconnects"],
-["disk_free_gb","disk free GB"],["uptime_s","uptime s"],["segment","segment"]];
+["video_queue","video queued"],["video_repeated","video repeated"],["disk_free_gb","disk free GB"],["uptime_s","uptime s"],["segment","segment"]];
 async function tick(){try{const s=await (await fetch('/status')).json();
 document.getElementById('source').textContent=s.source;
 document.getElementById('stats').innerHTML=rows.map(([k,n])=>`<tr><td>${n}</td><td id="v-${k}">${s[k]??'-'}</td></tr>`).join('');
@@ -70,6 +70,7 @@ class StatusBoard:
         self.jpeg: bytes = b""
         self.targets: list[dict[str, Any]] = []
         self.segments: Any = None  # the run's SegmentedTracks (its open segment is shown)
+        self.recorder: Any = None  # the run's VideoRecorder (--record-video)
         self._drawn = 0.0
         self._lock = threading.Lock()
 
@@ -114,6 +115,8 @@ class StatusBoard:
         seg = getattr(self.segments, "path", None)
         out["segment"] = seg.name if seg is not None else None
         out["segments_finished"] = len(getattr(self.segments, "finished", ()))
+        if self.recorder is not None:
+            out.update(self.recorder.status())
         return out
 
 
