@@ -1,0 +1,211 @@
+"""``--record-video``: one MP4 per tracks segment whose frame k is the row of frame k.
+
+The run test paces the demo clip (``--realtime``, 1 s segments) and matches every video
+frame to the clip frame nearest to it (mean absolute difference over the pixels that move
+in the clip: mp4v is lossy): the match is the row's frame. The unit tests drive the sinks
+by hand over a fake capture with drops and an outage: a dropped frame's own image is
+written (or the last image again when it was not kept), a gap row is black.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import cv2
+import numpy as np
+import pytest
+from steptrack.cli import main
+from steptrack.errors import OutputError
+from steptrack.live.capture import Capture, CaptureConfig, LiveSource
+from steptrack.live.record import VideoRecorder, partial_video, recover_videos, video_path
+from steptrack.live.segments import SegmentedTracks
+from steptrack.live.timing import FrameClock
+
+from .live_support import BOXES, CLIP, read_rows
+from .support import read_frames
+from .test_live_capture import FakeCap
+
+
+def video_frames(path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        out.append(f)
+    cap.release()
+    return out
+
+
+def test_a_video_per_segment_whose_frames_are_the_rows_frames(tmp_path):
+    out = tmp_path / "run"
+    rc = main(["live", str(CLIP), "--realtime", "--boxes", str(BOXES), "--out", str(out),
+               "--duration", "3s", "--segment", "1s", "--record-video", "--quiet"])  # fmt: skip
+    assert rc == 0
+    segs = sorted(out.glob("*.tracks.csv"))
+    assert len(segs) >= 2  # 3 s in 1 s segments
+    assert sorted(out.glob("*.mp4")) == [video_path(s) for s in segs]
+    assert not list(out.glob(".*.partial.mp4"))
+    record = json.loads((out / "live.json").read_text())
+    assert [v["video"] for v in record["videos"]] == [video_path(s).name for s in segs]
+    clip = np.stack(read_frames(CLIP, 0, 100)).astype(np.int16)
+    moving = clip.std(axis=0).max(axis=-1) > 8  # the flies' pixels: where frames differ
+    assert moving.sum() > 500
+    repeated = 0
+    for seg, entry in zip(segs, record["videos"], strict=True):
+        frames = sorted({int(r["frame"]) for r in read_rows([seg])})
+        video = video_frames(video_path(seg))
+        assert len(video) == len(frames) == entry["frames"]
+        assert entry["black"] == 0  # a file has no outage
+        repeated += entry["repeated"]
+        for k, (f, img) in enumerate(zip(frames, video, strict=True)):
+            lo = max(0, f - 4)
+            d = np.abs(clip[lo:f + 5][:, moving] - img[moving].astype(np.int16)).mean(axis=(1, 2))
+            match = lo + int(np.argmin(d))
+            if match != f:  # only a frame the encoder could not keep up with: the last again
+                assert entry["repeated"] and k and match == matched_prev, (seg.name, k, f, match)
+            matched_prev = match
+    assert repeated == record["runs"][-1]["video"]["video_repeated"]
+
+
+class Loop:
+    """The sinks of a live run without a tracker: clock, segments, recorder (a slow
+    consumer makes the capture drop frames)."""
+
+    def __init__(self, tmp_path, cap: Capture, segment_s: float, delay: float) -> None:
+        self.source = LiveSource(cap)
+        self.clock = FrameClock(self.source)
+        self.segments = SegmentedTracks(tmp_path, ("head",), ["a"], self.clock, segment_s)
+        self.rec = VideoRecorder(self.segments, self.source, self.clock, 25.0)
+        self.stamps = []
+        for index, frame in self.source:
+            for sink in (self.clock, self.segments, self.rec):
+                sink.write(index, frame, None)
+            self.stamps.append(self.clock.stamp)
+            if delay and frame is not None:  # a tracker step (dropped frames cost nothing)
+                time.sleep(delay)
+        for sink in (self.clock, self.segments, self.rec):
+            sink.close()
+
+
+def value_of(i: int) -> int:
+    return 40 + (i * 13) % 200  # neighbours differ by 13 grey levels (mp4v: within 6)
+
+
+class GreyCap(FakeCap):
+    """64x64 frames of one grey level per frame (``value_of``): easy to tell apart."""
+
+    def read(self):
+        ok, f = super().read()
+        if not ok:
+            return ok, f
+        return True, np.full((64, 64, 3), value_of(int(f[0, 0, 0])), np.uint8)
+
+
+@pytest.mark.parametrize("keep", [16, 0])
+def test_dropped_frames_and_gaps_keep_the_alignment(tmp_path, keep):
+    opened = []
+
+    def opener(source, timeout):  # 60 frames, an outage of ~0.3 s, 60 more
+        opened.append(1)
+        if len(opened) == 2:
+            time.sleep(0.3)
+            return GreyCap(60, 0.004, start=60)
+        return GreyCap(60, 0.004) if len(opened) == 1 else None
+
+    cfg = CaptureConfig(queue_size=2, keep_dropped=keep, backoff_s=(0.05, 0.1), fps=100.0,
+                        max_frames=120)
+    cap = Capture("tcp://127.0.0.1:1", cfg, opener=opener)
+    loop = Loop(tmp_path, cap, segment_s=0.25, delay=0.012)
+    st = loop.stamps
+    assert any(s.dropped for s in st) and any(s.gap for s in st)
+    segs = loop.segments.finished
+    assert len(segs) >= 2 and [video_path(s) for s in segs] == sorted(tmp_path.glob("*.mp4"))
+    # what each row frame must show: its own grey, black in a gap, the last image again
+    # for a dropped frame whose image was not kept
+    captured_value = {}  # frame number -> grey level, from the order frames were read
+    shown, last = [], None
+    for s in st:
+        if s.gap:
+            shown.append(0)
+            continue
+        captured_value[s.index] = value_of(len(captured_value))
+        if s.dropped and not keep:
+            shown.append(last)
+        else:
+            last = captured_value[s.index]
+            shown.append(last)
+    got = []
+    for seg in segs:
+        rows = read_rows([seg])
+        video = video_frames(video_path(seg))
+        assert len(video) == len(rows)  # one target: a row per frame
+        got += [int(round(float(v.mean()))) for v in video]
+    assert len(got) == len(shown)
+    bad = [(k, g, e) for k, (g, e) in enumerate(zip(got, shown, strict=True)) if abs(g - e) > 6]
+    assert not bad, bad  # (row, grey seen, grey expected)
+    entries = loop.rec.finished
+    assert sum(e["black"] for e in entries) == sum(s.gap for s in st)
+    assert sum(e["repeated"] for e in entries) == (0 if keep else sum(s.dropped for s in st))
+
+
+def test_a_full_queue_repeats_the_last_image_and_is_counted(tmp_path, monkeypatch):
+    from steptrack.live import record
+
+    slow = record._Video.write
+
+    def write(self, image):  # an encoder slower than the frames come
+        time.sleep(0.005)
+        slow(self, image)
+
+    monkeypatch.setattr(record._Video, "write", write)
+    cap = Capture("x.mp4", CaptureConfig(queue_size=64), opener=lambda s, t: GreyCap(40))
+    source = LiveSource(cap)
+    clock = FrameClock(source)
+    seg = SegmentedTracks(tmp_path, ("head",), ["a"], clock, 3600.0)
+    rec = VideoRecorder(seg, source, clock, 25.0, max_images=1)
+    for index, frame in source:  # no pause: the writer falls behind a queue of 1 image
+        for sink in (clock, seg, rec):
+            sink.write(index, frame, None)
+    for sink in (clock, seg, rec):
+        sink.close()
+    (entry,) = rec.finished
+    assert entry["frames"] == 40 and rec.overflows == entry["repeated"] > 0
+    assert rec.status()["video_overflows"] == rec.overflows
+    assert len(video_frames(video_path(seg.finished[0]))) == 40
+
+
+def test_resume_finishes_a_readable_video_and_keeps_an_unreadable_one(tmp_path):
+    seg_a, seg_b = tmp_path / "A.tracks.csv", tmp_path / "B.tracks.csv"
+    seg_a.write_text("frame\n")
+    (tmp_path / "B.tracks.csv.partial").write_text("frame\n")
+    w = cv2.VideoWriter(str(partial_video(seg_a)), cv2.VideoWriter.fourcc(*"mp4v"), 25.0,
+                        (32, 32))  # fmt: skip
+    for _ in range(5):
+        w.write(np.zeros((32, 32, 3), np.uint8))
+    w.release()
+    partial_video(seg_b).write_bytes(b"\0\0\0\x18ftypisom" + b"\0" * 100)  # killed: no index
+    (tmp_path / ".C.partial.mp4").write_bytes(b"x")  # no segment C: not ours
+    entries = recover_videos(tmp_path)
+    assert entries == [
+        {"video": "A.mp4", "segment": "A.tracks.csv", "frames": 5, "recovered": True},
+        {"video": "B.mp4.unfinished", "segment": "B.tracks.csv", "unfinished": True,
+         "recovered": True},
+    ]  # fmt: skip
+    assert len(video_frames(tmp_path / "A.mp4")) == 5
+    assert (tmp_path / ".C.partial.mp4").exists()
+
+
+def test_a_video_name_taken_is_never_replaced(tmp_path):
+    from steptrack.live.record import _Video
+    from steptrack.live.segments import segment_name
+
+    utc = 1.8e9
+    first = segment_name(tmp_path, utc)
+    video_path(first).write_bytes(b"someone else's")
+    second = segment_name(tmp_path, utc)  # the stem is taken by the video: another one
+    assert second != first and second.name.endswith("-2.tracks.csv")
+    with pytest.raises(OutputError, match="never replaces"):
+        _Video(first, 25.0, (8, 8))
