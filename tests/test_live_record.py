@@ -53,20 +53,23 @@ def test_a_video_per_segment_whose_frames_are_the_rows_frames(tmp_path):
     clip = np.stack(read_frames(CLIP, 0, 100)).astype(np.int16)
     moving = clip.std(axis=0).max(axis=-1) > 8  # the flies' pixels: where frames differ
     assert moving.sum() > 500
-    repeated = 0
+    repeated, prev = 0, -1  # the clip frame the previous video frame shows
     for seg, entry in zip(segs, record["videos"], strict=True):
         frames = sorted({int(r["frame"]) for r in read_rows([seg])})
         video = video_frames(video_path(seg))
         assert len(video) == len(frames) == entry["frames"]
         assert entry["black"] == 0  # a file has no outage
         repeated += entry["repeated"]
+        again = 0
         for k, (f, img) in enumerate(zip(frames, video, strict=True)):
             lo = max(0, f - 4)
             d = np.abs(clip[lo:f + 5][:, moving] - img[moving].astype(np.int16)).mean(axis=(1, 2))
             match = lo + int(np.argmin(d))
-            if match != f:  # only a frame the encoder could not keep up with: the last again
-                assert entry["repeated"] and k and match == matched_prev, (seg.name, k, f, match)
-            matched_prev = match
+            if match != f:  # only a frame whose image was not at hand: the last one again
+                assert match == prev, (seg.name, k, f, match)
+                again += 1
+            prev = match
+        assert again <= entry["repeated"]
     assert repeated == record["runs"][-1]["video"]["video_repeated"]
 
 

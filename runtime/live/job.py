@@ -160,7 +160,9 @@ def build(options: LiveOptions) -> Live:
         boxes = np.zeros((len(ids), 4))
         record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
         record["segments"] = sorted({*record.get("segments", []), *(p.name for p in recovered)})
-        record["videos"] = [*record.get("videos", []), *recover_videos(out)]
+        videos = recover_videos(out)  # a killed run's video temps (--record-video)
+        if videos or "videos" in record:
+            record["videos"] = [*record.get("videos", []), *videos]
         log.info("resuming %s from frame %d with targets %s", out, first, ", ".join(ids))
     else:
         if record_path.exists():

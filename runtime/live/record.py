@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 PARTIAL = ".partial.mp4"
 UNFINISHED = ".unfinished"
 MAX_IMAGES = 32  # images waiting for the encoder at most (about 60 MB at 800x784)
-KEEP_DROPPED = 16  # dropped frames' images the capture keeps for the recorder at most
+KEEP_DROPPED = 32  # dropped frames' images the capture keeps for the recorder at most
 
 
 def video_path(segment: Path) -> Path:
@@ -151,24 +151,26 @@ class _Video:
             self.writer.release()
             self.writer = None
 
-    def finish(self) -> dict[str, Any]:
-        """Release, check, sync and rename into place; the run record's entry."""
+    def finish(self) -> dict[str, Any] | None:
+        """Release, check, sync and rename into place; the run record's entry (None: no
+        frame was written, so there is no file)."""
         self.release()
-        if self.frames:
-            problem = _check_video(self.tmp, self.frames)
-            try:
-                if problem is None:
-                    fsync_path(self.tmp)
-                    check_special(self.final, "video")
-                    if os.path.lexists(self.final):
-                        problem = f"{self.final.name} appeared meanwhile; kept as {self.tmp.name}"
-                    else:
-                        os.replace(self.tmp, self.final)
-                        _sync_dir(self.final.parent)
-            except OSError as e:
-                problem = e.strerror or str(e)
-            if problem is not None:
-                raise write_failed(self.final, problem)
+        if not self.frames:
+            return None
+        problem = _check_video(self.tmp, self.frames)
+        try:
+            if problem is None:
+                fsync_path(self.tmp)
+                check_special(self.final, "video")
+                if os.path.lexists(self.final):
+                    problem = f"{self.final.name} appeared meanwhile; kept as {self.tmp.name}"
+                else:
+                    os.replace(self.tmp, self.final)
+                    _sync_dir(self.final.parent)
+        except OSError as e:
+            problem = e.strerror or str(e)
+        if problem is not None:
+            raise write_failed(self.final, problem)
         log.info("video %s finished (%d frames)", self.final.name, self.frames)
         return {"video": self.final.name, "segment": self.segment.name, "frames": self.frames,
                 "repeated": self.repeated, "black": self.black}  # fmt: skip
@@ -277,7 +279,9 @@ class VideoRecorder:
                     video = _Video(value[0], self.fps, value[1])
                 elif kind == "finish" and video is not None:
                     v, video = video, None
-                    self._done(v.finish())
+                    entry = v.finish()
+                    if entry is not None:
+                        self._done(entry)
                 elif video is None:
                     continue
                 elif kind == "image":
