@@ -64,3 +64,18 @@ class HashLog:
 
     def close(self) -> None:
         self.f.close()
+
+
+class FailAt:
+    """Raises on its 20th frame: a run that fails mid-segment (its sinks are aborted)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def process(self, result, frame) -> None:
+        self.n += 1
+        if self.n == 20:
+            raise RuntimeError("processor failed on purpose")
+
+    def close(self) -> None:
+        pass

@@ -39,6 +39,22 @@ def video_frames(path) -> list[np.ndarray]:
     return out
 
 
+class ClipMatcher:
+    """Which clip frame a decoded video frame is: the nearest of frames ``f-4..f+4`` by mean
+    absolute difference over the pixels that move in the clip (mp4v is lossy)."""
+
+    def __init__(self, n: int = 100) -> None:
+        self.clip = np.stack(read_frames(CLIP, 0, n)).astype(np.int16)
+        self.moving = self.clip.std(axis=0).max(axis=-1) > 8  # the flies' pixels
+        assert self.moving.sum() > 500
+
+    def __call__(self, img: np.ndarray, f: int) -> int:
+        lo = max(0, f - 4)
+        near = self.clip[lo:f + 5][:, self.moving]
+        d = np.abs(near - img[self.moving].astype(np.int16)).mean(axis=(1, 2))
+        return lo + int(np.argmin(d))
+
+
 def test_a_video_per_segment_whose_frames_are_the_rows_frames(tmp_path):
     out = tmp_path / "run"
     rc = main(["live", str(CLIP), "--realtime", "--boxes", str(BOXES), "--out", str(out),
@@ -50,9 +66,7 @@ def test_a_video_per_segment_whose_frames_are_the_rows_frames(tmp_path):
     assert not list(out.glob(".*.partial.mp4"))
     record = json.loads((out / "live.json").read_text())
     assert [v["video"] for v in record["videos"]] == [video_path(s).name for s in segs]
-    clip = np.stack(read_frames(CLIP, 0, 100)).astype(np.int16)
-    moving = clip.std(axis=0).max(axis=-1) > 8  # the flies' pixels: where frames differ
-    assert moving.sum() > 500
+    which = ClipMatcher()
     repeated, prev = 0, -1  # the clip frame the previous video frame shows
     for seg, entry in zip(segs, record["videos"], strict=True):
         frames = sorted({int(r["frame"]) for r in read_rows([seg])})
@@ -62,9 +76,7 @@ def test_a_video_per_segment_whose_frames_are_the_rows_frames(tmp_path):
         repeated += entry["repeated"]
         again = 0
         for k, (f, img) in enumerate(zip(frames, video, strict=True)):
-            lo = max(0, f - 4)
-            d = np.abs(clip[lo:f + 5][:, moving] - img[moving].astype(np.int16)).mean(axis=(1, 2))
-            match = lo + int(np.argmin(d))
+            match = which(img, f)
             if match != f:  # only a frame whose image was not at hand: the last one again
                 assert match == prev, (seg.name, k, f, match)
                 again += 1
@@ -212,3 +224,35 @@ def test_a_video_name_taken_is_never_replaced(tmp_path):
     assert second != first and second.name.endswith("-2.tracks.csv")
     with pytest.raises(OutputError, match="never replaces"):
         _Video(first, 25.0, (8, 8))
+
+
+def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
+    from steptrack.io.boxes import load_boxes_file
+    from steptrack.live import CaptureConfig, LiveOptions, run_live
+
+    out = tmp_path / "run"
+    opts = LiveOptions(source=str(CLIP), out_dir=out, boxes=tuple(load_boxes_file(BOXES)),
+                       capture=CaptureConfig(realtime=True, duration_s=5.0),
+                       processors=("tests.live_processors:FailAt",), record_video=True,
+                       quiet=True)  # fmt: skip
+    with pytest.raises(RuntimeError, match="on purpose"):
+        run_live(opts)
+    (part,) = out.glob("*.tracks.csv.partial")
+    seg = part.with_name(part.name[: -len(".partial")])
+    assert partial_video(seg).exists() and not video_path(seg).exists()
+    resumed = LiveOptions(source=str(CLIP), out_dir=out, resume=True, record_video=True,
+                          capture=CaptureConfig(realtime=True, duration_s=1.0), quiet=True)
+    summary = run_live(resumed)
+    assert video_path(seg).exists() and not list(out.glob(".*.partial.mp4"))
+    frames = sorted({int(r["frame"]) for r in read_rows([seg])})
+    video = video_frames(video_path(seg))
+    assert len(video) == len(frames) >= 20  # the failed frame has no row and no video frame
+    which = ClipMatcher()
+    tracked = {int(r["frame"]) for r in read_rows([seg]) if r["dropped"] == "0"}
+    assert all(which(img, f) == f for f, img in zip(frames, video, strict=True) if f in tracked)
+    record = json.loads((out / "live.json").read_text())
+    names = [v["video"] for v in record["videos"]]
+    assert names[0] == video_path(seg).name and record["videos"][0]["recovered"]
+    assert [p.name for p in summary.videos] == names[1:] and len(names) == 2
+    (new,) = [s for s in sorted(out.glob("*.tracks.csv")) if s != seg]
+    assert len(video_frames(video_path(new))) == len({r["frame"] for r in read_rows([new])})
