@@ -256,3 +256,16 @@ def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
     assert [p.name for p in summary.videos] == names[1:] and len(names) == 2
     (new,) = [s for s in sorted(out.glob("*.tracks.csv")) if s != seg]
     assert len(video_frames(video_path(new))) == len({r["frame"] for r in read_rows([new])})
+
+
+def test_no_mp4v_writer_is_one_line_before_any_output(tmp_path, capsys, monkeypatch):
+    from steptrack.live import record
+
+    monkeypatch.setattr(record, "_open_writer", lambda *a: None)
+    out = tmp_path / "run"
+    rc = main(["live", str(CLIP), "--realtime", "--boxes", str(BOXES), "--out", str(out),
+               "--record-video", "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "mp4v" in err and "Traceback" not in err
+    assert not (out / "live.json").exists() and not list(out.glob("*.tracks.csv*"))
+    assert not [p for p in out.iterdir() if p.name != "live.lock"]

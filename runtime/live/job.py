@@ -32,7 +32,7 @@ from ..io.boxes import BoxSpec
 from ..pipeline import RunStats, Sink, SteppingTracker
 from .capture import Capture, CaptureConfig, LiveSource
 from .publish import ProcessorSink, UdpPublisher, load_processor
-from .record import KEEP_DROPPED, VideoRecorder, recover_videos
+from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
 from .segments import SegmentedTracks, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .status import StatusBoard, StatusServer, parse_serve
@@ -143,6 +143,8 @@ def build(options: LiveOptions) -> Live:
     from ..tracker import Tracker
 
     o, out = options, Path(options.out_dir)
+    if o.record_video:
+        check_codec(out)
     bundle = bundles.load(o.model or bundles.DEFAULT_MODEL)
     tracker = Tracker(bundle, threads=o.threads, precision=o.precision)
     stepping: SteppingTracker = tracker

@@ -3,7 +3,7 @@
 :class:`VideoRecorder` is a sink right after :class:`~steptrack.live.segments.SegmentedTracks`.
 For every row frame it queues one video frame: a tracked frame as received; a dropped
 frame's own image when the capture kept it (``CaptureConfig.keep_dropped``), else the last
-written image again (``repeated``); a black frame for a gap row (and for a frame that came
+written frame again (``repeated``); a black frame for a gap row (and for a frame that came
 without an image). A writer thread encodes them (OpenCV ``VideoWriter``, mp4v, at the
 source's frame rate) to ``DIR/.<stem>.partial.mp4``; when the segment rotates or the run
 ends it releases the video, checks it (readable, one frame per row frame), syncs it and
@@ -11,7 +11,7 @@ renames it to ``DIR/<stem>.mp4``, and the run record lists it.
 
 Tracking never waits for the encoder: the queue holds at most ``max_images`` images (plus
 coalesced counts of repeats and black frames, so it stays small). When it is full the frame
-in hand is written as the last written image again, so the video stays aligned with the
+in hand is written as the last written frame again, so the video stays aligned with the
 rows; such overflows are counted (status page, run record) and logged.
 
 A run killed outright (``kill -9``, power cut) leaves ``.<stem>.partial.mp4`` without the
@@ -269,7 +269,7 @@ class VideoRecorder:
     # -- the writer thread --------------------------------------------------------------
     def _work(self) -> None:
         video: _Video | None = None
-        last: np.ndarray | None = None
+        last: np.ndarray | None = None  # the last frame written (a repeat writes it again)
         try:
             while True:
                 kind, value = self._jobs.get()
@@ -293,9 +293,9 @@ class VideoRecorder:
                         video.write(img)
                     video.repeated += value
                 elif kind == "black":
-                    black = np.zeros((video.size[1], video.size[0], 3), np.uint8)
+                    last = np.zeros((video.size[1], video.size[0], 3), np.uint8)
                     for _ in range(value):
-                        video.write(black)
+                        video.write(last)
                     video.black += value
         except BaseException as e:  # noqa: BLE001 - raised in the tracking loop
             self.error = e if isinstance(e, OutputError) else write_failed(
@@ -311,6 +311,25 @@ class VideoRecorder:
         self.finished.append(entry)
         if self.on_finished is not None:
             self.on_finished(entry)
+
+
+def check_codec(folder: Path) -> None:
+    """Fail now, before anything is written, when OpenCV cannot write mp4v MP4 files here.
+
+    Raises:
+        OutputError: no mp4v writer opens (one line).
+    """
+    from ..io.atomic import unique_temp
+
+    probe = unique_temp(Path(folder) / "codec-check.mp4")
+    try:
+        w = _open_writer(probe, "mp4v", 25.0, (16, 16))
+        if w is None:
+            raise OutputError(f"{folder}: --record-video needs OpenCV's mp4v MP4 writer, "
+                              "which does not open here")  # fmt: skip
+        w.release()
+    finally:
+        probe.unlink(missing_ok=True)
 
 
 def recover_videos(out_dir: Path) -> list[dict[str, Any]]:
