@@ -2,7 +2,8 @@
 
 The same pipeline as ``steptrack track`` (:func:`steptrack.pipeline.run`) with a live
 source (:class:`LiveSource` over a :class:`Capture` thread) and live sinks: segmented tracks
-CSVs, a UDP publisher, processors, a status page and snapshots for ``--resume``.
+CSVs (and a video beside each), a UDP publisher, processors, a status page and snapshots
+for ``--resume``.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 from .capture import Capture, CaptureConfig, LiveSource, Stamp
 from .job import LiveOptions, LiveSummary, build, run_live
 from .publish import Processor, UdpPublisher, load_processor
+from .record import VideoRecorder
 
 __all__ = ["Capture", "CaptureConfig", "LiveOptions", "LiveSource", "LiveSummary", "Processor",
-           "Stamp", "UdpPublisher", "build", "load_processor", "run_live"]
+           "Stamp", "UdpPublisher", "VideoRecorder", "build", "load_processor", "run_live"]

@@ -233,8 +233,8 @@ class VideoRecorder:
             self.overflows += 1
             if not self._behind:
                 self._behind = True
-                log.warning("video: the encoder is %d frames behind; repeating the last "
-                            "image until it catches up", self._jobs.max_images)  # fmt: skip
+                log.warning("video: the encoder is %d images behind; repeating the last "
+                            "frame until it catches up", self._jobs.max_images)  # fmt: skip
         if image is not None or dropped:
             self._jobs.put("repeat")
             self.repeated += 1
