@@ -261,7 +261,7 @@ def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
 def test_no_mp4v_writer_is_one_line_before_any_output(tmp_path, capsys, monkeypatch):
     from steptrack.live import record
 
-    monkeypatch.setattr(record, "_open_writer", lambda *a: None)
+    monkeypatch.setattr(record, "open_writer", lambda *a: None)
     out = tmp_path / "run"
     rc = main(["live", str(CLIP), "--realtime", "--boxes", str(BOXES), "--out", str(out),
                "--record-video", "--quiet"])  # fmt: skip

@@ -145,7 +145,7 @@ def letterbox(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def _open_writer(
+def open_writer(
     path: Path, fourcc: str, fps: float, size: tuple[int, int]
 ) -> cv2.VideoWriter | None:
     level = cv2.utils.logging.getLogLevel()
@@ -161,7 +161,7 @@ def _open_writer(
     return None
 
 
-def _check_video(path: Path, frames: int) -> str | None:
+def check_video(path: Path, frames: int) -> str | None:
     """Why the video at ``path`` is not a readable video of ``frames`` frames (None: it is)."""
     try:
         if path.stat().st_size == 0:
@@ -238,7 +238,7 @@ class OverlayWriter:
         self._writer: cv2.VideoWriter | None = None
         for fourcc, final in attempts:
             tmp = unique_temp(final, reserved)
-            w = _open_writer(tmp, fourcc, self.fps, self.size)
+            w = open_writer(tmp, fourcc, self.fps, self.size)
             if w is not None:
                 self._writer, self.path, self._tmp, self.fourcc = w, final, tmp, fourcc
                 break
@@ -272,7 +272,7 @@ class OverlayWriter:
         if self._writer is not None:
             self._writer.release()
             self._writer = None
-        problem = _check_video(self._tmp, self.frames_written)
+        problem = check_video(self._tmp, self.frames_written)
         if problem is None:
             try:
                 fsync_path(self._tmp)

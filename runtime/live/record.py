@@ -36,7 +36,7 @@ import numpy as np
 from ..errors import OutputError
 from ..io.atomic import fsync_path, write_failed
 from ..io.outputs import check_special
-from ..io.overlay import _check_video, _open_writer, letterbox
+from ..io.overlay import check_video, letterbox, open_writer
 from ..io.tracks import partial_path
 from ..results import FrameResult
 from .segments import SUFFIX, SegmentedTracks, stem_of
@@ -138,7 +138,7 @@ class _Video:
 
     def write(self, image: np.ndarray) -> None:
         if self.writer is None:
-            self.writer = _open_writer(self.tmp, "mp4v", self.fps, self.size)
+            self.writer = open_writer(self.tmp, "mp4v", self.fps, self.size)
             if self.writer is None:
                 raise OutputError(f"{self.final}: the mp4v codec cannot open it for writing")
         if (image.shape[1], image.shape[0]) != self.size:
@@ -157,7 +157,7 @@ class _Video:
         self.release()
         if not self.frames:
             return None
-        problem = _check_video(self.tmp, self.frames)
+        problem = check_video(self.tmp, self.frames)
         try:
             if problem is None:
                 fsync_path(self.tmp)
@@ -323,7 +323,7 @@ def check_codec(folder: Path) -> None:
 
     probe = unique_temp(Path(folder) / "codec-check.mp4")
     try:
-        w = _open_writer(probe, "mp4v", 25.0, (16, 16))
+        w = open_writer(probe, "mp4v", 25.0, (16, 16))
         if w is None:
             raise OutputError(f"{folder}: --record-video needs OpenCV's mp4v MP4 writer, "
                               "which does not open here")  # fmt: skip
@@ -345,7 +345,7 @@ def recover_videos(out_dir: Path) -> list[dict[str, Any]]:
         if not (segment.exists() or partial_path(segment).exists()):
             log.warning("%s: no segment %s beside it; left alone", part, segment.name)
             continue
-        readable = _check_video(part, 0) is None and _frame_count(part) > 0
+        readable = check_video(part, 0) is None and _frame_count(part) > 0
         target = final if readable else final.with_name(final.name + UNFINISHED)
         if os.path.lexists(target):
             log.warning("%s: %s exists already; left alone", part, target.name)
