@@ -292,6 +292,36 @@ def _child_main(argv: list[str]) -> int:
     return cli.main(rest)
 
 
+# -- a scheduler that answers heartbeats late ----------------------------------------------
+
+
+def slow_heartbeats(delay: float) -> None:
+    """Make every Dask scheduler created from now on answer a worker's heartbeat ``delay`` s late.
+
+    With a delay longer than the heartbeat interval (0.5 s on a small cluster) a heartbeat is
+    nearly always in flight, so the shutdown race of issue 23, defect 15 (a worker closing
+    with a heartbeat on the wire logs a CommClosedError traceback) happens on most runs
+    instead of about one in fifteen.
+    """
+    import asyncio
+
+    import distributed.scheduler
+
+    init = distributed.scheduler.Scheduler.__init__
+
+    def patched(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        answer = self.handlers["heartbeat_worker"]
+
+        async def late(*a, **kw):
+            await asyncio.sleep(delay)
+            return answer(*a, **kw)
+
+        self.handlers["heartbeat_worker"] = late
+
+    distributed.scheduler.Scheduler.__init__ = patched  # type: ignore[method-assign]
+
+
 # -- a bound on hangs ------------------------------------------------------------------------
 
 

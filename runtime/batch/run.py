@@ -121,6 +121,8 @@ def _log_level(name: str, level: int) -> Iterator[None]:
 @contextmanager
 def _client(distributed: ModuleType, dask: ModuleType, options: BatchOptions,
             level: int) -> Iterator[Any]:
+    """The client; closed in order (workers settled, client, then our cluster), quietly."""
+    shutdown_level = logging.CRITICAL if options.quiet else level  # comm-closed noise off
     if options.scheduler:
         probe_scheduler(options.scheduler)
         try:
@@ -129,8 +131,11 @@ def _client(distributed: ModuleType, dask: ModuleType, options: BatchOptions,
             raise InputError(
                 f"cannot reach the Dask scheduler at {options.scheduler} ({e})"
             ) from None
-        with client:
+        try:
             yield client
+        finally:  # the workers are the scheduler's: they stay up
+            with _log_level("distributed", shutdown_level), _shutdown_errors("the Dask client"):
+                client.close()
         return
     config = {"distributed.scheduler.allowed-failures": options.retries}
     with dask.config.set(config):
@@ -142,8 +147,60 @@ def _client(distributed: ModuleType, dask: ModuleType, options: BatchOptions,
             scheduler_kwargs={"dashboard_address": ":0"},  # its HTTP server on a free port
             silence_logs=level,
         )
-    with cluster, distributed.Client(cluster) as client:
-        yield client
+    try:
+        client = distributed.Client(cluster)
+        try:
+            yield client
+        finally:
+            with _log_level("distributed", shutdown_level), _shutdown_errors("the Dask client"):
+                _settle_workers(client, options.quiet)
+                client.close()
+    finally:
+        with _log_level("distributed", shutdown_level), _shutdown_errors("the local Dask cluster"):
+            cluster.close()  # retires the workers (they exit), then stops the scheduler
+
+
+@contextmanager
+def _shutdown_errors(what: str) -> Iterator[None]:
+    """A failure while closing is one warning line; the batch's own outcome stands."""
+    try:
+        yield
+    except Exception as e:
+        log.warning("closing %s: %s", what, _error_text(e))
+
+
+#: Seconds a worker waits at shutdown for a heartbeat already on its way to the scheduler.
+HEARTBEAT_SETTLE_S = 10.0
+
+
+async def _settle(dask_worker: Any, quiet: bool, wait_s: float = HEARTBEAT_SETTLE_S) -> None:
+    """On a worker: stop its heartbeats and wait for one in flight; under quiet, no more logs.
+
+    A worker closing while its heartbeat is on the wire aborts that connection itself and logs
+    "Failed to communicate with scheduler during heartbeat" with a CommClosedError traceback
+    (issue 23, defect 15): the batch had succeeded. With no heartbeat left, it closes quietly.
+    """
+    import asyncio
+
+    pc = dask_worker.periodic_callbacks.get("heartbeat")
+    if pc is not None:
+        pc.stop()
+    if quiet:  # every result is in: what the worker says while it exits is not the batch's
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+    pool, addr = dask_worker.rpc, getattr(dask_worker.scheduler, "addr", None)
+
+    def busy() -> bool:  # a connection of this worker's to the scheduler in use or opening
+        return bool(getattr(pool, "occupied", {}).get(addr)
+                    or getattr(pool, "_connecting", {}).get(addr))  # fmt: skip
+
+    deadline = time.monotonic() + wait_s
+    while busy() and time.monotonic() < deadline:
+        await asyncio.sleep(0.01)
+
+
+def _settle_workers(client: Any, quiet: bool) -> None:
+    """Run :func:`_settle` on every worker of our own cluster before it is closed."""
+    client.run(_settle, quiet=quiet, on_error="ignore")  # a worker gone (Ctrl-C) is skipped
 
 
 #: Seconds to wait for a scheduler's first handshake bytes, and the largest handshake read.
