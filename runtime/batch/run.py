@@ -275,7 +275,7 @@ def _error_text(exc: BaseException) -> str:
 
 
 def plan(tasks: Sequence[Task], resume: bool) -> tuple[dict[int, dict[str, Any]], list[Task]]:
-    """The rows of the videos ``resume`` skips, and the tasks still to run."""
+    """The rows of the videos ``resume`` skips, and the tasks still to run (nothing written)."""
     rows: dict[int, dict[str, Any]] = {}
     todo = []
     for t in tasks:
@@ -284,7 +284,6 @@ def plan(tasks: Sequence[Task], resume: bool) -> tuple[dict[int, dict[str, Any]]
             rows[t.index] = summary_row(t, "skipped", rec.get("frames"), rec.get("targets"),
                                         rec.get("seconds"))  # fmt: skip
             continue
-        t.attempts_log.unlink(missing_ok=True)
         if resume and partial_path(t.tracks).exists():
             t = replace(t, resume=True)
         rows[t.index] = summary_row(t, "pending")
@@ -348,6 +347,9 @@ def _run_locked(entries: Sequence[Entry], options: BatchOptions, out: Path, summ
         (out / STATE_DIR).mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise OutputError(f"{out}: cannot make the output folder ({e.strerror})") from None
+    for t in todo:  # only now that every output is claimed: a refused batch changes nothing
+        t.attempts_log.unlink(missing_ok=True)
+        rows[t.index] = summary_row(t, "pending")
     # Every output was claimed above, under this batch's lock: each try of a task may
     # replace what this batch made (a killed worker's .partial), never anything else (the
     # track run's own claim still refuses a file that is not a steptrack output).
