@@ -1,15 +1,17 @@
 """Issue 23, the batch end to end: a quiet shutdown, ``--overwrite``, and the summary after Ctrl-C.
 
-Real ``steptrack batch`` runs on a real Dask ``LocalCluster`` (the flies model, barcode clips
-of 128x96) in a child process:
+Real ``steptrack batch`` runs on a real Dask ``LocalCluster`` (the default flies model,
+barcode clips of 128x96) in a child process. Each test but the plain quiet case (a race of
+about 1 in 15 runs) was run against the code before its fix and failed there:
 
 - defect 15, "one successful batch printed a distributed CommClosedError traceback under
-  --quiet": a worker that closed while its heartbeat was on the wire logged it (about one
-  run in fifteen here). The child run with a scheduler that answers heartbeats 2 s late has
-  a heartbeat in flight at nearly every shutdown, so the race shows on most runs of the old
-  code (3 of 3 before the fix, ee81fc1);
-- ``--overwrite``: refused without it (nothing touched), and with it only the batch's own
-  outputs are replaced: a user's file and the input videos in the output folder stay;
+  --quiet": a worker that closed while its heartbeat was on the wire logged it (1 of 15
+  plain runs here). With a scheduler that answers heartbeats 2 s late a heartbeat is in
+  flight at nearly every shutdown: the ``heartbeat_in_flight`` case failed in 3 of 3 runs
+  on 0ccc81c, and 15 of 15 plain runs after the fix were silent;
+- ``--overwrite``: refused without it with nothing touched, and with it only the batch's
+  own outputs are replaced (a user's file and the input videos in the output folder stay).
+  On 0ccc81c the refused rerun deleted the first batch's attempt logs in ``.batch/``;
 - defect 15, "after Ctrl-C a batch summary marked a completed video 'failed: interrupted'":
   the main process is stopped (SIGSTOP) while the first video is tracked, so the worker
   finishes it and writes its record before the main process hears of the result; SIGINT
@@ -56,7 +58,8 @@ def run_child(argv: list[str], *, slow_heartbeats: float = 0.0,
     """``steptrack ARGV`` in a child process (optionally with late heartbeat answers)."""
     code = "import sys\n"
     if slow_heartbeats:
-        code += f"from tests.reliability_support import slow_heartbeats\nslow_heartbeats({slow_heartbeats})\n"
+        code += "from tests.reliability_support import slow_heartbeats\n"
+        code += f"slow_heartbeats({slow_heartbeats})\n"
     code += f"from steptrack import cli\nsys.exit(cli.main({argv!r}))\n"
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=timeout, env=child_env())  # fmt: skip

@@ -4,7 +4,8 @@
 skips, submits one :func:`~steptrack.batch.worker.run_task` per remaining video (``retries``
 times again when a task raises; a task whose worker dies is rescheduled up to ``retries``
 times on the local cluster, by the scheduler's ``allowed-failures`` elsewhere), shows one
-progress bar over videos, and rewrites ``summary.csv`` atomically after every video. Dask
+progress bar over videos, and rewrites ``summary.csv`` atomically after every video. A local
+cluster is closed in order and quietly (:func:`_settle`: no heartbeat left in flight). Dask
 is imported here only, when a batch starts.
 """
 
