@@ -4,14 +4,19 @@ A video file paced at 25 and 30 fps stands in for a camera (``CaptureConfig(real
 pace_fps=...)``, looping), with 1, 2 and 4 targets: the demo fly clip (784 x 800, two
 flies; 1 target = fly0 only) and, for 4, the clip side by side with itself 75 frames later
 (1568 x 800, four flies; the right half's boxes come from tracking the clip to frame 75).
+``--loop bounce`` (default) plays the clip forward then backward, so the loop never makes
+the flies jump, as a camera would not; ``--loop restart`` plays it forward only, and every
+6 s both flies jump back to their first positions and are re-acquired (the worst case of a
+re-acquisition every 150 frames). ``lost %``: tracked frames with a target lost.
 Each run publishes every frame over UDP to a local socket. The first ``--warmup`` seconds
 (model start, first frames) are left out of the numbers. CPU is this process's user +
 system time over the wall time, in cores. The load average before and after each run is
 recorded: the machine is shared.
 
 ``--soak``: one looping run of ``--frames`` frames paced at ``--soak-fps`` (25; 0:
-unpaced), drop-oldest queue, 5 min segments, UDP on; RSS sampled every ``--sample-s``
-seconds; growth after warm-up (the first 10% of the run).
+unpaced), drop-oldest queue (``--soak-drop none``: every frame tracked), 5 min segments,
+UDP on, ``--soak-targets`` flies; RSS sampled every ``--sample-s`` seconds; growth after
+warm-up (the first 10% of the run).
 
     python benchmarks/latency.py --json benchmarks/results/latency.json \
         --md benchmarks/results/latency.md
@@ -41,29 +46,46 @@ DATA = Path(steptrack.__file__).parent / "data"
 CLIP, BOXES = DATA / "demo_flies.mp4", DATA / "demo_flies_boxes.json"
 
 
-def four_fly_clip(folder: Path) -> tuple[Path, list[BoxSpec]]:
-    """The clip beside itself 75 frames later (4 flies) and the four first-frame boxes."""
+def loop_clips(folder: Path, four: bool, bounce: bool = True,
+               ) -> dict[int, tuple[Path, list[BoxSpec]]]:
+    """The looped clip by target count, with its first-frame boxes (1 target: fly0 only).
+
+    ``bounce``: played forward then backward, a seamless loop (a camera stand-in whose
+    animals never jump); else forward only, so every 6 s both flies jump back to where the
+    clip starts and are re-acquired. With ``four``, the loop beside itself 75 frames later
+    (4 flies)."""
     import cv2
     from steptrack.geometry import xyxy_to_xywh
     from steptrack.io.video import VideoReader
 
     with VideoReader(CLIP) as reader:
         frames = [f for _, f in reader if f is not None]
+    seq = frames + frames[-2:0:-1] if bounce else frames  # bounce: 149, 148, ..., 1, 0: no jump
     specs = load_boxes_file(BOXES)
-    tr = steptrack.Tracker(steptrack.load("flies"))
-    res = tr.init(frames[0], np.stack([s.box for s in specs]), ids=["fly0", "fly1"])
-    for f in frames[1:76]:
-        res = tr.step(f)
-    w = frames[0].shape[1]
-    right = [BoxSpec(f"fly{2 + i}", xyxy_to_xywh(t.box_xyxy) + [w, 0, 0, 0])
-             for i, t in enumerate(res.targets)]
-    path = folder / "four_flies.mp4"
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (2 * w, frames[0].shape[0]))
-    n = len(frames)
-    for i in range(n):
-        out.write(np.hstack([frames[i], frames[(i + 75) % n]]))
-    out.release()
-    return path, [*specs, *right]
+    h, w = frames[0].shape[:2]
+
+    def write(name: str, images) -> Path:
+        path = folder / name
+        out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0,
+                              (images[0].shape[1], images[0].shape[0]))
+        for im in images:
+            out.write(im)
+        out.release()
+        return path
+
+    two = write("loop.mp4", seq)
+    clips = {1: (two, specs[:1]), 2: (two, specs)}
+    if four:
+        tr = steptrack.Tracker(steptrack.load("flies"))
+        res = tr.init(seq[0], np.stack([s.box for s in specs]), ids=["fly0", "fly1"])
+        for f in seq[1:76]:
+            res = tr.step(f)
+        right = [BoxSpec(f"fly{2 + i}", xyxy_to_xywh(t.box_xyxy) + [w, 0, 0, 0])
+                 for i, t in enumerate(res.targets)]
+        n = len(seq)
+        clips[4] = (write("four_flies.mp4", [np.hstack([seq[i], seq[(i + 75) % n]])
+                                              for i in range(n)]), [*specs, *right])
+    return clips
 
 
 class Listener:
@@ -118,18 +140,22 @@ def measure(clip: Path, boxes: list[BoxSpec], fps: float, seconds: float, warmup
         summary = run_live(opts)
         r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
         udp.close()
-        rows = []
+        all_rows: list[dict[str, str]] = []  # one per frame and target
         for p in sorted((Path(tmp) / "run").glob("*.tracks.csv")):
             with open(p, newline="") as f:
-                rows += list(csv.DictReader(f))[:: len(boxes)]  # one row per frame
+                all_rows += list(csv.DictReader(f))
+        rows = all_rows[:: len(boxes)]  # one row per frame
     start = float(rows[0]["capture_s"]) + warmup
     kept = [r for r in rows if float(r["capture_s"]) >= start]
     tracked = [r for r in kept if r["dropped"] == "0" and r["gap"] == "0"]
+    lost = {r["frame"] for r in all_rows if r["lost"] == "1"
+            and float(r["capture_s"]) >= start and r["dropped"] == "0"}
     cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (t1 - t0)
     return {
         "fps": fps, "targets": len(boxes), "frames": len(kept), "tracked": len(tracked),
         "dropped_pct": round(100.0 * (len(kept) - len(tracked)) / max(1, len(kept)), 2),
         "dropped_pct_all": round(100.0 * summary.dropped / max(1, summary.captured), 2),
+        "lost_pct": round(100.0 * len(lost) / max(1, len(tracked)), 2),
         "pose_ms": pct([float(r["pose_ms"]) for r in tracked]),
         "publish_ms": pct([float(r["publish_ms"]) for r in tracked]),
         "datagrams": udp.received, "datagrams_expected": summary.stats.frames,
@@ -139,13 +165,14 @@ def measure(clip: Path, boxes: list[BoxSpec], fps: float, seconds: float, warmup
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    head = ("| fps | targets | frames | dropped % | pose p50 / p95 / p99 ms | "
+    head = ("| fps | targets | frames | dropped % | lost % | pose p50 / p95 / p99 ms | "
             "publish p50 / p95 / p99 ms | CPU cores | load avg |\n"
-            "|---|---|---|---|---|---|---|---|\n")  # fmt: skip
+            "|---|---|---|---|---|---|---|---|---|\n")  # fmt: skip
     lines = []
     for r in results:
         p, q = r["pose_ms"], r["publish_ms"]
         lines.append(f"| {r['fps']:g} | {r['targets']} | {r['frames']} | {r['dropped_pct']} | "
+                     f"{r.get('lost_pct', '-')} | "
                      f"{p['p50']} / {p['p95']} / {p['p99']} | {q['p50']} / {q['p95']} / "
                      f"{q['p99']} | {r['cpu_cores']} | {r['loadavg_before']} -> "
                      f"{r['loadavg_after']} |")  # fmt: skip
@@ -159,10 +186,10 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def soak(frames: int, sample_s: float, fps: float | None, drop: str = "oldest",
-         seconds: float | None = None) -> dict[str, Any]:
-    """One long looping run (paced at ``fps``, None: unpaced; at most ``seconds``); RSS over
-    time."""
+def soak(clip: Path, boxes: list[BoxSpec], frames: int, sample_s: float, fps: float | None,
+         drop: str = "oldest", seconds: float | None = None) -> dict[str, Any]:
+    """One long looping run of ``clip`` (paced at ``fps``, None: unpaced; at most
+    ``seconds``); RSS over time."""
     samples: list[tuple[float, float]] = []
     stop = threading.Event()
     t0 = time.monotonic()
@@ -176,7 +203,7 @@ def soak(frames: int, sample_s: float, fps: float | None, drop: str = "oldest",
     with tempfile.TemporaryDirectory() as tmp:
         udp = Listener()
         opts = LiveOptions(
-            source=str(CLIP), out_dir=Path(tmp) / "run", boxes=tuple(load_boxes_file(BOXES)),
+            source=str(clip), out_dir=Path(tmp) / "run", boxes=tuple(boxes),
             capture=CaptureConfig(loop=True, queue_size=2, max_frames=frames, drop=drop,
                                   realtime=fps is not None, pace_fps=fps, duration_s=seconds),
             publish=(udp.url,), segment_s=300.0, quiet=True,
@@ -207,6 +234,8 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="measured seconds per run")
     p.add_argument("--warmup", type=float, default=3.0, help="seconds left out at the start")
     p.add_argument("--md", metavar="OUT", help="also write the table as Markdown")
+    p.add_argument("--loop", choices=["bounce", "restart"], default="bounce",
+                   help="forward then backward (no jump), or forward only (a jump every 6 s)")
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
@@ -215,11 +244,14 @@ def main() -> int:
     p.add_argument("--soak-drop", choices=["oldest", "newest", "none"], default="oldest",
                    help="the soak's drop policy (none: every frame tracked)")
     p.add_argument("--soak-seconds", type=float, help="stop the soak after this long")
+    p.add_argument("--soak-targets", type=int, choices=[1, 2], default=2)
     a = p.parse_args()
     if a.soak:
-        out: dict[str, Any] = {"machine": machine(), "soak": soak(a.frames, a.sample_s,
-                                                             a.soak_fps or None, a.soak_drop,
-                                                             a.soak_seconds)}
+        with tempfile.TemporaryDirectory() as tmp:
+            clip, boxes = loop_clips(Path(tmp), False, bounce=a.loop == "bounce")[a.soak_targets]
+            run = soak(clip, boxes, a.frames, a.sample_s, a.soak_fps or None, a.soak_drop,
+                       a.soak_seconds)
+        out: dict[str, Any] = {"machine": machine(), "loop": a.loop, "soak": run}
         write_json(a.json, out)
         s = out["soak"]
         print(f"{s['frames']} frames ({s['tracked']} tracked) in {s['seconds']} s; RSS "
@@ -227,11 +259,7 @@ def main() -> int:
         return 0
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        clips: dict[int, tuple[Path, list[BoxSpec]]] = {}
-        specs = load_boxes_file(BOXES)
-        if 4 in a.targets:
-            clips[4] = four_fly_clip(Path(tmp))
-        clips[1], clips[2] = (CLIP, specs[:1]), (CLIP, specs)
+        clips = loop_clips(Path(tmp), 4 in a.targets, bounce=a.loop == "bounce")
         for fps in a.fps:
             for n in a.targets:
                 clip, boxes = clips[n]
@@ -239,7 +267,8 @@ def main() -> int:
                 results.append(r)
                 print(f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
                       f"{r['pose_ms']['p95']} ms, CPU {r['cpu_cores']}", file=sys.stderr)
-    out = {"machine": machine(), "seconds": a.seconds, "warmup": a.warmup, "results": results}
+    out = {"machine": machine(), "seconds": a.seconds, "warmup": a.warmup, "loop": a.loop,
+           "results": results}
     write_json(a.json, out)
     md = table(results)
     if a.md:

@@ -79,31 +79,30 @@ def accuracy_table(results: Path) -> str:
 
 
 def speed_table(results: Path) -> str:
-    """The shipped flies bundle against v3, timed in one run (benchmarks/compare_bundles.py)."""
-    d = _load(results, "fps_flies_v3_vs_v5.json")
+    """The shipped flies bundle against the one before, timed in one run (compare_bundles.py)."""
+    d = _load(results, "fps_flies_v5_vs_v6.json")
     t = d["targets"]
-    rows = [["`flies` v5 (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
-            ["`flies` v3 (previous)", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
-            ["v5 / v3", _f(t["1"]["ratio_new_over_old"], 2), _f(t["2"]["ratio_new_over_old"], 2)]]
+    rows = [["`flies` v6 (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
+            ["`flies` v5 (previous)", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
+            ["v6 / v5", _f(t["1"]["ratio_new_over_old"], 3), _f(t["2"]["ratio_new_over_old"], 3)]]
     note = (f"{d['cpu']}, {d['cpu_count']} cores, {d['threads']} onnxruntime threads, fp32, "
             f"{d['frames']} fly frames, median of {d['repeats']} alternating runs (FPS):\n\n")
     return note + _table(["bundle", "1 target", "2 flies batched"], rows)
 
 
 def keypoints_table(results: Path) -> str:
-    """Per-keypoint STEP PDJ@0.05 on the flies validation frames, v3 and the shipped v5."""
-    v3 = _load(results, "flies_v4_candidate.json")["step"]["v3"]["pdj@0.05_per_keypoint"]
-    v5 = _load(results, "flies_step_fp32.json")["overall"]["per_keypoint"]
-    rows = [[f"`{k}`", _f(v3[k]), _f(v["pdj@0.05"]), _f(v["median_px"], 1)]
-            for k, v in v5.items()]
-    tips = [sum(x[k] for k in LEG_TIPS) / len(LEG_TIPS)
-            for x in (v3, {k: v["pdj@0.05"] for k, v in v5.items()})]
+    """Per-keypoint STEP PDJ@0.05 on the flies validation frames, v5 and the shipped v6."""
+    v5 = _load(results, "flies_v5_step_fp32.json")["overall"]["per_keypoint"]
+    v6 = _load(results, "flies_step_fp32.json")["overall"]["per_keypoint"]
+    rows = [[f"`{k}`", _f(v5[k]["pdj@0.05"]), _f(v["pdj@0.05"]), _f(v["median_px"], 1)]
+            for k, v in v6.items()]
+    tips = [sum(x[k]["pdj@0.05"] for k in LEG_TIPS) / len(LEG_TIPS) for x in (v5, v6)]
     rows.append(["leg-tip mean", _f(tips[0]), _f(tips[1]), ""])
-    return _table(["keypoint", "v3", "v5 (shipped)", "v5 median error (px)"], rows)
+    return _table(["keypoint", "v5", "v6 (shipped)", "v6 median error (px)"], rows)
 
 
 def history_table(results: Path) -> str:
-    """The flies candidates behind v5 (validation frames 2400-2999, STEP and STEP*)."""
+    """The flies candidates behind v5 and v6 (validation frames 2400-2999, STEP and STEP*)."""
     v4 = _load(results, "flies_v4_candidate.json")
     v5 = _load(results, "flies_v5_candidates.json")
     rows = [["v2", "-", _f(v5["v2_leg_tip_mean_pdj@0.05"]), "-", "-"]]
@@ -111,8 +110,12 @@ def history_table(results: Path) -> str:
             ("v4 (not shipped)", v4["step"]["v4"], v4["step_star"]["v4"])]
     runs += [(name.split(" (")[0], c["step"], c["step_star"])
              for name, c in v5["candidates"].items() if not name.startswith("v3")]
+    v6 = _load(results, "flies_v6_candidates.json")["candidates"]
+    runs += [(name.split(":")[0].split(" (")[0], c["step"], c["step_star"])
+             for name, c in v6.items() if name.startswith("v6")]
     for name, step, star in runs:
-        rows.append([name, _f(step["pdj@0.05"]), _f(step["leg_tip_mean_pdj@0.05"]),
+        tips = step.get("leg_tip_mean_pdj@0.05", step.get("leg_tip_mean"))
+        rows.append([name, _f(step["pdj@0.05"]), _f(tips),
                      str(step["swap_frames"]), _f(star["pdj@0.05"])])
     return _table(["candidate", "STEP PDJ@0.05", "leg-tip mean", "swap frames",
                    "STEP* PDJ@0.05"], rows)

@@ -172,9 +172,9 @@ def test_another_bundles_graphs_are_caught(openfield_sessions):
 @pytest.mark.parametrize(
     "change, words",
     [
-        ({"crop_size": 256}, "'crop' has shape (?, 224, 224, 3), model.json (crop_size 256)"),
+        ({"crop_size": 256}, "'crop' has shape (?, {c}, {c}, 3), model.json (crop_size 256)"),
         ({"num_memory": 3}, "'mem_feat' has shape"),
-        ({"keypoints": 12}, "'kgm' has shape (?, 13, 28, 28), model.json (12 keypoints)"),
+        ({"keypoints": 12}, "'kgm' has shape (?, 13, {k}, {k}), model.json (12 keypoints)"),
     ],
 )
 def test_graph_shapes_against_the_manifest(change, words, flies_sessions):
@@ -183,6 +183,8 @@ def test_graph_shapes_against_the_manifest(change, words, flies_sessions):
     from steptrack.bundle import load
 
     spec = load("flies").spec
+    g = spec.geometry  # the shipped graphs' own sizes
+    words = words.format(c=g.crop_size, k=g.crop_size // g.kp_stride)
     if "keypoints" in change:
         spec = dataclasses.replace(spec, keypoints=spec.keypoints[: change["keypoints"]],
                                    oks_sigmas=(), skeleton=())  # fmt: skip
