@@ -92,7 +92,7 @@ def _write_tracks(path: Path, names, rows) -> Path:
     """rows: (frame, target, box4, lost, kps (K, 2))."""
     lines = [",".join(header(names))]
     for fr, tid, box, lost, kp in rows:
-        vals = [str(fr), tid, *(f"{v:.3f}" for v in box), "0.9", str(lost), "1", "0", "0"]
+        vals = [str(fr), tid, *(f"{v:.3f}" for v in box), "0.9", str(lost), "1", "0", "0", "0"]
         for x, y in kp:
             vals += ["nan" if np.isnan(x) else f"{x:.3f}", "nan" if np.isnan(y) else f"{y:.3f}"]
             vals.append("0.9")

@@ -42,6 +42,7 @@ BASE_COLUMNS = [
     "memory_update",
     "decode_failed",
     "reacquired",
+    "contested",
 ]
 DATA_SUFFIXES = {
     ".mp4", ".avi", ".mov", ".slp", ".h5", ".hdf5", ".csv", ".pt", ".pth", ".ckpt",

@@ -72,7 +72,7 @@ def test_csv_round_trip(tmp_path):
     lines = out.read_text().splitlines()
     assert lines[0] == ",".join(header(KP))
     assert lines[0].startswith(
-        "frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired,"
+        "frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired,contested,"
         "head_x,head_y,head_score"
     )
     assert len(lines) == 1 + 6 * 2
@@ -106,6 +106,31 @@ def test_reader_accepts_empty_nan_and_no_decode_column(tmp_path):
     bad.write_text("a,b,c\n1,2,3\n")
     with pytest.raises(InputError):
         read_tracks(bad)
+
+
+def test_reacquired_and_contested_flags_round_trip_and_older_files_read_as_zero(tmp_path):
+    import dataclasses
+
+    out = tmp_path / "t.csv"
+    with TracksWriter(out, KP) as w:
+        for f in range(3):
+            res = _result(f, np.random.default_rng(f))
+            a, b = res.targets
+            res = FrameResult(f, (dataclasses.replace(a, reacquired=f == 1),
+                                  dataclasses.replace(b, contested=f == 2)))
+            w.write(f, res, IDS)
+    t = read_tracks(out)
+    assert t.reacquired.tolist() == [[False, False], [True, False], [False, False]]
+    assert t.contested.tolist() == [[False, False], [False, False], [False, True]]
+    # a file of the version before ``contested``: the column is absent, the flags read 0
+    lines = out.read_text().splitlines()
+    cut = lines[0].split(",").index("contested")
+    old = tmp_path / "old.csv"
+    old.write_text("\n".join(",".join(v for i, v in enumerate(line.split(",")) if i != cut)
+                             for line in lines) + "\n")
+    t_old = read_tracks(old)
+    assert not t_old.contested.any() and t_old.reacquired.tolist() == t.reacquired.tolist()
+    np.testing.assert_array_equal(t_old.keypoints, t.keypoints)
 
 
 def test_failure_leaves_only_partial(tmp_path):

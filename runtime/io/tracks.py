@@ -1,6 +1,7 @@
 """The tidy tracks CSV: one row per frame and target (see notes/CONTRACTS.md).
 
-Columns: ``frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired``, then
+Columns: ``frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired,
+contested``, then
 ``<kp>_x,<kp>_y,<kp>_score`` per keypoint. Missing values are written as ``nan``.
 ``TracksWriter`` writes ``<path>.partial`` and renames it to ``path`` only when the run
 finished, so a final file is never partial; a failed write (a full disk) is a one-line
@@ -38,8 +39,10 @@ BASE_COLUMNS = (
     "memory_update",
     "decode_failed",
     "reacquired",
+    "contested",
 )
-OPTIONAL_COLUMNS = ("decode_failed", "reacquired")  # absent from files of older versions
+#: Absent from files of older versions (read as 0).
+OPTIONAL_COLUMNS = ("decode_failed", "reacquired", "contested")
 PARTIAL_SUFFIX = ".partial"
 NAN_TEXT = "nan"
 
@@ -71,6 +74,7 @@ class Row:
     decode_failed: bool
     keypoints: np.ndarray  # (K, 3)
     reacquired: bool = False
+    contested: bool = False  # its decoding slid onto another target's animal (steptrack.drift)
 
 
 def rows_for(
@@ -127,6 +131,7 @@ def rows_for(
                 decode_failed=False,
                 keypoints=kp,
                 reacquired=bool(getattr(t, "reacquired", False)),
+                contested=bool(getattr(t, "contested", False)),
             )
         )
     return rows
@@ -151,6 +156,7 @@ def format_row(row: Row) -> str:
         "1" if row.memory_update else "0",
         "1" if row.decode_failed else "0",
         "1" if row.reacquired else "0",
+        "1" if row.contested else "0",
     ]
     for x, y, s in row.keypoints:
         parts += [_f(x, "%.3f"), _f(y, "%.3f"), _f(s, "%.4f")]

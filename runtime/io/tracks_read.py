@@ -1,7 +1,8 @@
 """Read a tidy tracks CSV (the format of :mod:`steptrack.io.tracks`) into arrays.
 
 Missing values may be ``nan`` (as written), empty fields or ``NaN``; files of older versions
-without the ``decode_failed`` / ``reacquired`` columns read with those flags all false.
+without the ``decode_failed`` / ``reacquired`` / ``contested`` columns read with those flags
+all false.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class Tracks:
     memory_update: np.ndarray  # (F, T) bool
     decode_failed: np.ndarray  # (F, T) bool
     reacquired: np.ndarray  # (F, T) bool: left the lost state by the wide search
+    contested: np.ndarray  # (F, T) bool: a decoding refused for sliding onto a held animal
     keypoints: np.ndarray  # (F, T, K, 3) x, y, score
     keypoint_names: tuple[str, ...]
 
@@ -145,6 +147,7 @@ def _read_tracks(p: Path) -> Tracks:
     mem = np.zeros((nf, nt), dtype=bool)
     dfail = np.zeros((nf, nt), dtype=bool)
     reacq = np.zeros((nf, nt), dtype=bool)
+    cont = np.zeros((nf, nt), dtype=bool)
     kps = np.full((nf, nt, k, 3), np.nan)
     if n_rows:
         fi = np.array([fpos[fr] for fr in frame_list])
@@ -155,7 +158,7 @@ def _read_tracks(p: Path) -> Tracks:
         flag_cols = base[7:]
         lost[fi, ti] = flags[:, flag_cols.index("lost")] != 0
         mem[fi, ti] = flags[:, flag_cols.index("memory_update")] != 0
-        for name, arr in (("decode_failed", dfail), ("reacquired", reacq)):
+        for name, arr in (("decode_failed", dfail), ("reacquired", reacq), ("contested", cont)):
             if name in flag_cols:
                 arr[fi, ti] = flags[:, flag_cols.index(name)] != 0
         kps[fi, ti] = values[:, 5:].reshape(n_rows, k, 3)
@@ -168,6 +171,7 @@ def _read_tracks(p: Path) -> Tracks:
         memory_update=mem,
         decode_failed=dfail,
         reacquired=reacq,
+        contested=cont,
         keypoints=kps,
         keypoint_names=tuple(names),
     )
