@@ -39,25 +39,14 @@ from ..io.outputs import check_special
 from ..io.overlay import check_video, letterbox, open_writer
 from ..io.tracks import partial_path
 from ..results import FrameResult
-from .segments import SUFFIX, SegmentedTracks, stem_of
+from .segments import PARTIAL_VIDEO, SUFFIX, SegmentedTracks, partial_video, video_path
 from .timing import FrameClock
 
 log = logging.getLogger(__name__)
 
-PARTIAL = ".partial.mp4"
 UNFINISHED = ".unfinished"
 MAX_IMAGES = 32  # images waiting for the encoder at most (about 60 MB at 800x784)
 KEEP_DROPPED = 32  # dropped frames' images the capture keeps for the recorder at most
-
-
-def video_path(segment: Path) -> Path:
-    """``DIR/<stem>.tracks.csv`` -> ``DIR/<stem>.mp4``."""
-    return segment.with_name(stem_of(segment) + ".mp4")
-
-
-def partial_video(segment: Path) -> Path:
-    """``DIR/<stem>.tracks.csv`` -> ``DIR/.<stem>.partial.mp4`` (the video while it is open)."""
-    return segment.with_name("." + stem_of(segment) + PARTIAL)
 
 
 def _sync_dir(folder: Path) -> None:
@@ -339,8 +328,8 @@ def recover_videos(out_dir: Path) -> list[dict[str, Any]]:
     the folder; others are left alone.
     """
     done = []
-    for part in sorted(Path(out_dir).glob("." + "*" + PARTIAL)):
-        segment = part.with_name(part.name[1 : -len(PARTIAL)] + SUFFIX)
+    for part in sorted(Path(out_dir).glob("." + "*" + PARTIAL_VIDEO)):
+        segment = part.with_name(part.name[1 : -len(PARTIAL_VIDEO)] + SUFFIX)
         final = video_path(segment)
         if not (segment.exists() or partial_path(segment).exists()):
             log.warning("%s: no segment %s beside it; left alone", part, segment.name)

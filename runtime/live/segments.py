@@ -35,6 +35,7 @@ from .timing import FrameClock
 log = logging.getLogger(__name__)
 
 SUFFIX = ".tracks.csv"
+PARTIAL_VIDEO = ".partial.mp4"  # DIR/.<stem>.partial.mp4: a segment's video while open
 
 
 def utc_text(utc: float) -> str:
@@ -48,6 +49,16 @@ def utc_text(utc: float) -> str:
 def stem_of(path: Path) -> str:
     """``DIR/<stem>.tracks.csv`` -> ``<stem>``."""
     return path.name[: -len(SUFFIX)]
+
+
+def video_path(segment: Path) -> Path:
+    """``DIR/<stem>.tracks.csv`` -> ``DIR/<stem>.mp4``."""
+    return segment.with_name(stem_of(segment) + ".mp4")
+
+
+def partial_video(segment: Path) -> Path:
+    """``DIR/<stem>.tracks.csv`` -> ``DIR/.<stem>.partial.mp4`` (the video while it is open)."""
+    return segment.with_name("." + stem_of(segment) + PARTIAL_VIDEO)
 
 
 def segment_name(out_dir: Path, utc: float) -> Path:
@@ -66,8 +77,6 @@ def segment_name(out_dir: Path, utc: float) -> Path:
 def siblings(path: Path) -> tuple[Path, ...]:
     """The files a segment may have beside it: its ``.partial`` and its video and the
     video's temp (``--record-video``); a new segment's name is free of all of them."""
-    from .record import partial_video, video_path
-
     return path, partial_path(path), video_path(path), partial_video(path)
 
 
