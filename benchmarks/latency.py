@@ -62,7 +62,7 @@ def loop_clips(folder: Path, four: bool, bounce: bool = True,
         frames = [f for _, f in reader if f is not None]
     seq = frames + frames[-2:0:-1] if bounce else frames  # bounce: 149, 148, ..., 1, 0: no jump
     specs = load_boxes_file(BOXES)
-    h, w = frames[0].shape[:2]
+    w = frames[0].shape[1]
 
     def write(name: str, images) -> Path:
         path = folder / name

@@ -114,8 +114,7 @@ def history_table(results: Path) -> str:
     runs += [(name.split(":")[0].split(" (")[0], c["step"], c["step_star"])
              for name, c in v6.items() if name.startswith("v6")]
     for name, step, star in runs:
-        tips = step.get("leg_tip_mean_pdj@0.05", step.get("leg_tip_mean"))
-        rows.append([name, _f(step["pdj@0.05"]), _f(tips),
+        rows.append([name, _f(step["pdj@0.05"]), _f(step["leg_tip_mean_pdj@0.05"]),
                      str(step["swap_frames"]), _f(star["pdj@0.05"])])
     return _table(["candidate", "STEP PDJ@0.05", "leg-tip mean", "swap frames",
                    "STEP* PDJ@0.05"], rows)
