@@ -21,6 +21,7 @@ from steptrack.errors import StepError
 from .config import TrainConfig, config_from_dict, config_to_dict
 from .fine_branch import fine_block_sources
 from .network import StepNet
+from .prune import narrowed_tower_sources
 
 log = logging.getLogger(__name__)
 
@@ -83,12 +84,14 @@ def upgrade_state_dict(state: dict) -> dict:
 
 def init_weights(net: StepNet, path: str | Path) -> dict[str, int]:
     """Start ``net`` from a checkpoint's weights: tensors of the same name and shape are
-    copied, the rest (new layers, heads whose shape depends on the keypoint count) stay as
-    initialised. Returns counts of copied and skipped tensors."""
+    copied, keypoint towers narrower here keep the source's strongest channels
+    (:mod:`.prune`), the rest (new layers, heads whose shape depends on the keypoint count)
+    stay as initialised. Returns counts of copied and skipped tensors."""
     state = upgrade_state_dict(load_checkpoint(path)["model"])
     own = net.state_dict()
     take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
     take.update(fine_block_sources(state, own))
+    take.update(narrowed_tower_sources(state, own))
     net.load_state_dict(take, strict=False)
     counts = {"copied": len(take), "new": len(own) - len(take)}
     log.info("initialised from %s: %d tensors copied, %d new", path, *counts.values())

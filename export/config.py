@@ -56,7 +56,7 @@ class OptimConfig:
     bf16_backbone: bool = True  # frozen-trunk bf16 autocast, where native (AVX-512 BF16 / AMX, GPU)
     init_from: str = ""  # checkpoint .pt, run folder or bundle to start from (shape-matched)
     time_budget_s: float = 0.0  # >0: stop after this many seconds of training, keep best.pt
-    train_keypoints_only: bool = False  # freeze the box/memory path (needs kp_trunk = "own")
+    train_keypoints_only: bool = False  # freeze the box/memory path: tracking stays the init's
 
 
 @dataclass
@@ -147,8 +147,8 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
         raise ConfigError("[model] kp_trunk = 'own' needs kp_stride = stride / 2 and lite0")
     if m.trained_crop and (m.trained_crop < m.crop_size or m.trained_crop % m.stride):
         raise ConfigError("[model] trained_crop must be 0 or a multiple of the stride >= crop_size")
-    if cfg.optim.train_keypoints_only and not (m.fine and m.kp_trunk == "own"):
-        raise ConfigError("[optim] train_keypoints_only needs [model] kp_trunk = 'own'")
+    if m.kp_tower_width < 0 or m.tower_width < 1:
+        raise ConfigError("[model] tower_width must be >= 1 and kp_tower_width >= 0")
     return cfg
 
 

@@ -41,7 +41,8 @@ def freeze_box_path(net: nn.Module) -> int:
     net.keypoints_only = True
     for name, p in net.named_parameters():
         p.requires_grad_(name.split(".")[0] in KEYPOINT_MODULES)
-    freeze_bn(net.fine_blocks)
+    if net.fine_blocks is not None:
+        freeze_bn(net.fine_blocks)
     net.train(net.training)
     return sum(p.numel() for p in net.parameters() if p.requires_grad)
 

@@ -44,6 +44,9 @@ class NetConfig:
     backbone_weights: str | None = None
     backbone_train_from: int = 99  # first trainable backbone stage; >= len(stages) = frozen
     tower_width: int = 64
+    # Width of the keypoint towers on the stride-8 grid (kp_loc, OMRA's first tower and its
+    # output tower; 0: tower_width). They are most of the frame graph's FLOPs (issue 22).
+    kp_tower_width: int = 0
     omra_map_width: int = 32
     gmsp_width: int = 64
     gmsp_upsample: int = 2
@@ -85,6 +88,14 @@ def _tower(cin: int, width: int, n: int) -> nn.Sequential:
     for i in range(n):
         layers += _cnr(cin if i == 0 else width, width)
     return nn.Sequential(*layers)
+
+
+def _attend(z: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Weights (B, n, d) applied to features (B, d, H, W) -> maps (B, n, H, W).
+
+    One batched MatMul: onnxruntime ran the equivalent Einsum at 3 GFLOP/s (issue 22).
+    """
+    return (w @ z.flatten(2)).reshape(w.shape[0], w.shape[1], z.shape[2], z.shape[3])
 
 
 class StepNet(nn.Module):
@@ -135,13 +146,13 @@ class StepNet(nn.Module):
         self.w_kloc = nn.Linear(d, k * d)
         self.w_br = nn.Linear(d, d)
         self.w_kp = nn.Linear(d, d)
-        tw, mw = cfg.tower_width, cfg.omra_map_width
+        tw, mw, kw = cfg.tower_width, cfg.omra_map_width, cfg.kp_tower_width or cfg.tower_width
         self.box_loc = nn.Sequential(*_tower(1, 16, 2), nn.Conv2d(16, 1, 3, padding=1))
-        self.kp_loc = nn.Sequential(*_tower(k, tw, 2), nn.Conv2d(tw, k, 3, padding=1))
+        self.kp_loc = nn.Sequential(*_tower(k, kw, 2), nn.Conv2d(kw, k, 3, padding=1))
         self.box_reg = nn.Sequential(*_tower(d, tw, 3), nn.Conv2d(tw, 4, 3, padding=1))
-        self.omra_t1 = _tower(d, tw, 3)
+        self.omra_t1 = _tower(d, kw, 3)
         self.omra_t2 = _tower(k, mw, 4)
-        self.omra_out = nn.Sequential(*_tower(tw + mw, tw, 3), nn.Conv2d(tw, 2 * k, 3, padding=1))
+        self.omra_out = nn.Sequential(*_tower(kw + mw, kw, 3), nn.Conv2d(kw, 2 * k, 3, padding=1))
         if cfg.fine:
             if cfg.stride // cfg.kp_stride != 2 or not hasattr(self.backbone, "fine_channels"):
                 raise ValueError("kp_stride must be stride / 2 (8 with the stride-16 trunks)")
@@ -199,7 +210,7 @@ class StepNet(nn.Module):
         r = self.cfg.norm_ratio
         f = x + self.psi_b(bom if r == 1.0 else bom / r)
         f = f + bgm[:, None] * self.phi_loc[None, :, None, None]
-        f = f + torch.einsum("nkhw,kd->ndhw", kmaps, self.phi_kp)
+        f = f + (self.phi_kp.t() @ kmaps.flatten(2)).reshape(f.shape)  # sum_j phi_kp[j] K[j]
         return f.flatten(2).transpose(1, 2)  # (N, HW, d)
 
     def predict_weights(self, mem: torch.Tensor, pos_m: torch.Tensor) -> torch.Tensor:
@@ -222,7 +233,7 @@ class StepNet(nn.Module):
         full-resolution GMSP maps; the box heads stay on z.
         """
         scale = self.cfg.d_model**-0.5
-        att = torch.einsum("bdhw,bnd->bnhw", z, w) * scale
+        att = _attend(z, w * scale)
         a_loc, a_br = att[:, 0:1], att[:, 1:2]
         bgm = (a_loc + self.box_loc(a_loc))[:, 0]
         r = self.cfg.norm_ratio
@@ -236,7 +247,7 @@ class StepNet(nn.Module):
             same = self.cfg.feature_size * self.cfg.gmsp_upsample == n  # static, for tracing
             kmaps = test_full if same else F.interpolate(
                 test_full, size=(n, n), mode="bilinear", align_corners=False)
-            att_k = torch.einsum("bdhw,bnd->bnhw", zk, w[:, 2:]) * scale
+            att_k = _attend(zk, w[:, 2:] * scale)
             a_kp, a_kloc = att_k[:, 0:1], att_k[:, 1:]
         else:
             a_kp, a_kloc = att[:, 2:3], att[:, 3:]

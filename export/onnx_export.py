@@ -34,6 +34,7 @@ from .checkpoint import (
     resolve_checkpoint,
 )
 from .config import TrainConfig
+from .graph_pass import graph_equivalent, static_reshapes
 from .network import StepNet
 from .train import build_samplers, resolve_sigmas, run_provenance
 
@@ -71,7 +72,7 @@ def _export_graphs(net: StepNet, out: Path, opset: int) -> None:
         # torch notes at every strided Slice that it does not fold it; nothing to act on.
         warnings.filterwarnings("ignore", message="Constant folding - Only steps=1",
                                 category=UserWarning)
-        _export_both(net, out, opset)
+        _export_both(graph_equivalent(net), out, opset)
 
 
 def _export_both(net: StepNet, out: Path, opset: int) -> None:
@@ -85,6 +86,7 @@ def _export_both(net: StepNet, out: Path, opset: int) -> None:
     torch.onnx.export(mg, (feat, bom, bgm), str(out / "memory.onnx"), opset_version=opset,
                       input_names=["mem_feat", "mem_bom", "mem_bgm"], output_names=mg.names,
                       dynamic_axes=dyn, dynamo=False, do_constant_folding=True)
+    _static_shapes(out / "memory.onnx")
     with torch.no_grad():
         cache = mg(feat, bom, bgm)
     fg = FrameGraph(net, mg.names).eval()
@@ -95,6 +97,15 @@ def _export_both(net: StepNet, out: Path, opset: int) -> None:
     torch.onnx.export(fg, (crop, *cache), str(out / "frame.onnx"), opset_version=opset,
                       input_names=names, output_names=FRAME_OUTPUTS, dynamic_axes=dyn,
                       dynamo=False, do_constant_folding=True)
+    _static_shapes(out / "frame.onnx")
+
+
+def _static_shapes(path: Path) -> None:
+    """Rewrite a traced graph in place with :func:`graph_pass.static_reshapes`."""
+    model, n = static_reshapes(onnx.load(str(path)))
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    log.info("%s: %d reshapes made static", path.name, n)
 
 
 def verify(bundle_dir: Path, net: StepNet, spec: ModelSpec, samples: list[dict]) -> dict[str, Any]:

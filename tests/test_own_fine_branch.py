@@ -27,9 +27,9 @@ TRAINED = ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc", "omra_t1", "omr
 KP_KEYS = ("kgm", "kom")
 
 
-def _net(seed: int = 0) -> StepNet:
+def _net(seed: int = 0, trunk: str = "own") -> StepNet:
     torch.manual_seed(seed)
-    net = _energize(StepNet(CFG, pretrained=False))
+    net = _energize(StepNet(dataclasses.replace(CFG, kp_trunk=trunk), pretrained=False))
     with torch.no_grad():  # the lateral path starts at zero; make the fine features count
         net.lateral[0].weight.normal_(0.0, 1.0)
         net.lateral[1].weight.normal_(0.0, 10.0)
@@ -80,9 +80,10 @@ def test_own_blocks_start_as_the_trunks_and_keep_the_cache_contract():
         torch.testing.assert_close(moved[key], cached[key], atol=0, rtol=0)
 
 
-def test_training_the_keypoints_only_leaves_the_box_and_memory_path_bit_identical():
+@pytest.mark.parametrize("trunk", ["own", "shared"])
+def test_training_the_keypoints_only_leaves_the_box_and_memory_path_bit_identical(trunk):
     torch.set_num_threads(1)
-    net = _net(1)
+    net = _net(1, trunk)
     batch = _batch(CFG, 2, seed=4)
     cache0, out0 = _outputs(net, batch)
     state0 = {k: v.clone() for k, v in net.state_dict().items()}
@@ -101,9 +102,13 @@ def test_training_the_keypoints_only_leaves_the_box_and_memory_path_bit_identica
     cache1, out1 = _outputs(net, batch)
     changed = {k for k, v in net.state_dict().items() if not torch.equal(v, state0[k])}
     assert changed and all(k.split(".")[0] in TRAINED for k in changed)
-    # the own blocks train too (they were copied from a frozen trunk, flags and all)
-    assert any(k.startswith("fine_blocks.") and k.endswith("_conv.weight") for k in changed)
-    assert not any(".bn" in k or "running" in k for k in changed if k.startswith("fine_blocks"))
+    if trunk == "own":  # the own blocks train too (copied from a frozen trunk, flags and all)
+        assert any(k.startswith("fine_blocks.") and k.endswith("_conv.weight") for k in changed)
+        assert not any(".bn" in k or "running" in k for k in changed
+                       if k.startswith("fine_blocks"))
+    else:  # the shared trunk stays frozen; the lateral path reading it trains
+        assert not any(k.startswith("backbone.") for k in changed)
+        assert any(k.startswith("lateral.") for k in changed)
     # the box path's parameters are bit-identical (above); its outputs agree to float
     # rounding (BLAS kernels may round differently between calls on other buffers)
     for key in ("mem_k", "mem_v"):
@@ -137,7 +142,7 @@ def test_init_from_a_shared_branch_checkpoint_copies_its_stride8_blocks(tmp_path
 @pytest.mark.parametrize("model, optim, message", [
     ({"kp_trunk": "both"}, {}, "kp_trunk must be"),
     ({"kp_trunk": "own"}, {}, "needs kp_stride"),
-    ({}, {"train_keypoints_only": True}, "needs [model] kp_trunk"),
+    ({"kp_tower_width": -1}, {}, "kp_tower_width >= 0"),
 ])
 def test_bad_branch_settings_are_refused(model, optim, message):
     with pytest.raises(ConfigError, match=None) as err:
