@@ -29,6 +29,10 @@ BLOCK = re.compile(r"(<!-- table:([\w-]+) -->\n)(.*?)(<!-- /table -->)", re.S)
 DATA = {"flies": "SLEAP two-fly example video (Clear BSD)",
         "openfield": "DeepLabCut openfield mouse labels (LGPL-3.0)"}
 LEG_TIPS = ("forelegL4", "forelegR4", "midlegL4", "midlegR4", "hindlegL4", "hindlegR4")
+#: The shipped flies bundle (v6.1: v6's weights, the faster export of issue 22) and the file of
+#: its timing against v5 (benchmarks/compare_bundles.py).
+SHIPPED = "v6.1"
+SPEED_RESULT = "fps_flies_v5_vs_v6_1.json"
 
 
 def _load(results: Path, name: str) -> Any:
@@ -79,26 +83,29 @@ def accuracy_table(results: Path) -> str:
 
 
 def speed_table(results: Path) -> str:
-    """The shipped flies bundle against the one before, timed in one run (compare_bundles.py)."""
-    d = _load(results, "fps_flies_v5_vs_v6.json")
+    """The shipped flies bundle against v5 (issue 22's baseline), timed in one run
+    (compare_bundles.py)."""
+    d = _load(results, SPEED_RESULT)
     t = d["targets"]
-    rows = [["`flies` v6 (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
-            ["`flies` v5 (previous)", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
-            ["v6 / v5", _f(t["1"]["ratio_new_over_old"], 3), _f(t["2"]["ratio_new_over_old"], 3)]]
+    rows = [[f"`flies` {SHIPPED} (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
+            ["`flies` v5", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
+            [f"{SHIPPED} / v5", _f(t["1"]["ratio_new_over_old"], 3),
+             _f(t["2"]["ratio_new_over_old"], 3)]]
     note = (f"{d['cpu']}, {d['cpu_count']} cores, {d['threads']} onnxruntime threads, fp32, "
             f"{d['frames']} fly frames, median of {d['repeats']} alternating runs (FPS):\n\n")
     return note + _table(["bundle", "1 target", "2 flies batched"], rows)
 
 
 def keypoints_table(results: Path) -> str:
-    """Per-keypoint STEP PDJ@0.05 on the flies validation frames, v5 and the shipped v6."""
+    """Per-keypoint STEP PDJ@0.05 on the flies validation frames, v5 and the shipped bundle."""
     v5 = _load(results, "flies_v5_step_fp32.json")["overall"]["per_keypoint"]
     v6 = _load(results, "flies_step_fp32.json")["overall"]["per_keypoint"]
     rows = [[f"`{k}`", _f(v5[k]["pdj@0.05"]), _f(v["pdj@0.05"]), _f(v["median_px"], 1)]
             for k, v in v6.items()]
     tips = [sum(x[k]["pdj@0.05"] for k in LEG_TIPS) / len(LEG_TIPS) for x in (v5, v6)]
     rows.append(["leg-tip mean", _f(tips[0]), _f(tips[1]), ""])
-    return _table(["keypoint", "v5", "v6 (shipped)", "v6 median error (px)"], rows)
+    return _table(["keypoint", "v5", f"{SHIPPED} (shipped)", f"{SHIPPED} median error (px)"],
+                  rows)
 
 
 def history_table(results: Path) -> str:

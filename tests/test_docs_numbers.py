@@ -40,7 +40,7 @@ def test_a_changed_result_changes_the_page(tmp_path):
     d = json.loads(summary.read_text())
     d["results"]["fp32"]["step"]["pdj@0.05"] = 0.1234
     summary.write_text(json.dumps(d))
-    fps = results / "fps_flies_v5_vs_v6.json"
+    fps = results / render_tables.SPEED_RESULT
     d = json.loads(fps.read_text())
     d["targets"]["1"]["fps_new"] = 12.34
     fps.write_text(json.dumps(d))
