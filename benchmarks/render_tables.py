@@ -91,8 +91,15 @@ def speed_table(results: Path) -> str:
             ["`flies` v5", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
             [f"{SHIPPED} / v5", _f(t["1"]["ratio_new_over_old"], 3),
              _f(t["2"]["ratio_new_over_old"], 3)]]
+    runs = d.get("runs", [d])
     note = (f"{d['cpu']}, {d['cpu_count']} cores, {d['threads']} onnxruntime threads, fp32, "
-            f"{d['frames']} fly frames, median of {d['repeats']} alternating runs (FPS):\n\n")
+            f"{d['frames']} fly frames, median of {d['repeats']} alternating runs (FPS)")
+    if len(runs) > 1:
+        per = "; ".join(", ".join(_f(r["targets"][n]["ratio_new_over_old"], 3) for r in runs)
+                        + f" ({n} target{'s' if n != '1' else ''})" for n in ("1", "2"))
+        note += (f", then the median over {len(runs)} such runs one after another "
+                 f"(ratios per run: {per})")
+    note += ":\n\n"
     return note + _table(["bundle", "1 target", "2 flies batched"], rows)
 
 
