@@ -240,13 +240,17 @@ def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
     (part,) = out.glob("*.tracks.csv.partial")
     seg = part.with_name(part.name[: -len(".partial")])
     assert partial_video(seg).exists() and not video_path(seg).exists()
+    # 3 s of real time: the resumed run's start-up (model, recovery) must leave it frames to
+    # track even on a loaded machine (1 s once gave it none: 19 rows, all the failed run's)
     resumed = LiveOptions(source=str(CLIP), out_dir=out, resume=True, record_video=True,
-                          capture=CaptureConfig(realtime=True, duration_s=1.0), quiet=True)
+                          capture=CaptureConfig(realtime=True, duration_s=3.0), quiet=True)
     summary = run_live(resumed)
     assert video_path(seg).exists() and not list(out.glob(".*.partial.mp4"))
     frames = sorted({int(r["frame"]) for r in read_rows([seg])})
     video = video_frames(video_path(seg))
-    assert len(video) == len(frames) >= 20  # the failed frame has no row and no video frame
+    # the failed run wrote 19 rows (its 20th frame failed: no row, no video frame); the
+    # resumed run adds to them
+    assert len(video) == len(frames) >= 20
     which = ClipMatcher()
     tracked = {int(r["frame"]) for r in read_rows([seg]) if r["dropped"] == "0"}
     assert all(which(img, f) == f for f, img in zip(frames, video, strict=True) if f in tracked)
