@@ -240,10 +240,11 @@ def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
     (part,) = out.glob("*.tracks.csv.partial")
     seg = part.with_name(part.name[: -len(".partial")])
     assert partial_video(seg).exists() and not video_path(seg).exists()
-    # 3 s of real time: the resumed run's start-up (model, recovery) must leave it frames to
-    # track even on a loaded machine (1 s once gave it none: 19 rows, all the failed run's)
+    # the resumed run reads the file unpaced: paced at real time, a loaded machine's slow
+    # start-up let its capture window pass with no frame tracked (CI: 19 rows, all the
+    # failed run's, with 1 s and with 3 s)
     resumed = LiveOptions(source=str(CLIP), out_dir=out, resume=True, record_video=True,
-                          capture=CaptureConfig(realtime=True, duration_s=3.0), quiet=True)
+                          capture=CaptureConfig(realtime=False, duration_s=3.0), quiet=True)
     summary = run_live(resumed)
     assert video_path(seg).exists() and not list(out.glob(".*.partial.mp4"))
     frames = sorted({int(r["frame"]) for r in read_rows([seg])})
