@@ -1,9 +1,10 @@
 """The same computation in fewer or faster nodes, before and after tracing (issue 22).
 
-Before: :func:`graph_equivalent` swaps layers for ones onnxruntime runs faster. After: the tracer writes every ``reshape(b, ...)`` as a chain Shape -> Gather -> Unsqueeze ->
-Concat -> Reshape, computed on every call although only the batch (targets) dimension is
-dynamic. Where shape inference shows a Reshape's output as (targets, static dims...), its
-shape input becomes the constant (-1, static dims...), and the chain that fed it is dropped.
+Before: :func:`graph_equivalent` swaps layers for ones onnxruntime runs faster. After: the
+tracer writes every ``reshape(b, ...)`` as a chain Shape -> Gather -> Unsqueeze -> Concat ->
+Reshape, computed on every call although only the batch (targets) dimension is dynamic;
+:func:`static_reshapes` gives a Reshape whose output shape inference shows as (targets,
+static dims...) the constant shape (-1, static dims...) and drops the chain that fed it.
 """
 
 from __future__ import annotations

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import torch
 
-#: Prefixes of the towers ``kp_tower_width`` narrows, and the module whose output is
-#: concatenated in front of another tower's input (OMRA: cat(omra_t1, omra_t2)).
+#: Prefixes of the towers ``kp_tower_width`` narrows, in pruning order (omra_out reads
+#: cat(omra_t1, omra_t2), so omra_t1 goes first).
 KP_TOWERS = ("kp_loc", "omra_t1", "omra_out")
 
 
@@ -44,8 +44,9 @@ def narrowed_tower_sources(state: dict, own: dict) -> dict:
     """
     out: dict = {}
     kept_t1: torch.Tensor | None = None
+    blocks = {p: _blocks(state, p) for p in KP_TOWERS}
     for prefix in KP_TOWERS:
-        convs = _blocks(state, prefix)
+        convs = blocks[prefix]
         if not convs or convs != _blocks(own, prefix):
             return {}
         if all(state[f"{prefix}.{i}.weight"].shape == own[f"{prefix}.{i}.weight"].shape
@@ -57,7 +58,7 @@ def narrowed_tower_sources(state: dict, own: dict) -> dict:
         if prefix == "omra_out":
             if kept_t1 is None:
                 return {}
-            wide_t1 = state[f"omra_t1.{_blocks(state, 'omra_t1')[-1]}.weight"].shape[0]
+            wide_t1 = state[f"omra_t1.{blocks['omra_t1'][-1]}.weight"].shape[0]
             n_in = state[f"{prefix}.{convs[0]}.weight"].shape[1]
             cols = torch.cat([kept_t1, torch.arange(wide_t1, n_in)])
         for j, i in enumerate(convs):
@@ -76,7 +77,7 @@ def narrowed_tower_sources(state: dict, own: dict) -> dict:
             if j + 1 < len(convs):
                 nxt = state[f"{prefix}.{convs[j + 1]}.weight"]
             elif prefix == "omra_t1":
-                nxt = state[f"omra_out.{_blocks(state, 'omra_out')[0]}.weight"][:, :w.shape[0]]
+                nxt = state[f"omra_out.{blocks['omra_out'][0]}.weight"][:, :w.shape[0]]
             else:
                 nxt = torch.ones(1, w.shape[0], 1, 1)
             score = channel_scores(state[f"{bn}.weight"], state[f"{bn}.bias"],
