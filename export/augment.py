@@ -21,6 +21,7 @@ from steptrack.trajectory import affine_points
 
 __all__ = [
     "RigRendering",
+    "draw_combined_rig",
     "draw_flip_rotation",
     "draw_rig",
     "flip_permutation",
@@ -133,6 +134,9 @@ class RigRendering:
     jpeg_quality: int = 0
     noise_sigma: float = 0.0
     contrast: float = 1.0
+    grey_noise: bool = False  # one noise value per pixel for all channels (a mono sensor's)
+    light_ramp: float = 0.0  # uneven light: gain 1 -/+ ramp across the crop (0: even)
+    light_angle: float = 0.0  # the ramp's direction, radians
 
 
 def draw_rig(rng: np.random.Generator, prob: float, min_scale: float) -> RigRendering | None:
@@ -151,6 +155,28 @@ def draw_rig(rng: np.random.Generator, prob: float, min_scale: float) -> RigRend
     )
 
 
+def draw_combined_rig(rng: np.random.Generator, prob: float,
+                      min_scale: float) -> RigRendering | None:
+    """A random rig with probability ``prob`` whose degradations come together, as on a
+    second-hand camera in a dim enclosure: each is on with probability 0.7, with strengths over
+    the range users meet (resolution to ``min_scale``, blur sigma to 1.5, JPEG 20-95, contrast
+    0.4-1, noise sigma to 10, uneven light)."""
+    if prob <= 0 or rng.random() >= prob:
+        return None
+    u = rng.random(6)
+    lo = np.log(min(max(min_scale, 0.05), 1.0))
+    return RigRendering(
+        scale=float(np.exp(rng.uniform(lo, 0.0))) if u[0] < 0.7 else 1.0,
+        blur_sigma=float(rng.uniform(0.3, 1.5)) if u[1] < 0.7 else 0.0,
+        jpeg_quality=int(rng.integers(20, 96)) if u[2] < 0.7 else 0,
+        noise_sigma=float(rng.uniform(1.0, 10.0)) if u[3] < 0.7 else 0.0,
+        contrast=float(rng.uniform(0.4, 1.0)) if u[4] < 0.7 else 1.0,
+        grey_noise=bool(rng.random() < 0.5),
+        light_ramp=float(rng.uniform(0.1, 0.5)) if u[5] < 0.7 else 0.0,
+        light_angle=float(rng.uniform(0.0, 2 * np.pi)),
+    )
+
+
 def render_rig(crop: np.ndarray, rig: RigRendering, rng: np.random.Generator) -> np.ndarray:
     """The uint8 (S, S, 3) crop as ``rig`` would give it at the same crop size: sampled down
     to its resolution (area), blurred, contrast, noise, JPEG, then sampled back up (bilinear,
@@ -160,12 +186,17 @@ def render_rig(crop: np.ndarray, rig: RigRendering, rng: np.random.Generator) ->
     img = cv2.resize(crop, (n, n), interpolation=cv2.INTER_AREA) if n < s else crop.copy()
     if rig.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), rig.blur_sigma)
-    if rig.contrast != 1.0 or rig.noise_sigma > 0:
+    if rig.contrast != 1.0 or rig.noise_sigma > 0 or rig.light_ramp > 0:
         x = img.astype(np.float32)
         if rig.contrast != 1.0:
             x = x.mean() + rig.contrast * (x - x.mean())
+        if rig.light_ramp > 0:
+            t = np.linspace(-1.0, 1.0, x.shape[0], dtype=np.float32)
+            ramp = np.cos(rig.light_angle) * t[None, :] + np.sin(rig.light_angle) * t[:, None]
+            x = x * (1.0 + rig.light_ramp * ramp / np.sqrt(2.0))[:, :, None]
         if rig.noise_sigma > 0:
-            x = x + rng.normal(0.0, rig.noise_sigma, x.shape).astype(np.float32)
+            shape = x.shape[:2] + (1,) if rig.grey_noise else x.shape
+            x = x + rng.normal(0.0, rig.noise_sigma, shape).astype(np.float32)
         img = np.clip(x + 0.5, 0, 255).astype(np.uint8)
     if rig.jpeg_quality > 0:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, rig.jpeg_quality])

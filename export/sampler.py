@@ -28,6 +28,7 @@ from steptrack.io.labels import Instance, LabeledFrame, PoseData
 from steptrack.trajectory import DEFAULT_MOTION, Motion, affine_points, similarity_trajectory
 
 from .augment import (
+    draw_combined_rig,
     draw_flip_rotation,
     draw_rig,
     flip_permutation,
@@ -59,6 +60,7 @@ class SamplerConfig:
     spike_frac: float = 0.0  # >0: drop one-frame label excursions > frac x box diagonal
     rig_prob: float = 0.0  # film a sample as another rig (augment.draw_rig) this often
     rig_min_scale: float = 0.3  # the lowest rig resolution, relative to the training video
+    rig_combined: bool = False  # draw degradations together (augment.draw_combined_rig)
     mem_center_jitter: float = 0.4
     mem_scale_jitter: float = 0.1
     test_center_jitter: float = 0.8
@@ -372,7 +374,8 @@ class SequenceSampler:
         cfg = self.cfg
         views = self._natural_views(rng) if self.mode == "natural" else self._synthetic_views(rng)
         views = self._augment(views, rng)
-        rig = draw_rig(rng, cfg.rig_prob, cfg.rig_min_scale)
+        draw = draw_combined_rig if cfg.rig_combined else draw_rig
+        rig = draw(rng, cfg.rig_prob, cfg.rig_min_scale)
         out_mem = {"crops": [], "box": [], "bom": [], "bgm": [], "kgmsp": []}
         for n, v in enumerate(views):
             raw = self.store.get_raw(v.frame.source, v.frame.frame_index)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from steptrack.export.augment import RigRendering, draw_rig, render_rig
+from steptrack.export.augment import RigRendering, draw_combined_rig, draw_rig, render_rig
 from steptrack.export.frames import FrameStore
 from steptrack.export.sampler import SamplerConfig, SequenceSampler
 
@@ -57,6 +57,34 @@ def test_draw_rig_off_draws_nothing_and_on_stays_in_range():
     assert sc.min() >= 0.3 and sc.max() <= 1.0 and sc.min() < 0.35
     assert 0.4 < np.mean([r.jpeg_quality > 0 for r in rigs]) < 0.8
     assert all(15 <= r.jpeg_quality < 80 for r in rigs if r.jpeg_quality)
+
+
+def test_combined_rigs_draw_several_degradations_together_over_the_users_range():
+    rng = np.random.default_rng(4)
+    state = rng.bit_generator.state
+    assert draw_combined_rig(rng, 0.0, 0.3) is None and rng.bit_generator.state == state
+    rigs = [draw_combined_rig(rng, 1.0, 0.3) for _ in range(600)]
+    on = np.array([[r.scale < 1, r.blur_sigma > 0, r.jpeg_quality > 0, r.noise_sigma > 0,
+                    r.contrast < 1, r.light_ramp > 0] for r in rigs])  # fmt: skip
+    assert 0.6 < on.mean() < 0.8  # each on 70% of the time, independently
+    assert np.mean(on.sum(axis=1) >= 3) > 0.8  # most rigs combine three or more
+    assert min(r.scale for r in rigs) >= 0.3 and min(r.contrast for r in rigs) >= 0.4
+    assert all(20 <= r.jpeg_quality <= 95 for r in rigs if r.jpeg_quality)
+    assert max(r.noise_sigma for r in rigs) <= 10 and max(r.blur_sigma for r in rigs) <= 1.5
+
+
+def test_grey_noise_and_uneven_light():
+    c = np.full((64, 64, 3), 128, np.uint8)
+    grey = render_rig(c, RigRendering(noise_sigma=6.0, grey_noise=True),
+                      np.random.default_rng(0)).astype(np.int16)
+    assert np.array_equal(grey[..., 0], grey[..., 1]) and np.array_equal(grey[..., 0], grey[..., 2])
+    assert 4.5 < grey.std() < 7.0
+    lit = render_rig(c, RigRendering(light_ramp=0.4, light_angle=0.0),
+                     np.random.default_rng(0)).astype(np.float64)
+    # gain 1 - 0.4/sqrt2 at the left edge, 1 + 0.4/sqrt2 at the right, even down a column
+    assert abs(lit[:, 0].mean() - 128 * (1 - 0.4 / np.sqrt(2))) < 1.0
+    assert abs(lit[:, -1].mean() - 128 * (1 + 0.4 / np.sqrt(2))) < 1.0
+    assert np.ptp(lit[:, 10, 0]) == 0
 
 
 def test_sampler_without_rigs_is_unchanged_and_with_rigs_degrades_all_views(tmp_path: Path):
