@@ -14,8 +14,9 @@ about 1 in 15 runs) was run against the code before its fix and failed there:
   On 0ccc81c the refused rerun deleted the first batch's attempt logs in ``.batch/``;
 - defect 15, "after Ctrl-C a batch summary marked a completed video 'failed: interrupted'":
   the main process is stopped (SIGSTOP) while the first video is tracked, so the worker
-  finishes it and writes its record before the main process hears of the result; SIGINT
-  then lands in exactly that window (3 of 3 failed with 11820ca's fix reverted).
+  finishes it and writes its record before the main process hears of the result; the
+  workers are then stopped too and SIGINT lands in exactly that window (3 of 3 failed with
+  11820ca's fix reverted). Stopping the workers makes it deterministic (issue 30, item 12).
 """
 
 from __future__ import annotations
@@ -161,26 +162,86 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 150) -> None:
         time.sleep(0.01)
 
 
-def test_d15_after_ctrl_c_a_finished_video_is_done_in_the_summary(tmp_path):
+def _signal_tree(pid: int, sig: int) -> list[int]:
+    """Send ``sig`` to every process below ``pid`` (the Dask workers and their helpers)."""
+    import psutil
+
+    kids = [c.pid for c in psutil.Process(pid).children(recursive=True)]
+    for k in kids:
+        try:
+            os.kill(k, sig)
+        except ProcessLookupError:
+            pass
+    return kids
+
+
+def _wait_for_summary(out: Path, name: str, status: str, proc: subprocess.Popen,
+                      timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        path = out / "summary.csv"
+        rows = read_summary(out) if path.exists() else {}
+        if rows.get(name, {}).get("status") == status:
+            return
+        assert proc.poll() is None, f"the batch ended before {name} was {status}"
+        assert time.monotonic() < deadline, f"{name} not {status} after {timeout} s: {rows}"
+        time.sleep(0.01)
+
+
+def _interrupt_a_thread(pid: int) -> None:
+    """SIGINT to one of ``pid``'s threads other than its main thread (tgkill), as the kernel
+    may pick any thread that does not block the signal."""
+    import ctypes
+
+    tids = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid)
+    assert tids, "the batch runs Dask's threads"
+    libc = ctypes.CDLL(None, use_errno=True)
+    sys_tgkill = 234  # x86-64
+    assert libc.syscall(sys_tgkill, pid, tids[0], int(signal.SIGINT)) == 0, ctypes.get_errno()
+
+
+@pytest.mark.parametrize("to", ["process", "thread"])
+def test_d15_after_ctrl_c_a_finished_video_is_done_in_the_summary(tmp_path, to):
+    """The states are reached, not timed: the main process is stopped while s is tracked,
+    the worker finishes s (its record appears) and is then stopped too, so l1 and l2 cannot
+    finish whatever the machine's load; SIGINT lands while nothing can progress but the main
+    process, which must act on it at once. On 3549c65 the test sent SIGINT while the worker
+    ran on, so a fast worker could finish the batch first (``assert 0 == 130`` in a CI run).
+    The "thread" case gives the signal to one of Dask's threads in the main process, as the
+    kernel may: it is acted on as well (it passed on 3549c65 too; it guards that)."""
     v = tmp_path / "v"
     v.mkdir()
     write_clip(v / "s.avi", 6)  # tracked first; the two long ones are far from done
     for n in ("l1", "l2"):
-        write_clip(v / f"{n}.avi", 150)
+        write_clip(v / f"{n}.avi", 300)
     manifest = v / "m.csv"
     manifest.write_text("video\ns.avi\nl1.avi\nl2.avi\n")
     out = tmp_path / "o"
     argv = batch_argv(manifest, out, boxes_file(tmp_path), "--workers", "1")
     proc = subprocess.Popen([sys.executable, "-m", "steptrack.cli", *argv], env=child_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    stopped: list[int] = []
     try:
         _wait_for(out / ".batch" / "s.attempts", proc)  # s is being tracked
         os.kill(proc.pid, signal.SIGSTOP)  # the main process hears of no result from now on
         _wait_for(out / ".batch" / "s.json", proc)  # the worker finished s: its record
-        os.kill(proc.pid, signal.SIGINT)  # pending until the process runs again
-        os.kill(proc.pid, signal.SIGCONT)
+        stopped = _signal_tree(proc.pid, signal.SIGSTOP)  # l1 and l2 make no progress
+        if to == "process":
+            os.kill(proc.pid, signal.SIGINT)  # pending until the process runs again
+            os.kill(proc.pid, signal.SIGCONT)
+        else:
+            os.kill(proc.pid, signal.SIGCONT)
+            _interrupt_a_thread(proc.pid)
+        _wait_for_summary(out, "l1", "failed", proc)  # the interrupt was acted on
+        for k in stopped:
+            os.kill(k, signal.SIGCONT)
         _, stderr = proc.communicate(timeout=150)
     finally:
+        for k in stopped:
+            try:
+                os.kill(k, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGCONT)
             proc.kill()
