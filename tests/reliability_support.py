@@ -1,8 +1,8 @@
 """Helpers of the reliability tests: a fake bundle and tracker, clips whose frames say their
 own number, a demuxer-level packet dropper, a small tmpfs, and a child ``steptrack`` process.
 
-The child (``python -m tests.reliability_support [--kill-at N] [--sleep S] [--flush N] --
-track ...``) runs the real command with the fake tracker, so fault-injection tests can
+The child (``python -m tests.reliability_support [--kill-at N] [--sleep S] [--flush N]
+[--gate FILE] -- track ...``) runs the real command with the fake tracker, so fault-injection tests can
 SIGKILL a real process at a chosen frame without loading a network.
 """
 
@@ -153,11 +153,13 @@ class FakeTracker:
     """Deterministic and stateful (a wrong replay shows); keypoint a's x is the frame's barcode.
 
     ``sleep`` slows every step; ``kill_at`` SIGKILLs the process on that step (no cleanup at
-    all, as a power cut or the OOM killer would).
+    all, as a power cut or the OOM killer would); ``gate`` holds every step after the first
+    until that file exists, so a test decides when the run may go on (no race with the clock).
     """
 
     sleep = 0.0
     kill_at: int | None = None
+    gate: Path | None = None
 
     def __init__(self, job) -> None:
         self.job = job
@@ -198,6 +200,8 @@ class FakeTracker:
             os.kill(os.getpid(), signal.SIGKILL)
         if self.sleep:
             time.sleep(self.sleep)
+        while self.n > 1 and self.gate is not None and not self.gate.exists():
+            time.sleep(0.005)
         self.boxes = self.boxes + frame.mean() / 100.0 + 0.01 * self.n
         self.calls.append(("step", barcode(frame) if frame.shape[1] >= 8 * BAR else -1))
         return self._result(frame)
@@ -239,7 +243,8 @@ def install_fakes(setattr_, bundle_root: Path) -> list[FakeTracker]:
 
 
 def child_command(*track_args: object, kill_at: int | None = None, sleep: float = 0.0,
-                  flush: int | None = None, bundles: Path | None = None) -> list[str]:
+                  flush: int | None = None, bundles: Path | None = None,
+                  gate: Path | None = None) -> list[str]:
     """The argv of a child ``steptrack track`` run with the fake tracker."""
     cmd = [sys.executable, "-m", "tests.reliability_support"]
     if kill_at is not None:
@@ -250,6 +255,8 @@ def child_command(*track_args: object, kill_at: int | None = None, sleep: float 
         cmd += ["--flush", str(flush)]
     if bundles is not None:
         cmd += ["--bundles", str(bundles)]
+    if gate is not None:
+        cmd += ["--gate", str(gate)]
     return cmd + ["--", "track", *map(str, track_args)]
 
 
@@ -272,13 +279,14 @@ def _child_main(argv: list[str]) -> int:
     p.add_argument("--sleep", type=float, default=0.0)
     p.add_argument("--flush", type=int)
     p.add_argument("--bundles", type=Path)
+    p.add_argument("--gate", type=Path)
     p.add_argument("rest", nargs=argparse.REMAINDER)
     a = p.parse_args(argv)
     rest = a.rest[1:] if a.rest[:1] == ["--"] else a.rest
     from steptrack import cli
 
     install_fakes(setattr, a.bundles or Path.cwd() / ".fake-bundles")
-    FakeTracker.sleep, FakeTracker.kill_at = a.sleep, a.kill_at
+    FakeTracker.sleep, FakeTracker.kill_at, FakeTracker.gate = a.sleep, a.kill_at, a.gate
     if a.flush is not None:
         import steptrack.io.tracks as tracks
 

@@ -192,14 +192,20 @@ def test_a_killed_worker_is_retried_and_the_outputs_are_identical(clips, referen
         killed = None
         deadline = time.time() + 120
         while killed is None and time.time() < deadline and proc.poll() is None:
+            for pid in pids:  # stopped while we look: what we see is still so at the kill
+                os.kill(pid, signal.SIGSTOP)
             for name in NAMES:
                 log = out / ".batch" / f"{name}.attempts"
                 lines = log.read_text().split() if log.is_file() else []
                 part = partial_path(out / f"{name}.tracks.csv")
-                if lines and int(lines[0]) in pids and part.exists():  # tracking, rows streaming
+                if (lines and int(lines[0]) in pids and part.exists()
+                        and not (out / ".batch" / f"{name}.json").exists()):  # rows streaming
                     killed = (name, int(lines[0]))
                     os.kill(killed[1], signal.SIGKILL)
                     break
+            for pid in pids:
+                if killed is None or pid != killed[1]:
+                    os.kill(pid, signal.SIGCONT)
             time.sleep(0.005)
         stdout, stderr = proc.communicate(timeout=300)
     assert killed is not None, stderr

@@ -589,10 +589,12 @@ def test_resume_after_a_real_kill(fly_boxes, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "steptrack.cli", "track", *map(str, args)],
                             cwd=run_dir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
-    while time.time() < deadline:
+    while time.time() < deadline:  # stop, look, then kill or go on: the run cannot finish
+        proc.send_signal(signal.SIGSTOP)  # between the look and the kill, whatever the load
         p = partial_path(out)
         if p.exists() and p.read_text().count("\n") > 2 * 30:
             break
+        proc.send_signal(signal.SIGCONT)
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()

@@ -87,12 +87,17 @@ def test_kill_at_a_random_frame_then_resume_is_byte_identical(seed, clip, refere
 
 def test_d3_two_concurrent_runs_on_one_output(clip, reference, tmp_path):
     args = [clip, "--model", "fake", *BOXES, "--out", "t.csv", "--dlc", "d.csv", "--quiet"]
-    first = subprocess.Popen(child_command(*args, sleep=0.05), cwd=tmp_path, env=child_env(),
+    gate = tmp_path.parent / f"{tmp_path.name}.gate"  # the first run waits at frame 2 for it
+    first = subprocess.Popen(child_command(*args, gate=gate), cwd=tmp_path, env=child_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    deadline = time.time() + 60
-    while not partial_path(tmp_path / "t.csv").exists() and time.time() < deadline:
-        time.sleep(0.02)
-    second = run_child(*args, cwd=tmp_path)
+    try:
+        deadline = time.time() + 60
+        while not partial_path(tmp_path / "t.csv").exists() and time.time() < deadline:
+            assert first.poll() is None, first.communicate()
+            time.sleep(0.02)
+        second = run_child(*args, cwd=tmp_path)  # the first holds the lock, whatever the load
+    finally:
+        gate.touch()
     out, err = first.communicate(timeout=120)
     assert first.returncode == 0, err
     msg = assert_one_line_error(second)
