@@ -13,7 +13,9 @@ frame (IoU 0, keypoints missed). Predicted targets are paired with ground-truth 
 
 Metric definitions and the handling of missing keypoints are in
 :mod:`steptrack.analysis.metrics`; the whole run reports per target and overall (pooled
-over targets) values.
+over targets) values. Identity metrics (IDF1, identity switches, switches per hour, the
+longest run on the right animal) come from :mod:`steptrack.analysis.identity`, which
+pairs tracks and animals on its own (one pairing for the whole clip, IoU >= 0.5).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 
 from ..errors import BundleError, InputError, ParameterError
 from ..spec import ModelSpec
+from . import identity as ID
 from . import metrics as M
 from .ground_truth import ground_truth_arrays
 
@@ -140,6 +143,7 @@ def evaluate_arrays(
     target_ids: Sequence[str] | None = None,
     gt_ids: Sequence[str] | None = None,
     frames: Sequence[int] | np.ndarray | None = None,
+    fps: float | None = None,
 ) -> dict[str, Any]:
     """Score tracks against ground truth, all arrays aligned on the evaluated frames.
 
@@ -155,13 +159,17 @@ def evaluate_arrays(
         sigmas: ``(K,)`` OKS sigmas; default :data:`steptrack.analysis.metrics.DEFAULT_OKS_SIGMA`.
         keypoint_names: K names for the per-keypoint table.
         target_ids: T track names; gt_ids: G ground-truth names; frames: F frame numbers.
+        fps: video frame rate, for identity switches per hour.
 
     Returns:
         ``{"targets": [per-pair dict], "overall": dict, "matching": {track: gt},
-        "keypoints": [...], "sigmas": [...], "op_thresholds": [...], ...}``; each metric
-        dict has frames, mse, oks, pdj@0.05, pdj@0.08, mean_iou, op_auc, op@0.50, op@0.75,
-        swap_frames, lost_frames, no_box_frames, visible/missing keypoints, per_keypoint,
-        op_curve. Values with nothing to score are NaN.
+        "identity": dict, "keypoints": [...], "sigmas": [...], "op_thresholds": [...],
+        ...}``; each metric dict has frames, mse, oks, pdj@0.05, pdj@0.08, mean_iou,
+        op_auc, op@0.50, op@0.75, swap_frames, lost_frames, no_box_frames, visible/missing
+        keypoints, per_keypoint, op_curve, idf1 and id_switches (a target's row: those of
+        its ground-truth animal; overall: all animals), and overall also
+        switches_per_hour. ``identity`` is :func:`identity_summary`. Values with nothing
+        to score are NaN.
     """
     pb = np.asarray(pred_boxes, dtype=np.float64)
     pk = np.asarray(pred_keypoints, dtype=np.float64)[..., :2]
@@ -221,10 +229,20 @@ def evaluate_arrays(
         d["op_curve"] = d.pop("_op_curve").tolist()
         d.pop("_ious")
     fr = [int(f) for f in frames] if frames is not None else list(range(F))
+    ident = identity_summary(
+        ID.identity_metrics(pb, gb, lost_a, fps=fps, frames=fr), tids, gids, fps
+    )
+    for d in per:
+        g = ident["per_gt"][d["gt"]]
+        d["idf1"], d["id_switches"] = g["idf1"], g["switches"]
+    overall["idf1"] = ident["idf1"]
+    overall["id_switches"] = ident["id_switches"]
+    overall["switches_per_hour"] = ident["switches_per_hour"]
     return {
         "targets": per,
         "overall": overall,
         "matching": {tids[t]: (gids[g] if g >= 0 else None) for t, g in enumerate(assignment)},
+        "identity": ident,
         "unmatched_gt": [gids[g] for g in range(G) if g not in assignment],
         "keypoints": names,
         "sigmas": [float(s) for s in sig],
@@ -233,6 +251,40 @@ def evaluate_arrays(
         "first_frame": fr[0] if fr else None,
         "last_frame": fr[-1] if fr else None,
     }
+
+
+def identity_summary(
+    res: Mapping[str, Any], target_ids: Sequence[str], gt_ids: Sequence[str], fps: float | None
+) -> dict[str, Any]:
+    """:func:`steptrack.analysis.identity.identity_metrics` keyed by track and animal names."""
+    keys = ("idf1", "idp", "idr", "idtp", "idfp", "idfn", "id_switches", "switches_per_hour",
+            "hours", "iou_threshold", "min_longest_run")
+    out: dict[str, Any] = {k: res[k] for k in keys}
+    out["fps"] = fps
+    out["matching"] = {
+        gt_ids[g]: (target_ids[t] if t >= 0 else None)
+        for g, t in enumerate(res["id_assignment"])
+    }
+    out["per_gt"] = {gt_ids[g]: dict(d) for g, d in enumerate(res["per_gt"])}
+    out["per_target"] = {target_ids[t]: dict(d) for t, d in enumerate(res["per_target"])}
+    return out
+
+
+def video_fps(paths: Sequence[str | os.PathLike]) -> float | None:
+    """Frame rate from the header of the first of ``paths`` that is a readable video."""
+    import cv2
+
+    for p in paths:
+        if not Path(p).is_file():
+            continue
+        cap = cv2.VideoCapture(str(p))
+        try:
+            fps = float(cap.get(cv2.CAP_PROP_FPS)) if cap.isOpened() else 0.0
+        finally:
+            cap.release()
+        if np.isfinite(fps) and fps > 0:
+            return fps
+    return None
 
 
 def load_spec(model: str) -> ModelSpec:
@@ -318,6 +370,7 @@ def evaluate_files(
     model: str | None = None,
     frames: tuple[int | None, int | None] = (None, None),
     source: str | None = None,
+    fps: float | None = None,
 ) -> dict[str, Any]:
     """Read a tracks CSV and ground truth and score them (what ``steptrack eval`` runs).
 
@@ -328,18 +381,24 @@ def evaluate_files(
         model: bundle name or folder for OKS sigmas and the box rule.
         frames: ``(A, B)`` evaluate frames A <= f < B (None = open).
         source: text selecting one labelled video / folder.
+        fps: frame rate for switches per hour; default the tracked video's (from its frame
+            record) or the labelled video's header; none for image folders.
 
     Returns:
         the :func:`evaluate_arrays` dict plus ``tracks``, ``ground_truth`` and ``model``.
 
     Raises:
         ParameterError: ``targets`` names a missing track, ``frames`` leaves no labelled
-            frame, ``source`` matches nothing.
+            frame, ``source`` matches nothing, ``fps`` is not > 0.
         InputError: unreadable files, no rows, no keypoint names in common.
     """
+    from ..io.frame_record import read_frame_record
+    from ..io.images import is_image
     from ..io.labels import read_labels
     from ..io.tracks_read import read_tracks
 
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise ParameterError("fps", f"{{name}} must be > 0, got {fps}")
     tr = read_tracks(tracks_path)
     if len(tr.frames) == 0 or not tr.target_ids:
         raise InputError(f"{tracks_path}: the tracks CSV has no rows")
@@ -349,6 +408,12 @@ def evaluate_files(
     gframes, gids, gboxes, gkps = ground_truth_arrays(
         pose, source, spec.box_rule if spec else None, image_frames
     )
+    if fps is None:
+        rec = read_frame_record(tracks_path)
+        videos = [rec.video] if rec is not None and rec.kind == "video" else []
+        videos += sorted({lf.source for lf in pose.frames if not is_image(lf.source)
+                          and (source is None or source in str(lf.source))})
+        fps = video_fps(videos)
     # keypoints by name
     common = [n for n in pose.keypoint_names if n in tr.keypoint_names]
     if not common:
@@ -426,6 +491,7 @@ def evaluate_files(
         target_ids=tr.target_ids,
         gt_ids=gids,
         frames=ef,
+        fps=fps,
     )
     if assignment is None:
         log.info("matched tracks to ground truth: %s", res["matching"])

@@ -73,11 +73,13 @@ def format_table(result: Mapping[str, Any]) -> str:
         ("OP.5%", "op@0.50", True),
         ("OP.75%", "op@0.75", True),
         ("swaps", "swap_frames", False),
+        ("IDF1%", "idf1", True),
+        ("IDsw", "id_switches", False),
         ("lost", "lost_frames", False),
     ]
     rows = [[h for h, _, _ in cols]]
     for d in [*result["targets"], result["overall"]]:
-        rows.append([_fmt(d[k], pct) for _, k, pct in cols])
+        rows.append([_fmt(d.get(k, float("nan")), pct) for _, k, pct in cols])
     widths = [max(len(r[i]) for r in rows) for i in range(len(cols))]
     lines = [
         "  ".join(c.rjust(w) if i > 1 else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
@@ -92,6 +94,8 @@ def format_table(result: Mapping[str, Any]) -> str:
         "",
         "per-keypoint error, all targets (px):",
     ]
+    if result.get("identity"):
+        out += ["", *identity_lines(result["identity"])]
     pk = result["overall"]["per_keypoint"]
     out += keypoint_table(pk)
     um = [t for t, g in result["matching"].items() if g is None]
@@ -100,6 +104,32 @@ def format_table(result: Mapping[str, Any]) -> str:
     if result.get("unmatched_gt"):
         out.append(f"ground-truth tracks without a track: {', '.join(result['unmatched_gt'])}")
     return "\n".join(out)
+
+
+def identity_lines(ident: Mapping[str, Any]) -> list[str]:
+    """Lines on IDF1, identity switches per hour and the longest runs (see ``identity``)."""
+    def num(v: Any) -> float:
+        return float("nan") if v is None else float(v)
+
+    def pc(v: Any) -> str:
+        t = _fmt(num(v), pct=True)
+        return t if t == "-" else t + "%"
+
+    fps = ident.get("fps")
+    rate = (f"{_fmt(num(ident['switches_per_hour']))} per hour at {fps:g} fps" if fps
+            else "per hour: no frame rate (pass --fps)")
+    runs = ", ".join(f"{t} {d['longest_run']}" for t, d in ident["per_target"].items()
+                     if ident["matching"] and t in ident["matching"].values())
+    thr = ident.get("iou_threshold", 0.5)
+    return [
+        f"identity (one track per animal for the whole clip, box IoU >= {thr:g}): "
+        f"IDF1 {pc(ident['idf1'])} "
+        f"(IDP {pc(ident['idp'])}, "
+        f"IDR {pc(ident['idr'])})",
+        f"identity switches: {ident['id_switches']}, {rate}",
+        "longest run on the right animal (labelled frames): "
+        + (f"{runs}; min {ident['min_longest_run']}" if runs else "no track holds an animal"),
+    ]
 
 
 def format_label_table(result: Mapping[str, Any]) -> str:

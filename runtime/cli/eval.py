@@ -18,7 +18,7 @@ from ..errors import InputError
 from .common import add_overwrite, option_names
 
 OPTIONS = {"targets": "--targets", "frames": "--frames", "source": "--source",
-           "split": "--split"}
+           "split": "--split", "fps": "--fps"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -82,6 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="when the labels cover several videos / image folders: the one whose path "
         "contains TEXT",
     )
+    tracks.add_argument(
+        "--fps", type=float, metavar="FPS", help="frame rate for identity switches per hour "
+        "(default: the video's; needed for image folders)"
+    )
 
 
 def parse_targets(text: str) -> dict[str, str]:
@@ -120,6 +124,8 @@ def _run_labels(args: argparse.Namespace) -> dict:
         raise InputError("eval LABELS needs --model BUNDLE (or give TRACKS.csv LABELS)")
     if args.targets or args.frames or args.source:
         raise InputError("--targets, --frames and --source go with TRACKS.csv LABELS")
+    if args.fps is not None:
+        raise InputError("--fps goes with TRACKS.csv LABELS")
     if args.sequence_frames < 2:
         raise InputError(f"--sequence-frames must be >= 2, got {args.sequence_frames}")
     with option_names(OPTIONS):
@@ -163,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
                 model=args.model,
                 frames=parse_frames(args.frames),
                 source=args.source,
+                fps=args.fps,
             )
         text = format_table(res)
     sys.stdout.write(text + "\n")
