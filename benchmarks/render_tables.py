@@ -66,20 +66,31 @@ def models_table(results: Path) -> str:
 
 
 def accuracy_table(results: Path) -> str:
-    """Accuracy of the shipped bundles on their validation splits (benchmarks/report.py)."""
-    rows = []
+    """Accuracy of the shipped bundles on their validation splits (benchmarks/report.py).
+
+    IDF1 and identity-switch columns appear once a summary holds them (results written
+    before identity metrics existed have none, and none are made up for them).
+    """
+    found = []
     for name, what in (("flies", "flies (frames 2400-2999, 2 flies)"),
                        ("openfield", "openfield (12 synthetic sequences)")):
         for precision, res in _load(results, f"{name}_summary.json")["results"].items():
             for setting, label in (("step", "STEP (first-frame boxes)"),
                                    ("step_star", "STEP* (per-frame boxes)")):
-                r = res[setting]
-                swaps = r.get("swap_frames")
-                rows.append([what, precision, label, _f(r["pdj@0.05"]), _f(r["pdj@0.08"]),
-                             _f(r["oks"]), _f(r["mean_iou"]),
-                             "-" if swaps is None else str(swaps), str(r["lost_frames"])])
+                found.append(([what, precision, label], res[setting]))
+    identity = any("idf1" in r for _, r in found)
+    rows = []
+    for head, r in found:
+        swaps = r.get("swap_frames")
+        row = head + [_f(r["pdj@0.05"]), _f(r["pdj@0.08"]), _f(r["oks"]), _f(r["mean_iou"]),
+                      "-" if swaps is None else str(swaps)]
+        if identity:
+            sw = r.get("id_switches")
+            row += [_f(r.get("idf1")), "-" if sw is None else str(sw)]
+        rows.append(row + [str(r["lost_frames"])])
     return _table(["bundle", "precision", "setting", "PDJ@0.05", "PDJ@0.08", "OKS",
-                   "mean IoU", "swap frames", "lost frames"], rows)
+                   "mean IoU", "swap frames"] + (["IDF1", "ID switches"] if identity else [])
+                  + ["lost frames"], rows)
 
 
 def speed_table(results: Path) -> str:

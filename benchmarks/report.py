@@ -137,12 +137,21 @@ def openfield(bundle, precision: str, out: Path, work: Path) -> dict:
         curve = np.mean([p["overall"]["op_curve"] for p in per], axis=0).tolist()
         pooled.update({"sequences": len(seqs), "frames": int(sum(p["overall"]["frames"] for p in per)),
                        "lost_frames": int(sum(p["overall"]["lost_frames"] for p in per)),
+                       **pooled_identity(per),
                        "op_curve": curve, "ms_per_frame": 1000 * float(np.median(times))})
         res = {"overall": pooled, "per_sequence": [p["overall"] for p in per],
                "op_thresholds": per[0]["op_thresholds"], "weighting": "visible keypoints"}
         write_json(res, out / f"openfield_{mode}_{precision}.json")
         result[mode] = res
     return result
+
+
+def pooled_identity(per: list[dict]) -> dict:
+    """IDF1 from the IDTP / IDFP / IDFN summed over sequences, and their identity switches."""
+    ids = [p["identity"] for p in per]
+    tp, fp, fn = (sum(int(i[k]) for i in ids) for k in ("idtp", "idfp", "idfn"))
+    return {"idf1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else float("nan"),
+            "id_switches": sum(int(i["id_switches"]) for i in ids)}
 
 
 def plot_op(results: dict, path: Path, title: str) -> None:
@@ -198,7 +207,8 @@ def main(argv=None) -> int:
             else:
                 o = r[m]["overall"]
                 print(f"== {a.bundle} {m} {prec}: " + ", ".join(
-                    f"{k} {o[k]:.3f}" for k in ("pdj@0.05", "pdj@0.08", "oks", "mean_iou")))
+                    f"{k} {o[k]:.3f}" for k in ("pdj@0.05", "pdj@0.08", "oks", "mean_iou", "idf1"))
+                    + f", id_switches {o['id_switches']}")
     plot_op(curves, out / f"{a.bundle}_op_curve.png", f"{a.bundle}: OP_T on validation")
     write_json(summary, out / f"{a.bundle}_summary.json")
     if a.write_metrics:
@@ -209,7 +219,7 @@ def main(argv=None) -> int:
 def record_metrics(manifest: Path, summary: dict) -> None:
     """Copy the headline validation numbers into the bundle's model.json (metrics.tracking)."""
     keys = ("pdj@0.05", "pdj@0.08", "oks", "mse", "mean_iou", "op_auc", "swap_frames",
-            "lost_frames", "frames")
+            "idf1", "id_switches", "switches_per_hour", "lost_frames", "frames")
     d = json.loads(manifest.read_text())
     d.setdefault("metrics", {})["tracking"] = {
         prec: {mode: {k: r[mode].get(k) for k in keys if k in r[mode]} for mode in r}

@@ -11,7 +11,7 @@ contrast change, noise, JPEG 50 / 25, H.264; alone and combined) of validation f
 same boxes as ``benchmarks/report.py flies``, mapped into the rendering), and scored against
 the labels mapped the same way with ``steptrack.analysis.evaluation.evaluate_arrays``:
 PDJ@0.05, OKS and swap frames (a track overlapping the other fly's box more than its own),
-lost frames, and ``one_animal`` frames: both targets' box centres nearest the same fly's
+IDF1 (``steptrack.analysis.identity``; with its identity switches in the JSON), lost frames, and ``one_animal`` frames: both targets' box centres nearest the same fly's
 label box centre. PDJ and OKS are relative to the label boxes, so a rendering's numbers
 compare with the clean one directly. Rendered frames are cached under ``.cache/rigs``.
 """
@@ -45,7 +45,10 @@ from stress_clips import load_keypoints  # noqa: E402
 
 SPLITS = {"validation": (2400, 3000), "train": (0, 2400)}  # frames of the shared recording
 DEFAULT_JSON = ROOT / "benchmarks" / "results" / "rigs_flies.json"
-COLUMNS = ("pdj@0.05", "oks", "swap_frames", "one_animal", "lost_frames", "contested_frames")
+COLUMNS = ("pdj@0.05", "oks", "swap_frames", "idf1", "one_animal", "lost_frames",
+           "contested_frames")
+#: columns a results file written before they existed may lack: left out of its table
+OPTIONAL = ("idf1",)
 
 
 def one_animal_frames(boxes: np.ndarray, gt_boxes: np.ndarray) -> int:
@@ -90,6 +93,7 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: 
 
     cap = cv2.VideoCapture(str(FLY_VIDEO))
     w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
     cap.release()
     ow, oh = r.size(w, h)
     s = np.array([ow / w, oh / h])
@@ -106,7 +110,7 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: 
                          assignment=list(range(len(ids))), lost=t["lost"],
                          sigmas=bundle.spec.oks_sigmas or None,
                          keypoint_names=bundle.spec.keypoints, target_ids=ids, gt_ids=ids,
-                         frames=list(frames))
+                         frames=list(frames), fps=fps)
     o = ev["overall"]
     if keep is not None:
         keep.mkdir(parents=True, exist_ok=True)
@@ -118,7 +122,7 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: 
     return {"rendering": r.name, "description": r.describe(), "size": [ow, oh],
             "fly_length_px": float(body), "frames": len(t["boxes"]),
             **{k: o[k] for k in ("pdj@0.05", "pdj@0.08", "oks", "mean_iou", "swap_frames",
-                                 "lost_frames")},
+                                 "idf1", "id_switches", "switches_per_hour", "lost_frames")},
             "one_animal": one_animal_frames(t["boxes"], gt_xyxy),
             "per_target": {d["target"]: {k: d[k] for k in ("pdj@0.05", "oks", "swap_frames")}
                            for d in ev["targets"]},
@@ -129,12 +133,14 @@ def run_rendering(bundle, r: Rendering, kp: np.ndarray, ids: list[str], frames: 
 def table(rows: list[dict]) -> str:
     """Markdown table, each rendering beside the clean one (delta PDJ when clean was run)."""
     clean = next((r for r in rows if r["rendering"] == "clean"), None)
-    head = ["rendering", "size", "fly px", *COLUMNS] + (["PDJ - clean"] if clean else [])
+    cols = [k for k in COLUMNS if k not in OPTIONAL or any(k in r for r in rows)]
+    head = ["rendering", "size", "fly px", *cols] + (["PDJ - clean"] if clean else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [f"{r['rendering']} ({r['description']})", f"{r['size'][0]}x{r['size'][1]}",
                  f"{r['fly_length_px']:.0f}"]
-        cells += [f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k]) for k in COLUMNS]
+        cells += ["-" if r.get(k) is None or r[k] != r[k] else f"{r[k]:.3f}"
+                  if isinstance(r[k], float) else str(r[k]) for k in cols]  # NaN: "-"
         if clean:
             cells.append(f"{r['pdj@0.05'] - clean['pdj@0.05']:+.3f}")
         lines.append("| " + " | ".join(cells) + " |")

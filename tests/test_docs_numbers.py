@@ -96,3 +96,17 @@ def test_readme_job_example_runs(shared_data, tmp_path, monkeypatch):
     exec(compile(block, "README.md", "exec"), {})
     assert (tmp_path / "video.tracks.csv").is_file()
     assert (tmp_path / "video.overlay.mp4").is_file()
+
+
+def test_the_accuracy_table_shows_idf1_once_a_summary_has_it(tmp_path):
+    assert "IDF1" not in render_tables.accuracy_table(render_tables.RESULTS)  # none recorded
+    results = tmp_path / "results"
+    shutil.copytree(render_tables.RESULTS, results)
+    summary = results / "flies_summary.json"
+    d = json.loads(summary.read_text())
+    d["results"]["fp32"]["step"].update({"idf1": 0.987, "id_switches": 2})
+    summary.write_text(json.dumps(d))
+    lines = render_tables.accuracy_table(results).splitlines()
+    assert "| IDF1 | ID switches |" in lines[0]
+    assert "| 0.987 | 2 |" in lines[2]
+    assert all("| - | - |" in line for line in lines[3:])  # the others have none: no number made up

@@ -123,6 +123,20 @@ def test_rigs_benchmark_runs_and_writes_its_table(tmp_path):
     assert rows["x0.5_jpeg50"]["fly_length_px"] == pytest.approx(
         rows["clean"]["fly_length_px"] / 2, rel=0.02)
     assert 0 <= rows["clean"]["pdj@0.05"] <= 1 and "| x0.5_jpeg50" in r.stdout
+    assert 0 <= rows["clean"]["idf1"] <= 1 and rows["clean"]["id_switches"] >= 0
+    assert "| idf1 |" in r.stdout.splitlines()[0]
+
+
+def test_a_table_of_results_without_idf1_has_no_idf1_column():
+    from rigs import table
+
+    old = {"rendering": "clean", "description": "source frames", "size": [4, 4],
+           "fly_length_px": 7.0, "pdj@0.05": 0.5, "oks": 0.5, "swap_frames": 0,
+           "one_animal": 0, "lost_frames": 0, "contested_frames": 0}
+    assert "idf1" not in table([old])
+    new = {**old, "rendering": "blur", "idf1": 0.75}
+    lines = table([old, new]).splitlines()
+    assert "| idf1 |" in lines[0] and "| 0 | - | 0 |" in lines[2] and "| 0.750 |" in lines[3]
 
 
 def test_merge_joins_single_rendering_runs_in_table_order(tmp_path):

@@ -91,11 +91,10 @@ def format_table(result: Mapping[str, Any]) -> str:
         f"frames {result['first_frame']}..{result['last_frame']}: "
         f"{result['frames_evaluated']} labelled frames evaluated",
         *lines,
-        "",
-        "per-keypoint error, all targets (px):",
     ]
     if result.get("identity"):
         out += ["", *identity_lines(result["identity"])]
+    out += ["", "per-keypoint error, all targets (px):"]
     pk = result["overall"]["per_keypoint"]
     out += keypoint_table(pk)
     um = [t for t, g in result["matching"].items() if g is None]
