@@ -201,3 +201,69 @@ def test_against_motmetrics(seed: int):
     assert (ours["idtp"], ours["idfp"], ours["idfn"]) == (ref["idtp"], ref["idfp"], ref["idfn"])
     assert ours["idf1"] == pytest.approx(ref["idf1"])
     assert ours["id_switches"] == ref["num_switches"]
+
+
+def test_evaluate_arrays_rows_carry_their_animals_identity_numbers():
+    from steptrack.analysis.evaluation import evaluate_arrays
+
+    gb = _gt()
+    pb = gb.copy()
+    pb[5:] = gb[5:, ::-1]
+    kp = np.zeros((10, 2, 1, 2))
+    res = evaluate_arrays(pb, kp, gb, kp, assignment=[0, 1], fps=25.0, gt_ids=["a", "b"])
+    assert [d["idf1"] for d in res["targets"]] == [0.5, 0.5]
+    assert [d["id_switches"] for d in res["targets"]] == [1, 1]
+    ov = res["overall"]
+    assert (ov["idf1"], ov["id_switches"]) == (0.5, 2)
+    assert ov["switches_per_hour"] == pytest.approx(18000.0)
+    assert res["identity"]["per_target"]["0"]["longest_run"] == 5
+    assert set(res["identity"]["matching"]) == {"a", "b"}
+
+
+@pytest.mark.usefixtures("shared_data")
+def test_eval_cli_on_the_fly_labels(tmp_path, capsys):
+    """Tracks made from the real fly labels, identities exchanged half way, one lost frame."""
+    import json
+    from pathlib import Path
+
+    from steptrack.cli import main
+    from steptrack.geometry import box_from_keypoints
+    from steptrack.io.labels import read_slp
+
+    from .test_evaluate import SLP, _write_tracks
+
+    pose = read_slp(SLP)
+    lab = {lf.frame_index: lf for lf in pose.frames}
+    rows = []
+    for f in range(2400, 2410):
+        by = {i.track: i.keypoints for i in lab[f].instances}
+        pairs = (("track_0", "track_0"), ("track_1", "track_1"))
+        if f >= 2405:
+            pairs = (("track_0", "track_1"), ("track_1", "track_0"))
+        for tid, g in pairs:
+            kp = by[g] + 0.5
+            rows.append((f, tid, box_from_keypoints(kp), int(f == 2402 and tid == "track_0"), kp))
+    tr = _write_tracks(tmp_path / "t.csv", list(pose.keypoint_names), rows)
+    out = Path(tmp_path / "eval.json")
+    assert main(["eval", str(tr), str(SLP), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "IDF1%" in text and "IDsw" in text and "swaps" in text and "PDJ.05%" in text
+    assert "identity switches: 2, 1.8e+04 per hour at 25 fps" in text
+    res = json.loads(out.read_text())
+    ident = res["identity"]
+    # track_0 on fly 0 for 4 frames (lost on one), then on fly 1 for 5; track_1 the other
+    # way round for 5 + 5: the best pairing for the clip takes the swapped halves, 5 + 5
+    assert ident["matching"] == {"track_0": "track_1", "track_1": "track_0"}
+    assert (ident["idtp"], ident["idfp"], ident["idfn"]) == (10, 9, 10)
+    assert ident["idf1"] == pytest.approx(20 / 39)
+    assert ident["fps"] == 25.0 and ident["id_switches"] == 2
+    assert res["overall"]["idf1"] == pytest.approx(20 / 39)
+    assert res["overall"]["switches_per_hour"] == pytest.approx(2 / (10 / 25 / 3600))
+    assert [d["longest_run"] for d in ident["per_target"].values()] == [5, 5]
+    assert ident["min_longest_run"] == 5
+    # --fps overrides the video's header; a bad one is a one-line error
+    assert main(["eval", str(tr), str(SLP), "--fps", "50"]) == 0
+    assert "per hour at 50 fps" in capsys.readouterr().out
+    assert main(["eval", str(tr), str(SLP), "--fps", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("steptrack: error: --fps must be > 0") and len(err.splitlines()) == 1
