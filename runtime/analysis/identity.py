@@ -142,24 +142,28 @@ def clear_matches(ious: np.ndarray, threshold: float = MATCH_IOU) -> np.ndarray:
     F, G, T = a.shape
     ok = match_mask(a, threshold)
     out = np.full((F, G), -1, dtype=np.int64)
-    last: dict[int, int] = {}  # animal -> last paired target
-    for f in range(F):
-        free_g = np.ones(G, bool)
-        free_t = np.ones(T, bool)
+    last = [-1] * G  # animal -> last paired target
+    for f in np.flatnonzero(ok.any(axis=(1, 2))):  # frames without any match pair nothing
+        okf = ok[f].tolist()
+        row = [-1] * G
+        taken = [False] * T
         for g in range(G):  # keep earlier pairs that still match
-            t = last.get(g, -1)
-            if t >= 0 and free_t[t] and ok[f, g, t]:
-                out[f, g] = t
-                free_g[g] = free_t[t] = False
-        gs, ts = np.flatnonzero(free_g), np.flatnonzero(free_t)
-        sub = ok[f][np.ix_(gs, ts)]
-        if sub.any():
+            t = last[g]
+            if t >= 0 and not taken[t] and okf[g][t]:
+                row[g], taken[t] = t, True
+        gs = [g for g in range(G) if row[g] < 0 and any(
+            okf[g][t] and not taken[t] for t in range(T))]
+        if gs:
+            ts = [t for t in range(T) if not taken[t]]
+            sub = ok[f][np.ix_(gs, ts)]
             cost = np.where(sub, 1.0 - a[f][np.ix_(gs, ts)], _INFEASIBLE)
             for i, j in linear_assignment(cost):
                 if sub[i, j]:
-                    out[f, gs[i]] = ts[j]
-        for k in np.flatnonzero(out[f] >= 0):
-            last[int(k)] = int(out[f, k])
+                    row[gs[i]] = ts[j]
+        for g in range(G):
+            if row[g] >= 0:
+                last[g] = row[g]
+        out[f] = row
     return out
 
 

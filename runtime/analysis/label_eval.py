@@ -300,7 +300,9 @@ def _score(pool: _Pool, names: Sequence[str], sigmas: np.ndarray) -> dict[str, A
                               assignment=[0], lost=np.array(pool.lost)[:, None],
                               sigmas=sigmas, keypoint_names=names)
     o = dict(res["overall"])
-    for key in ("target", "gt", "swap_frames", "op_curve"):
+    # pooled instances are no sequence: no swap or identity numbers
+    for key in ("target", "gt", "swap_frames", "op_curve", "idf1", "id_switches",
+                "switches_per_hour"):
         o.pop(key, None)
     o["instances"] = o.pop("frames")
     return o
