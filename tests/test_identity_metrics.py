@@ -267,3 +267,22 @@ def test_eval_cli_on_the_fly_labels(tmp_path, capsys):
     assert main(["eval", str(tr), str(SLP), "--fps", "0"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("steptrack: error: --fps must be > 0") and len(err.splitlines()) == 1
+
+
+def test_identity_lines_from_a_json_result_without_frame_rate(tmp_path):
+    import json
+
+    from steptrack.analysis.evaluation import evaluate_arrays
+    from steptrack.analysis.report import format_table, identity_lines, write_json
+
+    gb = _gt(4)[:, :1]
+    pb = np.full((4, 1, 4), NAN)  # nothing tracked: IDP is NaN, written as null
+    kp = np.zeros((4, 1, 1, 2))
+    res = evaluate_arrays(pb, kp, gb, kp, assignment=[0])
+    back = json.loads(write_json(res, tmp_path / "e.json").read_text())
+    assert back["identity"]["idp"] is None and back["identity"]["fps"] is None
+    lines = identity_lines(back["identity"])
+    assert "IDF1 0.0% (IDP -, IDR 0.0%)" in lines[0]
+    assert lines[1] == "identity switches: 0, per hour: no frame rate known"
+    assert lines[2].endswith("no track holds an animal")
+    assert "IDF1%" in format_table(res)

@@ -116,8 +116,8 @@ def identity_lines(ident: Mapping[str, Any]) -> list[str]:
 
     fps = ident.get("fps")
     rate = (f"{_fmt(num(ident['switches_per_hour']))} per hour at {fps:g} fps" if fps
-            else "per hour: no frame rate (pass --fps)")
-    runs = ", ".join(f"{t} {d['longest_run']}" for t, d in ident["per_target"].items()
+            else "per hour: no frame rate known")
+    runs = ", ".join(f"{t}: {d['longest_run']}" for t, d in ident["per_target"].items()
                      if ident["matching"] and t in ident["matching"].values())
     thr = ident.get("iou_threshold", 0.5)
     return [
