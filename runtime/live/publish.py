@@ -114,6 +114,21 @@ def parse_udp(url: str) -> tuple[str, int]:
     return u.hostname, port
 
 
+def resolve_udp(url: str) -> tuple[int, tuple[Any, ...]]:
+    """``udp://HOST:PORT`` -> (address family, socket address); IPv6 literals as
+    ``udp://[::1]:PORT``. InputError (one line) for a host that does not resolve."""
+    host, port = parse_udp(url)
+    try:
+        found = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as e:
+        why = e.strerror if isinstance(e, socket.gaierror) and e.strerror else str(e)
+        raise InputError(f"--publish {url}: cannot resolve {host} ({why})") from None
+    if not found:  # pragma: no cover - getaddrinfo raises instead
+        raise InputError(f"--publish {url}: cannot resolve {host}")
+    family, _, _, _, address = found[0]
+    return family, address
+
+
 def state_of(t: TargetResult) -> str:
     """``tracked``, ``lost`` or ``reacquired`` (on the frame it came back)."""
     return "reacquired" if t.reacquired else "lost" if t.lost else "tracked"
@@ -141,9 +156,12 @@ class UdpPublisher:
     """One JSON datagram per frame to ``udp://HOST:PORT`` (module doc)."""
 
     def __init__(self, url: str, clock: FrameClock) -> None:
-        self.address = parse_udp(url)
+        self.url = url
+        family, self.address = resolve_udp(url)
         self.clock = clock
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        if family == socket.AF_INET:  # 255.255.255.255 and subnet broadcasts need it
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
         self.sent = self.failed = 0
 
     def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
@@ -158,15 +176,21 @@ class UdpPublisher:
             return
         try:
             self.sock.sendto(data, self.address)
-        except OSError as e:  # nobody listening is not the run's failure
+        except OSError as e:  # the run goes on; the first failure is said, all are counted
             self.failed += 1
-            log.debug("udp send: %s", e)
+            if self.failed == 1:
+                log.warning("--publish %s: frame %d not sent (%s); further failures are "
+                            "counted, not shown", self.url, frame_index,
+                            e.strerror or e)  # fmt: skip
             return
         self.sent += 1
         self.clock.published()
 
     def close(self) -> None:
         self.sock.close()
+        if self.failed:
+            log.warning("--publish %s: %d of %d datagram(s) not sent", self.url, self.failed,
+                        self.failed + self.sent)  # fmt: skip
 
     def abort(self) -> None:
         self.sock.close()
