@@ -545,24 +545,30 @@ def test_unique_temps_keep_the_suffix_and_skip_reserved_names(tmp_path):
     assert a.exists() and a.name.startswith(".out.") and a != final
 
 
-def test_isolated_writer_failures_are_one_line_errors(tmp_path):
+def _crash() -> None:
     import signal
 
+    os.kill(os.getpid(), signal.SIGSEGV)
+
+
+def _fail() -> None:
+    raise ValueError("boom\nsecond line")
+
+
+def _write_one(path) -> None:
+    path.write_text("1")
+
+
+def test_isolated_writer_failures_are_one_line_errors(tmp_path):
     from steptrack.errors import OutputError
     from steptrack.io.atomic import isolated
 
-    def crash():
-        os.kill(os.getpid(), signal.SIGSEGV)
-
-    def fail():
-        raise ValueError("boom\nsecond line")
-
     with pytest.raises(OutputError, match=r"x\.slp: cannot write \(the writer crashed \(signal"):
-        isolated(crash, tmp_path / "x.slp")
+        isolated(_crash, tmp_path / "x.slp")
     with pytest.raises(OutputError) as e:
-        isolated(fail, tmp_path / "y.h5")
+        isolated(_fail, tmp_path / "y.h5")
     assert str(e.value) == f"{tmp_path / 'y.h5'}: cannot write (boom)"
-    isolated(lambda: (tmp_path / "ok").write_text("1"), tmp_path / "ok")
+    isolated(_write_one, tmp_path / "ok", (tmp_path / "ok",))
     assert (tmp_path / "ok").read_text() == "1"
 
 

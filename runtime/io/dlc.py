@@ -117,16 +117,18 @@ def write_dlc(
         raise ValueError(f"the single-animal layout needs one target, got {len(target_ids)}")
     with atomic_output(p, reserved) as tmp:
         if p.suffix.lower() == ".h5":
-
-            def write_and_check() -> None:
-                _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer, single)
-                _check_h5(tmp, frames, kp.shape[0], kp[0].size if len(kp) else 0)
-
-            isolated(write_and_check, p)
+            isolated(_write_and_check_h5, p, (tmp, np.asarray(frames), kp, list(target_ids),
+                                              list(keypoint_names), scorer, single))  # fmt: skip
         else:
             _write_csv(tmp, frames, kp, target_ids, keypoint_names, scorer, single)
     log.debug("wrote DeepLabCut predictions to %s", p)
     return p
+
+
+def _write_and_check_h5(tmp, frames, kp, target_ids, keypoint_names, scorer, single) -> None:
+    """Write the ``.h5`` and read it back (run in the :func:`isolated` child)."""
+    _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer, single)
+    _check_h5(tmp, frames, kp.shape[0], kp[0].size if len(kp) else 0)
 
 
 def _write_h5(tmp, frames, kp, target_ids, keypoint_names, scorer, single=False) -> None:

@@ -55,6 +55,47 @@ def _video(sio, video_path: str | Path):
         return sio.Video(filename=filename, open_backend=False)
 
 
+def _save_slp(tmp: Path, frames: np.ndarray, kp: np.ndarray, scores: np.ndarray,
+              target_ids: list[str], keypoint_names: list[str], edges: list[tuple[int, int]],
+              video_path: str, skeleton_name: str | None) -> None:
+    """Build the labels, save them to ``tmp`` and read them back (the :func:`isolated` child:
+    sleap-io's video backend, and its threads, live only there)."""
+    sio = _require_sleap_io()
+    names = list(keypoint_names)
+    skeleton = sio.Skeleton(
+        nodes=names, edges=[(names[a], names[b]) for a, b in edges], name=skeleton_name
+    )
+    tracks = [sio.Track(name=t) for t in target_ids]
+    video = _video(sio, video_path)
+    lfs = []
+    for fi, frame in enumerate(frames):
+        instances = []
+        for ti, track in enumerate(tracks):
+            pts = kp[fi, ti]
+            if not np.isfinite(pts[:, :2]).any():
+                continue
+            s = float(scores[fi, ti])
+            instances.append(
+                sio.PredictedInstance.from_numpy(
+                    pts[:, :2].copy(),
+                    skeleton=skeleton,
+                    point_scores=np.nan_to_num(pts[:, 2], nan=0.0),
+                    score=s if np.isfinite(s) else 0.0,
+                    track=track,
+                    tracking_score=s if np.isfinite(s) else 0.0,
+                )
+            )
+        if instances:
+            lfs.append(sio.LabeledFrame(video=video, frame_idx=int(frame), instances=instances))
+    labels = sio.Labels(labeled_frames=lfs, videos=[video], skeletons=[skeleton], tracks=tracks)
+    labels.provenance["source"] = "steptrack"
+    sio.save_slp(labels, str(tmp), verbose=False)
+    back = sio.load_slp(str(tmp))
+    if len(back.labeled_frames) != len(lfs):
+        raise OSError(f"the written file reads back {len(back.labeled_frames)} of "
+                      f"{len(lfs)} frames")
+
+
 def write_slp(
     path: str | Path,
     frames: np.ndarray,
@@ -90,48 +131,13 @@ def write_slp(
     Raises:
         OutputError: the file could not be written completely.
     """
-    sio = _require_sleap_io()
     p = Path(path)
     check_slp_path(p)
-    names = list(keypoint_names)
-    skeleton = sio.Skeleton(
-        nodes=names, edges=[(names[a], names[b]) for a, b in edges], name=skeleton_name
-    )
-    tracks = [sio.Track(name=str(t)) for t in target_ids]
-    video = _video(sio, video_path)
     kp = np.asarray(keypoints, dtype=np.float64)
     scores = np.asarray(instance_scores, dtype=np.float64)
-    lfs = []
-    for fi, frame in enumerate(frames):
-        instances = []
-        for ti, track in enumerate(tracks):
-            pts = kp[fi, ti]
-            if not np.isfinite(pts[:, :2]).any():
-                continue
-            s = float(scores[fi, ti])
-            instances.append(
-                sio.PredictedInstance.from_numpy(
-                    pts[:, :2].copy(),
-                    skeleton=skeleton,
-                    point_scores=np.nan_to_num(pts[:, 2], nan=0.0),
-                    score=s if np.isfinite(s) else 0.0,
-                    track=track,
-                    tracking_score=s if np.isfinite(s) else 0.0,
-                )
-            )
-        if instances:
-            lfs.append(sio.LabeledFrame(video=video, frame_idx=int(frame), instances=instances))
-    labels = sio.Labels(labeled_frames=lfs, videos=[video], skeletons=[skeleton], tracks=tracks)
-    labels.provenance["source"] = "steptrack"
-    with atomic_output(p, reserved) as tmp:
-
-        def write_and_check() -> None:
-            sio.save_slp(labels, str(tmp), verbose=False)
-            back = sio.load_slp(str(tmp))
-            if len(back.labeled_frames) != len(lfs):
-                raise OSError(f"the written file reads back {len(back.labeled_frames)} of "
-                              f"{len(lfs)} frames")
-
-        isolated(write_and_check, p)
+    with atomic_output(p, reserved) as tmp:  # built, saved and read back in the child
+        isolated(_save_slp, p, (tmp, np.asarray(frames), kp, scores, [str(t) for t in target_ids],
+                               list(keypoint_names), [tuple(e) for e in edges], str(video_path),
+                               skeleton_name))  # fmt: skip
     log.debug("wrote SLEAP predictions to %s", p)
     return p
