@@ -24,6 +24,10 @@ class OutputError(StepError):
     held by another run); nothing is left under the output's final name."""
 
 
+class ProcessorError(StepError):
+    """A ``--processor``'s ``process()`` or ``close()`` raised (the message names it)."""
+
+
 class ParameterError(InputError):
     """A bad value of one named parameter of a library call.
 

@@ -79,3 +79,29 @@ class FailAt:
 
     def close(self) -> None:
         pass
+
+
+class FailClose:
+    """Its close() raises: a run that fails as it ends."""
+
+    def process(self, result, frame) -> None:
+        pass
+
+    def close(self) -> None:
+        raise ValueError("close failed on purpose")
+
+
+class InterruptAt:
+    """Raises KeyboardInterrupt on its 20th frame (a second Ctrl-C): the run is aborted
+    mid-segment, its .partial files left for --resume."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def process(self, result, frame) -> None:
+        self.n += 1
+        if self.n == 20:
+            raise KeyboardInterrupt
+
+    def close(self) -> None:
+        pass

@@ -233,9 +233,9 @@ def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
     out = tmp_path / "run"
     opts = LiveOptions(source=str(CLIP), out_dir=out, boxes=tuple(load_boxes_file(BOXES)),
                        capture=CaptureConfig(realtime=True, duration_s=5.0),
-                       processors=("tests.live_processors:FailAt",), record_video=True,
+                       processors=("tests.live_processors:InterruptAt",), record_video=True,
                        quiet=True)  # fmt: skip
-    with pytest.raises(RuntimeError, match="on purpose"):
+    with pytest.raises(KeyboardInterrupt):  # (a processor's error finishes the segments)
         run_live(opts)
     (part,) = out.glob("*.tracks.csv.partial")
     seg = part.with_name(part.name[: -len(".partial")])

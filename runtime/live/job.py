@@ -26,15 +26,17 @@ import numpy as np
 
 from .. import __version__
 from ..bundle import Bundle
-from ..errors import InputError, StepError
+from ..errors import InputError, ProcessorError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..pipeline import RunStats, Sink, SteppingTracker
 from .capture import Capture, CaptureConfig, LiveSource
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
+from .redact import install_filter, redact, remove_filter
 from .segments import SegmentedTracks, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
+from .startcheck import StartCheck
 from .status import StatusBoard, StatusServer, parse_serve
 from .timing import FrameClock
 
@@ -87,6 +89,7 @@ class Live:
     extras: Any = None
     resumed: bool = False  # continues an earlier run of the folder
     recorder: VideoRecorder | None = None
+    start: StartCheck | None = None  # targets lost at start
 
 
 def _last_frame(paths: Sequence[Path]) -> int:
@@ -101,10 +104,11 @@ def _last_frame(paths: Sequence[Path]) -> int:
 
 
 class Extras:
-    """DLC / SLEAP files of finished segments, written by one worker thread."""
+    """DLC / SLEAP files of finished segments, written by one worker thread (each file in a
+    fresh child process: :func:`steptrack.io.atomic.isolated`)."""
 
-    def __init__(self, bundle: Bundle, options: LiveOptions) -> None:
-        self.bundle, self.options = bundle, options
+    def __init__(self, bundle: Bundle, options: LiveOptions, video: str) -> None:
+        self.bundle, self.options, self.video = bundle, options, video
         self.jobs: queue.Queue[Path | None] = queue.Queue()
         self.thread = threading.Thread(target=self._work, daemon=True, name="steptrack-extras")
         self.thread.start()
@@ -116,25 +120,43 @@ class Extras:
             except Exception as e:  # noqa: BLE001 - the CSV is safe; say what is missing
                 log.error("%s: DLC/SLEAP files not written (%s)", path, e)
 
+    def missing(self, path: Path) -> list[Path]:
+        """The DLC / SLEAP files of the segment ``path`` that are not there (yet)."""
+        o, stem = self.options, path.name[: -len(".tracks.csv")]
+        want = [path.with_name(f"{stem}.dlc.{o.dlc}")] if o.dlc else []
+        want += [path.with_name(f"{stem}.slp")] if o.slp else []
+        return [p for p in want if not p.exists()]
+
     def write(self, path: Path) -> None:
-        from ..io.tracks_read import read_tracks
+        """Write the segment's missing extras with the one writer of track, batch and live."""
+        from ..job.checks import Outputs
+        from ..job.outputs import write_extras
 
-        t, o, stem = read_tracks(path), self.options, path.name[: -len(".tracks.csv")]
-        if o.dlc:
-            from ..io.dlc import scorer_name, write_dlc
-
-            write_dlc(path.with_name(f"{stem}.dlc.{o.dlc}"), t.frames, t.keypoints, t.target_ids,
-                      t.keypoint_names, scorer_name(self.bundle.name))  # fmt: skip
-        if o.slp:
-            from ..io.slp import write_slp
-
-            write_slp(path.with_name(f"{stem}.slp"), t.frames, t.keypoints, t.box_score,
-                      t.target_ids, t.keypoint_names, self.bundle.spec.skeleton, o.source,
-                      skeleton_name=self.bundle.name)  # fmt: skip
+        todo = self.missing(path)
+        if not todo:
+            return
+        dlc = next((p for p in todo if p.suffix != ".slp"), None)
+        slp = next((p for p in todo if p.suffix == ".slp"), None)
+        write_extras(Outputs(path, dlc=dlc, slp=slp), self.bundle, Path(self.video))
 
     def close(self) -> None:
+        """Write what is queued, then end the worker (interrupted: :meth:`stop`)."""
         self.jobs.put(None)
-        self.thread.join()
+        try:
+            self.thread.join()
+        except BaseException:
+            self.stop()
+            raise
+
+    def stop(self) -> None:
+        """Drop what is queued, kill and reap the writer child, end the worker."""
+        from ..io.atomic import stop_children
+
+        with self.jobs.mutex:
+            self.jobs.queue.clear()
+        self.jobs.put(None)
+        stop_children()
+        self.thread.join(10)
 
 
 def build(options: LiveOptions) -> Live:
@@ -175,7 +197,7 @@ def build(options: LiveOptions) -> Live:
                              "--targets N, or --resume")  # fmt: skip
         ids, first = [b.target_id for b in o.boxes], 0
         boxes = np.stack([b.box for b in o.boxes]) if o.boxes else np.zeros((0, 4))
-        record = {"record": 1, "steptrack": __version__, "source": o.source,
+        record = {"record": 1, "steptrack": __version__, "source": redact(o.source),
                   "model": {"name": bundle.name, "path": str(bundle.path)},
                   "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
                   "runs": [{"started_utc": time.time(), "first_frame": 0}], "segments": []}  # fmt: skip
@@ -199,7 +221,11 @@ def build(options: LiveOptions) -> Live:
         record.update(ids=ids, boxes=boxes.tolist(), init="auto")
     source = LiveSource(capture)
     clock = FrameClock(source)
-    extras = Extras(bundle, o) if (o.dlc or o.slp) else None
+    extras = Extras(bundle, o, redact(o.source)) if (o.dlc or o.slp) else None
+    if extras is not None and resuming:  # finished segments whose extras a stop cut short
+        for name in record["segments"]:
+            if (out / name).is_file() and extras.missing(out / name):
+                extras.jobs.put(out / name)
     live_record, record_lock = record, threading.Lock()  # the video thread writes it too
 
     def finished(path: Path) -> None:
@@ -220,10 +246,13 @@ def build(options: LiveOptions) -> Live:
                                on_finished=finished)  # fmt: skip
     sinks: list[Sink] = [clock]
     sinks += [UdpPublisher(url, clock) for url in o.publish]
-    sinks += [ProcessorSink(load_processor(p)) for p in o.processors]
+    sinks += [ProcessorSink(load_processor(p), p) for p in o.processors]
+    start = StartCheck()
+    sinks.append(start)
     board = None
     if o.serve is not None:
-        board = StatusBoard(clock, source, out, bundle.spec.skeleton)
+        board = StatusBoard(clock, source, out, bundle.spec.skeleton, label=o.source,
+                            start=start)  # fmt: skip
         sinks.append(board)
     if board is not None:
         board.segments = segments
@@ -237,7 +266,7 @@ def build(options: LiveOptions) -> Live:
     sinks.append(SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s))
     write_text(record_path, json.dumps(record, indent=1) + "\n")
     return Live(o, bundle, source, stepping, sinks, boxes, ids, clock, segments, board, record,
-                extras, resuming, recorder)  # fmt: skip
+                extras, resuming, recorder, start=start)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -271,13 +300,55 @@ def _close_all(live: Live) -> None:
         raise error
 
 
+def _end_record(live: Live, error: StepError | None = None) -> None:
+    """This run's end in the run record: ended_utc, targets lost at start, the error."""
+    run = live.record["runs"][-1]
+    run["ended_utc"] = time.time()
+    if live.start is not None and live.start.lost_at_start:
+        run["lost_at_start"] = dict(live.start.lost_at_start)
+    if error is not None:
+        run["error"] = str(error)
+
+
+def _processor_failed(live: Live, out: Path, error: ProcessorError) -> None:
+    """A processor raised: stop the source, finish every sink (no .partial is left) and
+    record the error in ``live.json``."""
+    live.source.stop("processor error")
+    live.source.capture.join()
+    try:
+        _close_all(live)
+    except Exception as e:  # noqa: BLE001 - the processor's error is the one raised
+        if e is not error:
+            log.warning("%s", e)
+    last = _last_frame(live.segments.finished)
+    if last >= 0:
+        live.record["last_frame"] = max(last, int(live.record.get("last_frame", -1)))
+    _end_record(live, error)
+    write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
+
+
 def run_live(options: LiveOptions) -> LiveSummary:
     """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
 
+    The source's credentials never reach the log or an error message (:mod:`.redact`).
+
     Raises:
         InputError / OutputError: bad options, a source that never opens, a folder in use.
+        ProcessorError: a processor raised (the segments are finished, live.json says so).
         KeyboardInterrupt: a second Ctrl-C / SIGTERM (the first one ends the run cleanly).
     """
+    installed = install_filter()
+    try:
+        return _run_live(options)
+    except StepError as e:
+        e.args = (redact(str(e)),)
+        raise
+    finally:
+        remove_filter(installed)
+
+
+def _run_live(options: LiveOptions) -> LiveSummary:
+    """:func:`run_live`, its credentials filter aside."""
     from tqdm import tqdm
 
     from .. import pipeline
@@ -296,18 +367,31 @@ def run_live(options: LiveOptions) -> LiveSummary:
                       dynamic_ncols=True) as bar:  # fmt: skip
                 stats = pipeline.run(live.source, live.tracker, live.sinks, live.boxes, live.ids,
                                      progress=bar.update)  # fmt: skip
+        except ProcessorError as e:
+            _processor_failed(live, out, e)
+            raise
         except BaseException as e:
             for s in live.sinks:
                 s.abort()
             if live.extras is not None:
-                live.extras.close()
+                if isinstance(e, KeyboardInterrupt):
+                    live.extras.stop()
+                else:
+                    live.extras.close()
             if isinstance(e, StepError) and not live.resumed and live.segments.path is None:
                 (out / RECORD).unlink(missing_ok=True)  # nothing tracked: no run to resume
             raise
-        _close_all(live)
+        try:
+            _close_all(live)
+        except ProcessorError as e:  # a processor's close(): the rest are closed
+            if stats.last_index is not None:
+                live.record["last_frame"] = int(stats.last_index)
+            _end_record(live, e)
+            write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
+            raise
         if stats.last_index is not None:
             live.record["last_frame"] = int(stats.last_index)
-        live.record["runs"][-1]["ended_utc"] = time.time()
+        _end_record(live)
         if live.recorder is not None:  # this run's overflows, repeated and black frames
             live.record["runs"][-1]["video"] = live.recorder.status()
         write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")

@@ -26,7 +26,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ProcessorError
 from ..results import FrameResult, TargetResult
 from .timing import FrameClock, with_index
 
@@ -82,24 +82,44 @@ def load_processor(spec: str) -> Processor:
 
 
 class ProcessorSink:
-    """Hands every tracked frame to a :class:`Processor`; closes it at the end."""
+    """Hands every tracked frame to a :class:`Processor`; closes it at the end.
 
-    def __init__(self, processor: Processor) -> None:
+    An exception in the processor's ``process()`` or ``close()`` becomes a one-line
+    :class:`~steptrack.errors.ProcessorError` naming the processor (``name``).
+    """
+
+    def __init__(self, processor: Processor, name: str | None = None) -> None:
         self.processor = processor
+        self.name = name or type(processor).__name__
+        self.closed = False
+
+    def _failed(self, what: str, e: Exception) -> ProcessorError:
+        text = str(e).strip().splitlines()
+        why = f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
+        return ProcessorError(f"--processor {self.name}: {what} raised {why}")
 
     def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
         res = with_index(result, frame_index)
         if res is not None and frame is not None:
-            self.processor.process(res, frame)
+            try:
+                self.processor.process(res, frame)
+            except Exception as e:  # noqa: BLE001 - the user's code: one line, the run ends
+                raise self._failed(f"process() on frame {frame_index}", e) from None
 
     def close(self) -> None:
-        self.processor.close()
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self.processor.close()
+        except Exception as e:  # noqa: BLE001 - the user's code
+            raise self._failed("close()", e) from None
 
     def abort(self) -> None:
         try:
-            self.processor.close()
-        except Exception as e:  # noqa: BLE001 - the run's own failure is the one to report
-            log.warning("processor close failed: %s", e)
+            self.close()
+        except ProcessorError as e:  # the run's own failure is the one to report
+            log.warning("%s", e)
 
 
 def parse_udp(url: str) -> tuple[str, int]:

@@ -24,6 +24,7 @@ from ..errors import InputError
 from ..io.overlay import draw_frame
 from ..results import FrameResult
 from .publish import state_of
+from .redact import redact
 from .timing import FrameClock
 
 log = logging.getLogger(__name__)
@@ -32,23 +33,39 @@ PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>steptrack live</title>
 <style>body{font-family:sans-serif;margin:1em;background:#111;color:#eee}
 img{max-width:60vw;border:1px solid #444}td{padding:2px 10px}
-.lost{color:#f66}.tracked{color:#6f6}.reacquired{color:#fc6}</style></head>
-<body><h2>steptrack live: <span id="source"></span></h2>
+.lost{color:#f66}.tracked{color:#6f6}.reacquired{color:#fc6}.warn{color:#f66}
+.reconnecting,.stalled,.ended{color:#f66}.open{color:#6f6}</style></head>
+<body><h2>steptrack live: <span id="source"></span>
+<span id="source_state"></span> <span id="age"></span></h2>
 <div style="display:flex;gap:2em"><img id="frame" src="/frame.jpg" alt="latest frame">
 <div><table id="stats"></table><h3>targets</h3><table id="targets"></table></div></div>
 <script>
-const rows=[["fps","FPS"],["pose_p50_ms","capture-pose p50 ms"],["pose_p95_ms","p95 ms"],
+const rows=[["source_state","source"],["last_frame_age_s","last frame s ago"],["fps","FPS"],
+["pose_p50_ms","capture-pose p50 ms"],["pose_p95_ms","p95 ms"],
 ["pose_p99_ms","p99 ms"],["publish_p95_ms","capture-publish p95 ms"],["frames","frames"],
 ["dropped","dropped"],["dropped_pct","dropped %"],["gap_frames","gap frames"],["reconnects","reconnects"],
 ["video_queue","video queued"],["video_repeated","video repeated"],["disk_free_gb","disk free GB"],["uptime_s","uptime s"],["segment","segment"]];
+function cell(tr,text,cls,id){const td=document.createElement('td');td.textContent=String(text??'-');
+if(cls)td.className=cls;if(id)td.id=id;tr.appendChild(td);}
+function table(id,items,fill){const t=document.getElementById(id);t.replaceChildren();
+for(const it of items){const tr=document.createElement('tr');fill(tr,it);t.appendChild(tr);}}
 async function tick(){try{const s=await (await fetch('/status')).json();
 document.getElementById('source').textContent=s.source;
-document.getElementById('stats').innerHTML=rows.map(([k,n])=>`<tr><td>${n}</td><td id="v-${k}">${s[k]??'-'}</td></tr>`).join('');
-document.getElementById('targets').innerHTML=s.targets.map(t=>`<tr><td>${t.id}</td><td class="${t.state}">${t.state}</td><td>${t.box_score??'-'}</td></tr>`).join('');
+const st=document.getElementById('source_state');st.textContent='('+s.source_state+')';st.className=s.source_state;
+document.getElementById('age').textContent=s.last_frame_age_s==null?'':'last frame '+s.last_frame_age_s+' s ago';
+table('stats',rows,(tr,[k,n])=>{cell(tr,n);cell(tr,s[k],k==='source_state'?s[k]:'','v-'+k);});
+table('targets',s.targets,(tr,t)=>{cell(tr,t.id);cell(tr,t.state,t.state);cell(tr,t.box_score);
+cell(tr,t.lost_at_start?'lost at start: check its identity':'',t.lost_at_start?'warn':'');});
 document.getElementById('frame').src='/frame.jpg?t='+Date.now();}catch(e){}}
 tick();setInterval(tick,1000);
 </script></body></html>
 """
+
+STALL_S = 2.0  # no frame for this long (and at least 5 frame times): the source is "reconnecting"
+TIMEOUT_S = 10.0  # a connection idle this long is closed
+MAX_CONNECTIONS = 16  # connections served at once; more are closed at once
+MAX_REQUEST = 16384  # bytes of request line and headers; more: 431
+LOCAL_NAMES = ("localhost", "127.0.0.1", "::1", "localhost.localdomain", "ip6-localhost")
 
 
 def parse_serve(text: str) -> tuple[str, int]:
@@ -63,8 +80,13 @@ class StatusBoard:
     """What the page shows, updated by :meth:`write` (a sink) and read by the server."""
 
     def __init__(self, clock: FrameClock, source: Any, out_dir: Path,
-                 skeleton: Any = (), image_every_s: float = 0.5) -> None:
+                 skeleton: Any = (), image_every_s: float = 0.5, label: str | None = None,
+                 start: Any = None) -> None:
         self.clock, self.source, self.out_dir = clock, source, Path(out_dir)
+        # what the page names the source: as given, credentials redacted
+        self.label = redact(label if label is not None else getattr(source, "path", source))
+        self.start = start  # the run's StartCheck (targets lost at start), if any
+        self.last_frame: float | None = None  # monotonic time of the latest frame
         self.skeleton, self.image_every_s = tuple(skeleton), image_every_s
         self.started = time.monotonic()
         self.jpeg: bytes = b""
@@ -75,11 +97,15 @@ class StatusBoard:
         self._lock = threading.Lock()
 
     def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
+        now = time.monotonic()
+        if frame is not None:
+            self.last_frame = now
         if result is None:
             return
+        flagged = getattr(self.start, "lost_at_start", {})
         targets = [{"id": t.target_id, "state": state_of(t),
-                    "box_score": round(float(t.box_score), 3)} for t in result.targets]
-        now = time.monotonic()
+                    "box_score": round(float(t.box_score), 3),
+                    "lost_at_start": t.target_id in flagged} for t in result.targets]
         jpeg = None
         if frame is not None and now - self._drawn >= self.image_every_s:
             import cv2
@@ -99,9 +125,30 @@ class StatusBoard:
     def abort(self) -> None:
         """Nothing to undo."""
 
+    def source_state(self) -> dict[str, Any]:
+        """``source_state`` (open, reconnecting: no frame for a while, ended) and
+        ``last_frame_age_s`` (seconds since the latest frame; None before the first)."""
+        cap = getattr(self.source, "capture", None)
+        age = None if self.last_frame is None else time.monotonic() - self.last_frame
+        fps = float(getattr(self.source, "fps", 0) or 0)
+        stall = max(STALL_S, 5.0 / fps) if fps > 0 else STALL_S
+        state = getattr(cap, "state", None)  # a capture that says so itself wins
+        if not isinstance(state, str):
+            if getattr(cap, "_done", False) or getattr(self.source, "stopped_by", None):
+                state = "ended"
+            elif self.last_frame is None:
+                state = "opening"
+            elif age is not None and age > stall:
+                state = "reconnecting"
+            else:
+                state = "open"
+        return {"source_state": state,
+                "last_frame_age_s": None if age is None else round(age, 1)}
+
     def status(self) -> dict[str, Any]:
         """The ``/status`` JSON."""
-        out: dict[str, Any] = {"source": str(getattr(self.source, "path", self.source))}
+        out: dict[str, Any] = {"source": self.label}
+        out.update(self.source_state())
         out.update(self.clock.latencies.summary())
         frames = out.get("frames") or 0
         out["dropped_pct"] = round(100.0 * (out.get("dropped") or 0) / frames, 2) if frames else 0.0
@@ -120,14 +167,124 @@ class StatusBoard:
         return out
 
 
+class _TooLarge(Exception):
+    """A request over :data:`MAX_REQUEST` bytes."""
+
+
+class _Limited:
+    """A request's input stream that refuses to read past ``limit`` bytes."""
+
+    def __init__(self, raw: Any, limit: int) -> None:
+        self.raw, self.left = raw, limit
+
+    def readline(self, size: int = -1) -> bytes:
+        line = self.raw.readline(self.left + 1 if size < 0 else min(size, self.left + 1))
+        self.left -= len(line)
+        if self.left < 0:
+            raise _TooLarge
+        return line
+
+    def read(self, size: int = -1) -> bytes:
+        return b""  # GET only: a body is never read
+
+    def close(self) -> None:
+        self.raw.close()
+
+
+def allowed_hosts(host: str) -> set[str]:
+    """The Host header names the server answers (DNS rebinding: any other name is refused)."""
+    import socket
+
+    names = {*LOCAL_NAMES, host.lower()}
+    try:
+        names |= {socket.gethostname().lower(), socket.getfqdn().lower()}
+    except OSError:  # pragma: no cover
+        pass
+    return names
+
+
+def host_ok(header: str | None, names: set[str]) -> bool:
+    """Whether a Host header (``name[:port]``, ``[v6]:port``) names this server: an IP
+    literal or one of ``names``."""
+    import ipaddress
+
+    if not header:
+        return False
+    h = header.strip().lower()
+    if h.startswith("["):
+        h = h[1:].split("]", 1)[0]
+    elif h.count(":") == 1:
+        h = h.split(":", 1)[0]
+    try:
+        ipaddress.ip_address(h)
+        return True
+    except ValueError:
+        return h.rstrip(".") in names
+
+
+class _Server(ThreadingHTTPServer):
+    """At most :data:`MAX_CONNECTIONS` connections at once; errors of a client (a reset, a
+    timeout) are logged at debug level, never printed as a traceback."""
+
+    daemon_threads = True
+
+    def __init__(self, address: tuple[str, int], handler: Any, max_connections: int) -> None:
+        import socket
+
+        if ":" in address[0]:
+            self.address_family = socket.AF_INET6
+        self.slots = threading.BoundedSemaphore(max_connections)
+        super().__init__(address, handler)
+
+    def process_request(self, request: Any, client_address: Any) -> None:
+        if not self.slots.acquire(blocking=False):
+            log.debug("status page: %s refused (%s)", client_address, "too many connections")
+            self.shutdown_request(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self.slots.release()
+            raise
+
+    def process_request_thread(self, request: Any, client_address: Any) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self.slots.release()
+
+    def handle_error(self, request: Any, client_address: Any) -> None:
+        import sys
+
+        log.debug("status page: %s: %s", client_address, sys.exc_info()[1])
+
+
 class StatusServer:
     """The HTTP server thread of a :class:`StatusBoard` (``stop`` shuts it down)."""
 
-    def __init__(self, board: StatusBoard, host: str, port: int) -> None:
-        board_ = board
+    def __init__(self, board: StatusBoard, host: str, port: int, timeout: float = TIMEOUT_S,
+                 max_connections: int = MAX_CONNECTIONS) -> None:
+        board_, names, idle_s = board, allowed_hosts(host), timeout
 
         class Handler(BaseHTTPRequestHandler):
+            timeout = idle_s  # the socket's: an idle client is dropped
+
+            def setup(self) -> None:
+                super().setup()
+                self.rfile = _Limited(self.rfile, MAX_REQUEST)  # type: ignore[assignment]
+
+            def handle_one_request(self) -> None:
+                try:
+                    super().handle_one_request()
+                except _TooLarge:
+                    self.requestline, self.request_version = "", "HTTP/1.0"
+                    self.send_error(431)
+                    self.close_connection = True
+
             def do_GET(self) -> None:  # noqa: N802 - the http.server name
+                if not host_ok(self.headers.get("Host"), names):
+                    self.send_error(421, "Misdirected Request: unknown Host")
+                    return
                 path = self.path.split("?", 1)[0]
                 if path == "/status":
                     body, kind = json.dumps(board_.status()).encode(), "application/json"
@@ -149,10 +306,9 @@ class StatusServer:
                 log.debug("status page: " + format, *args)
 
         try:
-            self.httpd = ThreadingHTTPServer((host, port), Handler)
+            self.httpd = _Server((host, port), Handler, max_connections)
         except OSError as e:
             raise InputError(f"--serve {host}:{port}: cannot listen there ({e.strerror})") from None
-        self.httpd.daemon_threads = True
         self.address = self.httpd.server_address[:2]
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True,
                                        name="steptrack-status")  # fmt: skip
