@@ -146,7 +146,10 @@ def test_an_idle_connection_is_closed(server):
         assert time.monotonic() - t0 < 30
 
 
-def test_connections_are_capped(server):
+def test_connections_are_capped():
+    # idle connections are dropped after 120 s here (not 10 s), so that a slow machine's
+    # first connections still hold their slots when the last ones are checked
+    server = StatusServer(Board(["fly0"]), "127.0.0.1", 0, timeout=120)  # type: ignore[arg-type]
     base = threading.active_count()
     socks = [socket.create_connection(server.address, timeout=30) for _ in range(40)]
     try:
@@ -162,6 +165,7 @@ def test_connections_are_capped(server):
     finally:
         for s in socks:
             s.close()
+        server.stop()
 
 
 def test_a_client_reset_prints_nothing(capfd):
