@@ -26,7 +26,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ProcessorError
 from ..results import FrameResult, TargetResult
 from .timing import FrameClock, with_index
 
@@ -82,24 +82,44 @@ def load_processor(spec: str) -> Processor:
 
 
 class ProcessorSink:
-    """Hands every tracked frame to a :class:`Processor`; closes it at the end."""
+    """Hands every tracked frame to a :class:`Processor`; closes it at the end.
 
-    def __init__(self, processor: Processor) -> None:
+    An exception in the processor's ``process()`` or ``close()`` becomes a one-line
+    :class:`~steptrack.errors.ProcessorError` naming the processor (``name``).
+    """
+
+    def __init__(self, processor: Processor, name: str | None = None) -> None:
         self.processor = processor
+        self.name = name or type(processor).__name__
+        self.closed = False
+
+    def _failed(self, what: str, e: Exception) -> ProcessorError:
+        text = str(e).strip().splitlines()
+        why = f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
+        return ProcessorError(f"--processor {self.name}: {what} raised {why}")
 
     def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
         res = with_index(result, frame_index)
         if res is not None and frame is not None:
-            self.processor.process(res, frame)
+            try:
+                self.processor.process(res, frame)
+            except Exception as e:  # noqa: BLE001 - the user's code: one line, the run ends
+                raise self._failed(f"process() on frame {frame_index}", e) from None
 
     def close(self) -> None:
-        self.processor.close()
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self.processor.close()
+        except Exception as e:  # noqa: BLE001 - the user's code
+            raise self._failed("close()", e) from None
 
     def abort(self) -> None:
         try:
-            self.processor.close()
-        except Exception as e:  # noqa: BLE001 - the run's own failure is the one to report
-            log.warning("processor close failed: %s", e)
+            self.close()
+        except ProcessorError as e:  # the run's own failure is the one to report
+            log.warning("%s", e)
 
 
 def parse_udp(url: str) -> tuple[str, int]:
@@ -112,6 +132,21 @@ def parse_udp(url: str) -> tuple[str, int]:
     if u.scheme != "udp" or not u.hostname or port is None or not 0 < port < 65536:
         raise InputError(f"--publish {url}: expected udp://HOST:PORT")
     return u.hostname, port
+
+
+def resolve_udp(url: str) -> tuple[int, tuple[Any, ...]]:
+    """``udp://HOST:PORT`` -> (address family, socket address); IPv6 literals as
+    ``udp://[::1]:PORT``. InputError (one line) for a host that does not resolve."""
+    host, port = parse_udp(url)
+    try:
+        found = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as e:
+        why = e.strerror if isinstance(e, socket.gaierror) and e.strerror else str(e)
+        raise InputError(f"--publish {url}: cannot resolve {host} ({why})") from None
+    if not found:  # pragma: no cover - getaddrinfo raises instead
+        raise InputError(f"--publish {url}: cannot resolve {host}")
+    family, _, _, _, address = found[0]
+    return family, address
 
 
 def state_of(t: TargetResult) -> str:
@@ -141,9 +176,12 @@ class UdpPublisher:
     """One JSON datagram per frame to ``udp://HOST:PORT`` (module doc)."""
 
     def __init__(self, url: str, clock: FrameClock) -> None:
-        self.address = parse_udp(url)
+        self.url = url
+        family, self.address = resolve_udp(url)
         self.clock = clock
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        if family == socket.AF_INET:  # 255.255.255.255 and subnet broadcasts need it
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
         self.sent = self.failed = 0
 
     def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
@@ -158,15 +196,21 @@ class UdpPublisher:
             return
         try:
             self.sock.sendto(data, self.address)
-        except OSError as e:  # nobody listening is not the run's failure
+        except OSError as e:  # the run goes on; the first failure is said, all are counted
             self.failed += 1
-            log.debug("udp send: %s", e)
+            if self.failed == 1:
+                log.warning("--publish %s: frame %d not sent (%s); further failures are "
+                            "counted, not shown", self.url, frame_index,
+                            e.strerror or e)  # fmt: skip
             return
         self.sent += 1
         self.clock.published()
 
     def close(self) -> None:
         self.sock.close()
+        if self.failed:
+            log.warning("--publish %s: %d of %d datagram(s) not sent", self.url, self.failed,
+                        self.failed + self.sent)  # fmt: skip
 
     def abort(self) -> None:
         self.sock.close()
