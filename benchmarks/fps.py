@@ -1,38 +1,73 @@
-"""What tracking speed to expect on this machine: FPS and T_100 for a steptrack bundle.
+"""What tracking speed to expect on this machine: FPS, cached memory against full recompute.
 
-    python benchmarks/fps.py [--model NAME_OR_DIR] [--video PATH] [--frames N] [--targets N]
-                             [--threads N] [--precision fp32 [int8]] [--repeats R] [--full]
-                             [--json OUT]
+    python benchmarks/fps.py [--model NAME_OR_DIR] [--video PATH [--boxes FILE | --box X,Y,W,H ...]]
+                             [--synthetic] [--frames N] [--targets N [N ...]] [--threads N]
+                             [--precision fp32 [int8]] [--repeats R] [--full] [--json OUT]
 
-Frames are decoded up front (decode is timed separately), the tracker is warmed up, and each
-variant runs --repeats times; reported numbers are medians over repeats, one line per
-section as soon as it is measured. The default run (a minute or two on 2 cores):
-  cached     one target, memory graph only on memory updates (the shipped path)
-  batched    N targets through one batched tracker (frames/s; per-target = x N)
-  GFLOP      per graph call, and the frame graph's achieved GFLOP/s
---full adds the long sections, all in one process run so they can be compared as ratios:
-  full       one target, memory graph rerun on every frame (the same results, slower)
+By default it tracks the shipped demo clip (``steptrack.data``: runtime/data/demo_flies.mp4,
+150 frames of two real flies, with demo_flies_boxes.json), so the targets are tracked, not
+lost, and the memory graph runs as it does on real data. 1 target is fly0, 2 targets are
+both flies, 4 targets are two copies of the clip side by side (as benchmarks/latency.py
+builds its four-fly clip, here without its 75-frame offset: the right half's boxes are the
+demo boxes shifted by the clip's width). ``--video`` and ``--boxes`` (or ``--box``) do the
+same on your own clip; target counts above its number of boxes use the side-by-side copy.
+``--synthetic``: dark frames with drifting bright ellipses instead (an old stand-in: the
+target is often lost there and the memory graph rarely runs, so it measures re-acquisition
+more than tracking).
+
+The first line says the machine (CPU, cores, load average) and the clip, at once. Frames
+are decoded up front (decode is timed separately). For each target count, after a warm-up
+pass of each, two variants run --repeats times, alternating repeat by repeat so a shared
+machine's drift hits both alike:
+  cached     the memory graph only on memory updates (the shipped path)
+  full       the memory graph rerun on every frame (the same results, slower)
+Each section prints FPS (frames/s), target-frames/s, ms per frame, the cached/full ratio
+(of the medians; also of frames per CPU-second of the process, which a loaded machine
+disturbs less than wall time), the fraction of target-frames lost and the fraction of frames with a
+memory update: medians over repeats. Then the GFLOP per graph call.
+--full adds the long sections (on the clip's own targets, without side-by-side copies):
   sequential N targets as N single-target trackers stepped one after another
   reacquire  N targets batched with re-acquisition (and close-contact claims) on vs off,
              stepped side by side frame by frame, on a clip where nobody is lost (the FPS
              ratio on/off should be ~1: median over passes);
              then the last target's animal painted out after the first frame, so it is
              lost and searching on every frame: ms per lost frame vs a normal frame
-  reader     (with --video) decode + track with and without the reader thread
-Without --video, synthetic 1024x1024 frames with moving bright ellipses are used.
+  reader     (real frames) decode + track with and without the reader thread
 """
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 import steptrack
-from _common import machine, parse_boxes, parser, write_json
+from _common import ROOT, cpu_model, machine, parse_boxes, parser, write_json
 from steptrack.tracker import Tracker, TrackerConfig
+
+VARIANTS = ("cached", "full")
+
+
+def say(line: str) -> None:
+    """One result line, flushed at once (a section's line appears as it is measured)."""
+    print(line, flush=True)
+
+
+def shown(path: str | Path) -> str:
+    """A path relative to the repository when it lies inside it."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
+
+
+def load_avg() -> tuple[float, float, float]:
+    try:
+        return os.getloadavg()
+    except OSError:  # not on every platform
+        return (float("nan"),) * 3
 
 
 def synthetic_frames(n: int, targets: int, size: int = 1024, seed: int = 0):
@@ -52,7 +87,7 @@ def synthetic_frames(n: int, targets: int, size: int = 1024, seed: int = 0):
 
 
 def video_frames(path: str, n: int, start: int = 0):
-    cap = cv2.VideoCapture(path)
+    cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         sys.exit(f"fps.py: cannot open video {path}")
     cap.set(cv2.CAP_PROP_POS_FRAMES, start)
@@ -66,6 +101,80 @@ def video_frames(path: str, n: int, start: int = 0):
         frames.append(f)
     cap.release()
     return frames, float(np.median(times)) if times else float("nan")
+
+
+def side_by_side(frames: list[np.ndarray], boxes: np.ndarray):
+    """Two copies of the clip side by side and the boxes of both halves (the right half's
+    are the same boxes shifted by the frame's width): twice the targets."""
+    w = frames[0].shape[1]
+    return ([np.hstack([f, f]) for f in frames],
+            np.concatenate([boxes, boxes + np.array([w, 0, 0, 0])]))
+
+
+def sections_frames(frames, boxes, counts, copies: bool):
+    """{target count: (frames, boxes, side_by_side)}; with ``copies``, counts above the clip's
+    boxes (up to twice as many) use the side-by-side copy, larger ones are left out."""
+    out, wide = {}, None
+    for n in counts:
+        if n <= len(boxes):
+            out[n] = (frames, boxes[:n], False)
+        elif copies and n <= 2 * len(boxes):
+            if wide is None:
+                wide = side_by_side(frames, boxes)
+            out[n] = (wide[0], wide[1][:n], True)
+        else:
+            say(f"{n} targets: left out (the clip has {len(boxes)} boxes"
+                + (", twice that side by side)" if copies else ")"))
+    return out
+
+
+def track_pass(runner, spec, frames, boxes, threads: int, full: bool) -> dict:
+    """One pass: init on frame 0, step through the rest (timed); counts from its results."""
+    tr = Tracker(runner, TrackerConfig.from_spec(spec, full_recompute=full, threads=threads))
+    tr.init(frames[0], boxes)
+    lost = updated = update_frames = 0
+    t, cpu = time.perf_counter(), time.process_time()
+    for f in frames[1:]:
+        r = tr.step(f)
+        lost += sum(x.lost for x in r)
+        k = sum(x.memory_updated for x in r)
+        updated += k
+        update_frames += k > 0
+    dt, dcpu = time.perf_counter() - t, time.process_time() - cpu
+    steps, n = len(frames) - 1, len(boxes)
+    return {"seconds": dt, "fps": steps / dt, "frames_per_cpu_s": steps / max(dcpu, 1e-9),
+            "lost": lost / (steps * n),
+            "memory_frames": update_frames / steps, "memory_targets": updated / (steps * n),
+            "stats": tr.stats}
+
+
+def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
+    """Both variants, a warm-up pass each, then --repeats passes each, alternating."""
+    for full in (False, True):
+        track_pass(runner, spec, frames[: min(len(frames), 10)], boxes, args.threads, full)
+    runs: dict[str, list[dict]] = {v: [] for v in VARIANTS}
+    for k in range(args.repeats):
+        for v in VARIANTS if k % 2 == 0 else VARIANTS[::-1]:
+            runs[v].append(track_pass(runner, spec, frames, boxes, args.threads, v == "full"))
+    n, out = len(boxes), {}
+    for v, rs in runs.items():
+        fps = statistics.median(r["fps"] for r in rs)
+        st = rs[-1]["stats"]
+        out[v] = {
+            "fps": fps, "target_frames_per_s": fps * n, "ms_per_frame": 1000.0 / fps,
+            "fps_repeats": [r["fps"] for r in rs],
+            "frames_per_cpu_s": statistics.median(r["frames_per_cpu_s"] for r in rs),
+            "lost_fraction": statistics.median(r["lost"] for r in rs),
+            "memory_update_fraction": statistics.median(r["memory_frames"] for r in rs),
+            "memory_target_update_fraction": statistics.median(r["memory_targets"] for r in rs),
+            "stages_ms_per_frame": stage_ms(st, st.frames),
+        }
+    out["cached_over_full"] = out["cached"]["fps"] / out["full"]["fps"]
+    out["cached_over_full_cpu"] = (out["cached"]["frames_per_cpu_s"]
+                                   / out["full"]["frames_per_cpu_s"])
+    out["cached_over_full_paired"] = statistics.median(
+        a["fps"] / b["fps"] for a, b in zip(runs["cached"], runs["full"]))
+    return out
 
 
 def run_tracker(bundle, frames, boxes, threads, precision, full=False, reacquire=True,
@@ -159,16 +268,6 @@ def reacquire_costs(bundle, frames, boxes, args) -> dict:
     }
 
 
-def median_fps(bundle, frames, boxes, threads, precision, repeats, full=False):
-    """Median FPS over repeats (after one warm-up pass) and the last pass's stats."""
-    run_tracker(bundle, frames[: min(len(frames), 10)], boxes, threads, precision, full)
-    fps, stats = [], None
-    for _ in range(repeats):
-        dt, stats = run_tracker(bundle, frames, boxes, threads, precision, full)
-        fps.append((len(frames) - 1) / dt)
-    return statistics.median(fps), stats
-
-
 def sequential_fps(bundle, frames, boxes, threads, precision, repeats):
     """N single-target trackers stepped one after another on each frame."""
     res = []
@@ -217,57 +316,66 @@ def graph_flops_or_none(bundle, precision: str) -> dict | None:
         return None
 
 
-def say(line: str) -> None:
-    """One result line, flushed at once (a section's line appears as it is measured)."""
-    print(line, flush=True)
-
-
-def bench_precision(bundle, frames, boxes, args) -> dict:
+def bench_precision(bundle, sections, native, args) -> dict:
     """The sections for one precision, each printed as soon as it is measured."""
-    tag, one, n = f"[{args.prec}]", boxes[:1], len(boxes)
-    cached, st = median_fps(bundle, frames, one, args.threads, args.prec, args.repeats)
-    out = {
-        "cached": cached,
-        "t100_s": 100.0 / cached,
-        "stages_ms_per_frame": stage_ms(st, st.frames),
-        "memory_update_rate": st.memory_target_updates / max(1, st.target_frames),
-        "lost_frame_rate": st.search_frames / max(1, st.frames),
-    }
-    say(f"{tag} 1 target: cached {cached:.1f} FPS (T_100 {out['t100_s']:.2f} s), memory updates "
-        f"{100 * out['memory_update_rate']:.0f}% of frames, lost on "
-        f"{100 * out['lost_frame_rate']:.0f}%; per frame (ms): "
-        + ", ".join(f"{k} {v:.2f}" for k, v in out["stages_ms_per_frame"].items()))
-    if n > 1:
-        batched, stb = median_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
-        out.update({"batched": batched, "batched_per_target": batched * n,
-                    "batched_cost_vs_one_target": cached / batched,
-                    "batched_stages_ms_per_frame": stage_ms(stb, stb.frames)})
-        say(f"{tag} {n} targets batched: {batched:.1f} FPS ({batched * n:.1f} target-frames/s), "
-            f"cost vs one target {cached / batched:.2f}x")
+    from steptrack.session import load_runner
+
+    tag = f"[{args.prec}]"
+    runner = load_runner(bundle, threads=args.threads, precision=args.prec)
+    out: dict = {"sections": {}}
+    for n, (frames, boxes, wide) in sections.items():
+        s = cached_vs_full(runner, bundle.spec, frames, boxes, args)
+        h, w = frames[0].shape[:2]
+        s.update({"targets": n, "frame_size": [w, h], "side_by_side": wide,
+                  "load_average": load_avg()[0]})
+        out["sections"][str(n)] = s
+        c, f = s["cached"], s["full"]
+        say(f"{tag} {n} target{'s' if n > 1 else ''}"
+            + (f" ({w}x{h}, side by side)" if wide else "")
+            + f": cached {c['fps']:.1f} FPS ({c['target_frames_per_s']:.1f} target-frames/s, "
+            f"{c['ms_per_frame']:.1f} ms/frame), full {f['fps']:.1f} FPS "
+            f"({f['target_frames_per_s']:.1f} target-frames/s, {f['ms_per_frame']:.1f} ms/frame),"
+            f" cached/full {s['cached_over_full']:.2f}x (CPU time {s['cached_over_full_cpu']:.2f}x);"
+            f" lost {100 * c['lost_fraction']:.1f}% "
+            f"of target-frames, memory updates on {100 * c['memory_update_fraction']:.0f}% of "
+            f"frames; load {s['load_average']:.1f}")
+    first = out["sections"][str(min(sections))]
+    out.update({
+        "cached": first["cached"]["fps"], "full": first["full"]["fps"],
+        "cached_over_full": first["cached_over_full"],
+        "t100_s": 100.0 / first["cached"]["fps"],
+        "stages_ms_per_frame": first["cached"]["stages_ms_per_frame"],
+        "memory_update_rate": first["cached"]["memory_target_update_fraction"],
+        "lost_frame_rate": first["cached"]["lost_fraction"],
+    })
+    if len(sections) > 1:
+        last = out["sections"][str(max(sections))]
+        out["batched_per_target"] = last["cached"]["target_frames_per_s"]
     flops = graph_flops_or_none(bundle, args.prec)
     if flops:
         out["gflop_per_call"] = flops
         fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000
         out["frame_graph_gflops_per_s"] = flops["frame"] / fg_s if fg_s else None
         say(f"{tag} frame graph {flops['frame']:.2f} GFLOP/call "
-            f"({out['frame_graph_gflops_per_s']:.0f} GFLOP/s achieved), "
-            f"memory graph {flops['memory']:.2f} GFLOP/call")
-    if args.full:
-        full_sections(bundle, frames, boxes, args, out)
+            f"({out['frame_graph_gflops_per_s']:.0f} GFLOP/s achieved, {min(sections)} "
+            f"target{'s' if min(sections) > 1 else ''} cached), memory graph "
+            f"{flops['memory']:.2f} GFLOP/call")
+    if args.full and native is not None:
+        full_sections(bundle, *native, args, out)
     return out
 
 
 def full_sections(bundle, frames, boxes, args, out: dict) -> None:
-    """The long sections (--full): full recompute, sequential targets, re-acquisition, reader."""
+    """The long sections (--full): sequential targets, re-acquisition, reader thread."""
     tag, one, n = f"[{args.prec}]", boxes[:1], len(boxes)
-    full, _ = median_fps(bundle, frames, one, args.threads, args.prec, args.repeats, full=True)
-    out.update({"full": full, "cached_over_full": out["cached"] / full})
-    say(f"{tag} 1 target: full recompute {full:.1f} FPS, cached/full {out['cached_over_full']:.2f}x")
     if n > 1:
+        batched = out["sections"].get(str(n), {}).get("cached", {}).get("fps")
         seq = sequential_fps(bundle, frames, boxes, args.threads, args.prec, args.repeats)
-        out.update({"sequential": seq, "batched_over_sequential": out["batched"] / seq})
-        say(f"{tag} {n} targets one after another {seq:.1f} FPS, batched/sequential "
-            f"{out['batched_over_sequential']:.2f}x")
+        out["sequential"] = seq
+        if batched:
+            out["batched_over_sequential"] = batched / seq
+        say(f"{tag} {n} targets one after another {seq:.1f} FPS"
+            + (f", batched/sequential {batched / seq:.2f}x" if batched else ""))
     ra = out["reacquire"] = reacquire_costs(bundle, frames, boxes, args)
     say(f"{tag} {n} targets, re-acquisition on {ra['cached_on']:.1f} FPS vs off "
         f"{ra['cached_off']:.1f} FPS: ratio {ra['on_over_off']:.3f} (nobody lost: "
@@ -275,10 +383,10 @@ def full_sections(bundle, frames, boxes, args, out: dict) -> None:
         f"per lost frame ({ra['crops_per_lost_frame']:.1f} search crops) vs "
         f"{ra['ms_per_frame_nobody_lost']:.1f} ms; full sweep "
         f"{ra['full_sweep_frames']} frames at {ra['search_budget']} crops a frame")
-    if args.video:
+    if args.video_path:
         for name, pf in (("end_to_end_reader_thread", 4), ("end_to_end_same_thread", 0)):
             out[name] = statistics.median(
-                end_to_end_fps(bundle, args.video, args.start_frame, args.frames, one,
+                end_to_end_fps(bundle, args.video_path, args.start_frame, len(frames), one,
                                args.threads, args.prec, pf) for _ in range(args.repeats))
         out["reader_thread_speedup"] = (out["end_to_end_reader_thread"]
                                         / out["end_to_end_same_thread"])
@@ -287,54 +395,97 @@ def full_sections(bundle, frames, boxes, args, out: dict) -> None:
             f"({out['reader_thread_speedup']:.2f}x)")
 
 
+def clip_boxes(args) -> tuple[np.ndarray, str]:
+    """The first-frame boxes (xywh) of the real clip, and where they came from."""
+    from steptrack.io.boxes import load_boxes_file
+
+    if args.box:
+        return parse_boxes(args.box), "--box"
+    if args.boxes:
+        return np.stack([s.box for s in load_boxes_file(args.boxes)]), shown(args.boxes)
+    from steptrack.autoinit import find_targets
+
+    return (np.asarray(find_targets(args.video_path, args.animals, init_frame=args.start_frame)),
+            f"{args.animals} animals found by steptrack.autoinit")
+
+
 def main(argv=None) -> int:
     p = parser(__doc__)
-    p.add_argument("--model", default=steptrack.DEFAULT_MODEL)
-    p.add_argument("--video", default=None)
+    p.add_argument("--model", default=None, help="bundle name or folder (default: flies)")
+    p.add_argument("--video", default=None, help="your own clip (default: the demo clip)")
+    p.add_argument("--boxes", default=None, metavar="FILE",
+                   help="first-frame boxes of --video (JSON or CSV, as steptrack track takes)")
     p.add_argument("--box", action="append", default=None, help="x,y,w,h (repeat per target)")
+    p.add_argument("--animals", type=int, default=2,
+                   help="animals to find on --video's first frame without --boxes/--box")
+    p.add_argument("--synthetic", action="store_true",
+                   help="synthetic frames (moving ellipses) instead of a real clip")
     p.add_argument("--start-frame", type=int, default=0)
     p.add_argument("--frames", type=int, default=100)
-    p.add_argument("--targets", type=int, default=2)
+    p.add_argument("--targets", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--precision", nargs="+", default=None,
                    help="default: the bundle's own; int8 only where the bundle ships it")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--full", action="store_true",
-                   help="also the long sections: full recompute, sequential targets, "
-                        "re-acquisition costs, reader-thread variants")
+                   help="also the long sections: sequential targets, re-acquisition costs, "
+                        "reader-thread variants")
     args = p.parse_args(argv)
-    bundle = steptrack.load(args.model)
-    decode_ms = None
-    if args.video:
-        frames, dec = video_frames(args.video, args.frames, args.start_frame)
-        decode_ms = 1000 * dec
-        if args.box:
-            boxes = parse_boxes(args.box)
-        else:
-            from steptrack.autoinit import find_targets
+    if args.synthetic and (args.video or args.boxes or args.box):
+        p.error("--synthetic takes no --video, --boxes or --box")
+    if args.boxes and not args.video:
+        p.error("--boxes needs --video (the demo clip has its own)")
+    counts = sorted(set(args.targets))
+    data = Path(steptrack.__file__).parent / "data"  # steptrack.data: the demo clip
+    demo = not (args.synthetic or args.video)
+    args.video_path = None if args.synthetic else (args.video or str(data / "demo_flies.mp4"))
+    if demo:
+        args.boxes = str(data / "demo_flies_boxes.json")
+    clip = ("synthetic 1024x1024 frames (moving ellipses)" if args.synthetic
+            else shown(args.video_path) + (f" with {shown(args.boxes)}" if args.boxes else ""))
+    la = load_avg()
+    say(f"machine: {cpu_model()}, {os.cpu_count()} cores, load average "
+        f"{la[0]:.2f} {la[1]:.2f} {la[2]:.2f}; clip: {clip}")
 
-            boxes = find_targets(args.video, args.targets, init_frame=args.start_frame)
+    bundle = steptrack.load(args.model or steptrack.DEFAULT_MODEL)
+    decode_ms, source = None, "synthetic"
+    if args.synthetic:
+        frames, boxes = synthetic_frames(args.frames, max(counts))
     else:
-        frames, boxes = synthetic_frames(args.frames, args.targets)
-    boxes = np.asarray(boxes, dtype=np.float64)[: args.targets]
+        frames, dec = video_frames(args.video_path, args.frames, args.start_frame)
+        if len(frames) < 2:
+            sys.exit(f"fps.py: {args.video_path}: fewer than 2 frames from {args.start_frame}")
+        decode_ms = 1000 * dec
+        boxes, source = clip_boxes(args)
+    boxes = np.asarray(boxes, dtype=np.float64)
+    sections = sections_frames(frames, boxes, counts, copies=not args.synthetic)
+    if not sections:
+        sys.exit("fps.py: no target count to measure")
+    own = [n for n, s in sections.items() if not s[2]]
+    native = (frames, boxes[: max(own)]) if own else None
     precisions = args.precision or [bundle.spec.default_precision]
-    say(f"{bundle.spec.name} ({bundle.path}): {len(frames)} {args.video or 'synthetic'} frames, "
-        f"{len(boxes)} targets, {args.threads} threads, median of {args.repeats}"
-        + ("" if args.full else " (--full for the long sections)"))
-    if decode_ms is not None:
-        say(f"video decode: {decode_ms:.2f} ms per frame")
+    h, w = frames[0].shape[:2]
+    say(f"{bundle.spec.name} ({shown(bundle.path)}): {len(frames)} frames {w}x{h}"
+        + (f" (decode {decode_ms:.2f} ms/frame)" if decode_ms is not None else "")
+        + f", targets {', '.join(map(str, sections))}, {args.threads} threads, median of "
+        f"{args.repeats} (cached and full alternating)"
+        + ("" if args.full else "; --full for the long sections"))
     report = {
-        "model": str(bundle.path), "video": args.video or "synthetic", "frames": len(frames),
-        "targets": len(boxes), "threads": args.threads, "repeats": args.repeats,
-        "full": args.full, **machine(), "decode_ms_per_frame": decode_ms, "precision": {},
+        "model": str(bundle.path), "video": args.video_path or "synthetic",
+        "boxes": None if args.synthetic else source, "synthetic": args.synthetic,
+        "frames": len(frames), "frame_size": [w, h], "targets": list(sections),
+        "threads": args.threads, "repeats": args.repeats, "full": args.full, **machine(),
+        "load_average_start": la, "decode_ms_per_frame": decode_ms, "precision": {},
     }
     for prec in precisions:
         args.prec = prec
-        report["precision"][prec] = bench_precision(bundle, frames, boxes, args)
+        report["precision"][prec] = bench_precision(bundle, sections, native, args)
     main_p = report["precision"][precisions[0]]
     report["fps"] = {k: main_p[k] for k in ("cached", "full", "batched_per_target") if k in main_p}
     report["t100_s"] = main_p["t100_s"]
-    say(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} repeats")
+    report["load_average_end"] = load_avg()
+    say(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} "
+        f"repeats, load average {report['load_average_end'][0]:.2f} at the end")
     write_json(args.json, report)
     return 0
 

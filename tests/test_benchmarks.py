@@ -9,36 +9,81 @@ import sys
 from .support import ROOT
 
 
-def _fps(tmp_path, *extra: str):
+def _fps(tmp_path, *extra: str, frames: str = "6"):
     out = tmp_path / "fps.json"
-    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "fps.py"), "--frames", "6",
-                        "--repeats", "1", "--targets", "2", "--precision", "fp32",
-                        "--json", str(out), *extra], capture_output=True, text=True, cwd=ROOT,
-                       timeout=600)
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "fps.py"), "--frames", frames,
+                        "--repeats", "1", "--precision", "fp32", "--json", str(out), *extra],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(out.read_text()), r.stdout.splitlines()
 
 
-def test_fps_default_run_is_the_short_one(tmp_path):
-    """Without --full: cached, batched and GFLOP lines in that order, no long sections."""
-    d, lines = _fps(tmp_path)
-    assert lines[1].startswith("[fp32] 1 target: cached") and "batched" in lines[2]
-    assert "GFLOP/call" in lines[3] and lines[-1].startswith("cpu:")
+def test_fps_default_run_tracks_the_demo_clip(tmp_path):
+    """Without flags: the demo clip (real flies), 1, 2 and 4 targets (4: the clip twice side
+    by side), cached and full in each section, nobody lost, the memory graph running."""
+    d, lines = _fps(tmp_path, frames="20")
+    assert lines[0].startswith("machine: ") and "cores, load average" in lines[0]
+    assert "demo_flies.mp4 with runtime/data/demo_flies_boxes.json" in lines[0]
+    assert [ln.split(":")[0] for ln in lines[2:5]] == [
+        "[fp32] 1 target", "[fp32] 2 targets", "[fp32] 4 targets (1568x800, side by side)"]
+    assert all("cached/full" in ln and "lost" in ln and "memory updates on" in ln
+               for ln in lines[2:5])
+    assert "GFLOP/call" in lines[5] and lines[-1].startswith("cpu:")
+    assert d["synthetic"] is False and d["video"].endswith("demo_flies.mp4")
+    assert d["frames"] == 20 and d["targets"] == [1, 2, 4] and d["frame_size"] == [784, 800]
     p = d["precision"]["fp32"]
-    assert {"cached", "batched_per_target"} == set(d["fps"]) and d["full"] is False
-    assert not {"full", "reacquire", "sequential"} & set(p) and p["cached"] > 0
+    assert set(p["sections"]) == {"1", "2", "4"}
+    for n, s in p["sections"].items():
+        assert s["targets"] == int(n) and s["side_by_side"] == (n == "4")
+        assert s["cached_over_full"] > 0 and s["cached_over_full_cpu"] > 0
+        assert s["load_average"] >= 0
+        for v in ("cached", "full"):
+            r = s[v]
+            assert r["fps"] > 0 and abs(r["target_frames_per_s"] - r["fps"] * int(n)) < 1e-6
+            assert abs(r["ms_per_frame"] * r["fps"] - 1000) < 1e-6
+            assert r["lost_fraction"] < 0.05  # real flies: tracked, not re-acquired
+            assert 0 < r["memory_update_fraction"] <= 1
+    assert p["sections"]["4"]["frame_size"] == [1568, 800]
+    assert {"cached", "full", "batched_per_target"} == set(d["fps"]) and d["full"] is False
+    assert not {"reacquire", "sequential"} & set(p) and d["t100_s"] > 0
+
+
+def test_fps_synthetic_behind_its_flag(tmp_path):
+    d, lines = _fps(tmp_path, "--synthetic", "--targets", "1", "2")
+    assert "synthetic 1024x1024 frames" in lines[0] and d["synthetic"] is True
+    assert d["video"] == "synthetic" and d["frame_size"] == [1024, 1024]
+    assert set(d["precision"]["fp32"]["sections"]) == {"1", "2"}
+    assert lines[2].startswith("[fp32] 1 target: cached")
+
+
+def test_fps_side_by_side_boxes():
+    """4 targets: the clip twice side by side, the right half's boxes shifted by its width."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from fps import sections_frames
+
+    frames = [np.zeros((8, 10, 3), np.uint8)] * 3
+    boxes = np.array([[1.0, 2, 3, 4], [5, 1, 2, 2]])
+    s = sections_frames(frames, boxes, [1, 2, 4, 5], copies=True)
+    assert list(s) == [1, 2, 4] and s[1][1].tolist() == [[1, 2, 3, 4]] and not s[2][2]
+    wide, b, side = s[4]
+    assert side and wide[0].shape == (8, 20, 3)
+    assert b.tolist() == [[1, 2, 3, 4], [5, 1, 2, 2], [11, 2, 3, 4], [15, 1, 2, 2]]
 
 
 def test_fps_json_fields(tmp_path):
-    d, _ = _fps(tmp_path, "--full")
+    d, lines = _fps(tmp_path, "--full", "--targets", "1", "2")
     assert {"cached", "full", "batched_per_target"} <= set(d["fps"])
     assert d["t100_s"] > 0 and d["threads"] == 2 and d["cpu"]
     p = d["precision"]["fp32"]
     assert set(p["stages_ms_per_frame"]) == {"crop", "frame_graph", "memory_graph", "postprocess"}
-    assert p["gflop_per_call"]["frame"] > 0.1
+    assert p["gflop_per_call"]["frame"] > 0.1 and p["sequential"] > 0
     ra = p["reacquire"]  # on vs off where nobody is lost, then one target hidden
     assert ra["on_over_off"] > 0 and ra["lost_frames"] > 0 and ra["ms_per_lost_frame"] > 0
     assert ra["full_sweep_frames"] >= 1 and ra["search_budget"] >= 1
+    assert not ra["lost_on_clip"] and p["reader_thread_speedup"] > 0
+    assert any(ln.startswith("[fp32] decode + track:") for ln in lines)
 
 
 def test_flops_counts_a_known_conv(tmp_path):
