@@ -354,8 +354,8 @@ def bench_precision(bundle, sections, native, args) -> dict:
     flops = graph_flops_or_none(bundle, args.prec)
     if flops:
         out["gflop_per_call"] = flops
-        fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000
-        out["frame_graph_gflops_per_s"] = flops["frame"] / fg_s if fg_s else None
+        fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000  # a call for min(sections)
+        out["frame_graph_gflops_per_s"] = flops["frame"] * min(sections) / fg_s if fg_s else None
         say(f"{tag} frame graph {flops['frame']:.2f} GFLOP/call "
             f"({out['frame_graph_gflops_per_s']:.0f} GFLOP/s achieved, {min(sections)} "
             f"target{'s' if min(sections) > 1 else ''} cached), memory graph "
@@ -467,6 +467,7 @@ def main(argv=None) -> int:
     h, w = frames[0].shape[:2]
     say(f"{bundle.spec.name} ({shown(bundle.path)}): {len(frames)} frames {w}x{h}"
         + (f" (decode {decode_ms:.2f} ms/frame)" if decode_ms is not None else "")
+        + (f", boxes: {source}" if args.video and not args.boxes else "")
         + f", targets {', '.join(map(str, sections))}, {args.threads} threads, median of "
         f"{args.repeats} (cached and full alternating)"
         + ("" if args.full else "; --full for the long sections"))
