@@ -11,7 +11,10 @@
   free again and is taken over; the PID is what the refusal names). Every temp name made for
   a locked output is listed in its lock file: a run that takes over a dead run's lock
   removes only the temps that lock lists (a file that merely looks like a temp name is
-  never touched).
+  never touched). Lock and temp files are created with ``O_CREAT | O_EXCL | O_NOFOLLOW``
+  and never follow a link; an existing lock file is taken over only when it is a stale
+  steptrack lock (:func:`parse_lock`'s format, its ``flock`` free), and a symbolic link or
+  a user's file at that name is refused, never removed or replaced.
 - Outputs are regular files: :func:`atomic_output` refuses (before writing and again before
   the rename) a path that is a symlink, FIFO or device
   (:func:`steptrack.io.outputs.check_special`).
@@ -44,6 +47,11 @@ except ImportError:  # pragma: no cover - not POSIX
 
 LOCK_SUFFIX = ".lock"
 FULL_DISK_BYTES = 1 << 20  # below this much free space a failed write is called a full disk
+_HELD: dict[Path, int] = {}  # lock file -> this process's open, flocked descriptor of it
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+_NONBLOCK = getattr(os, "O_NONBLOCK", 0)
+NEW_FILE_FLAGS = os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC  # never an existing path
 
 
 def _key(p: Path) -> Path:
@@ -67,7 +75,7 @@ def unique_temp(path: str | Path, reserved: Collection[Path] = ()) -> Path:
         if _key(tmp) in taken:
             continue
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            fd = os.open(tmp, os.O_WRONLY | NEW_FILE_FLAGS, 0o644)
         except FileExistsError:
             continue
         except OSError as e:
@@ -80,13 +88,14 @@ def unique_temp(path: str | Path, reserved: Collection[Path] = ()) -> Path:
 
 def _note_temp(path: Path, tmp: Path) -> None:
     """List ``tmp`` in ``path``'s lock file when this process holds it (the proof that a
-    later run may remove it should this one die)."""
-    lock = lock_path(path)
+    later run may remove it should this one die); written through the lock's own open
+    descriptor, never by opening the name again."""
+    fd = _HELD.get(_key(lock_path(path)))
+    if fd is None:
+        return
     try:
-        if _read_pid(lock) != os.getpid():
-            return
-        with open(lock, "a", encoding="utf-8") as f:
-            f.write(tmp.name + "\n")
+        os.lseek(fd, 0, os.SEEK_END)
+        os.write(fd, (tmp.name + "\n").encode())
     except OSError:
         pass
 
@@ -254,96 +263,181 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _read_lock(fd_or_path: int | Path) -> tuple[int | None, list[str]]:
-    """(PID, temp names listed) of a lock file; (None, []) when unreadable."""
+def _lock_text(fd: int) -> str | None:
+    """The text of an open lock file (None: unreadable or not text)."""
     try:
-        if isinstance(fd_or_path, int):
-            os.lseek(fd_or_path, 0, os.SEEK_SET)
-            text = os.read(fd_or_path, 1 << 16).decode("utf-8", "replace")
-        else:
-            text = fd_or_path.read_text(encoding="utf-8", errors="replace")
-        lines = text.splitlines()
-        return int(lines[0].split()[0]), [n for n in lines[1:] if n]
-    except (OSError, ValueError, IndexError):
-        return None, []
+        os.lseek(fd, 0, os.SEEK_SET)
+        return os.read(fd, 1 << 16).decode("utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
 
 
-def _read_pid(fd_or_path: int | Path) -> int | None:
-    return _read_lock(fd_or_path)[0]
+def parse_lock(text: str | None, path: str | Path) -> tuple[int, list[str]] | None:
+    """(PID, temp names listed) of a steptrack lock of ``path``; None: not one of ours.
+
+    A steptrack lock file is a first line holding a PID (decimal), then only names of
+    ``path``'s temp files (``.<stem>.<pid>-<8 hex>.tmp<suffix>``), each on its own line.
+    Anything else (empty, other text, other names) is a user's file and is never replaced.
+    """
+    if not text or not text.endswith("\n"):
+        return None
+    lines = text[:-1].split("\n")
+    if not re.fullmatch(r"[1-9][0-9]{0,9}", lines[0]):
+        return None
+    temp = re.compile(re.escape(f".{Path(path).stem}.") + r"\d+-[0-9a-f]{8}\.tmp(\.[^./]*)?")
+    if not all(temp.fullmatch(n) for n in lines[1:]):
+        return None
+    return int(lines[0]), lines[1:]
+
+
+def _read_lock(fd: int, path: Path) -> tuple[int | None, list[str]]:
+    """(PID, temp names listed) of an open lock file; (None, []) when it is not ours."""
+    got = parse_lock(_lock_text(fd), path)
+    return (None, []) if got is None else got
 
 
 class OutputLock:
     """An exclusive lock on one output path for one run (a context manager).
 
+    The lock file is made under a temp name (``O_CREAT | O_EXCL | O_NOFOLLOW``) with this
+    PID in it and ``flock``-ed, then hard-linked to its name, which fails when anything is
+    there: it never follows or replaces a link. An existing lock file is taken over only
+    when it is a regular file in :func:`parse_lock`'s format whose ``flock`` is free (the
+    kernel frees it when its process dies: a stale lock); a symbolic link, a FIFO or a file
+    of other content at that name is refused with one line naming it.
+
     Args:
         path: the output (the lock file is :func:`lock_path` of it).
+        subject: what the busy message says is being written (default: ``path``).
 
     Raises:
-        OutputError: on entry, when another live run holds the lock (its PID is named) or
-            the lock file cannot be made.
+        OutputError: on entry, when another live run holds the lock (its PID is named), or
+            the lock file's name holds something that is not a steptrack lock, or it cannot
+            be made.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, subject: str | None = None) -> None:
         self.path = Path(path)
         self.lock = lock_path(self.path)
+        self.subject = subject or str(self.path)
         self._fd: int | None = None
 
     def _busy(self, pid: int | None) -> OutputError:
         who = f"PID {pid}" if pid else "a PID it did not record"
         return OutputError(
-            f"{self.path} is being written by another steptrack run ({who}); "
+            f"{self.subject} is being written by another steptrack run ({who}); "
             f"wait for it to finish or stop it (lock file {self.lock})"
         )
 
-    def acquire(self) -> None:
-        for _ in range(100):
+    def _foreign(self, what: str) -> OutputError:
+        return OutputError(
+            f"{self.lock}: the lock file's name holds {what}, not a steptrack lock; steptrack "
+            "never replaces what it did not make: move it away or give another output"
+        )
+
+    def _create(self) -> int | None:
+        """A new lock file, ours and flocked, linked in place; None when the name is taken."""
+        tmp = self.lock.with_name(f".{self.lock.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+        try:
+            fd = os.open(tmp, os.O_RDWR | NEW_FILE_FLAGS, 0o644)
+        except OSError as e:
+            raise OutputError(f"{self.lock}: cannot make the lock file ({e.strerror})") from None
+        try:
+            os.write(fd, f"{os.getpid()}\n".encode())
+            if fcntl is not None:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # nobody else can see it yet
             try:
-                if fcntl is None:  # pragma: no cover - not POSIX
-                    fd = os.open(self.lock, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
-                else:
-                    fd = os.open(self.lock, os.O_RDWR | os.O_CREAT, 0o644)
-            except FileExistsError:  # pragma: no cover - not POSIX
-                pid = _read_pid(self.lock)
-                if pid is not None and _pid_alive(pid):
-                    raise self._busy(pid) from None
-                self.lock.unlink(missing_ok=True)  # stale: its process is gone
-                continue
-            except OSError as e:
-                raise OutputError(f"{self.lock}: cannot make the lock file ({e.strerror})") from None
+                os.link(tmp, self.lock, follow_symlinks=False)
+            except FileExistsError:
+                os.close(fd)
+                return None
+            except OSError:  # no hard links here (some network or FAT file systems)
+                os.close(fd)
+                fd = os.open(self.lock, os.O_RDWR | NEW_FILE_FLAGS, 0o644)
+                if fcntl is not None:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                os.write(fd, f"{os.getpid()}\n".encode())
+            return fd
+        except FileExistsError:
+            return None
+        except OSError as e:
+            raise OutputError(f"{self.lock}: cannot make the lock file ({e.strerror})") from None
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def _take_over(self) -> int | None:
+        """The existing lock file when it is a stale steptrack lock (flocked, rewritten as
+        ours, its dead run's listed temps removed); None when it vanished meanwhile."""
+        try:
+            st = os.lstat(self.lock)
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            raise OutputError(f"{self.lock}: cannot read the lock file ({e.strerror})") from None
+        if stat.S_ISLNK(st.st_mode):
+            raise self._foreign("a symbolic link")
+        if not stat.S_ISREG(st.st_mode):
+            raise self._foreign("a FIFO, socket, device or folder")
+        try:
+            fd = os.open(self.lock, os.O_RDWR | _NOFOLLOW | _CLOEXEC | _NONBLOCK)
+        except FileNotFoundError:
+            return None
+        except OSError as e:
+            raise OutputError(f"{self.lock}: cannot open the lock file ({e.strerror})") from None
+        try:
+            if os.fstat(fd).st_ino != st.st_ino:  # replaced between lstat and open
+                os.close(fd)
+                return None
             if fcntl is not None:
                 try:
                     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 except OSError:
-                    pid = _read_pid(fd)
-                    os.close(fd)
+                    pid = _read_lock(fd, self.path)[0]
                     raise self._busy(pid) from None
-                try:  # the file may have been removed or replaced while we waited
-                    same = os.fstat(fd).st_ino == os.stat(self.lock).st_ino
+                try:  # removed or replaced while we waited
+                    same = os.lstat(self.lock).st_ino == st.st_ino
                 except FileNotFoundError:
                     same = False
                 if not same:
                     os.close(fd)
-                    continue
-            # Ours now; a PID left in it belongs to a run that died (a stale lock).
-            dead_pid, dead_temps = _read_lock(fd)
-            try:
-                os.ftruncate(fd, 0)
-                os.lseek(fd, 0, os.SEEK_SET)
-                os.write(fd, f"{os.getpid()}\n".encode())
-            except OSError as e:
-                os.close(fd)
-                raise OutputError(f"{self.lock}: cannot write the lock file ({e.strerror})") from None
-            self._fd = fd
-            remove_stale_temps(self.path, dead_temps, dead_pid)  # only what it listed
-            return
-        raise self._busy(_read_pid(self.lock))  # pragma: no cover
+                    return None
+            got = parse_lock(_lock_text(fd), self.path)
+            if got is None:
+                raise self._foreign("a file of other content")
+            dead_pid, dead_temps = got
+            if fcntl is None and _pid_alive(dead_pid):  # pragma: no cover - not POSIX
+                raise self._busy(dead_pid)
+            os.ftruncate(fd, 0)
+            os.lseek(fd, 0, os.SEEK_SET)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        except BaseException as e:
+            os.close(fd)
+            if isinstance(e, OSError):
+                raise OutputError(f"{self.lock}: cannot write the lock file ({e.strerror})"
+                                  ) from None
+            raise
+        remove_stale_temps(self.path, dead_temps, dead_pid)  # only what it listed
+        return fd
+
+    def acquire(self) -> None:
+        for _ in range(100):
+            fd = self._create()
+            if fd is None:
+                fd = self._take_over()
+            if fd is not None:
+                self._fd = fd
+                _HELD[_key(self.lock)] = fd
+                return
+        raise self._busy(None)  # pragma: no cover - replaced 100 times in a row
 
     def release(self) -> None:
         if self._fd is None:
             return
+        _HELD.pop(_key(self.lock), None)
         try:
-            if os.fstat(self._fd).st_ino == os.stat(self.lock).st_ino:
-                self.lock.unlink()
+            st = os.lstat(self.lock)
+            if stat.S_ISREG(st.st_mode) and os.fstat(self._fd).st_ino == st.st_ino:
+                self.lock.unlink()  # ours: the very file we made or took over
         except OSError:
             pass
         os.close(self._fd)
