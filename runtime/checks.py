@@ -13,6 +13,20 @@ import numpy as np
 
 from .errors import InputError
 
+MAX_TARGETS = 64  # each target holds ~14.5 MB of memory graph state: 64 is ~0.9 GB
+
+
+def check_target_count(n: int, what: str = "targets") -> None:
+    """At most :data:`MAX_TARGETS` targets, checked before a model or video is loaded.
+
+    Each target keeps its memory frames and cache (about 14.5 MB with the shipped flies
+    model; 100 targets took 1.6 GB), so a count past 64 is refused in one line instead of
+    exhausting the machine's memory part way through a run.
+    """
+    if n > MAX_TARGETS:
+        raise InputError(f"{what}: {n} targets; steptrack tracks at most {MAX_TARGETS} at "
+                         "once (each holds about 14.5 MB of memory): split them over runs")
+
 
 def max_threads() -> int:
     """The most onnxruntime threads a tracker takes: 4 x the CPU count (more only
@@ -49,6 +63,7 @@ def validate_boxes(boxes_xywh: Any, width: int, height: int) -> np.ndarray:
         b = b[None]
     if b.ndim != 2 or b.shape[1] != 4 or len(b) == 0:
         raise InputError(f"boxes must be (N, 4) x,y,w,h, got shape {b.shape}")
+    check_target_count(len(b), "boxes")
     for x, y, w, h in b:
         if not np.all(np.isfinite([x, y, w, h])) or w <= 0 or h <= 0:
             raise InputError(f"box {x:g},{y:g},{w:g},{h:g} must have a positive width and height")

@@ -45,12 +45,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", metavar="NAME|DIR", help="model bundle (default: flies)")
     parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
     parser.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads")
-    parser.add_argument("--segment", default="1h", metavar="T", help="segment length (1h)")
+    parser.add_argument("--segment", default="1h", metavar="T",
+                        help="segment length (1h; at least 1s)")
     parser.add_argument("--duration", metavar="T", help="stop after T of capture (e.g. 60s)")
     parser.add_argument("--realtime", action="store_true", help="pace a video file at its fps")
     parser.add_argument("--loop", action="store_true", help="start a video file again at its end")
     parser.add_argument("--queue", type=int, default=2, metavar="N",
-                        help="frames waiting for the tracker at most (2)")
+                        help="frames waiting for the tracker at most (2; 1 to 64)")
     parser.add_argument("--drop", choices=["oldest", "newest", "none"], default="oldest",
                         help="which frame to drop when the queue is full (oldest); none: the "
                         "reader waits (files, TCP streams: every frame tracked, late)")
@@ -90,15 +91,25 @@ def options_from(args: argparse.Namespace) -> object:
     elif args.box:
         boxes = [BoxSpec(str(i), parse_box(b.split(","), f"--box {b}"))
                  for i, b in enumerate(args.box)]
-    if args.queue < 1:
-        raise InputError(f"--queue must be >= 1, got {args.queue}")
+    from ..checks import check_target_count
+    from ..live.job import MAX_QUEUE, MIN_SEGMENT_S
+
+    check_target_count(len(boxes), args.boxes or "--box")
+    if args.init:
+        check_target_count(args.targets, "--targets")
+    if not 1 <= args.queue <= MAX_QUEUE:
+        raise InputError(f"--queue must be between 1 and {MAX_QUEUE} frames, got {args.queue}")
+    segment_s = parse_duration(args.segment, "--segment")
+    if segment_s < MIN_SEGMENT_S:
+        raise InputError(f"--segment {args.segment}: segments are at least {MIN_SEGMENT_S:g} s "
+                         "long (each is a file, and finishing one rewrites live.json)")
     if args.threads is not None and args.threads < 1:
         raise InputError(f"--threads must be >= 1, got {args.threads}")
     if args.pcutoff is not None and not 0 <= args.pcutoff <= 1:
         raise InputError(f"--pcutoff must be between 0 and 1, got {args.pcutoff}")
     if args.realtime and not Path(args.source).is_file():
         raise InputError(f"--realtime paces a video file; {args.source} is not one")
-    duration = parse_duration(args.duration, "--duration") if args.duration else None
+    duration = parse_duration(args.duration, "--duration") if args.duration is not None else None
     capture = CaptureConfig(queue_size=args.queue, drop=args.drop, realtime=args.realtime,
                             loop=args.loop, duration_s=duration)  # fmt: skip
     if args.serve is not None:
@@ -121,7 +132,7 @@ def options_from(args: argparse.Namespace) -> object:
     return LiveOptions(
         source=args.source, out_dir=Path(args.out), boxes=tuple(boxes), model=args.model,
         precision=args.precision, threads=args.threads, capture=capture,
-        segment_s=parse_duration(args.segment, "--segment"), publish=tuple(args.publish),
+        segment_s=segment_s, publish=tuple(args.publish),
         processors=tuple(args.processor), serve=args.serve, dlc=args.dlc, slp=args.slp,
         resume=args.resume, auto_targets=args.targets if args.init else None,
         auto_seconds=parse_duration(args.init_seconds, "--init-seconds"), snapshot_s=parse_duration(args.snapshot_every, "--snapshot-every"),

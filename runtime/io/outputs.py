@@ -283,3 +283,82 @@ def claim_in_folder(folder: str | Path, names: list[str], kind: OutputKind,
         claim_output(f / name, OutputKind(kind.name, False, lambda _p: kind.proof(f)),
                      overwrite, name)
     return f
+
+
+LIVE_RECORD_NAME = "live.json"
+LIVE_STATE_NAME = "state.npz"
+
+
+def read_live_record(folder: str | Path) -> dict | None:
+    """A live folder's run record ``live.json``, when it is one (a JSON object with the
+    record's ``record``, ``ids`` and ``segments``); None otherwise."""
+    from .jsonsafe import loads
+
+    p = Path(folder) / LIVE_RECORD_NAME
+    try:
+        if not stat.S_ISREG(os.lstat(p).st_mode):
+            return None
+        d = loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    ok = isinstance(d, dict) and all(k in d for k in ("record", "ids", "segments"))
+    return d if ok and isinstance(d["segments"], list) else None
+
+
+def claim_live_folder(folder: str | Path) -> list[Path]:
+    """Claim ``live --out``: make it when missing; the folders this made (parents first).
+
+    The folder must be a real folder (not a symbolic link, even to a folder; not a file,
+    FIFO or device). A ``live.json`` or ``state.npz`` in it must be a live run's (its
+    record proven by :func:`read_live_record`, ``state.npz`` only beside one): a user's
+    own file of that name is refused, never replaced. Other files are never touched.
+
+    Raises:
+        OutputError: one line naming the path.
+    """
+    f = Path(folder)
+    check_special(f, "live output folder")
+    if os.path.lexists(f):
+        if not f.is_dir():
+            raise OutputError(f"{f}: the live output folder is a file, not a folder: give a "
+                              "new path")
+        check_live_files(f)
+        return []
+    made: list[Path] = []
+    todo = [f, *f.parents]
+    todo = [p for p in todo if not os.path.lexists(p)][::-1]
+    try:
+        for p in todo:
+            p.mkdir()
+            made.append(p)
+    except OSError as e:
+        remove_made(made)
+        raise OutputError(f"{f}: cannot make the live output folder "
+                          f"({e.strerror or e})") from None
+    return made
+
+
+def check_live_files(folder: Path) -> None:
+    """The run files of a live folder are a live run's, or absent (see claim_live_folder)."""
+    rec, state = folder / LIVE_RECORD_NAME, folder / LIVE_STATE_NAME
+    for name in (LIVE_RECORD_NAME, LIVE_STATE_NAME):
+        check_special(folder / name, f"live run's {name}")
+        if os.path.lexists(folder / name) and not os.path.isfile(folder / name):
+            raise OutputError(f"{folder / name}: a folder where the live run keeps a file: "
+                              "give another --out")
+    if os.path.lexists(rec) and read_live_record(folder) is None:
+        raise OutputError(f"{rec} already exists and is not a steptrack live run record: "
+                          "steptrack never replaces what it did not make; give another --out")
+    if os.path.lexists(state) and not os.path.lexists(rec):
+        raise OutputError(f"{state} already exists without a live run record ({rec.name}) "
+                          "beside it, so it is not a steptrack snapshot: steptrack never "
+                          "replaces what it did not make; give another --out")
+
+
+def remove_made(made: list[Path]) -> None:
+    """Remove the folders a failed start made (deepest first), each only while empty."""
+    for p in reversed(made):
+        try:
+            p.rmdir()
+        except OSError:
+            break

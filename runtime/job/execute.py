@@ -29,7 +29,7 @@ from ..pipeline import RunStats, Sink, SteppingTracker
 from .checks import given_boxes, resolve_start_frame
 from .outputs import write_extras, write_sources
 from .plan import Plan, build_plan, resolve_resume
-from .record import finish_record, record_path
+from .record import finish_record, finished_record, record_path
 from .request import RunSummary, TrackJob
 
 if TYPE_CHECKING:  # onnxruntime loads when a tracker is made, not on import
@@ -149,6 +149,10 @@ def execute(plan: Plan, reader: VideoReader, tracker: SteppingTracker) -> RunSum
             overlay.finish()
         tracks.finish()
         write_sources(out, reader)  # before the CSV's rename: a finished CSV has its record
+        # The run record names the CSV this run finished (its size) before the rename: a
+        # later --resume that finds a CSV beside the record writes only the DLC / SLEAP
+        # files of this one, never of a CSV another command put there.
+        write_text(record, json.dumps(finished_record(plan.record, part), indent=1) + "\n")
         if overlay is not None:
             overlay.commit()
         tracks.commit()

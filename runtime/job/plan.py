@@ -24,7 +24,14 @@ from ..io.tracks import partial_path
 from ..io.video import VideoReader
 from ..tracker_config import TrackerConfig
 from .checks import Outputs, check_boxes, check_outputs, check_partial, input_paths, load_reinit
-from .record import check_done_record, check_record, make_record, record_path, recorded
+from .record import (
+    check_done_record,
+    check_finished_csv,
+    check_record,
+    make_record,
+    record_path,
+    recorded,
+)
 from .request import TrackJob
 
 __all__ = ["Plan", "build_plan", "resolve_resume"]
@@ -132,6 +139,7 @@ def resolve_resume(plan: Plan, reader: VideoReader) -> Plan | None:
     if tracks.exists():
         if record_path(tracks).exists():  # the CSV is done; its DLC / SLEAP files are not
             check_record(tracks, plan.record, tracks, params)
+            check_finished_csv(tracks)
             return dataclasses.replace(plan, finished=True)
         _check_finished(plan)
         log.warning("%s is already complete: nothing to resume", tracks)

@@ -187,6 +187,29 @@ def check_record(tracks: Path, record: Mapping[str, Any], subject: Path,
                          "or drop --resume")
 
 
+def finished_record(record: Mapping[str, Any], csv: Path) -> dict[str, Any]:
+    """The run record once its CSV is complete: with the finished CSV's size (``finished``),
+    the proof a later ``--resume`` checks before it writes the rest of the outputs."""
+    return {**record, "finished": {"size": os.path.getsize(csv)}}
+
+
+def check_finished_csv(tracks: Path) -> None:
+    """A CSV found beside an unfinished run record is the one that run finished, else one line.
+
+    Raises:
+        InputError: the record names no finished CSV, or one of another size (another
+            command wrote or renamed the file there).
+    """
+    old = read_record(record_path(tracks)) or {}
+    done = old.get("finished")
+    size = os.path.getsize(tracks)
+    if not isinstance(done, dict) or done.get("size") != size:
+        raise InputError(f"{tracks}: not the CSV its run record ({record_path(tracks).name}) "
+                         "finished (the record is of a run that was still tracking); "
+                         "steptrack resumes only what its own record lists: drop --resume "
+                         "and give another --out")
+
+
 def finish_record(tracks: Path, outputs: Sequence[Path], record: Mapping[str, Any],
                   max_frames: int | None) -> None:
     """Keep the run record of a finished CSV as ``<out>.run.json`` (with the outputs it

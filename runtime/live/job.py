@@ -13,11 +13,12 @@ import dataclasses
 import json
 import logging
 import queue
+import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
-from contextlib import ExitStack
+from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,9 +27,11 @@ import numpy as np
 
 from .. import __version__
 from ..bundle import Bundle
+from ..checks import check_target_count
 from ..errors import InputError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
+from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
 from ..pipeline import RunStats, Sink, SteppingTracker
 from .capture import Capture, CaptureConfig, LiveSource
 from .publish import ProcessorSink, UdpPublisher, load_processor
@@ -41,6 +44,8 @@ from .timing import FrameClock
 log = logging.getLogger(__name__)
 
 RECORD = "live.json"
+MIN_SEGMENT_S = 1.0  # shorter segments make a file (and rewrite live.json) every frame
+MAX_QUEUE = 64  # frames waiting for the tracker: a 1080p frame is 6 MB, so 64 is ~400 MB
 
 
 @dataclass(frozen=True)
@@ -137,8 +142,17 @@ class Extras:
         self.thread.join()
 
 
+def _open_segments(record: dict[str, Any]) -> list[str]:
+    """The segments a run record lists as open (their ``.partial`` is the run's own)."""
+    names = record.get("open", [])
+    return [n for n in names if isinstance(n, str)] if isinstance(names, list) else []
+
+
 def build(options: LiveOptions) -> Live:
-    """Source, tracker and sinks of a live run; the output folder must exist and be locked."""
+    """Source, tracker and sinks of a live run; the output folder must exist and be locked.
+
+    Nothing is written here (``run_live`` writes ``live.json`` once everything started).
+    """
     from .. import bundle as bundles
     from ..tracker import Tracker
 
@@ -149,25 +163,33 @@ def build(options: LiveOptions) -> Live:
     tracker = Tracker(bundle, threads=o.threads, precision=o.precision)
     stepping: SteppingTracker = tracker
     record_path = out / RECORD
-    resuming = o.resume and (record_path.exists() or not (o.boxes or o.auto_targets))
+    old = read_live_record(out)  # checked by claim_live_folder: a live run's, or none
+    # A record without a snapshot is a run that never tracked a frame (its start failed or
+    # was killed): not resumable, and the next start takes it over.
+    started = old is not None and (out / STATE_FILE).exists()
+    resuming = o.resume and (started or not (o.boxes or o.auto_targets))
     if resuming:  # (--resume with boxes or --init auto starts afresh when there is no run)
-        if not record_path.exists():
+        if old is None:
             raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
-        record = json.loads(record_path.read_text(encoding="utf-8"))
+        if not started:
+            raise InputError(f"{out}: its live run never tracked a frame (no {STATE_FILE} "
+                             "to resume from): start it with --boxes, --box or --init auto")
+        record = old
         meta, states = load_state(out / STATE_FILE)
         stepping = ResumedTracker(tracker, meta, states)
         ids = [s.target_id for s in states]
-        recovered = recover_partials(out, len(ids))
+        recovered = recover_partials(out, len(ids), _open_segments(record))
         first = max(int(meta["frame"]), _last_frame(recovered), int(record.get("last_frame", -1))) + 1
         boxes = np.zeros((len(ids), 4))
         record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
         record["segments"] = sorted({*record.get("segments", []), *(p.name for p in recovered)})
+        record["open"] = []  # recovered, or gone
         videos = recover_videos(out)  # a killed run's video temps (--record-video)
         if videos or "videos" in record:
             record["videos"] = [*record.get("videos", []), *videos]
         log.info("resuming %s from frame %d with targets %s", out, first, ", ".join(ids))
     else:
-        if record_path.exists():
+        if started:
             raise InputError(f"{out} holds a live run already: --resume to continue it, or "
                              "choose another --out")  # fmt: skip
         if not o.boxes and not o.auto_targets:
@@ -175,10 +197,18 @@ def build(options: LiveOptions) -> Live:
                              "--targets N, or --resume")  # fmt: skip
         ids, first = [b.target_id for b in o.boxes], 0
         boxes = np.stack([b.box for b in o.boxes]) if o.boxes else np.zeros((0, 4))
+        kept: list[str] = []
+        if old is not None:  # an unstarted run's record: taken over, its segments kept
+            kept = sorted({*old.get("segments", []),
+                           *(q.name for q in recover_partials(out, len(old.get("ids", [])),
+                                                              _open_segments(old)))})
+            first = _last_frame([out / n for n in kept if (out / n).is_file()]) + 1
+            log.info("%s: taking over a live run that never tracked a frame", out)
         record = {"record": 1, "steptrack": __version__, "source": o.source,
                   "model": {"name": bundle.name, "path": str(bundle.path)},
                   "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
-                  "runs": [{"started_utc": time.time(), "first_frame": 0}], "segments": []}  # fmt: skip
+                  "runs": [{"started_utc": time.time(), "first_frame": first}],
+                  "segments": kept}  # fmt: skip
     if o.record_video:
         record.setdefault("videos", [])
     cfg = o.capture
@@ -202,9 +232,15 @@ def build(options: LiveOptions) -> Live:
     extras = Extras(bundle, o) if (o.dlc or o.slp) else None
     live_record, record_lock = record, threading.Lock()  # the video thread writes it too
 
+    def started_segment(path: Path) -> None:
+        with record_lock:  # listed before its .partial exists: --resume recovers only these
+            live_record["open"] = sorted({*live_record.get("open", []), path.name})
+            write_text(record_path, json.dumps(live_record, indent=1) + "\n")
+
     def finished(path: Path) -> None:
         with record_lock:
             live_record["segments"] = sorted({*live_record["segments"], path.name})
+            live_record["open"] = [n for n in live_record.get("open", []) if n != path.name]
             write_text(record_path, json.dumps(live_record, indent=1) + "\n")
         if extras is not None:
             extras.jobs.put(path)
@@ -217,7 +253,7 @@ def build(options: LiveOptions) -> Live:
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
     pcutoff = o.pcutoff if o.pcutoff is not None else tracker.config.pcutoff
     segments = SegmentedTracks(out, bundle.spec.keypoints, ids, clock, o.segment_s, pcutoff,
-                               on_finished=finished)  # fmt: skip
+                               on_finished=finished, on_started=started_segment)  # fmt: skip
     sinks: list[Sink] = [clock]
     sinks += [UdpPublisher(url, clock) for url in o.publish]
     sinks += [ProcessorSink(load_processor(p)) for p in o.processors]
@@ -235,7 +271,8 @@ def build(options: LiveOptions) -> Live:
         if board is not None:
             board.recorder = recorder
     sinks.append(SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s))
-    write_text(record_path, json.dumps(record, indent=1) + "\n")
+    # live.json is written by run_live once the status server listens: a start that fails
+    # leaves the folder as it found it.
     return Live(o, bundle, source, stepping, sinks, boxes, ids, clock, segments, board, record,
                 extras, resuming, recorder)  # fmt: skip
 
@@ -271,8 +308,72 @@ def _close_all(live: Live) -> None:
         raise error
 
 
+def check_options(options: LiveOptions) -> None:
+    """The bounds of a live run's options, checked before anything is loaded or written.
+
+    Raises:
+        InputError: too many targets, a segment under :data:`MIN_SEGMENT_S`, a queue over
+            :data:`MAX_QUEUE`.
+    """
+    o = options
+    check_target_count(o.auto_targets or len(o.boxes), "--targets" if o.auto_targets else
+                       "--boxes")  # fmt: skip
+    if not o.segment_s >= MIN_SEGMENT_S:
+        raise InputError(f"--segment {o.segment_s:g}s: segments are at least {MIN_SEGMENT_S:g} "
+                         "s long (each is a file, and finishing one rewrites live.json)")
+    if not 1 <= o.capture.queue_size <= MAX_QUEUE:
+        raise InputError(f"--queue must be between 1 and {MAX_QUEUE} frames, got "
+                         f"{o.capture.queue_size}")
+
+
+class _StartInterrupted(KeyboardInterrupt):
+    """SIGTERM while a live run starts: it stops there, leaving the folder as it was."""
+
+
+@contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """While a run starts, SIGTERM raises (so the start's cleanup runs) instead of killing
+    the process with the lock and a half-made folder left behind."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: object) -> None:
+        raise _StartInterrupted(f"stopped by {signal.Signals(signum).name} while starting")
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextmanager
+def _quiet_opencv() -> Iterator[None]:
+    """OpenCV's own log lines off for the run (a reconnect printed six FFmpeg warnings);
+    the capture logs one line of its own for each failure."""
+    try:
+        import cv2
+
+        logging_ = cv2.utils.logging
+        level = logging_.getLogLevel()
+        logging_.setLogLevel(logging_.LOG_LEVEL_SILENT)
+    except (ImportError, AttributeError):  # pragma: no cover - an OpenCV without it
+        yield
+        return
+    try:
+        yield
+    finally:
+        logging_.setLogLevel(level)
+
+
 def run_live(options: LiveOptions) -> LiveSummary:
     """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
+
+    Start-up order (a start that fails, or is stopped, leaves the folder as it found it):
+    the options' bounds and ``--serve`` address; the folder claimed (made when missing);
+    its lock; its ``live.json`` / ``state.npz`` checked; the model, source and sinks; the
+    status server bound; only then ``live.json`` written.
 
     Raises:
         InputError / OutputError: bad options, a source that never opens, a folder in use.
@@ -282,15 +383,29 @@ def run_live(options: LiveOptions) -> LiveSummary:
 
     from .. import pipeline
 
+    check_options(options)
+    serve = parse_serve(options.serve) if options.serve is not None else None
     out = Path(options.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with ExitStack() as stack:
-        stack.enter_context(OutputLock(out / "live"))
-        live = build(options)
-        server = None
-        if options.serve is not None and live.board is not None:
-            server = StatusServer(live.board, *parse_serve(options.serve))
-            stack.callback(server.stop)
+    wrote = False
+    with ExitStack() as outer:
+        outer.enter_context(_quiet_opencv())
+        with _terminate_as_interrupt():
+            made = claim_live_folder(out)
+            try:
+                with ExitStack() as start:
+                    start.enter_context(OutputLock(out / "live", subject=f"{out} (a live run)"))
+                    check_live_files(out)  # again, under the lock
+                    live = build(options)
+                    if serve is not None and live.board is not None:
+                        server = StatusServer(live.board, *serve)
+                        start.callback(server.stop)
+                    write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
+                    wrote = True
+                    stack = start.pop_all()
+            except BaseException:
+                remove_made(made)
+                raise
+        outer.enter_context(stack)
         try:
             with tqdm(disable=options.quiet, unit="frame", file=sys.stderr, mininterval=1.0,
                       dynamic_ncols=True) as bar:  # fmt: skip
@@ -301,8 +416,11 @@ def run_live(options: LiveOptions) -> LiveSummary:
                 s.abort()
             if live.extras is not None:
                 live.extras.close()
-            if isinstance(e, StepError) and not live.resumed and live.segments.path is None:
+            if (wrote and isinstance(e, StepError) and not live.resumed
+                    and live.segments.path is None and not live.record["segments"]):
                 (out / RECORD).unlink(missing_ok=True)  # nothing tracked: no run to resume
+                stack.close()
+                remove_made(made)
             raise
         _close_all(live)
         if stats.last_index is not None:

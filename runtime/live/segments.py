@@ -18,7 +18,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -90,11 +90,20 @@ def live_fields(stamp: Stamp, pose_ms: float, publish_ms: float) -> str:
                      f(pose_ms, "%.2f"), f(publish_ms, "%.2f")])  # fmt: skip
 
 
-def recover_partials(out_dir: Path, n_targets: int) -> list[Path]:
-    """Finish the ``.partial`` segments a killed run left: cut to whole frames, renamed."""
+def recover_partials(out_dir: Path, n_targets: int, names: Collection[str] = ()) -> list[Path]:
+    """Finish the ``.partial`` segments a killed run left: cut to whole frames, renamed.
+
+    Only the segments ``names`` lists (the run record's open segments) are recovered: a
+    ``.partial`` of another command in the folder is never adopted.
+    """
     done = []
-    for part in sorted(out_dir.glob(f"*{SUFFIX}.partial")):
-        final = part.with_name(part.name[: -len(".partial")])
+    for name in sorted(set(names)):
+        if os.path.basename(name) != name or not name.endswith(SUFFIX):
+            continue
+        final = out_dir / name
+        part = partial_path(final)
+        if not os.path.isfile(part) or os.path.islink(part):
+            continue
         if final.exists():
             log.warning("%s: %s exists already; left alone", part, final.name)
             continue
@@ -116,6 +125,8 @@ class SegmentedTracks:
         pcutoff: keypoints scoring below it are written as NaN (score kept).
         flush_s: the flusher's period.
         on_finished: called with each finished segment's path (run record, DLC / SLEAP).
+        on_started: called with a new segment's path before its ``.partial`` is made (the
+            run record lists it, so ``--resume`` recovers only its own segments).
     """
 
     def __init__(
@@ -128,10 +139,11 @@ class SegmentedTracks:
         pcutoff: float | None = None,
         flush_s: float = 0.5,
         on_finished: Callable[[Path], None] | None = None,
+        on_started: Callable[[Path], None] | None = None,
     ) -> None:
         self.out_dir, self.names, self.ids = Path(out_dir), tuple(keypoint_names), list(target_ids)
         self.clock, self.segment_s, self.pcutoff = clock, float(segment_s), pcutoff
-        self.on_finished = on_finished
+        self.on_finished, self.on_started = on_finished, on_started
         self.head = ",".join(header(self.names) + list(LIVE_COLUMNS)) + "\n"
         self.path: Path | None = None
         self.finished: list[Path] = []
@@ -167,6 +179,8 @@ class SegmentedTracks:
         self._finish_open()
         path = segment_name(self.out_dir, stamp.utc)
         part = partial_path(path)
+        if self.on_started is not None:
+            self.on_started(path)
         try:
             f = open(part, "x", encoding="utf-8", newline="")
             f.write(self.head)
