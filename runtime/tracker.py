@@ -119,6 +119,25 @@ class Stats:
         return t
 
 
+def target_ids(ids: Sequence[Any] | None, n: int) -> list[str]:
+    """The ids of ``n`` targets: ``0``, ``1``, ... by default; given ids are strings, or
+    integers (written as their decimal text); anything else (None, floats) is refused."""
+    if ids is None:
+        return [str(i) for i in range(n)]
+    if isinstance(ids, str | bytes) or not isinstance(ids, Sequence | np.ndarray):
+        raise ParameterError("ids", f"{{name}} must be a list of strings, got {ids!r}")
+    out = []
+    for i in ids:
+        if isinstance(i, str) and i:
+            out.append(i)
+        elif isinstance(i, int | np.integer) and not isinstance(i, bool):
+            out.append(str(int(i)))
+        else:
+            raise ParameterError("ids", "{name} must be non-empty strings (or integers), got "
+                                 f"{i!r}")
+    return out
+
+
 def _validate_frame(frame: Any) -> np.ndarray:
     if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8:
         raise InputError(f"frame must be a uint8 numpy array, got {type(frame).__name__} "
@@ -221,11 +240,15 @@ class Tracker:
     # ---------------------------------------------------------------- API
     def init(self, frame: np.ndarray, boxes_xywh: Any,
              ids: Sequence[str] | None = None) -> FrameResult:
-        """Start tracking the given boxes (x, y, w, h) on this frame; memory = {s0, s0}."""
+        """Start tracking the given boxes (x, y, w, h) on this frame; memory = {s0, s0}.
+
+        ``ids``: one per box, strings (integers are written as their decimal text); None
+        gives ``0``, ``1``, ... A None or float id is a ParameterError.
+        """
         frame = _validate_frame(frame)
         h, w = frame.shape[:2]
         boxes = validate_boxes(boxes_xywh, w, h)
-        names = [str(i) for i in (ids if ids is not None else range(len(boxes)))]
+        names = target_ids(ids, len(boxes))
         if len(names) != len(boxes) or len(set(names)) != len(names):
             raise InputError("target ids must be unique, one per box")
         self._border = tuple(float(v) for v in frame.reshape(-1, 3).mean(axis=0))

@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 from contextlib import ExitStack
 from typing import TYPE_CHECKING, Any
 
-from ..errors import InputError, OutputError, StepError
+from ..errors import InputError, OutputError, ParameterError, StepError
 from ..io.atomic import OutputLock
 from ..io.tracks import partial_path
 from ..io.video import VideoReader
@@ -58,11 +59,12 @@ def make_tracker(plan: Plan, runners: RunnerCache | None = None) -> SteppingTrac
     return Tracker(runner, plan.config, proposer)
 
 
-def track(source: Any, boxes: Any = None, **options: Any) -> RunSummary:
+def track(source: Any = None, boxes: Any = None, **options: Any) -> RunSummary:
     """Track ``source`` (a video or an image folder) from ``boxes`` into a tracks CSV.
 
-    ``boxes``: ``{id: [x, y, w, h]}``, (N, 4) boxes, or a boxes file; omitted, give
-    ``targets=N`` to find the animals automatically. ``options``: the other
+    ``source`` (or ``video=``): a path. ``boxes``: ``{id: [x, y, w, h]}``, (N, 4) boxes,
+    or a boxes file; omitted, give ``targets=N`` to find the animals automatically.
+    ``options``: the other
     :class:`TrackJob` fields (``model``, ``out``, ``dlc``, ``slp``, ``video_out``,
     ``start_frame``, ``max_frames``, ``resume``, ...) and any
     :class:`~steptrack.TrackerConfig` setting (``tau=0.5``, ``pcutoff=0.3``, ...).
@@ -77,6 +79,13 @@ def track(source: Any, boxes: Any = None, **options: Any) -> RunSummary:
     """
     from dataclasses import fields
 
+    if "video" in options:  # the name the docs use for it: an alias of source
+        if source is not None:
+            raise ParameterError("video", "give the video once, as source or as {name}")
+        source = options.pop("video")
+        if source is None or not isinstance(source, str | os.PathLike):
+            raise ParameterError("video", "{name} must be a video file or a folder of images "
+                                 f"(a str or Path), got {source!r}")
     own = {f.name for f in fields(TrackJob)} - {"source", "boxes", "settings"}
     job_args = {"quiet": True, **{k: options.pop(k) for k in list(options) if k in own}}
     return run(TrackJob(source, boxes, settings=options, **job_args))

@@ -11,6 +11,7 @@ naming the field; a front end names its option instead); everything that needs t
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,9 +72,15 @@ class TrackJob:
     settings: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.source is None:
+            raise ParameterError("source", "{name} is missing: give a video file or a folder "
+                                 "of images")
         for name in ("source", "out", "dlc", "slp", "video_out", "reinit"):
             v = getattr(self, name)
             if v is not None:
+                if not isinstance(v, str | os.PathLike) or isinstance(v, bytes):
+                    raise ParameterError(name, f"{{name}} must be a path (str or Path), got "
+                                         f"{v!r}")
                 object.__setattr__(self, name, Path(v))
         object.__setattr__(self, "model", str(self.model))
         object.__setattr__(self, "settings", dict(self.settings))
@@ -90,6 +97,12 @@ class TrackJob:
         if self.boxes is None and self.targets is None:
             raise ParameterError("targets", "give the targets' boxes, or {name} N to find N "
                                  "animals automatically")
+        from ..checks import check_target_count
+
+        if isinstance(self.boxes, tuple):
+            check_target_count(len(self.boxes), "boxes")
+        if self.targets is not None:
+            check_target_count(int(self.targets), "targets")
         if self.boxes is not None and (self.targets is not None or self.init_frame is not None):
             bad = "targets" if self.targets is not None else "init_frame"
             raise ParameterError(bad, "{name} goes with automatic initialisation (no boxes)")
