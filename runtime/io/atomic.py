@@ -100,6 +100,13 @@ def _note_temp(path: Path, tmp: Path) -> None:
         pass
 
 
+def open_nofollow(path: str | Path, append: bool = False) -> int:
+    """A descriptor of ``path`` for writing (truncated, or appended to) that never follows a
+    symbolic link there (``O_NOFOLLOW``: the open fails instead)."""
+    flags = os.O_WRONLY | os.O_CREAT | _NOFOLLOW | _CLOEXEC
+    return os.open(path, flags | (os.O_APPEND if append else os.O_TRUNC), 0o644)
+
+
 def remove_stale_temps(path: str | Path, listed: Collection[str] = (),
                        pid: int | None = None) -> list[Path]:
     """Delete the temp files of ``path`` that a dead run's lock file listed (``listed``,

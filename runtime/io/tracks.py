@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import InputError, OutputError
 from ..results import FrameResult
-from .atomic import write_failed
+from .atomic import open_nofollow, write_failed
 
 log = logging.getLogger(__name__)
 
@@ -207,9 +207,11 @@ class TracksWriter:
                         f"{self.partial}: columns differ from this run's (other model or "
                         "keypoints?); delete it or run without --resume"
                     )
-                self._file = open(self.partial, "a", encoding="utf-8", newline="")
+                self._file = open(open_nofollow(self.partial, append=True), "a",
+                                  encoding="utf-8", newline="")
             else:
-                self._file = open(self.partial, "w", encoding="utf-8", newline="")
+                self._file = open(open_nofollow(self.partial), "w", encoding="utf-8",
+                                  newline="")
                 self._file.write(head)
                 self._file.flush()
         except OSError as e:

@@ -76,8 +76,12 @@ class Outputs:
 
 def given_boxes(job: TrackJob) -> list[BoxSpec] | None:
     """The job's boxes, read from its boxes file (None: automatic initialisation)."""
+    from ..checks import check_target_count
+
     if isinstance(job.boxes, Path):
-        return load_boxes_file(job.boxes)
+        specs = load_boxes_file(job.boxes)
+        check_target_count(len(specs), str(job.boxes))  # before the model or video loads
+        return specs
     return None if job.boxes is None else list(job.boxes)
 
 
