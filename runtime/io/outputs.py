@@ -109,6 +109,17 @@ def _tracks_proof(p: Path) -> bool:
     return recorded and _first_line(p).startswith(TRACKS_HEADER_START)
 
 
+def _is_run_record(p: Path) -> bool:
+    """Whether ``p`` is a track run record (a JSON object with its ``record`` and ``video``)."""
+    from .jsonsafe import loads
+
+    try:
+        d = loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and "record" in d and "video" in d
+
+
 def _train_run_proof(p: Path) -> bool:
     return "Written by steptrack train" in _first_line(p / "config.toml")
 
@@ -241,6 +252,13 @@ def claim_tracks_outputs(tracks: Path, extras: list[tuple[str, Path]], partial: 
         else:
             claim_output(p, of_run(lambda: listed, what), ok, what)
     check_special(partial, "tracks CSV's .partial")
+    for rec, what in ((partial_record, "run record"), (done_record_path(tracks),
+                                                      "finished run record")):  # fmt: skip
+        check_special(rec, f"tracks CSV's {what}")
+        if os.path.lexists(rec) and not _is_run_record(rec):
+            raise OutputError(f"{rec} already exists and is not a steptrack run record: "
+                              "steptrack never replaces what it did not make; give another "
+                              "--out")
     if resume or not os.path.lexists(partial):
         return
     if not partial_record.is_file():
