@@ -48,9 +48,14 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, capsys, args, message):
 def test_a_second_run_on_the_folder_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
     out.mkdir()
-    (out / "live.json").write_text("{}")
+    (out / "live.json").write_text('{"record": 1, "ids": ["0"], "segments": []}')
+    (out / "state.npz").write_bytes(b"a snapshot")  # a run that tracked: not taken over
     rc = main(["live", str(CLIP), "--boxes", str(BOXES), "--out", str(out), "--quiet"])
     assert rc == 2 and "--resume to continue it" in capsys.readouterr().err
+    (out / "live.json").write_text("{}")  # not a live run record: a user's file, refused
+    rc = main(["live", str(CLIP), "--boxes", str(BOXES), "--out", str(out), "--quiet"])
+    assert rc == 2 and "not a steptrack live run record" in capsys.readouterr().err
+    assert (out / "live.json").read_text() == "{}"
 
 
 def test_boxes_off_the_frame_fail_without_leaving_a_run(tmp_path, capsys):

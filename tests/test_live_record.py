@@ -272,5 +272,4 @@ def test_no_mp4v_writer_is_one_line_before_any_output(tmp_path, capsys, monkeypa
                "--record-video", "--quiet"])  # fmt: skip
     err = capsys.readouterr().err
     assert rc == 2 and "mp4v" in err and "Traceback" not in err
-    assert not (out / "live.json").exists() and not list(out.glob("*.tracks.csv*"))
-    assert not [p for p in out.iterdir() if p.name != "live.lock"]
+    assert not out.exists()  # this start made the folder: a failed start removes it

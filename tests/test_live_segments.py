@@ -51,5 +51,6 @@ def test_a_killed_runs_partial_is_cut_to_whole_frames(tmp_path):
     part = next(tmp_path.glob("*.partial"))
     text = part.read_text()
     part.write_text(text[: text.rindex("\n", 0, len(text) - 1) - 5])  # torn: frame 3 half gone
-    (done,) = recover_partials(tmp_path, 2)
+    assert recover_partials(tmp_path, 2) == []  # only the segments a run record lists
+    (done,) = recover_partials(tmp_path, 2, [part.name[: -len(".partial")]])
     assert list(read_tracks(done).frames) == [0, 1, 2]
