@@ -511,3 +511,21 @@ def test_14_opencv_prints_nothing_of_its_own_on_a_failed_open(tmp_path, capfd):
     err = capfd.readouterr().err
     assert rc == 2 and "cannot open" in err, err
     assert "WARN" not in err and "[tcp @" not in err, err
+
+
+# -- the rules: nothing secret is echoed --------------------------------------------------------
+
+
+def test_a_url_password_is_never_printed(tmp_path, capfd):
+    from steptrack.cli import redact
+
+    assert redact("rtsp://admin:hunter2@cam:554/s x") == "rtsp://admin:***@cam:554/s x"
+    assert redact("http://host/a@b") == "http://host/a@b"
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc = cli.main(live_argv(f"rtsp://admin:hunter2@127.0.0.1:{port}/x", tmp_path / "l",
+                            "--box", BOX))
+    err = capfd.readouterr().err
+    assert rc == 2 and "cannot open" in err and "hunter2" not in err, err
+    assert "rtsp://admin:***@127.0.0.1" in err

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
 from .. import __version__
@@ -31,6 +32,26 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+_USERINFO = re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://[^/@\s:]*):[^/@\s]*@")
+
+
+def redact(text: str) -> str:
+    """``rtsp://user:secret@host`` -> ``rtsp://user:***@host``: no password in what is
+    printed (error lines, log lines)."""
+    return _USERINFO.sub(r"\1:***@", text)
+
+
+class _Redact(logging.Filter):
+    """Redacts URL passwords from every log record the command prints."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        safe = redact(text)
+        if safe != text:
+            record.msg, record.args = safe, None
+        return True
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     """The parser, with the arguments of the subcommand named in ``argv`` (if any)."""
     parser = argparse.ArgumentParser(prog="steptrack", description=__doc__.splitlines()[0])
@@ -50,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``steptrack`` with ``argv`` (default: the process's); returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.WARNING, format="steptrack: %(message)s")
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, _Redact) for f in handler.filters):
+            handler.addFilter(_Redact())
     try:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
@@ -58,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         return int(args._run(args) or 0)
     except StepError as e:
-        print(f"steptrack: error: {e}", file=sys.stderr)
+        print(f"steptrack: error: {redact(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("steptrack: interrupted", file=sys.stderr)

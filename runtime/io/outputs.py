@@ -252,11 +252,11 @@ def claim_tracks_outputs(tracks: Path, extras: list[tuple[str, Path]], partial: 
         else:
             claim_output(p, of_run(lambda: listed, what), ok, what)
     check_special(partial, "tracks CSV's .partial")
-    for rec, what in ((partial_record, "run record"), (done_record_path(tracks),
-                                                      "finished run record")):  # fmt: skip
-        check_special(rec, f"tracks CSV's {what}")
-        if os.path.lexists(rec) and not _is_run_record(rec):
-            raise OutputError(f"{rec} already exists and is not a steptrack run record: "
+    for rp, what in ((partial_record, "run record"), (done_record_path(tracks),
+                                                     "finished run record")):  # fmt: skip
+        check_special(rp, f"tracks CSV's {what}")
+        if os.path.lexists(rp) and not _is_run_record(rp):
+            raise OutputError(f"{rp} already exists and is not a steptrack run record: "
                               "steptrack never replaces what it did not make; give another "
                               "--out")
     if resume or not os.path.lexists(partial):
