@@ -367,6 +367,22 @@ def _quiet_opencv() -> Iterator[None]:
         logging_.setLogLevel(level)
 
 
+def _discard(live: Live) -> None:
+    """Undo a built run that never started: sinks aborted, workers stopped, source closed."""
+    for sink in live.sinks:
+        try:
+            sink.abort()
+        except Exception as e:  # noqa: BLE001 - the start's own failure is the one reported
+            log.debug("abort: %s", e)
+    if live.extras is not None:
+        live.extras.close()
+    capture = live.source.capture
+    capture.join()
+    cap = getattr(capture, "_cap", None)  # opened, reader thread never started
+    if cap is not None:
+        cap.release()
+
+
 def run_live(options: LiveOptions) -> LiveSummary:
     """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
 
@@ -396,10 +412,14 @@ def run_live(options: LiveOptions) -> LiveSummary:
                     start.enter_context(OutputLock(out / "live", subject=f"{out} (a live run)"))
                     check_live_files(out)  # again, under the lock
                     live = build(options)
-                    if serve is not None and live.board is not None:
-                        server = StatusServer(live.board, *serve)
-                        start.callback(server.stop)
-                    write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
+                    try:
+                        if serve is not None and live.board is not None:
+                            server = StatusServer(live.board, *serve)
+                            start.callback(server.stop)
+                        write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
+                    except BaseException:
+                        _discard(live)
+                        raise
                     wrote = True
                     stack = start.pop_all()
             except BaseException:
