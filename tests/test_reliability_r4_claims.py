@@ -517,9 +517,9 @@ def test_14_opencv_prints_nothing_of_its_own_on_a_failed_open(tmp_path, capfd):
 
 
 def test_a_url_password_is_never_printed(tmp_path, capfd):
-    from steptrack.cli import redact
+    from steptrack.redact import redact
 
-    assert redact("rtsp://admin:hunter2@cam:554/s x") == "rtsp://admin:***@cam:554/s x"
+    assert redact("rtsp://admin:hunter2@cam:554/s x") == "rtsp://***:***@cam:554/s x"
     assert redact("http://host/a@b") == "http://host/a@b"
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -528,4 +528,4 @@ def test_a_url_password_is_never_printed(tmp_path, capfd):
                             "--box", BOX))
     err = capfd.readouterr().err
     assert rc == 2 and "cannot open" in err and "hunter2" not in err, err
-    assert "rtsp://admin:***@127.0.0.1" in err
+    assert "rtsp://***:***@127.0.0.1" in err

@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
-import re
 import sys
 
 from .. import __version__
 from ..errors import StepError
+from ..redact import RedactFilter, redact
 
 # subcommand -> (module in steptrack.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -30,26 +30,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("train", "train STEP on labelled data (needs steptrack[train])"),
     "export": ("export", "export a checkpoint to a model bundle"),
 }
-
-
-_USERINFO = re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://[^/@\s:]*):[^/@\s]*@")
-
-
-def redact(text: str) -> str:
-    """``rtsp://user:secret@host`` -> ``rtsp://user:***@host``: no password in what is
-    printed (error lines, log lines)."""
-    return _USERINFO.sub(r"\1:***@", text)
-
-
-class _Redact(logging.Filter):
-    """Redacts URL passwords from every log record the command prints."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        text = record.getMessage()
-        safe = redact(text)
-        if safe != text:
-            record.msg, record.args = safe, None
-        return True
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
@@ -72,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.WARNING, format="steptrack: %(message)s")
     for handler in logging.getLogger().handlers:
-        if not any(isinstance(f, _Redact) for f in handler.filters):
-            handler.addFilter(_Redact())
+        if not any(isinstance(f, RedactFilter) for f in handler.filters):
+            handler.addFilter(RedactFilter())
     try:
         parser = build_parser(argv)
         args = parser.parse_args(argv)

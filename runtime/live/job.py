@@ -36,7 +36,7 @@ from ..pipeline import RunStats, Sink, SteppingTracker
 from .capture import Capture, CaptureConfig, LiveSource
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
-from .redact import install_filter, redact, remove_filter
+from ..redact import install_filter, redact, remove_filter
 from .segments import SegmentedTracks, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .startcheck import StartCheck
@@ -442,7 +442,7 @@ def _discard(live: Live) -> None:
 def run_live(options: LiveOptions) -> LiveSummary:
     """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
 
-    The source's credentials never reach the log or an error message (:mod:`.redact`).
+    The source's credentials never reach the log or an error message (:mod:`steptrack.redact`).
     Start-up order (a start that fails, or is stopped, leaves the folder as it found it):
     the options' bounds and ``--serve`` address; the folder claimed (made when missing);
     its lock; its ``live.json`` / ``state.npz`` checked; the model, source and sinks; the

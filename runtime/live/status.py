@@ -24,7 +24,7 @@ from ..errors import InputError
 from ..io.overlay import draw_frame
 from ..results import FrameResult
 from .publish import state_of
-from .redact import redact
+from ..redact import redact
 from .timing import FrameClock
 
 log = logging.getLogger(__name__)

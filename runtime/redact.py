@@ -1,4 +1,4 @@
-"""Credentials out of what a live run echoes: the status page, ``live.json`` and the log.
+"""Credentials out of what steptrack echoes: error and log lines, the live status page, ``live.json``.
 
 A stream URL may carry ``user:password@`` (``rtsp://admin:S3cret@cam/stream``) or a
 password in its query (``?password=...``, ``&token=...``); :func:`redact` replaces both
