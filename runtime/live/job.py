@@ -33,10 +33,10 @@ from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
 from ..pipeline import RunStats, Sink, SteppingTracker
+from ..redact import install_filter, redact, remove_filter
 from .capture import Capture, CaptureConfig, LiveSource
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
-from ..redact import install_filter, redact, remove_filter
 from .segments import SegmentedTracks, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .startcheck import StartCheck

@@ -22,9 +22,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.overlay import draw_frame
+from ..redact import redact
 from ..results import FrameResult
 from .publish import state_of
-from ..redact import redact
 from .timing import FrameClock
 
 log = logging.getLogger(__name__)
