@@ -1,10 +1,12 @@
 """Live frames for :func:`steptrack.pipeline.run`: a reader thread, a bounded queue, drops.
 
 :class:`Capture` reads a camera, a stream URL or a video file in its own thread and stamps
-every frame when it arrives (:class:`Stamp`: ``time.monotonic()``, UTC and the source's own
-timestamp). Frames wait in a queue of ``queue_size``; when tracking falls behind, the oldest
-waiting frame is dropped (``drop="oldest"``, the default) or the new one is
-(``drop="newest"``; ``"none"`` makes the reader wait instead), and the stamp of every dropped frame is kept so it still gets its row.
+every frame when it arrives (:class:`Stamp`: monotonic time, UTC and the source's own
+timestamp, read from its :class:`~steptrack.live.clock.Clock`: the real one, or a test's).
+Frames wait in a queue of ``queue_size``; when tracking falls behind, the oldest waiting
+frame is dropped (``drop="oldest"``, the default) or the new one is (``drop="newest"``;
+``"none"`` makes the reader wait instead), and the stamp of every dropped frame is kept so
+it still gets its row.
 A lost camera or stream is reopened with exponential backoff; the frames the outage cost
 (its length times the frame rate) are numbered and yielded as ``gap`` frames, so frame
 numbers stay true to time. :class:`LiveSource` is the :class:`~steptrack.pipeline.FrameSource`:
@@ -21,7 +23,6 @@ import math
 import os
 import signal
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from .clock import REAL_CLOCK, Clock
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +47,8 @@ class Stamp:
     """When one frame was captured, and what became of it before tracking."""
 
     index: int
-    mono: float  # time.monotonic() when the frame arrived (s)
-    utc: float  # time.time() then (s since the epoch)
+    mono: float  # the clock's monotonic time when the frame arrived (s)
+    utc: float  # its UTC time then (s since the epoch)
     pts: float = math.nan  # the source's timestamp (s), NaN when it gives none
     dropped: bool = False  # captured, then dropped because tracking was behind
     gap: bool = False  # never captured: the source was down (numbered by time)
@@ -140,11 +142,13 @@ class Capture:
         source: camera index or device, stream URL, or video file.
         config: see :class:`CaptureConfig`.
         opener: ``(source, timeout_s) -> capture or None`` (tests pass fakes).
+        first_index: the first frame's number (a resumed run goes on).
+        clock: the time stamps, pacing, backoff and durations follow (tests pass a fake).
     """
 
     def __init__(self, source: str, config: CaptureConfig, opener: Opener = open_capture,
-                 first_index: int = 0) -> None:
-        self.source, self.config, self.opener = str(source), config, opener
+                 first_index: int = 0, clock: Clock = REAL_CLOCK) -> None:
+        self.source, self.config, self.opener, self.clock = str(source), config, opener, clock
         self.first_index = first_index  # the first frame's number (a resumed run goes on)
         self.kind = source_kind(self.source)
         self._queue: deque[tuple[Stamp, np.ndarray]] = deque()
@@ -216,23 +220,23 @@ class Capture:
         if self.config.max_frames is not None and self.captured >= self.config.max_frames:
             return True
         d = self.config.duration_s
-        return d is not None and not math.isnan(self.t0) and time.monotonic() - self.t0 >= d
+        return d is not None and not math.isnan(self.t0) and self.clock.monotonic() - self.t0 >= d
 
     def _read_all(self, cap: Any) -> None:
         import cv2
 
-        index, paced_from, last_good = self.first_index, math.nan, time.monotonic()
+        index, paced_from, last_good = self.first_index, math.nan, self.clock.monotonic()
         try:
             while not self._stop.is_set() and not self._expired():
                 if self.config.realtime and self.kind == "file":
                     if math.isnan(paced_from):
-                        paced_from = time.monotonic()
+                        paced_from = self.clock.monotonic()
                     rate = self.config.pace_fps or self.fps
-                    wait = paced_from + (index - self.first_index) / rate - time.monotonic()
-                    if wait > 0 and self._stop.wait(wait):
+                    wait = paced_from + (index - self.first_index) / rate - self.clock.monotonic()
+                    if wait > 0 and self.clock.wait(self._stop, wait):
                         break
                 ok, frame = cap.read()
-                now, utc = time.monotonic(), time.time()
+                now, utc = self.clock.monotonic(), self.clock.time()
                 if not ok or frame is None:
                     cap.release()
                     if self.kind == "file" and self.config.loop and index > self.first_index:
@@ -266,12 +270,12 @@ class Capture:
             cap = self.opener(self.source, self.config.open_timeout_s)
             if cap is not None:
                 self.reconnects += 1
-                missing = max(0, round((time.monotonic() - lost_at) * self.fps) - 1)
+                missing = max(0, round((self.clock.monotonic() - lost_at) * self.fps) - 1)
                 self.gap_frames += missing
                 log.warning("%s: reopened after %.1f s (%d frame(s) marked as a gap)",
-                            self.source, time.monotonic() - lost_at, missing)  # fmt: skip
+                            self.source, self.clock.monotonic() - lost_at, missing)  # fmt: skip
                 return cap, index + missing
-            if self._stop.wait(wait):
+            if self.clock.wait(self._stop, wait):
                 break
             wait = min(longest, wait * 2)
         return None, index
@@ -288,6 +292,7 @@ class Capture:
                 first_waits = not self._delivered
                 if self.config.drop == "newest" or (first_waits and len(self._queue) == 1):
                     self._drop(stamp, frame)
+                    self._cond.notify_all()  # a waiter on the counters (tests)
                     return
                 victim = self._queue[1] if first_waits else self._queue[0]
                 self._queue.remove(victim)
@@ -331,8 +336,9 @@ class Capture:
             self.missing_image = self._images.pop(index, None)
         if st is not None:
             return st
-        t = self.t0 + (index - self.first_index) / self.fps if not math.isnan(self.t0) else time.monotonic()
-        return Stamp(index, t, time.time() - (time.monotonic() - t), gap=True)
+        now = self.clock.monotonic()
+        t = self.t0 + (index - self.first_index) / self.fps if not math.isnan(self.t0) else now
+        return Stamp(index, t, self.clock.time() - (now - t), gap=True)
 
 
 class LiveSource:

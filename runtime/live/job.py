@@ -30,7 +30,8 @@ from ..errors import InputError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..pipeline import RunStats, Sink, SteppingTracker
-from .capture import Capture, CaptureConfig, LiveSource
+from .capture import Capture, CaptureConfig, LiveSource, Opener, open_capture
+from .clock import REAL_CLOCK, Clock
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
 from .segments import SegmentedTracks, recover_partials
@@ -67,6 +68,8 @@ class LiveOptions:
     pcutoff: float | None = None
     quiet: bool = False
     record_video: bool = False  # an MP4 beside each segment, frame k = row frame k
+    clock: Clock = field(default=REAL_CLOCK, compare=False, repr=False)  # tests: a fake one
+    opener: Opener = field(default=open_capture, compare=False, repr=False)  # tests: fakes
 
 
 @dataclass
@@ -184,7 +187,7 @@ def build(options: LiveOptions) -> Live:
     cfg = o.capture
     if o.record_video and not cfg.keep_dropped:  # dropped frames' images go to the video
         cfg = dataclasses.replace(cfg, keep_dropped=KEEP_DROPPED)
-    capture = Capture(o.source, cfg, first_index=first)
+    capture = Capture(o.source, cfg, opener=o.opener, first_index=first, clock=o.clock)
     capture.open()  # a source that does not open fails before anything is written
     if o.auto_targets and not resuming:
         from .autostart import auto_boxes
@@ -198,7 +201,7 @@ def build(options: LiveOptions) -> Live:
         ids = [str(i) for i in range(len(boxes))]
         record.update(ids=ids, boxes=boxes.tolist(), init="auto")
     source = LiveSource(capture)
-    clock = FrameClock(source)
+    clock = FrameClock(source, clock=o.clock)
     extras = Extras(bundle, o) if (o.dlc or o.slp) else None
     live_record, record_lock = record, threading.Lock()  # the video thread writes it too
 

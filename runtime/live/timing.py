@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-import time
 from collections import deque
 from typing import Protocol
 
@@ -20,6 +19,7 @@ import numpy as np
 
 from ..results import FrameResult
 from .capture import Stamp
+from .clock import REAL_CLOCK, Clock
 
 
 class StampSource(Protocol):
@@ -80,10 +80,12 @@ class FrameClock:
     Args:
         source: the live source (its ``current`` stamp is the frame being handled).
         latencies: where each frame's times are summed up (after the last sink ran).
+        clock: the clock the capture stamps with (latencies are differences of its times).
     """
 
-    def __init__(self, source: StampSource, latencies: Latencies | None = None) -> None:
-        self.source = source
+    def __init__(self, source: StampSource, latencies: Latencies | None = None,
+                 clock: Clock = REAL_CLOCK) -> None:
+        self.source, self.clock = source, clock
         self.latencies = latencies if latencies is not None else Latencies()
         self.stamp = Stamp(-1, math.nan, math.nan)
         self.pose_ms = self.publish_ms = math.nan
@@ -91,10 +93,10 @@ class FrameClock:
 
     def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
         """Start the frame's record (and count the previous frame's)."""
-        now = time.monotonic()
+        now = self.clock.monotonic()
         self.settle()
         st = self.source.current
-        self.stamp = st if st.index == frame_index else Stamp(frame_index, now, time.time())
+        self.stamp = st if st.index == frame_index else Stamp(frame_index, now, self.clock.time())
         self.pose_ms = (now - self.stamp.mono) * 1000.0 if result is not None else math.nan
         self.publish_ms = math.nan
         self._pending = True
@@ -103,7 +105,7 @@ class FrameClock:
         """A message about the frame has just left (the last publisher's time counts; only a
         tracked frame's: a dropped frame has no pose to publish)."""
         if math.isfinite(self.pose_ms):
-            self.publish_ms = (time.monotonic() - self.stamp.mono) * 1000.0
+            self.publish_ms = (self.clock.monotonic() - self.stamp.mono) * 1000.0
 
     def settle(self) -> None:
         """Count the frame in hand into the latencies (once)."""
