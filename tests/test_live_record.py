@@ -2,15 +2,17 @@
 
 The run test paces the demo clip (``--realtime``, 1 s segments) and matches every video
 frame to the clip frame nearest to it (mean absolute difference over the pixels that move
-in the clip: mp4v is lossy): the match is the row's frame. The unit tests drive the sinks
-by hand over a fake capture with drops and an outage: a dropped frame's own image is
-written (or the last image again when it was not kept), a gap row is black.
+in the clip: mp4v is lossy): the match is the row's frame; what it checks holds at any
+speed of the machine. The unit tests drive the sinks by hand over the fake clock and gated
+fake camera of :mod:`tests.live_clock` with drops and an outage decided by the test: a
+dropped frame's own image is written (or the last image again when it was not kept), a gap
+row is black. The failed-then-resumed run reads the clip on the fake clock.
 """
 
 from __future__ import annotations
 
 import json
-import time
+import threading
 
 import cv2
 import numpy as np
@@ -22,9 +24,9 @@ from steptrack.live.record import VideoRecorder, partial_video, recover_videos, 
 from steptrack.live.segments import SegmentedTracks
 from steptrack.live.timing import FrameClock
 
+from .live_clock import FakeCam, FakeClock, Gate, wait_captured
 from .live_support import BOXES, CLIP, read_rows
 from .support import read_frames
-from .test_live_capture import FakeCap
 
 
 def video_frames(path) -> list[np.ndarray]:
@@ -86,21 +88,26 @@ def test_a_video_per_segment_whose_frames_are_the_rows_frames(tmp_path):
 
 
 class Loop:
-    """The sinks of a live run without a tracker: clock, segments, recorder (a slow
-    consumer makes the capture drop frames)."""
+    """The sinks of a live run without a tracker: clock, segments, recorder. After each
+    tracked frame ``per_frame`` more frames arrive (a tracker that slow makes the capture
+    drop frames), until ``n`` have come."""
 
-    def __init__(self, tmp_path, cap: Capture, segment_s: float, delay: float) -> None:
+    def __init__(self, tmp_path, cap: Capture, gate: Gate, n: int, segment_s: float,
+                 per_frame: int) -> None:
         self.source = LiveSource(cap)
-        self.clock = FrameClock(self.source)
+        self.clock = FrameClock(self.source, clock=cap.clock)
         self.segments = SegmentedTracks(tmp_path, ("head",), ["a"], self.clock, segment_s)
-        self.rec = VideoRecorder(self.segments, self.source, self.clock, 25.0)
+        # room for every image: the encoder never falls behind however fast the loop runs
+        self.rec = VideoRecorder(self.segments, self.source, self.clock, 25.0, max_images=n)
         self.stamps = []
+        gate.let(1)
         for index, frame in self.source:
             for sink in (self.clock, self.segments, self.rec):
                 sink.write(index, frame, None)
             self.stamps.append(self.clock.stamp)
-            if delay and frame is not None:  # a tracker step (dropped frames cost nothing)
-                time.sleep(delay)
+            if frame is not None and gate.let_through < n:  # dropped frames cost nothing
+                gate.let(min(per_frame, n - gate.let_through))
+                wait_captured(cap, gate.let_through)
         for sink in (self.clock, self.segments, self.rec):
             sink.close()
 
@@ -109,42 +116,42 @@ def value_of(i: int) -> int:
     return 40 + (i * 13) % 200  # neighbours differ by 13 grey levels (mp4v: within 6)
 
 
-class GreyCap(FakeCap):
-    """64x64 frames of one grey level per frame (``value_of``): easy to tell apart."""
-
-    def read(self):
-        ok, f = super().read()
-        if not ok:
-            return ok, f
-        return True, np.full((64, 64, 3), value_of(int(f[0, 0, 0])), np.uint8)
+def grey(i: int) -> np.ndarray:
+    """A 64x64 frame of one grey level per frame (``value_of``): easy to tell apart."""
+    return np.full((64, 64, 3), value_of(i), np.uint8)
 
 
 @pytest.mark.parametrize("keep", [16, 0])
 def test_dropped_frames_and_gaps_keep_the_alignment(tmp_path, keep):
-    opened = []
+    clock, gate, opened, holder = FakeClock(), Gate(), [], []
 
-    def opener(source, timeout):  # 60 frames, an outage of ~0.3 s, 60 more
+    def opener(source, timeout):  # 60 frames, an outage of 0.3125 s (20 periods), 60 more
         opened.append(1)
+        if len(opened) > 2:
+            return None
         if len(opened) == 2:
-            time.sleep(0.3)
-            return GreyCap(60, 0.004, start=60)
-        return GreyCap(60, 0.004) if len(opened) == 1 else None
+            clock.advance(0.3125)
+        return FakeCam(clock, 60, start=60 * (len(opened) - 1), gate=gate, image=grey,
+                       stopped=lambda: holder[0]._stop.is_set())  # fmt: skip
 
-    cfg = CaptureConfig(queue_size=2, keep_dropped=keep, backoff_s=(0.05, 0.1), fps=100.0,
-                        max_frames=120)
-    cap = Capture("tcp://127.0.0.1:1", cfg, opener=opener)
-    loop = Loop(tmp_path, cap, segment_s=0.25, delay=0.012)
+    cfg = CaptureConfig(queue_size=2, keep_dropped=keep, backoff_s=(0.0625, 0.125),
+                        max_frames=120)  # fmt: skip
+    cap = Capture("tcp://127.0.0.1:1", cfg, opener=opener, clock=clock)
+    holder.append(cap)
+    loop = Loop(tmp_path, cap, gate, 120, segment_s=0.25, per_frame=3)
     st = loop.stamps
-    assert any(s.dropped for s in st) and any(s.gap for s in st)
+    assert sum(s.dropped for s in st) == cap.dropped > 0
+    assert sum(s.gap for s in st) == cap.gap_frames == 19  # 20 periods: 19 frames missing
     segs = loop.segments.finished
     assert len(segs) >= 2 and [video_path(s) for s in segs] == sorted(tmp_path.glob("*.mp4"))
-    # what each row frame must show: its own grey, black in a gap, the last image again
-    # for a dropped frame whose image was not kept
+    # what each row frame must show: its own grey, black in a gap, the last frame written
+    # again (an image, or black after a gap) for a dropped frame whose image was not kept
     captured_value = {}  # frame number -> grey level, from the order frames were read
     shown, last = [], None
     for s in st:
         if s.gap:
             shown.append(0)
+            last = 0
             continue
         captured_value[s.index] = value_of(len(captured_value))
         if s.dropped and not keep:
@@ -169,21 +176,24 @@ def test_dropped_frames_and_gaps_keep_the_alignment(tmp_path, keep):
 def test_a_full_queue_repeats_the_last_image_and_is_counted(tmp_path, monkeypatch):
     from steptrack.live import record
 
-    slow = record._Video.write
+    slow, held = record._Video.write, threading.Event()
 
-    def write(self, image):  # an encoder slower than the frames come
-        time.sleep(0.005)
+    def write(self, image):  # an encoder that writes nothing until every frame is queued
+        held.wait(30)
         slow(self, image)
 
     monkeypatch.setattr(record._Video, "write", write)
-    cap = Capture("x.mp4", CaptureConfig(queue_size=64), opener=lambda s, t: GreyCap(40))
+    fake = FakeClock()
+    cap = Capture("x.mp4", CaptureConfig(queue_size=64, drop="none"), clock=fake,
+                  opener=lambda s, t: FakeCam(fake, 40, image=grey))  # fmt: skip
     source = LiveSource(cap)
-    clock = FrameClock(source)
+    clock = FrameClock(source, clock=fake)
     seg = SegmentedTracks(tmp_path, ("head",), ["a"], clock, 3600.0)
     rec = VideoRecorder(seg, source, clock, 25.0, max_images=1)
-    for index, frame in source:  # no pause: the writer falls behind a queue of 1 image
+    for index, frame in source:  # the writer is held: a queue of 1 image overflows
         for sink in (clock, seg, rec):
             sink.write(index, frame, None)
+    held.set()
     for sink in (clock, seg, rec):
         sink.close()
     (entry,) = rec.finished
@@ -230,28 +240,29 @@ def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
     from steptrack.io.boxes import load_boxes_file
     from steptrack.live import CaptureConfig, LiveOptions, run_live
 
-    out = tmp_path / "run"
+    # the clip paced on a fake clock, every frame tracked (--drop none): the run's frames
+    # and times are the same on any machine (on a loaded one, real time let 5 s pass
+    # before the processor's 20th frame, or the resumed run's window pass with no frame)
+    out, clock = tmp_path / "run", FakeClock()
     opts = LiveOptions(source=str(CLIP), out_dir=out, boxes=tuple(load_boxes_file(BOXES)),
-                       capture=CaptureConfig(realtime=True, duration_s=5.0),
+                       capture=CaptureConfig(realtime=True, duration_s=5.0, drop="none"),
                        processors=("tests.live_processors:FailAt",), record_video=True,
-                       quiet=True)  # fmt: skip
+                       quiet=True, clock=clock)  # fmt: skip
     with pytest.raises(RuntimeError, match="on purpose"):
         run_live(opts)
     (part,) = out.glob("*.tracks.csv.partial")
     seg = part.with_name(part.name[: -len(".partial")])
     assert partial_video(seg).exists() and not video_path(seg).exists()
-    # the resumed run reads the file unpaced: paced at real time, a loaded machine's slow
-    # start-up let its capture window pass with no frame tracked (CI: 19 rows, all the
-    # failed run's, with 1 s and with 3 s)
     resumed = LiveOptions(source=str(CLIP), out_dir=out, resume=True, record_video=True,
-                          capture=CaptureConfig(realtime=False, duration_s=3.0), quiet=True)
+                          capture=CaptureConfig(realtime=True, duration_s=1.0, drop="none"),
+                          quiet=True, clock=clock)  # fmt: skip
     summary = run_live(resumed)
     assert video_path(seg).exists() and not list(out.glob(".*.partial.mp4"))
     frames = sorted({int(r["frame"]) for r in read_rows([seg])})
     video = video_frames(video_path(seg))
-    # the failed run wrote 19 rows (its 20th frame failed: no row, no video frame); the
-    # resumed run adds to them
-    assert len(video) == len(frames) >= 20
+    # the failed run wrote 19 rows, all tracked (its 20th frame failed: no row, no video
+    # frame); the resumed run's rows go to a segment of its own
+    assert len(video) == len(frames) == 19
     which = ClipMatcher()
     tracked = {int(r["frame"]) for r in read_rows([seg]) if r["dropped"] == "0"}
     assert all(which(img, f) == f for f, img in zip(frames, video, strict=True) if f in tracked)
