@@ -165,6 +165,7 @@ def run(
     size: tuple[int, ...] | None = None
     files: Sequence[Path] = getattr(reader, "files", None) or ()
     t0 = time.perf_counter()
+    started = False  # the tracker was initialised on the first decoded frame
     with sigterm_as_interrupt():
         for index, frame in reader:
             if frame is not None:
@@ -186,10 +187,12 @@ def run(
             for f in [f for f in todo if f <= index]:
                 pending.update(todo.pop(f))
             res: FrameResult | None = None
-            if stats.frames == 0:
-                if frame is None:
+            if not started:
+                if frame is None and not getattr(reader, "leading_gaps", False):
                     raise InputError(f"{reader.path}: start frame {index} failed to decode")
-                res = tracker.init(frame, boxes_xywh, ids=list(ids))
+                if frame is not None:  # (a live source's gap frames may come first)
+                    res = tracker.init(frame, boxes_xywh, ids=list(ids))
+                    started = True
             elif frame is not None:
                 if pending:
                     tracker.reinit(frame, pending)

@@ -144,12 +144,20 @@ class Capture:
         opener: ``(source, timeout_s) -> capture or None`` (tests pass fakes).
         first_index: the first frame's number (a resumed run goes on).
         clock: the time stamps, pacing, backoff and durations follow (tests pass a fake).
+        resume_after: a resumed run's last row (frame, UTC time): the frames between it and
+            the first new frame are ``gap`` frames, as many as the downtime lasted at the
+            frame rate (a camera, a stream or a paced file; an unpaced file has no time,
+            only the numbers up to ``first_index`` are gaps), so numbers stay true to time.
     """
 
     def __init__(self, source: str, config: CaptureConfig, opener: Opener = open_capture,
-                 first_index: int = 0, clock: Clock = REAL_CLOCK) -> None:
+                 first_index: int = 0, clock: Clock = REAL_CLOCK,
+                 resume_after: tuple[int, float] | None = None) -> None:
         self.source, self.config, self.opener, self.clock = str(source), config, opener, clock
         self.first_index = first_index  # the first frame's number (a resumed run goes on)
+        self.resume_after = resume_after
+        # the first number the source yields: a resumed run's gap starts after its last row
+        self.start_index = first_index if resume_after is None else resume_after[0] + 1
         self.kind = source_kind(self.source)
         self._queue: deque[tuple[Stamp, np.ndarray]] = deque()
         self._ledger: dict[int, Stamp] = {}  # dropped frames' stamps, by index
@@ -251,6 +259,7 @@ class Capture:
                     continue
                 if math.isnan(self.t0):
                     self.t0 = now
+                    index = self._first_number(index, utc)
                 last_good = now
                 pts = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
                 self._put(Stamp(index, now, utc, pts if math.isfinite(pts) else math.nan), frame)
@@ -258,6 +267,23 @@ class Capture:
         finally:
             if cap is not None:
                 cap.release()
+
+    def _first_number(self, index: int, utc: float) -> int:
+        """The first frame's number: after ``resume_after``'s row, the downtime's frames (its
+        length times the frame rate, as an outage's) are skipped, to be yielded as gaps."""
+        if self.resume_after is None:
+            return index
+        last, last_utc = self.resume_after
+        timed = self.kind != "file" or self.config.realtime
+        missing = index - (last + 1)  # numbers the snapshot is ahead of the rows
+        if timed and math.isfinite(last_utc):
+            missing = max(missing, round((utc - last_utc) * self.fps) - 1)
+        self.gap_frames += missing
+        self.first_index = last + 1 + missing  # gap stamps and pacing count from here
+        if missing:
+            log.warning("%s: %d frame(s) since the last row (frame %d) marked as a gap",
+                        self.source, missing, last)  # fmt: skip
+        return self.first_index
 
     def _reopen(self, index: int, lost_at: float) -> tuple[Any, int]:
         """Reopen with backoff until it works or the run ends; (capture or None, next index).
@@ -344,7 +370,8 @@ class Capture:
 class LiveSource:
     """A :class:`~steptrack.pipeline.FrameSource` over a :class:`Capture` (module doc).
 
-    ``current`` is the stamp of the frame last yielded, for the sinks of the same run.
+    ``current`` is the stamp of the frame last yielded, for the sinks of the same run. A
+    resumed run may yield gap frames before its first captured one (``leading_gaps``).
     While it is iterated in the main thread, SIGINT and SIGTERM end it after the frame in
     hand (a second signal interrupts at once).
     """
@@ -355,6 +382,7 @@ class LiveSource:
         self.current = Stamp(-1, math.nan, math.nan)
         self.current_image: np.ndarray | None = None  # a dropped frame's kept image
         self.stopped_by: str | None = None
+        self.leading_gaps = True  # pipeline.run: a None frame before the first is a gap
 
     @property
     def fps(self) -> float:
@@ -391,7 +419,7 @@ class LiveSource:
                         yield i, None
                     return
                 stamp, frame = item
-                nxt = stamp.index if nxt is None else nxt
+                nxt = self.capture.start_index if nxt is None else nxt
                 for i in range(nxt, stamp.index):
                     self._skip(i)
                     yield i, None

@@ -34,7 +34,7 @@ from .capture import Capture, CaptureConfig, LiveSource, Opener, open_capture
 from .clock import REAL_CLOCK, Clock
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
-from .segments import SegmentedTracks, recover_partials
+from .segments import SegmentedTracks, last_row, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .status import StatusBoard, StatusServer, parse_serve
 from .timing import FrameClock
@@ -153,6 +153,8 @@ def build(options: LiveOptions) -> Live:
     stepping: SteppingTracker = tracker
     record_path = out / RECORD
     resuming = o.resume and (record_path.exists() or not (o.boxes or o.auto_targets))
+    after: tuple[int, float] | None = None  # a resumed run's last row: its gap starts there
+    video_size: tuple[int, int] | None = None
     if resuming:  # (--resume with boxes or --init auto starts afresh when there is no run)
         if not record_path.exists():
             raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
@@ -165,6 +167,8 @@ def build(options: LiveOptions) -> Live:
         boxes = np.zeros((len(ids), 4))
         record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
         record["segments"] = sorted({*record.get("segments", []), *(p.name for p in recovered)})
+        after = last_row([out / n for n in record["segments"]])
+        video_size = (int(meta["width"]), int(meta["height"]))
         videos = recover_videos(out)  # a killed run's video temps (--record-video)
         if videos or "videos" in record:
             record["videos"] = [*record.get("videos", []), *videos]
@@ -187,7 +191,8 @@ def build(options: LiveOptions) -> Live:
     cfg = o.capture
     if o.record_video and not cfg.keep_dropped:  # dropped frames' images go to the video
         cfg = dataclasses.replace(cfg, keep_dropped=KEEP_DROPPED)
-    capture = Capture(o.source, cfg, opener=o.opener, first_index=first, clock=o.clock)
+    capture = Capture(o.source, cfg, opener=o.opener, first_index=first, clock=o.clock,
+                      resume_after=after)  # fmt: skip
     capture.open()  # a source that does not open fails before anything is written
     if o.auto_targets and not resuming:
         from .autostart import auto_boxes
@@ -233,7 +238,8 @@ def build(options: LiveOptions) -> Live:
     sinks.append(segments)
     recorder = None
     if o.record_video:  # after the segments: it sees a rotation on the segment's first frame
-        recorder = VideoRecorder(segments, source, clock, source.fps, on_finished=video_finished)
+        recorder = VideoRecorder(segments, source, clock, source.fps, on_finished=video_finished,
+                                 size=video_size)  # fmt: skip
         sinks.append(recorder)
         if board is not None:
             board.recorder = recorder

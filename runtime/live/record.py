@@ -176,11 +176,14 @@ class VideoRecorder:
         fps: the video's frame rate (the source's: frame numbers count at it).
         max_images: images waiting for the encoder at most.
         on_finished: called in the writer thread with each finished video's record entry.
+        size: (width, height) of the video before any frame came (a resumed run's gap rows
+            come first: the snapshot's frame size); None: the first frame's.
     """
 
     def __init__(self, segments: SegmentedTracks, source: Any, clock: FrameClock, fps: float,
                  max_images: int = MAX_IMAGES,
-                 on_finished: Callable[[dict[str, Any]], None] | None = None) -> None:
+                 on_finished: Callable[[dict[str, Any]], None] | None = None,
+                 size: tuple[int, int] | None = None) -> None:
         self.segments, self.source, self.clock = segments, source, clock
         self.fps = float(fps) if fps and fps > 0 else 25.0
         self.on_finished = on_finished
@@ -189,7 +192,7 @@ class VideoRecorder:
         self.error: BaseException | None = None
         self._jobs = _Jobs(max_images)
         self._segment: Path | None = None
-        self._size: tuple[int, int] | None = None
+        self._size: tuple[int, int] | None = size
         self._behind = False
         self._thread = threading.Thread(target=self._work, daemon=True, name="steptrack-video")
         self._thread.start()

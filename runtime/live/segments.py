@@ -19,6 +19,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TextIO
 
@@ -88,6 +89,40 @@ def live_fields(stamp: Stamp, pose_ms: float, publish_ms: float) -> str:
     return ",".join([utc_text(stamp.utc), f(stamp.mono, "%.6f"), f(stamp.pts, "%.4f"),
                      "1" if stamp.dropped else "0", "1" if stamp.gap else "0",
                      f(pose_ms, "%.2f"), f(publish_ms, "%.2f")])  # fmt: skip
+
+
+def parse_utc(text: str) -> float:
+    """:func:`utc_text` back to seconds since the epoch (NaN for ``nan`` or a bad value)."""
+    try:
+        day = datetime.strptime(text[:19], "%Y-%m-%dT%H:%M:%S").replace(tzinfo=UTC)
+        return day.timestamp() + (float(text[19:-1]) if text[19:-1] else 0.0)
+    except ValueError:
+        return math.nan
+
+
+def last_row(segments: Sequence[Path]) -> tuple[int, float] | None:
+    """(frame, UTC time) of the last row in these segments (the newest 3 by name are read),
+    None when they have none: where a resumed run's numbers and times go on from."""
+    best: tuple[int, float] | None = None
+    for path in sorted(segments, key=lambda p: p.name)[-3:]:
+        try:
+            with open(path, "rb") as f:
+                head = f.readline().decode("utf-8", "replace").rstrip("\n").split(",")
+                f.seek(0, os.SEEK_END)
+                f.seek(max(0, f.tell() - 65536))
+                tail = f.read().decode("utf-8", "replace").split("\n")
+        except OSError:
+            continue
+        if "utc" not in head or head[0] != "frame":
+            continue
+        col = head.index("utc")
+        for line in reversed(tail[1:]):
+            fields = line.split(",")
+            if len(fields) == len(head) and fields[0].isdigit():
+                if best is None or int(fields[0]) > best[0]:
+                    best = (int(fields[0]), parse_utc(fields[col]))
+                break
+    return best
 
 
 def recover_partials(out_dir: Path, n_targets: int) -> list[Path]:
