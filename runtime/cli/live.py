@@ -2,8 +2,8 @@
 
 SOURCE is a camera index or device (``0``, ``/dev/video0``), a stream URL (rtsp://,
 http://, udp://, tcp://) or a video file (``--realtime`` paces it at its frame rate). Rows go
-to ``DIR/<UTC start>.tracks.csv`` segments; Ctrl-C or SIGTERM ends the run after the frame
-in hand, with the open segment finished (exit 0). See :mod:`steptrack.live`.
+to ``DIR/<UTC start>.tracks.csv`` segments; Ctrl-C, SIGTERM or SIGHUP ends the run after the
+frame in hand, with the open segment finished (exit 0). See :mod:`steptrack.live`.
 """
 
 from __future__ import annotations
@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--segment", default="1h", metavar="T", help="segment length (1h)")
     parser.add_argument("--duration", metavar="T", help="stop after T of capture (e.g. 60s)")
     parser.add_argument("--realtime", action="store_true", help="pace a video file at its fps")
+    parser.add_argument("--wait-for-source", action="store_true",
+                        help="a camera or stream down at start is retried until it opens "
+                             "(always with --resume)")  # fmt: skip
     parser.add_argument("--loop", action="store_true", help="start a video file again at its end")
     parser.add_argument("--queue", type=int, default=2, metavar="N",
                         help="frames waiting for the tracker at most (2)")
@@ -126,6 +129,7 @@ def options_from(args: argparse.Namespace) -> object:
         resume=args.resume, auto_targets=args.targets if args.init else None,
         auto_seconds=parse_duration(args.init_seconds, "--init-seconds"), snapshot_s=parse_duration(args.snapshot_every, "--snapshot-every"),
         pcutoff=args.pcutoff, quiet=args.quiet, record_video=args.record_video,
+        wait_for_source=args.wait_for_source,
     )  # fmt: skip
 
 

@@ -133,6 +133,75 @@ def open_capture(source: str, timeout_s: float) -> Any:
 
 
 Opener = Callable[[str, float], Any]
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # each ends a run in order
+
+
+class SourceStopped(Exception):
+    """The run was stopped (a signal) while it waited for its source to open."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def wait_open(source: str, config: CaptureConfig, opener: Opener = open_capture,
+              clock: Clock = REAL_CLOCK, stop: threading.Event | None = None) -> Any:
+    """Open ``source``; a camera or stream that does not open is tried again with the
+    capture's backoff until it does (a line when it fails, one when it opens), as a
+    mid-run outage is: a service restarted while the camera is down waits for it.
+
+    Raises:
+        InputError: a file that does not open (a wrong path is not waited for).
+        SourceStopped: SIGINT, SIGTERM, SIGHUP or ``stop`` while waiting.
+    """
+    cap = opener(source, config.open_timeout_s)
+    kind = source_kind(source)
+    if cap is not None:
+        return cap
+    if kind == "file":
+        raise InputError(f"{source}: cannot open this {kind}")
+    stop = stop or threading.Event()
+    why: list[str] = []
+
+    def handler(signum: int, frame: object) -> None:
+        why.append(signal.Signals(signum).name)
+        stop.set()
+
+    main = threading.current_thread() is threading.main_thread()
+    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS} if main else {}
+    wait, longest = config.backoff_s
+    began, tries = clock.monotonic(), 1
+    log.warning("%s: cannot open this %s; trying again (every %.2g s up to %.2g s) until it "
+                "opens or the run is stopped", source, kind, wait, longest)  # fmt: skip
+    try:
+        while not clock.wait(stop, wait):
+            tries += 1
+            cap = opener(source, config.open_timeout_s)
+            if cap is not None:
+                log.warning("%s: opened after %.1f s (%d tries)", source,
+                            clock.monotonic() - began, tries)  # fmt: skip
+                return cap
+            wait = min(longest, wait * 2)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    log.warning("%s: stopped while waiting for it to open", source)
+    raise SourceStopped(why[0] if why else "stop")
+
+
+class Reusing:
+    """An opener that gives ``cap`` (opened already) first, then opens as ``opener``."""
+
+    def __init__(self, cap: Any, opener: Opener) -> None:
+        self.pending, self.opener = [cap], opener
+
+    def __call__(self, source: str, timeout_s: float) -> Any:
+        return self.pending.pop() if self.pending else self.opener(source, timeout_s)
+
+    def release_unused(self) -> None:
+        """Release ``cap`` if nothing took it (the run failed before opening its source)."""
+        while self.pending:
+            self.pending.pop().release()
 
 
 class Capture:
@@ -372,8 +441,8 @@ class LiveSource:
 
     ``current`` is the stamp of the frame last yielded, for the sinks of the same run. A
     resumed run may yield gap frames before its first captured one (``leading_gaps``).
-    While it is iterated in the main thread, SIGINT and SIGTERM end it after the frame in
-    hand (a second signal interrupts at once).
+    While it is iterated in the main thread, SIGINT, SIGTERM and SIGHUP end it after the
+    frame in hand (a second signal interrupts at once).
     """
 
     def __init__(self, capture: Capture) -> None:
@@ -405,8 +474,7 @@ class LiveSource:
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
         main = threading.current_thread() is threading.main_thread()
-        old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)} \
-            if main else {}  # fmt: skip
+        old = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS} if main else {}
         try:
             if self.capture._thread is None:
                 self.capture.start()

@@ -30,7 +30,16 @@ from ..errors import InputError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..pipeline import RunStats, Sink, SteppingTracker
-from .capture import Capture, CaptureConfig, LiveSource, Opener, open_capture
+from .capture import (
+    Capture,
+    CaptureConfig,
+    LiveSource,
+    Opener,
+    Reusing,
+    SourceStopped,
+    open_capture,
+    wait_open,
+)
 from .clock import REAL_CLOCK, Clock
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
@@ -68,6 +77,7 @@ class LiveOptions:
     pcutoff: float | None = None
     quiet: bool = False
     record_video: bool = False  # an MP4 beside each segment, frame k = row frame k
+    wait_for_source: bool = False  # a camera or stream down at start is waited for (resume too)
     clock: Clock = field(default=REAL_CLOCK, compare=False, repr=False)  # tests: a fake one
     opener: Opener = field(default=open_capture, compare=False, repr=False)  # tests: fakes
 
@@ -284,7 +294,9 @@ def run_live(options: LiveOptions) -> LiveSummary:
     """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
 
     Raises:
-        InputError / OutputError: bad options, a source that never opens, a folder in use.
+        InputError / OutputError: bad options, a source that does not open (with
+            ``resume`` or ``wait_for_source``, a camera or stream is waited for: a signal
+            then ends the run with nothing tracked), a folder in use.
         KeyboardInterrupt: a second Ctrl-C / SIGTERM (the first one ends the run cleanly).
     """
     from tqdm import tqdm
@@ -295,7 +307,19 @@ def run_live(options: LiveOptions) -> LiveSummary:
     out.mkdir(parents=True, exist_ok=True)
     with ExitStack() as stack:
         stack.enter_context(OutputLock(out / "live"))
-        live = build(options)
+        reuse = None
+        if options.resume or options.wait_for_source:  # (a service restarts it: wait)
+            try:
+                cap = wait_open(options.source, options.capture, options.opener, options.clock)
+            except SourceStopped as e:
+                return LiveSummary(RunStats(), {}, (), 0, 0, 0, 0, e.reason)
+            reuse = Reusing(cap, options.opener)
+            options = dataclasses.replace(options, opener=reuse)
+        try:
+            live = build(options)
+        finally:
+            if reuse is not None:
+                reuse.release_unused()
         server = None
         if options.serve is not None and live.board is not None:
             server = StatusServer(live.board, *parse_serve(options.serve))
