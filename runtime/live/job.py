@@ -12,11 +12,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import queue
 import sys
 import threading
 import time
-from collections.abc import Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +43,7 @@ from .capture import (
 from .clock import REAL_CLOCK, Clock
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
-from .segments import SegmentedTracks, last_row, recover_partials
+from .segments import SUFFIX, SegmentedTracks, last_row, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .status import StatusBoard, StatusServer, parse_serve
 from .timing import FrameClock
@@ -102,15 +102,12 @@ class Live:
     recorder: VideoRecorder | None = None
 
 
-def _last_frame(paths: Sequence[Path]) -> int:
-    from ..io.tracks_read import read_tracks
-
-    last = -1
-    for p in paths:
-        t = read_tracks(p)
-        if len(t.frames):
-            last = max(last, int(t.frames[-1]))
-    return last
+def _unstarted(out: Path, record: dict[str, Any]) -> bool:
+    """A recorded run killed before its first snapshot: no ``state.npz`` and no row yet
+    (its record has the boxes to start from again)."""
+    if (out / STATE_FILE).exists() or not record.get("boxes"):
+        return False
+    return last_row(sorted(out.glob(f"*{SUFFIX}*"))) is None
 
 
 class Extras:
@@ -169,16 +166,24 @@ def build(options: LiveOptions) -> Live:
         if not record_path.exists():
             raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
         record = json.loads(record_path.read_text(encoding="utf-8"))
-        meta, states = load_state(out / STATE_FILE)
-        stepping = ResumedTracker(tracker, meta, states)
-        ids = [s.target_id for s in states]
-        recovered = recover_partials(out, len(ids))
-        first = max(int(meta["frame"]), _last_frame(recovered), int(record.get("last_frame", -1))) + 1
-        boxes = np.zeros((len(ids), 4))
+        if _unstarted(out, record):  # killed before its first snapshot: from its boxes again
+            meta: dict[str, Any] = {"frame": -1}
+            ids, boxes = list(record["ids"]), np.asarray(record["boxes"], float).reshape(-1, 4)
+        else:
+            meta, states = load_state(out / STATE_FILE)
+            stepping = ResumedTracker(tracker, meta, states)
+            ids = [s.target_id for s in states]
+            boxes = np.zeros((len(ids), 4))
+            video_size = (int(meta["width"]), int(meta["height"]))
+        recover_partials(out, len(ids))
+        # every finished segment in the folder: a run killed between finishing one and
+        # writing its record has not listed it (its rows count, or their numbers come twice)
+        on_disk = (p.name for p in out.glob(f"*{SUFFIX}"))
+        record["segments"] = sorted({*record.get("segments", []), *on_disk})
+        # (no row at all: the numbers from 0 up to the snapshot's are gaps)
+        after = last_row([out / n for n in record["segments"]]) or (-1, math.nan)
+        first = max(int(meta["frame"]), after[0], int(record.get("last_frame", -1))) + 1
         record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
-        record["segments"] = sorted({*record.get("segments", []), *(p.name for p in recovered)})
-        after = last_row([out / n for n in record["segments"]])
-        video_size = (int(meta["width"]), int(meta["height"]))
         videos = recover_videos(out)  # a killed run's video temps (--record-video)
         if videos or "videos" in record:
             record["videos"] = [*record.get("videos", []), *videos]
