@@ -9,6 +9,8 @@ frame numbers and times stay true: frame n is at the first frame's time plus n /
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from steptrack.io.boxes import load_boxes_file
 from steptrack.live import CaptureConfig, LiveOptions, run_live
@@ -72,3 +74,42 @@ def test_the_downtime_before_a_resume_is_gap_rows(tmp_path, clip, how):
     assert len(video) == len(read_rows([resumed])) // 2
     assert all(v.max() == 0 for v in video[: len(gaps)])  # a gap row's frame is black
     assert video[len(gaps)].max() > 0
+
+
+def test_a_segment_the_record_missed_still_counts(tmp_path, clip):
+    """A run killed between finishing a segment and writing live.json, its snapshot older
+    than its rows: the resume numbers on from the segment's last row, not the snapshot's."""
+    out, clock = tmp_path / "run", FakeClock()
+    run_live(options(out, clock, clip, boxes=tuple(load_boxes_file(BOXES)),
+                     capture=CaptureConfig(max_frames=5, drop="none")))
+    old_state = (out / "state.npz").read_bytes()  # of frame 4
+    run_live(options(out, clock, clip, resume=True,
+                     capture=CaptureConfig(max_frames=15, drop="none")))
+    record = json.loads((out / "live.json").read_text())
+    missed = record["segments"].pop()  # as if killed before the record listed it
+    del record["last_frame"]
+    (out / "live.json").write_text(json.dumps(record))
+    (out / "state.npz").write_bytes(old_state)
+    run_live(options(out, clock, clip, resume=True,
+                     capture=CaptureConfig(max_frames=5, drop="none")))
+    frames = [int(r["frame"]) for r in read_rows(sorted(out.glob("*.tracks.csv")))[::2]]
+    assert frames == list(range(len(frames)))  # (before: 5..19 came twice)
+    assert missed in json.loads((out / "live.json").read_text())["segments"]
+
+
+def test_a_run_killed_before_its_first_snapshot_starts_again_from_its_boxes(tmp_path, clip):
+    out, clock = tmp_path / "run", FakeClock()
+    run_live(options(out, clock, clip, boxes=tuple(load_boxes_file(BOXES)),
+                     capture=CaptureConfig(max_frames=3, drop="none")))
+    for p in [out / "state.npz", *out.glob("*.tracks.csv"), *out.glob("*.mp4")]:
+        p.unlink()  # as killed after writing live.json, before any row or snapshot
+    record = json.loads((out / "live.json").read_text())
+    record["segments"], record["videos"] = [], []
+    del record["last_frame"], record["runs"][-1]["ended_utc"]
+    (out / "live.json").write_text(json.dumps(record))
+    run_live(options(out, clock, clip, resume=True,  # (before: "no snapshot", exit 2)
+                     capture=CaptureConfig(max_frames=5, drop="none")))
+    rows = read_rows(sorted(out.glob("*.tracks.csv")))
+    assert [int(r["frame"]) for r in rows[::2]] == list(range(5))
+    assert [r["target"] for r in rows[:2]] == ["fly0", "fly1"]
+    assert all(r["gap"] == "0" for r in rows) and (out / "state.npz").exists()
