@@ -1,6 +1,7 @@
 """``--init auto`` live: after watching the paced clip a few seconds, both flies are boxed
 and tracked from the next frame (checked against an offline run of the clip: each target is
-on a different fly)."""
+on a different fly). The clip is paced on a fake clock (:mod:`tests.live_clock`) with
+``--drop none``: the seconds watched and tracked are the clip's, however loaded the machine."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from steptrack.geometry import box_iou
 from steptrack.io.boxes import load_boxes_file
 from steptrack.live import CaptureConfig, LiveOptions, run_live
 
+from .live_clock import FakeClock
 from .live_processors import Hasher
 from .live_support import BOXES, CLIP, clip_index, read_rows
 from .support import read_frames
@@ -20,7 +22,7 @@ def test_auto_init_boxes_both_flies(tmp_path):
     opts = LiveOptions(
         source=str(CLIP), out_dir=tmp_path / "run", auto_targets=2, auto_seconds=3.0,
         capture=CaptureConfig(realtime=True, loop=True, duration_s=5.0, drop="none"),
-        processors=("tests.live_processors:Hasher",), quiet=True,
+        processors=("tests.live_processors:Hasher",), quiet=True, clock=FakeClock(),
     )  # fmt: skip
     run_live(opts)
     rows = read_rows(sorted((tmp_path / "run").glob("*.tracks.csv")))

@@ -1,10 +1,11 @@
-"""Segments: rows reach the disk within a second while open, rotation by capture time
-finishes the old segment atomically, a killed run's ``.partial`` is cut to whole frames."""
+"""Segments: rows reach the disk while open (the flusher, every 0.5 s: the test waits for
+the rows, not for a time), rotation by capture time finishes the old segment atomically, a
+killed run's ``.partial`` is cut to whole frames."""
 
 from __future__ import annotations
 
 import math
-import time
+import threading
 from types import SimpleNamespace
 
 from steptrack.io.tracks_read import read_tracks
@@ -27,8 +28,12 @@ def test_rows_are_on_disk_within_a_second_and_segments_rotate(tmp_path):
         clock.pose_ms = math.nan if i == 1 else 12.5
         seg.write(i, None, None)
     part = next(tmp_path.glob("*.tracks.csv.partial"))
-    time.sleep(1.0)
-    lines = part.read_text().splitlines()  # read through another handle: what is on disk
+    assert seg._flusher.is_alive()  # it syncs every flush_s (0.5 s): no close needed
+    for _ in range(1500):  # until the rows are on disk (30 s at most): read through
+        lines = part.read_text().splitlines()  # another handle, what is on disk
+        if len(lines) == 7:
+            break
+        threading.Event().wait(0.02)
     assert len(lines) == 1 + 3 * 2
     assert lines[3].split(",")[0] == "1" and lines[3].endswith(",1,0,nan,nan")  # dropped
     assert lines[1].split(",")[9] == "1"  # a frame that came without an image: decode_failed

@@ -10,7 +10,6 @@ before the run: its rows start with the next frame.
 from __future__ import annotations
 
 import logging
-import time
 
 import cv2
 import numpy as np
@@ -30,7 +29,8 @@ def watch(capture: Capture, seconds: float, samples: int = 40) -> list[np.ndarra
     """About ``samples`` frames spread over ``seconds`` of the (started) capture; the last
     one is the newest frame when the time is up."""
     frames: list[np.ndarray] = []
-    t0 = time.monotonic()
+    clock = capture.clock  # the capture's: its stamps and this window are on one clock
+    t0 = clock.monotonic()
     next_at = t0
     while True:
         item = capture.get()
@@ -40,7 +40,7 @@ def watch(capture: Capture, seconds: float, samples: int = 40) -> list[np.ndarra
         if stamp.mono >= next_at:
             frames.append(frame)
             next_at += seconds / samples
-        if time.monotonic() - t0 >= seconds:
+        if clock.monotonic() - t0 >= seconds:
             frames.append(frame)
             break
     return frames
