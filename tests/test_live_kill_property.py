@@ -135,3 +135,19 @@ def test_kill_anywhere_then_resume_keeps_every_flushed_row(tmp_path):
     record = json.loads((out / "live.json").read_text())
     assert sorted(record["segments"]) == [p.name for p in segments]
 
+
+
+def test_sighup_mid_run_is_an_orderly_stop(tmp_path):
+    """SIGHUP (a closed terminal) ends the run as SIGTERM does: segment finished, exit 0."""
+    boxes = tmp_path / "one_box.json"
+    boxes.write_text(json.dumps(json.loads(BOXES.read_text())[:1]))
+    out = tmp_path / "run"
+    run = Run(out, boxes, tmp_path / "run.log")
+    try:
+        run.until("rows", lambda: run.open_rows() >= 3)
+        run.p.send_signal(signal.SIGHUP)
+        assert run.p.wait(60) == 0, run.text()[-3000:]  # (before: killed by it, rc -1)
+    finally:
+        run.p.kill()
+    assert not list(out.glob("*.partial")) and len(list(out.glob("*.tracks.csv"))) >= 1
+    assert "last_frame" in json.loads((out / "live.json").read_text())
