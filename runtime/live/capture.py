@@ -1,10 +1,12 @@
 """Live frames for :func:`steptrack.pipeline.run`: a reader thread, a bounded queue, drops.
 
 :class:`Capture` reads a camera, a stream URL or a video file in its own thread and stamps
-every frame when it arrives (:class:`Stamp`: ``time.monotonic()``, UTC and the source's own
-timestamp). Frames wait in a queue of ``queue_size``; when tracking falls behind, the oldest
-waiting frame is dropped (``drop="oldest"``, the default) or the new one is
-(``drop="newest"``; ``"none"`` makes the reader wait instead), and the stamp of every dropped frame is kept so it still gets its row.
+every frame when it arrives (:class:`Stamp`: monotonic time, UTC and the source's own
+timestamp, read from its :class:`~steptrack.live.clock.Clock`: the real one, or a test's).
+Frames wait in a queue of ``queue_size``; when tracking falls behind, the oldest waiting
+frame is dropped (``drop="oldest"``, the default) or the new one is (``drop="newest"``;
+``"none"`` makes the reader wait instead), and the stamp of every dropped frame is kept so
+it still gets its row.
 A lost camera or stream is reopened with exponential backoff; the frames the outage cost
 (its length times the frame rate) are numbered and yielded as ``gap`` frames, so frame
 numbers stay true to time. :class:`LiveSource` is the :class:`~steptrack.pipeline.FrameSource`:
@@ -21,7 +23,6 @@ import math
 import os
 import signal
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from .clock import REAL_CLOCK, Clock
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +47,8 @@ class Stamp:
     """When one frame was captured, and what became of it before tracking."""
 
     index: int
-    mono: float  # time.monotonic() when the frame arrived (s)
-    utc: float  # time.time() then (s since the epoch)
+    mono: float  # the clock's monotonic time when the frame arrived (s)
+    utc: float  # its UTC time then (s since the epoch)
     pts: float = math.nan  # the source's timestamp (s), NaN when it gives none
     dropped: bool = False  # captured, then dropped because tracking was behind
     gap: bool = False  # never captured: the source was down (numbered by time)
@@ -131,6 +133,75 @@ def open_capture(source: str, timeout_s: float) -> Any:
 
 
 Opener = Callable[[str, float], Any]
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # each ends a run in order
+
+
+class SourceStopped(Exception):
+    """The run was stopped (a signal) while it waited for its source to open."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def wait_open(source: str, config: CaptureConfig, opener: Opener = open_capture,
+              clock: Clock = REAL_CLOCK, stop: threading.Event | None = None) -> Any:
+    """Open ``source``; a camera or stream that does not open is tried again with the
+    capture's backoff until it does (a line when it fails, one when it opens), as a
+    mid-run outage is: a service restarted while the camera is down waits for it.
+
+    Raises:
+        InputError: a file that does not open (a wrong path is not waited for).
+        SourceStopped: SIGINT, SIGTERM, SIGHUP or ``stop`` while waiting.
+    """
+    cap = opener(source, config.open_timeout_s)
+    kind = source_kind(source)
+    if cap is not None:
+        return cap
+    if kind == "file":
+        raise InputError(f"{source}: cannot open this {kind}")
+    stop = stop or threading.Event()
+    why: list[str] = []
+
+    def handler(signum: int, frame: object) -> None:
+        why.append(signal.Signals(signum).name)
+        stop.set()
+
+    main = threading.current_thread() is threading.main_thread()
+    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS} if main else {}
+    wait, longest = config.backoff_s
+    began, tries = clock.monotonic(), 1
+    log.warning("%s: cannot open this %s; trying again (every %.2g s up to %.2g s) until it "
+                "opens or the run is stopped", source, kind, wait, longest)  # fmt: skip
+    try:
+        while not clock.wait(stop, wait):
+            tries += 1
+            cap = opener(source, config.open_timeout_s)
+            if cap is not None:
+                log.warning("%s: opened after %.1f s (%d tries)", source,
+                            clock.monotonic() - began, tries)  # fmt: skip
+                return cap
+            wait = min(longest, wait * 2)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    log.warning("%s: stopped while waiting for it to open", source)
+    raise SourceStopped(why[0] if why else "stop")
+
+
+class Reusing:
+    """An opener that gives ``cap`` (opened already) first, then opens as ``opener``."""
+
+    def __init__(self, cap: Any, opener: Opener) -> None:
+        self.pending, self.opener = [cap], opener
+
+    def __call__(self, source: str, timeout_s: float) -> Any:
+        return self.pending.pop() if self.pending else self.opener(source, timeout_s)
+
+    def release_unused(self) -> None:
+        """Release ``cap`` if nothing took it (the run failed before opening its source)."""
+        while self.pending:
+            self.pending.pop().release()
 
 
 class Capture:
@@ -140,12 +211,22 @@ class Capture:
         source: camera index or device, stream URL, or video file.
         config: see :class:`CaptureConfig`.
         opener: ``(source, timeout_s) -> capture or None`` (tests pass fakes).
+        first_index: the first frame's number (a resumed run goes on).
+        clock: the time stamps, pacing, backoff and durations follow (tests pass a fake).
+        resume_after: a resumed run's last row (frame, UTC time): the frames between it and
+            the first new frame are ``gap`` frames, as many as the downtime lasted at the
+            frame rate (a camera, a stream or a paced file; an unpaced file has no time,
+            only the numbers up to ``first_index`` are gaps), so numbers stay true to time.
     """
 
     def __init__(self, source: str, config: CaptureConfig, opener: Opener = open_capture,
-                 first_index: int = 0) -> None:
-        self.source, self.config, self.opener = str(source), config, opener
+                 first_index: int = 0, clock: Clock = REAL_CLOCK,
+                 resume_after: tuple[int, float] | None = None) -> None:
+        self.source, self.config, self.opener, self.clock = str(source), config, opener, clock
         self.first_index = first_index  # the first frame's number (a resumed run goes on)
+        self.resume_after = resume_after
+        # the first number the source yields: a resumed run's gap starts after its last row
+        self.start_index = first_index if resume_after is None else resume_after[0] + 1
         self.kind = source_kind(self.source)
         self._queue: deque[tuple[Stamp, np.ndarray]] = deque()
         self._ledger: dict[int, Stamp] = {}  # dropped frames' stamps, by index
@@ -216,23 +297,23 @@ class Capture:
         if self.config.max_frames is not None and self.captured >= self.config.max_frames:
             return True
         d = self.config.duration_s
-        return d is not None and not math.isnan(self.t0) and time.monotonic() - self.t0 >= d
+        return d is not None and not math.isnan(self.t0) and self.clock.monotonic() - self.t0 >= d
 
     def _read_all(self, cap: Any) -> None:
         import cv2
 
-        index, paced_from, last_good = self.first_index, math.nan, time.monotonic()
+        index, paced_from, last_good = self.first_index, math.nan, self.clock.monotonic()
         try:
             while not self._stop.is_set() and not self._expired():
                 if self.config.realtime and self.kind == "file":
                     if math.isnan(paced_from):
-                        paced_from = time.monotonic()
+                        paced_from = self.clock.monotonic()
                     rate = self.config.pace_fps or self.fps
-                    wait = paced_from + (index - self.first_index) / rate - time.monotonic()
-                    if wait > 0 and self._stop.wait(wait):
+                    wait = paced_from + (index - self.first_index) / rate - self.clock.monotonic()
+                    if wait > 0 and self.clock.wait(self._stop, wait):
                         break
                 ok, frame = cap.read()
-                now, utc = time.monotonic(), time.time()
+                now, utc = self.clock.monotonic(), self.clock.time()
                 if not ok or frame is None:
                     cap.release()
                     if self.kind == "file" and self.config.loop and index > self.first_index:
@@ -247,6 +328,7 @@ class Capture:
                     continue
                 if math.isnan(self.t0):
                     self.t0 = now
+                    index = self._first_number(index, utc)
                 last_good = now
                 pts = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
                 self._put(Stamp(index, now, utc, pts if math.isfinite(pts) else math.nan), frame)
@@ -254,6 +336,23 @@ class Capture:
         finally:
             if cap is not None:
                 cap.release()
+
+    def _first_number(self, index: int, utc: float) -> int:
+        """The first frame's number: after ``resume_after``'s row, the downtime's frames (its
+        length times the frame rate, as an outage's) are skipped, to be yielded as gaps."""
+        if self.resume_after is None:
+            return index
+        last, last_utc = self.resume_after
+        timed = self.kind != "file" or self.config.realtime
+        missing = index - (last + 1)  # numbers the snapshot is ahead of the rows
+        if timed and math.isfinite(last_utc):
+            missing = max(missing, round((utc - last_utc) * self.fps) - 1)
+        self.gap_frames += missing
+        self.first_index = last + 1 + missing  # gap stamps and pacing count from here
+        if missing:
+            log.warning("%s: %d frame(s) since the last row (frame %d) marked as a gap",
+                        self.source, missing, last)  # fmt: skip
+        return self.first_index
 
     def _reopen(self, index: int, lost_at: float) -> tuple[Any, int]:
         """Reopen with backoff until it works or the run ends; (capture or None, next index).
@@ -266,12 +365,12 @@ class Capture:
             cap = self.opener(self.source, self.config.open_timeout_s)
             if cap is not None:
                 self.reconnects += 1
-                missing = max(0, round((time.monotonic() - lost_at) * self.fps) - 1)
+                missing = max(0, round((self.clock.monotonic() - lost_at) * self.fps) - 1)
                 self.gap_frames += missing
                 log.warning("%s: reopened after %.1f s (%d frame(s) marked as a gap)",
-                            self.source, time.monotonic() - lost_at, missing)  # fmt: skip
+                            self.source, self.clock.monotonic() - lost_at, missing)  # fmt: skip
                 return cap, index + missing
-            if self._stop.wait(wait):
+            if self.clock.wait(self._stop, wait):
                 break
             wait = min(longest, wait * 2)
         return None, index
@@ -288,6 +387,7 @@ class Capture:
                 first_waits = not self._delivered
                 if self.config.drop == "newest" or (first_waits and len(self._queue) == 1):
                     self._drop(stamp, frame)
+                    self._cond.notify_all()  # a waiter on the counters (tests)
                     return
                 victim = self._queue[1] if first_waits else self._queue[0]
                 self._queue.remove(victim)
@@ -331,16 +431,18 @@ class Capture:
             self.missing_image = self._images.pop(index, None)
         if st is not None:
             return st
-        t = self.t0 + (index - self.first_index) / self.fps if not math.isnan(self.t0) else time.monotonic()
-        return Stamp(index, t, time.time() - (time.monotonic() - t), gap=True)
+        now = self.clock.monotonic()
+        t = self.t0 + (index - self.first_index) / self.fps if not math.isnan(self.t0) else now
+        return Stamp(index, t, self.clock.time() - (now - t), gap=True)
 
 
 class LiveSource:
     """A :class:`~steptrack.pipeline.FrameSource` over a :class:`Capture` (module doc).
 
-    ``current`` is the stamp of the frame last yielded, for the sinks of the same run.
-    While it is iterated in the main thread, SIGINT and SIGTERM end it after the frame in
-    hand (a second signal interrupts at once).
+    ``current`` is the stamp of the frame last yielded, for the sinks of the same run. A
+    resumed run may yield gap frames before its first captured one (``leading_gaps``).
+    While it is iterated in the main thread, SIGINT, SIGTERM and SIGHUP end it after the
+    frame in hand (a second signal interrupts at once).
     """
 
     def __init__(self, capture: Capture) -> None:
@@ -349,6 +451,7 @@ class LiveSource:
         self.current = Stamp(-1, math.nan, math.nan)
         self.current_image: np.ndarray | None = None  # a dropped frame's kept image
         self.stopped_by: str | None = None
+        self.leading_gaps = True  # pipeline.run: a None frame before the first is a gap
 
     @property
     def fps(self) -> float:
@@ -371,8 +474,7 @@ class LiveSource:
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
         main = threading.current_thread() is threading.main_thread()
-        old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)} \
-            if main else {}  # fmt: skip
+        old = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS} if main else {}
         try:
             if self.capture._thread is None:
                 self.capture.start()
@@ -385,7 +487,7 @@ class LiveSource:
                         yield i, None
                     return
                 stamp, frame = item
-                nxt = stamp.index if nxt is None else nxt
+                nxt = self.capture.start_index if nxt is None else nxt
                 for i in range(nxt, stamp.index):
                     self._skip(i)
                     yield i, None

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import queue
 import signal
 import sys
@@ -34,10 +35,20 @@ from ..io.boxes import BoxSpec
 from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
 from ..pipeline import RunStats, Sink, SteppingTracker
 from ..redact import install_filter, redact, remove_filter
-from .capture import Capture, CaptureConfig, LiveSource
+from .capture import (
+    Capture,
+    CaptureConfig,
+    LiveSource,
+    Opener,
+    Reusing,
+    SourceStopped,
+    open_capture,
+    wait_open,
+)
+from .clock import REAL_CLOCK, Clock
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
-from .segments import SegmentedTracks, recover_partials
+from .segments import SUFFIX, SegmentedTracks, last_row, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .startcheck import StartCheck
 from .status import StatusBoard, StatusServer, parse_serve
@@ -74,6 +85,9 @@ class LiveOptions:
     pcutoff: float | None = None
     quiet: bool = False
     record_video: bool = False  # an MP4 beside each segment, frame k = row frame k
+    wait_for_source: bool = False  # a camera or stream down at start is waited for (resume too)
+    clock: Clock = field(default=REAL_CLOCK, compare=False, repr=False)  # tests: a fake one
+    opener: Opener = field(default=open_capture, compare=False, repr=False)  # tests: fakes
 
 
 @dataclass
@@ -97,15 +111,10 @@ class Live:
     start: StartCheck | None = None  # targets lost at start
 
 
-def _last_frame(paths: Sequence[Path]) -> int:
-    from ..io.tracks_read import read_tracks
-
-    last = -1
-    for p in paths:
-        t = read_tracks(p)
-        if len(t.frames):
-            last = max(last, int(t.frames[-1]))
-    return last
+def _last_frame_of(paths: Sequence[Path]) -> int:
+    """The last frame number in these segments (-1: no row)."""
+    found = last_row(paths)
+    return found[0] if found is not None else -1
 
 
 class Extras:
@@ -187,25 +196,41 @@ def build(options: LiveOptions) -> Live:
     record_path = out / RECORD
     old = read_live_record(out)  # checked by claim_live_folder: a live run's, or none
     # A record without a snapshot is a run that never tracked a frame (its start failed or
-    # was killed): not resumable, and the next start takes it over.
+    # was killed before its first snapshot): a fresh start takes it over, --resume starts
+    # it again from its boxes.
     started = old is not None and (out / STATE_FILE).exists()
-    resuming = o.resume and (started or not (o.boxes or o.auto_targets))
+    resuming = o.resume and (old is not None or not (o.boxes or o.auto_targets))
+    after: tuple[int, float] | None = None  # a resumed run's last row: its gap starts there
+    video_size: tuple[int, int] | None = None
     if resuming:  # (--resume with boxes or --init auto starts afresh when there is no run)
         if old is None:
             raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
-        if not started:
-            raise InputError(f"{out}: its live run never tracked a frame (no {STATE_FILE} "
-                             "to resume from): start it with --boxes, --box or --init auto")
         record = old
-        meta, states = load_state(out / STATE_FILE)
-        stepping = ResumedTracker(tracker, meta, states)
-        ids = [s.target_id for s in states]
-        recovered = recover_partials(out, len(ids), _open_segments(record))
-        first = max(int(meta["frame"]), _last_frame(recovered), int(record.get("last_frame", -1))) + 1
-        boxes = np.zeros((len(ids), 4))
-        record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
-        record["segments"] = sorted({*record.get("segments", []), *(p.name for p in recovered)})
+        if not started:  # killed before its first snapshot: from its boxes again
+            if not record.get("ids") or not record.get("boxes"):
+                raise InputError(f"{out}: its live run never tracked a frame (no {STATE_FILE} "
+                                 "to resume from, no boxes): start it with --boxes, --box or "
+                                 "--init auto")  # fmt: skip
+            meta: dict[str, Any] = {"frame": -1}
+            ids, boxes = list(record["ids"]), np.asarray(record["boxes"], float).reshape(-1, 4)
+        else:
+            meta, states = load_state(out / STATE_FILE)
+            stepping = ResumedTracker(tracker, meta, states)
+            ids = [s.target_id for s in states]
+            boxes = np.zeros((len(ids), 4))
+            video_size = (int(meta["width"]), int(meta["height"]))
+        opened = _open_segments(record)  # listed before their .partial was made: ours only
+        recovered = recover_partials(out, len(ids), opened)
+        # a segment finished (renamed into place) but killed before the record listed it as
+        # finished is still listed as open: its rows count, or their numbers come twice
+        done_open = [n for n in opened if (out / n).is_file()]
+        record["segments"] = sorted({*record.get("segments", []),
+                                     *(p.name for p in recovered), *done_open})
         record["open"] = []  # recovered, or gone
+        # (no row at all: the numbers from 0 up to the snapshot's are gaps)
+        after = last_row([out / n for n in record["segments"]]) or (-1, math.nan)
+        first = max(int(meta["frame"]), after[0], int(record.get("last_frame", -1))) + 1
+        record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
         videos = recover_videos(out)  # a killed run's video temps (--record-video)
         if videos or "videos" in record:
             record["videos"] = [*record.get("videos", []), *videos]
@@ -224,7 +249,7 @@ def build(options: LiveOptions) -> Live:
             kept = sorted({*old.get("segments", []),
                            *(q.name for q in recover_partials(out, len(old.get("ids", [])),
                                                               _open_segments(old)))})
-            first = _last_frame([out / n for n in kept if (out / n).is_file()]) + 1
+            first = _last_frame_of([out / n for n in kept if (out / n).is_file()]) + 1
             log.info("%s: taking over a live run that never tracked a frame", out)
         record = {"record": 1, "steptrack": __version__, "source": redact(o.source),
                   "model": {"name": bundle.name, "path": str(bundle.path)},
@@ -236,7 +261,8 @@ def build(options: LiveOptions) -> Live:
     cfg = o.capture
     if o.record_video and not cfg.keep_dropped:  # dropped frames' images go to the video
         cfg = dataclasses.replace(cfg, keep_dropped=KEEP_DROPPED)
-    capture = Capture(o.source, cfg, first_index=first)
+    capture = Capture(o.source, cfg, opener=o.opener, first_index=first, clock=o.clock,
+                      resume_after=after)  # fmt: skip
     capture.open()  # a source that does not open fails before anything is written
     if o.auto_targets and not resuming:
         from .autostart import auto_boxes
@@ -250,7 +276,7 @@ def build(options: LiveOptions) -> Live:
         ids = [str(i) for i in range(len(boxes))]
         record.update(ids=ids, boxes=boxes.tolist(), init="auto")
     source = LiveSource(capture)
-    clock = FrameClock(source)
+    clock = FrameClock(source, clock=o.clock)
     extras = Extras(bundle, o, redact(o.source)) if (o.dlc or o.slp) else None
     if extras is not None and resuming:  # finished segments whose extras a stop cut short
         for name in record["segments"]:
@@ -295,7 +321,8 @@ def build(options: LiveOptions) -> Live:
     sinks.append(segments)
     recorder = None
     if o.record_video:  # after the segments: it sees a rotation on the segment's first frame
-        recorder = VideoRecorder(segments, source, clock, source.fps, on_finished=video_finished)
+        recorder = VideoRecorder(segments, source, clock, source.fps, on_finished=video_finished,
+                                 size=video_size)  # fmt: skip
         sinks.append(recorder)
         if board is not None:
             board.recorder = recorder
@@ -357,7 +384,7 @@ def _processor_failed(live: Live, out: Path, error: ProcessorError) -> None:
     except Exception as e:  # noqa: BLE001 - the processor's error is the one raised
         if e is not error:
             log.warning("%s", e)
-    last = _last_frame(live.segments.finished)
+    last = _last_frame_of(live.segments.finished)
     if last >= 0:
         live.record["last_frame"] = max(last, int(live.record.get("last_frame", -1)))
     _end_record(live, error)
@@ -449,7 +476,9 @@ def run_live(options: LiveOptions) -> LiveSummary:
     status server bound; only then ``live.json`` written.
 
     Raises:
-        InputError / OutputError: bad options, a source that never opens, a folder in use.
+        InputError / OutputError: bad options, a source that does not open (with
+            ``resume`` or ``wait_for_source``, a camera or stream is waited for: a signal
+            then ends the run with nothing tracked), a folder in use.
         ProcessorError: a processor raised (the segments are finished, live.json says so).
         KeyboardInterrupt: a second Ctrl-C / SIGTERM (the first one ends the run cleanly).
     """
@@ -473,6 +502,7 @@ def _run_live(options: LiveOptions) -> LiveSummary:
     serve = parse_serve(options.serve) if options.serve is not None else None
     out = Path(options.out_dir)
     wrote = False
+    stopped: str | None = None  # a signal while the source was waited for
     with ExitStack() as outer:
         outer.enter_context(_quiet_opencv())
         with _terminate_as_interrupt():
@@ -481,20 +511,37 @@ def _run_live(options: LiveOptions) -> LiveSummary:
                 with ExitStack() as start:
                     start.enter_context(OutputLock(out / "live", subject=f"{out} (a live run)"))
                     check_live_files(out)  # again, under the lock
-                    live = build(options)
-                    try:
-                        if serve is not None and live.board is not None:
-                            server = StatusServer(live.board, *serve)
-                            start.callback(server.stop)
-                        write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
-                    except BaseException:
-                        _discard(live)
-                        raise
-                    wrote = True
-                    stack = start.pop_all()
+                    reuse = None
+                    if options.resume or options.wait_for_source:  # (a service restarts it)
+                        try:
+                            cap = wait_open(options.source, options.capture, options.opener,
+                                            options.clock)  # fmt: skip
+                            reuse = Reusing(cap, options.opener)
+                            options = dataclasses.replace(options, opener=reuse)
+                        except SourceStopped as e:
+                            stopped = e.reason
+                    if stopped is None:
+                        try:
+                            live = build(options)
+                        finally:
+                            if reuse is not None:
+                                reuse.release_unused()
+                        try:
+                            if serve is not None and live.board is not None:
+                                server = StatusServer(live.board, *serve)
+                                start.callback(server.stop)
+                            write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
+                        except BaseException:
+                            _discard(live)
+                            raise
+                        wrote = True
+                        stack = start.pop_all()
             except BaseException:
                 remove_made(made)
                 raise
+            if stopped is not None:  # nothing was written: the folder as it was found
+                remove_made(made)
+                return LiveSummary(RunStats(), {}, (), 0, 0, 0, 0, stopped)
         outer.enter_context(stack)
         try:
             with tqdm(disable=options.quiet, unit="frame", file=sys.stderr, mininterval=1.0,
