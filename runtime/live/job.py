@@ -48,7 +48,7 @@ from .capture import (
 from .clock import REAL_CLOCK, Clock
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
-from .segments import SUFFIX, SegmentedTracks, last_row, recover_partials
+from .segments import SegmentedTracks, last_row, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .startcheck import StartCheck
 from .status import StatusBoard, StatusServer, parse_serve
