@@ -43,9 +43,9 @@ def test_the_downtime_before_a_resume_is_gap_rows(tmp_path, clip, how):
     out, clock = tmp_path / "run", FakeClock()
     first = options(out, clock, clip, boxes=tuple(load_boxes_file(BOXES)),
                     capture=CaptureConfig(max_frames=20, drop="none"),
-                    processors=("tests.live_processors:FailAt",) if how == "failed" else ())
-    if how == "failed":
-        with pytest.raises(RuntimeError, match="on purpose"):
+                    processors=("tests.live_processors:InterruptAt",) if how == "failed" else ())
+    if how == "failed":  # a second Ctrl-C at frame 19: aborted, its .partial left
+        with pytest.raises(KeyboardInterrupt):
             run_live(first)
     else:
         run_live(first)
@@ -86,7 +86,8 @@ def test_a_segment_the_record_missed_still_counts(tmp_path, clip):
     run_live(options(out, clock, clip, resume=True,
                      capture=CaptureConfig(max_frames=15, drop="none")))
     record = json.loads((out / "live.json").read_text())
-    missed = record["segments"].pop()  # as if killed before the record listed it
+    missed = record["segments"].pop()  # as if killed before the record listed it finished:
+    record["open"] = [missed]  # it is still listed open (so before its .partial was made)
     del record["last_frame"]
     (out / "live.json").write_text(json.dumps(record))
     (out / "state.npz").write_bytes(old_state)

@@ -348,11 +348,28 @@ def test_4_a_live_json_without_a_snapshot_is_taken_over(short_clip, one_box, tmp
         p.unlink()
     rec["segments"] = []
     (out / "live.json").write_text(json.dumps(rec))
-    rc = cli.main(live_argv(short_clip, out, "--resume"))
-    assert "never tracked a frame" in one_line(capsys, rc)
-    assert cli.main(live_argv(short_clip, out, boxes=one_box)) == 0
+    assert cli.main(live_argv(short_clip, out, boxes=one_box)) == 0  # a fresh start takes it
     assert (out / "state.npz").is_file()
     assert len(json.loads((out / "live.json").read_text())["segments"]) == 1
+
+
+def test_4_resume_of_a_live_json_without_a_snapshot_starts_from_its_boxes(
+        short_clip, one_box, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli.main(live_argv(short_clip, out, boxes=one_box)) == 0
+    rec = json.loads((out / "live.json").read_text())
+    for p in out.iterdir():  # as a start killed after writing live.json left it
+        p.unlink()
+    rec["segments"] = []
+    (out / "live.json").write_text(json.dumps(rec))
+    assert cli.main(live_argv(short_clip, out, "--resume")) == 0  # (a service restarts it)
+    assert (out / "state.npz").is_file()
+    rec["ids"], rec["boxes"] = [], []  # --init auto killed before it found its targets
+    for p in out.iterdir():
+        p.unlink()
+    (out / "live.json").write_text(json.dumps(rec))
+    rc = cli.main(live_argv(short_clip, out, "--resume"))
+    assert "never tracked a frame" in one_line(capsys, rc)
 
 
 class Gate:
