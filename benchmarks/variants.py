@@ -11,6 +11,7 @@ process so the ratios are comparable on a noisy machine. Needs the [train] extra
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import statistics
 import sys
 import tempfile
@@ -21,7 +22,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 from steptrack.export.network import NetConfig, StepNet
-from steptrack.export.onnx_export import FRAME_OUTPUTS, FrameGraph, MemoryGraph
+from steptrack.export.onnx_export import _export_graphs
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import parser, write_json  # noqa: E402
@@ -44,19 +45,12 @@ VARIANTS: dict[str, dict] = {
 
 
 def export_frame(cfg: NetConfig, path: Path) -> None:
+    """Export ``cfg`` with random weights as the bundle exporter does; its frame graph to ``path``."""
     torch.manual_seed(0)
     net = StepNet(cfg, pretrained=False).eval()
-    mg = MemoryGraph(net)
-    hw, m, d = cfg.feature_size, cfg.num_memory, cfg.d_model
-    with torch.no_grad():
-        cache = mg(torch.randn(1, m, d, hw, hw), torch.rand(1, m, 4, hw, hw),
-                   torch.rand(1, m, hw, hw))
-    crop = torch.randint(0, 255, (1, cfg.crop_size, cfg.crop_size, 3)).float()
-    names = ["crop", *mg.names]
-    torch.onnx.export(FrameGraph(net, mg.names).eval(), (crop, *cache), str(path),
-                      opset_version=17, input_names=names, output_names=FRAME_OUTPUTS,
-                      dynamic_axes={n: {0: "targets"} for n in names + FRAME_OUTPUTS},
-                      dynamo=False, do_constant_folding=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        _export_graphs(net, Path(tmp))
+        shutil.move(Path(tmp) / "frame.onnx", path)
 
 
 def time_graph(path: Path, threads: int, calls: int, targets: int = 1,

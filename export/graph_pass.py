@@ -5,6 +5,8 @@ tracer writes every ``reshape(b, ...)`` as a chain Shape -> Gather -> Unsqueeze 
 Reshape, computed on every call although only the batch (targets) dimension is dynamic;
 :func:`static_reshapes` gives a Reshape whose output shape inference shows as (targets,
 static dims...) the constant shape (-1, static dims...) and drops the chain that fed it.
+The torch.export-based exporter (the default since issue 31) already writes those constant
+shapes; the pass then finds nothing to do and is kept for graphs of the legacy exporter.
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ def static_reshapes(model: onnx.ModelProto) -> tuple[onnx.ModelProto, int]:
     out = onnx.ModelProto()
     out.CopyFrom(model)
     graph = out.graph
+    consts = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
     rewritten = 0
     for node in graph.node:
         if node.op_type != "Reshape" or node.output[0] not in shapes:
@@ -73,9 +76,12 @@ def static_reshapes(model: onnx.ModelProto) -> tuple[onnx.ModelProto, int]:
         if not dims or not isinstance(dims[0], str) or not all(
                 isinstance(d, int) and d > 0 for d in dims[1:]):
             continue
+        shape = np.array([-1, *dims[1:]], dtype=np.int64)
+        old = consts.get(node.input[1])
+        if old is not None and np.array_equal(old, shape):
+            continue  # already the constant shape (the torch.export-based exporter's)
         name = f"{node.name or node.output[0]}_static_shape"
-        graph.initializer.append(numpy_helper.from_array(
-            np.array([-1, *dims[1:]], dtype=np.int64), name))
+        graph.initializer.append(numpy_helper.from_array(shape, name))
         node.input[1] = name
         rewritten += 1
     _prune(graph)

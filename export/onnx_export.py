@@ -43,6 +43,11 @@ log = logging.getLogger(__name__)
 #: Largest |onnxruntime - PyTorch| accepted on any output map (maps are O(1) in size).
 EXPORT_TOLERANCE = 1e-3
 FRAME_OUTPUTS = ["bgm", "kgm", "ltrb", "kom", "feat"]
+MEMORY_INPUTS = ["mem_feat", "mem_bom", "mem_bgm"]
+#: ONNX opsets: the torch.export-based exporter's own (it writes 18 and converts no lower
+#: without failing on Pad), and the legacy exporter's (what v6.1's graphs were written at).
+OPSET = 18
+LEGACY_OPSET = 17
 
 
 class MemoryGraph(nn.Module):
@@ -67,42 +72,92 @@ class FrameGraph(nn.Module):
         return tuple(out[n] for n in FRAME_OUTPUTS)
 
 
-def _export_graphs(net: StepNet, out: Path, opset: int) -> None:
-    with warnings.catch_warnings():
-        # torch notes at every strided Slice that it does not fold it; nothing to act on.
-        warnings.filterwarnings("ignore", message="Constant folding - Only steps=1",
-                                category=UserWarning)
-        _export_both(graph_equivalent(net), out, opset)
+def _export_graphs(net: StepNet, out: Path, opset: int | None = None,
+                   legacy: bool = False) -> None:
+    """Write memory.onnx and frame.onnx for ``net`` (its graph-equivalent copy) into ``out``.
+
+    ``legacy``: torch's TorchScript-based exporter (deprecated since torch 2.9, kept only to
+    re-create bundles exported before the torch.export-based one, such as v6.1's graphs).
+    """
+    fast = graph_equivalent(net)
+    if legacy:
+        _export_both_legacy(fast, out, opset or LEGACY_OPSET)
+    else:
+        _export_both(fast, out, opset or OPSET)
 
 
-def _export_both(net: StepNet, out: Path, opset: int) -> None:
+def _examples(net: StepNet, n: int = 2) -> tuple[MemoryGraph, tuple[torch.Tensor, ...],
+                                                FrameGraph, tuple[torch.Tensor, ...]]:
+    """Both graph modules and example inputs for ``n`` targets (torch.export needs 2 or
+    more: it takes a size-1 dimension for a constant; the legacy tracer used 1)."""
     c = net.cfg
     hw, m, d = c.feature_size, c.num_memory, c.d_model
     mg = MemoryGraph(net).eval()
-    feat = torch.randn(1, m, d, hw, hw)
-    bom = torch.rand(1, m, 4, hw, hw)
-    bgm = torch.rand(1, m, hw, hw)
-    dyn = {n: {0: "targets"} for n in ["mem_feat", "mem_bom", "mem_bgm", *mg.names]}
-    torch.onnx.export(mg, (feat, bom, bgm), str(out / "memory.onnx"), opset_version=opset,
-                      input_names=["mem_feat", "mem_bom", "mem_bgm"], output_names=mg.names,
-                      dynamic_axes=dyn, dynamo=False, do_constant_folding=True)
-    _static_shapes(out / "memory.onnx")
+    mem_args = (torch.randn(n, m, d, hw, hw),
+                torch.rand(n, m, 4, hw, hw), torch.rand(n, m, hw, hw))
     with torch.no_grad():
-        cache = mg(feat, bom, bgm)
+        cache = mg(*mem_args)
     fg = FrameGraph(net, mg.names).eval()
     # Crops arrive as float32 BGR pixel values (resampled in float, see geometry.warp_crop).
-    crop = torch.randint(0, 255, (1, c.crop_size, c.crop_size, 3)).float()
-    names = ["crop", *mg.names]
-    dyn = {n: {0: "targets"} for n in names + FRAME_OUTPUTS}
-    torch.onnx.export(fg, (crop, *cache), str(out / "frame.onnx"), opset_version=opset,
-                      input_names=names, output_names=FRAME_OUTPUTS, dynamic_axes=dyn,
-                      dynamo=False, do_constant_folding=True)
-    _static_shapes(out / "frame.onnx")
+    crop = torch.randint(0, 255, (n, c.crop_size, c.crop_size, 3)).float()
+    return mg, mem_args, fg, (crop, *cache)
 
 
-def _static_shapes(path: Path) -> None:
-    """Rewrite a traced graph in place with :func:`graph_pass.static_reshapes`."""
-    model, n = static_reshapes(onnx.load(str(path)))
+def _export_both(net: StepNet, out: Path, opset: int) -> None:
+    """torch.export-based export (``dynamo=True``): the batch axis of every input and
+    output is the one dynamic dimension, named ``targets``."""
+    mg, mem_args, fg, frame_args = _examples(net)
+    targets = torch.export.Dim("targets")
+    batch = {0: targets}
+    graphs = [
+        ("memory.onnx", mg, mem_args, MEMORY_INPUTS, mg.names, (batch,) * len(mem_args)),
+        # FrameGraph.forward(crop, *cache): the cache tensors are one tuple argument
+        ("frame.onnx", fg, frame_args, ["crop", *mg.names], FRAME_OUTPUTS,
+         (batch, (batch,) * (len(frame_args) - 1))),
+    ]
+    registry_log = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registry_log.level
+    for file, module, args, inputs, outputs, dynamic in graphs:
+        with warnings.catch_warnings():
+            # torch's own notes, nothing to act on: every input's batch axis is one Dim,
+            # and torch.export's pytree uses a deprecated isinstance check of its own
+            warnings.filterwarnings("ignore", message=".*shares the same shape constraints",
+                                    category=UserWarning)
+            warnings.filterwarnings("ignore", message=".*LeafSpec", category=FutureWarning)
+            registry_log.setLevel(logging.ERROR)  # "torchvision is not installed" x4
+            try:
+                program = torch.onnx.export(
+                    module, args, None, input_names=inputs, output_names=outputs,
+                    dynamic_shapes=dynamic, opset_version=opset, dynamo=True, optimize=True,
+                    verbose=False)
+            finally:
+                registry_log.setLevel(level)
+        assert program is not None  # f=None: the program is returned, nothing written
+        _static_shapes(program.model_proto, out / file)
+
+
+def _export_both_legacy(net: StepNet, out: Path, opset: int) -> None:
+    """The TorchScript-based exporter (``dynamo=False``) with ``dynamic_axes``."""
+    mg, mem_args, fg, frame_args = _examples(net, 1)
+    graphs = [
+        ("memory.onnx", mg, mem_args, MEMORY_INPUTS, mg.names),
+        ("frame.onnx", fg, frame_args, ["crop", *mg.names], FRAME_OUTPUTS),
+    ]
+    for file, module, args, inputs, outputs in graphs:
+        dyn = {n: {0: "targets"} for n in [*inputs, *outputs]}
+        with warnings.catch_warnings():
+            # torch notes at every strided Slice that it does not fold it; nothing to act on.
+            warnings.filterwarnings("ignore", message="Constant folding - Only steps=1",
+                                    category=UserWarning)
+            torch.onnx.export(module, args, str(out / file), opset_version=opset,
+                              input_names=inputs, output_names=outputs, dynamic_axes=dyn,
+                              dynamo=False, do_constant_folding=True)
+        _static_shapes(onnx.load(str(out / file)), out / file)
+
+
+def _static_shapes(model: onnx.ModelProto, path: Path) -> None:
+    """Write an exported graph to ``path`` after :func:`graph_pass.static_reshapes`."""
+    model, n = static_reshapes(model)
     onnx.checker.check_model(model)
     onnx.save(model, str(path))
     log.info("%s: %d reshapes made static", path.name, n)
@@ -176,17 +231,19 @@ def _put_in_place(tmp: Path, bundle_dir: Path, replace: bool) -> None:
     shutil.rmtree(aside, ignore_errors=True)
 
 
-def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
+def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int | None = None,
                   name: str | None = None, quiet: bool = False,
                   verify_samples: int = 4, min_update_interval: int = 1,
                   kp_decoder: str = "offset", with_weights: bool = False,
-                  overwrite: bool = False) -> ModelSpec:
+                  overwrite: bool = False, legacy_exporter: bool = False) -> ModelSpec:
     """Export, verify and write a bundle atomically (temp folder, then rename).
 
     ``checkpoint`` may be a run folder (its best.pt). ``with_weights`` also stores the
     compact PyTorch checkpoint as BUNDLE/reference.pt (``train --init-from BUNDLE``).
     ``bundle_dir`` must not exist (or be an empty folder); with ``overwrite`` it may be an
     existing bundle (a folder with model.json), replaced only once the new one is verified.
+    ``opset`` None: the exporter's own (:data:`OPSET`, or :data:`LEGACY_OPSET` with
+    ``legacy_exporter``, the deprecated TorchScript-based exporter; see :func:`_export_graphs`).
 
     Raises:
         OutputError: ``bundle_dir`` exists and may not be replaced (checked first).
@@ -205,7 +262,9 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
         "val_frames": cfg.data.val_frames, "val_every": cfg.data.val_every,
         "steps": int(ckpt["step"]), "checkpoint_sha256_16": sha,
         "exported": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "torch": torch.__version__, "onnx": onnx.__version__, "opset": opset,
+        "torch": torch.__version__, "onnx": onnx.__version__,
+        "opset": opset or (LEGACY_OPSET if legacy_exporter else OPSET),
+        "exporter": "torchscript" if legacy_exporter else "torch.export",
         "config": ckpt["config"],
         **run_provenance(ckpt, cfg, data),
     }
@@ -217,7 +276,7 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int = 17,
     bundle_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=bundle_dir.parent))
     try:
-        _export_graphs(net, tmp, opset)
+        _export_graphs(net, tmp, opset, legacy=legacy_exporter)
         if with_weights:
             torch.save(compact_checkpoint(ckpt), tmp / "reference.pt")
         steps.update(1)

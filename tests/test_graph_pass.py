@@ -71,12 +71,39 @@ class _Heads(nn.Module):
         return (y @ y.transpose(1, 2)).reshape(b, h, w, h * w).sum(-1)
 
 
-def test_static_reshapes_keep_outputs_at_every_batch_size(tmp_path):
-    path = tmp_path / "g.onnx"
-    torch.onnx.export(_Heads(), (torch.randn(1, 3, 4, 5),), str(path), input_names=["x"],
-                      output_names=["y"], dynamic_axes={"x": {0: "n"}, "y": {0: "n"}},
-                      opset_version=17, dynamo=False)
-    before = onnx.load(str(path))
+def _legacy_heads() -> onnx.ModelProto:
+    """_Heads as the legacy TorchScript exporter wrote it: each Reshape's shape computed
+    by Shape -> Gather -> Unsqueeze -> Concat from the input (built by hand, so the test
+    needs no deprecated exporter)."""
+    from onnx import TensorProto, helper
+
+    def const(name, values):
+        return helper.make_tensor(name, TensorProto.INT64, [len(values)], values)
+
+    nodes = [
+        helper.make_node("Shape", ["x"], ["shape"]),
+        helper.make_node("Gather", ["shape", "zero"], ["b"], axis=0),
+        helper.make_node("Unsqueeze", ["b", "axes0"], ["b1"]),
+        helper.make_node("Concat", ["b1", "c_hw"], ["shape1"], axis=0),
+        helper.make_node("Reshape", ["x", "shape1"], ["flat"], name="reshape1"),
+        helper.make_node("Transpose", ["flat"], ["y"], perm=[0, 2, 1]),
+        helper.make_node("Transpose", ["y"], ["yt"], perm=[0, 2, 1]),
+        helper.make_node("MatMul", ["y", "yt"], ["gram"]),
+        helper.make_node("Concat", ["b1", "h_w_hw"], ["shape2"], axis=0),
+        helper.make_node("Reshape", ["gram", "shape2"], ["maps"], name="reshape2"),
+        helper.make_node("ReduceSum", ["maps", "last"], ["out"], keepdims=0),
+    ]
+    inits = [helper.make_tensor("zero", TensorProto.INT64, [], [0]), const("axes0", [0]),
+             const("c_hw", [3, 20]), const("h_w_hw", [4, 5, 20]), const("last", [-1])]
+    graph = helper.make_graph(
+        nodes, "heads", [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 3, 4, 5])],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, ["n", 4, 5])], inits)
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+
+
+def test_static_reshapes_keep_outputs_at_every_batch_size():
+    before = _legacy_heads()
+    onnx.checker.check_model(before)
     after, n = static_reshapes(before)
     onnx.checker.check_model(after)
     assert n == 2
@@ -86,4 +113,20 @@ def test_static_reshapes_keep_outputs_at_every_batch_size(tmp_path):
     b = ort.InferenceSession(after.SerializeToString(), providers=["CPUExecutionProvider"])
     for batch in (1, 2, 5):
         x = np.random.default_rng(batch).normal(size=(batch, 3, 4, 5)).astype(np.float32)
-        np.testing.assert_array_equal(b.run(None, {"x": x})[0], a.run(None, {"x": x})[0])
+        got = b.run(None, {"x": x})[0]
+        np.testing.assert_array_equal(got, a.run(None, {"x": x})[0])
+        np.testing.assert_allclose(got, _Heads()(torch.from_numpy(x)).numpy(),
+                                   rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.filterwarnings("ignore:.*LeafSpec.*:FutureWarning")  # torch.export's own pytree
+def test_torch_export_writes_constant_reshapes():
+    """The torch.export-based exporter already gives batch-only-dynamic Reshapes constant
+    shapes: static_reshapes has nothing left to rewrite in its graphs."""
+    program = torch.onnx.export(_Heads().eval(), (torch.randn(2, 3, 4, 5),), None, input_names=["x"],
+                                output_names=["y"], dynamic_shapes=({0: torch.export.Dim("n")},),
+                                opset_version=18, dynamo=True, verbose=False)
+    model = program.model_proto
+    assert "Shape" not in [node.op_type for node in model.graph.node]
+    after, n = static_reshapes(model)
+    assert n == 0 and len(after.graph.node) == len(model.graph.node)

@@ -166,7 +166,7 @@ def test_own_branch_exports_to_onnx_and_matches_pytorch(tmp_path):
     with torch.no_grad():
         for p in net.fine_blocks.parameters():  # the copy differs from the trunk's blocks
             p.add_(0.2 * torch.randn_like(p))
-    _export_graphs(net, tmp_path, 17)
+    _export_graphs(net, tmp_path)
     batch = _batch(CFG, 2, seed=6)
     cache, ref = _outputs(net, batch)
     sess = ort.InferenceSession(str(tmp_path / "frame.onnx"), providers=["CPUExecutionProvider"])

@@ -24,7 +24,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "checkpoint", metavar="RUN|CHECKPOINT", help="run folder (its best.pt) or a checkpoint .pt"
     )
     parser.add_argument("bundle_dir", help="output bundle folder")
-    parser.add_argument("--opset", type=int, default=17)
+    parser.add_argument(
+        "--opset", type=int, default=None,
+        help="ONNX opset (default: the exporter's, 18; 17 with --legacy-exporter)",
+    )
+    parser.add_argument(
+        "--legacy-exporter",
+        action="store_true",
+        help="torch's TorchScript-based ONNX exporter (deprecated since torch 2.9), only to "
+        "re-create a bundle exported before the torch.export-based default (v6.1's graphs)",
+    )
     parser.add_argument("--name", default=None, help="bundle name (default: the config's name)")
     parser.add_argument(
         "--min-update-interval",
@@ -70,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         kp_decoder=args.kp_decoder,
         with_weights=args.with_weights,
         overwrite=args.overwrite,
+        legacy_exporter=args.legacy_exporter,
     )
     if args.reference:
         import torch  # present: the import above needed it
