@@ -200,8 +200,9 @@ def render_rig(crop: np.ndarray, rig: RigRendering, rng: np.random.Generator) ->
         img = np.clip(x + 0.5, 0, 255).astype(np.uint8)
     if rig.jpeg_quality > 0:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, rig.jpeg_quality])
-        if ok:
-            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
+        if decoded is not None:
+            img = decoded
     if n < s:
         img = cv2.resize(img, (s, s), interpolation=cv2.INTER_LINEAR)
     return img

@@ -88,6 +88,9 @@ class ResNetTrunk(nn.Module):
 
     out_channels = 1024
     fine_channels = 512  # layer2, stride 8
+    layer1: nn.Sequential  # set by name in __init__ (torchvision's state-dict keys)
+    layer2: nn.Sequential
+    layer3: nn.Sequential
 
     def __init__(self, depth: int = 50, weights: str | None = None) -> None:
         super().__init__()
@@ -130,7 +133,11 @@ class ResNetTrunk(nn.Module):
         return fine, x
 
 
-def build_backbone(name: str, weights: str | None = None, pretrained: bool = True) -> nn.Module:
+#: The trunks StepNet builds on (both give stride-8 and stride-16 features).
+Trunk = Lite0Trunk | ResNetTrunk
+
+
+def build_backbone(name: str, weights: str | None = None, pretrained: bool = True) -> Trunk:
     """Backbone by config name: 'lite0', 'resnet50' or 'resnet101'."""
     if name == "lite0":
         return Lite0Trunk(pretrained=pretrained)
@@ -139,7 +146,7 @@ def build_backbone(name: str, weights: str | None = None, pretrained: bool = Tru
     raise ValueError(f"unknown backbone {name!r} (lite0, resnet50, resnet101)")
 
 
-def freeze_backbone(backbone: nn.Module, train_from: int) -> None:
+def freeze_backbone(backbone: Trunk, train_from: int) -> None:
     """Freeze stages before `train_from` and every BatchNorm (kept in eval mode by `train()`)."""
     for i, stage in enumerate(backbone.stages()):
         for p in stage.parameters():

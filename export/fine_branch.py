@@ -9,33 +9,36 @@ box/memory path as it was, so tracking from first-frame boxes is the starting mo
 from __future__ import annotations
 
 import copy
+from typing import TYPE_CHECKING
 
 from torch import nn
 
-from .backbone import Lite0Trunk, freeze_bn, set_frozen_bn_eval
+from .backbone import Lite0Trunk, Trunk, freeze_bn, set_frozen_bn_eval
+
+if TYPE_CHECKING:  # network imports this module
+    from .network import StepNet
 
 #: Top-level StepNet modules that only the keypoint outputs (kgm, kom) depend on.
 KEYPOINT_MODULES = ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc",
                     "omra_t1", "omra_t2", "omra_out")
 
 
-def own_fine_blocks(backbone: nn.Module) -> nn.Sequential:
+def own_fine_blocks(backbone: Trunk) -> nn.Sequential:
     """Copy the trunk's stride-8 blocks and move its keypoint tap to their input.
 
     The copy starts equal to the trunk's blocks, so the network's outputs are unchanged
     until the copy is trained. BatchNorm stays frozen, as in the trunk.
     """
-    first = getattr(backbone, "fine_first", None)
-    if first is None:
+    if not isinstance(backbone, Lite0Trunk):  # the one trunk with fine_first
         raise ValueError("kp_trunk = 'own' needs the lite0 backbone")
-    last = backbone.fine_block
+    first, last = backbone.fine_first, backbone.fine_block
     blocks = nn.Sequential(*copy.deepcopy(list(backbone.blocks[first:last + 1])))
     backbone.fine_block = first - 1  # the trunk now hands over block first-1's output
     freeze_bn(blocks)
     return blocks
 
 
-def freeze_box_path(net: nn.Module) -> int:
+def freeze_box_path(net: StepNet) -> int:
     """Train the keypoint branch only: every other parameter frozen, its BatchNorm kept in
     eval mode by ``StepNet.train``. Returns the number of trainable parameters."""
     net.keypoints_only = True
@@ -47,7 +50,7 @@ def freeze_box_path(net: nn.Module) -> int:
     return sum(p.numel() for p in net.parameters() if p.requires_grad)
 
 
-def keep_frozen_in_eval(net: nn.Module) -> None:
+def keep_frozen_in_eval(net: StepNet) -> None:
     """After ``train()``: frozen modules keep their BatchNorm statistics (eval mode)."""
     if net.fine_blocks is not None:
         set_frozen_bn_eval(net.fine_blocks)

@@ -55,7 +55,9 @@ def _nearest(kps: np.ndarray) -> float:
 def probe_geometry(data: PoseData, pad_frac: float = 0.1, min_pad_px: float = 8.0,
                    max_instances: int = 4000) -> GeometryProbe:
     """Measure the labels and choose the crop geometry by the rule in the module docstring."""
-    sides, nearest, tracks = [], [], {}
+    sides: list[float] = []
+    nearest: list[float] = []
+    tracks: dict[tuple[str, str], list[tuple[int, np.ndarray]]] = {}
     frames = data.frames
     step = max(1, sum(len(f.instances) for f in frames) // max_instances)
     n = 0

@@ -12,6 +12,7 @@ shapes; the pass then finds nothing to do and is kept for graphs of the legacy e
 from __future__ import annotations
 
 import copy
+from typing import TypeVar
 
 import numpy as np
 import onnx
@@ -19,8 +20,10 @@ import torch
 from onnx import numpy_helper
 from torch import nn
 
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
-def graph_equivalent(net: nn.Module) -> nn.Module:
+
+def graph_equivalent(net: ModuleT) -> ModuleT:
     """A copy of ``net`` to trace, each stride-1 ConvTranspose2d replaced by the Conv2d that
     computes the same thing: onnxruntime ran GMSP's 3x3 one in about half the time as Conv."""
     net = copy.deepcopy(net).eval()
@@ -36,16 +39,17 @@ def graph_equivalent(net: nn.Module) -> nn.Module:
 def _conv_for_transpose(t: nn.ConvTranspose2d) -> nn.Conv2d | None:
     """The Conv2d equal to a stride-1 ConvTranspose2d: kernel transposed and flipped,
     padding k - 1 - p. None for any other kind (strided, grouped, dilated)."""
-    if not (t.stride == (1, 1) and t.groups == 1 and t.dilation == (1, 1)
-            and t.output_padding == (0, 0)
-            and all(p <= k - 1 for k, p in zip(t.kernel_size, t.padding))):
+    if isinstance(t.padding, str) or len(t.kernel_size) != 2:  # typed so; never for 2-D
         return None
-    pad = tuple(k - 1 - p for k, p in zip(t.kernel_size, t.padding))
-    conv = nn.Conv2d(t.in_channels, t.out_channels, t.kernel_size, padding=pad,
-                     bias=t.bias is not None)
+    (kh, kw), (ph, pw) = t.kernel_size, t.padding
+    if not (t.stride == (1, 1) and t.groups == 1 and t.dilation == (1, 1)
+            and t.output_padding == (0, 0) and ph <= kh - 1 and pw <= kw - 1):
+        return None
+    conv = nn.Conv2d(t.in_channels, t.out_channels, (kh, kw),
+                     padding=(kh - 1 - ph, kw - 1 - pw), bias=t.bias is not None)
     with torch.no_grad():
         conv.weight.copy_(t.weight.transpose(0, 1).flip(2, 3))
-        if t.bias is not None:
+        if t.bias is not None and conv.bias is not None:
             conv.bias.copy_(t.bias)
     return conv.eval()
 

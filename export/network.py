@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -98,8 +99,17 @@ def _attend(z: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return (w @ z.flatten(2)).reshape(w.shape[0], w.shape[1], z.shape[2], z.shape[3])
 
 
+def _conv_params(head: nn.Sequential, i: int = -1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weight and bias of the conv at ``head[i]`` (typed: a Sequential yields plain Modules)."""
+    conv = head[i]
+    assert isinstance(conv, nn.Conv2d) and conv.bias is not None
+    return conv.weight, conv.bias
+
+
 class StepNet(nn.Module):
     """STEP: memory of past frames -> target-model weights -> box + keypoints on the test frame."""
+
+    pos: torch.Tensor  # the sine position encoding, a non-persistent buffer
 
     def __init__(self, cfg: NetConfig, pretrained: bool = True) -> None:
         super().__init__()
@@ -165,14 +175,22 @@ class StepNet(nn.Module):
                 nn.BatchNorm2d(d),
             )
         with torch.no_grad():  # start LTRB near a quarter of the crop, offsets near zero
-            self.box_reg[-1].bias.fill_(math.log(0.25))
-            self.box_reg[-1].weight.mul_(0.1)
-            self.omra_out[-1].weight.mul_(0.1)
-            self.omra_out[-1].bias.zero_()
+            box_w, box_b = _conv_params(self.box_reg)
+            box_b.fill_(math.log(0.25))
+            box_w.mul_(0.1)
+            kom_w, kom_b = _conv_params(self.omra_out)
+            kom_w.mul_(0.1)
+            kom_b.zero_()
             if cfg.fine:
-                self.lateral[1].weight.zero_()
+                bn = self.lateral[1]
+                assert isinstance(bn, nn.BatchNorm2d)
+                bn.weight.zero_()
 
     # ----------------------------------------------------------------- pieces
+    def _encoder_layers(self) -> list[EncoderLayer]:
+        """The encoder's layers, typed (a ModuleList yields plain Modules; all are these)."""
+        return cast(list[EncoderLayer], list(self.encoder))
+
     def train(self, mode: bool = True) -> StepNet:
         super().train(mode)
         set_frozen_bn_eval(self.backbone)
@@ -245,6 +263,8 @@ class StepNet(nn.Module):
             zk = F.interpolate(z, size=(n, n), mode="bilinear", align_corners=False)
             zk = zk + self.lateral(fine)
             same = self.cfg.feature_size * self.cfg.gmsp_upsample == n  # static, for tracing
+            if test_full is None:
+                raise ValueError("the fine branch needs the full-resolution GMSP maps")
             kmaps = test_full if same else F.interpolate(
                 test_full, size=(n, n), mode="bilinear", align_corners=False)
             att_k = _attend(zk, w[:, 2:] * scale)
@@ -292,7 +312,7 @@ class StepNet(nn.Module):
             mem_out, test_tok = self._joint_encode(mem_tok, test_tok, pos_m, pos_t)
         else:
             mem_out = mem_tok
-            for layer in self.encoder:
+            for layer in self._encoder_layers():
                 k, v = layer.memory_kv(mem_out, pos_m)
                 test_tok = layer.forward_test(test_tok, pos_t, k, v)
                 mem_out = layer.forward_memory(mem_out, pos_m, (k, v))
@@ -305,7 +325,7 @@ class StepNet(nn.Module):
         tm = mem_tok.shape[1]
         x = torch.cat([mem_tok, test_tok], dim=1)
         pos = torch.cat([pos_m, pos_t], dim=1)
-        for layer in self.encoder:
+        for layer in self._encoder_layers():
             x = layer.forward_full(x, pos, mask)
         return x[:, :tm], x[:, tm:]
 
@@ -341,7 +361,7 @@ class StepNet(nn.Module):
             return {"mem_tok": mem_tok}
         pos_m, _ = self._pos(m)
         ks, vs = [], []
-        for layer in self.encoder:
+        for layer in self._encoder_layers():
             k, v = layer.memory_kv(mem_tok, pos_m)
             ks.append(k)
             vs.append(v)
@@ -363,7 +383,7 @@ class StepNet(nn.Module):
             mem_out, test_tok = self._joint_encode(cache["mem_tok"], test_tok, pos_m, pos_t)
             w = self.predict_weights(mem_out, pos_m)
         else:
-            for i, layer in enumerate(self.encoder):
+            for i, layer in enumerate(self._encoder_layers()):
                 test_tok = layer.forward_test(test_tok, pos_t, cache["mem_k"][:, i],
                                               cache["mem_v"][:, i])
             w = cache["weights"]

@@ -56,8 +56,8 @@ def calibration_feeds(bundle_dir: Path, labels: str, frames: tuple[int, int] | N
     cfg = _SC()
     while len(feeds) < max_calls:
         start = lfs[int(rng.integers(len(lfs)))]
-        boxes = [xyxy_to_xywh(instance_box(i, cfg)) for i in start.instances]
-        boxes = np.array([b for b in boxes if np.all(np.isfinite(b))])
+        found = [xyxy_to_xywh(instance_box(i, cfg)) for i in start.instances]
+        boxes = np.array([b for b in found if np.all(np.isfinite(b))])
         if not len(boxes):
             continue
         tr.init(store.get(start.source, start.frame_index), boxes)
@@ -141,7 +141,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="quantise every Conv/MatMul/Gemm, or the backbone convolutions only")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
-    fr = tuple(int(v) for v in a.frames.split(":")) if a.frames else None
+    fr = None
+    if a.frames:
+        first, last = (int(v) for v in a.frames.split(":"))
+        fr = (first, last)
     quantize_bundle(Path(a.bundle_dir), a.labels, fr, a.calls, a.quiet, a.skip_every, a.scope)
     return 0
 

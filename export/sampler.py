@@ -376,7 +376,8 @@ class SequenceSampler:
         views = self._augment(views, rng)
         draw = draw_combined_rig if cfg.rig_combined else draw_rig
         rig = draw(rng, cfg.rig_prob, cfg.rig_min_scale)
-        out_mem = {"crops": [], "box": [], "bom": [], "bgm": [], "kgmsp": []}
+        out_mem: dict[str, list[np.ndarray]] = {
+            "crops": [], "box": [], "bom": [], "bgm": [], "kgmsp": []}
         for n, v in enumerate(views):
             raw = self.store.get_raw(v.frame.source, v.frame.frame_index)
             border = self.store.mean_color(v.frame.source, v.frame.frame_index)

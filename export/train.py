@@ -109,7 +109,7 @@ def build_samplers(cfg: TrainConfig, split: Split | None = None, data: PoseData 
 # ------------------------------------------------------------------ validation
 @torch.no_grad()
 def evaluate(net: StepNet, batches: list[dict], device, sigmas: np.ndarray,
-             weights: LossWeights) -> dict[str, float]:
+             weights: LossWeights) -> dict[str, Any]:
     """PDJ@0.05, OKS and IoU of decoded test-frame predictions (crop space) on fixed samples."""
     net.eval()
     bf16, net.bf16_backbone = net.bf16_backbone, False  # validate as exported: fp32
