@@ -11,6 +11,12 @@ import onnxruntime as ort
 from .bundle import Bundle
 from .errors import BundleError
 
+#: onnxruntime graph rewrites left off: SkipLayerNormFusion fuses the residual Add + bias Add +
+#: LayerNormalization of the torch.export-based graphs (issue 31) into SkipLayerNormalization,
+#: which ran the flies memory graph 5-8% and the frame graph 0-2% slower on this 2-core AMD
+#: EPYC (CPU time, alternating sessions); the legacy graphs never matched the pattern.
+DISABLED_OPTIMIZERS = ["SkipLayerNormFusion"]
+
 
 def default_threads() -> int:
     """Physical-ish core count; onnxruntime's default can oversubscribe small machines."""
@@ -31,7 +37,8 @@ class Graph:
         # them from the other (and from decoding); measured faster on 2 cores without.
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
-            self.sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+            self.sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"],
+                                             disabled_optimizers=DISABLED_OPTIMIZERS)
         except Exception as e:  # onnxruntime raises its own untyped errors for bad files
             raise BundleError(f"{path} is not a loadable ONNX graph: {str(e).splitlines()[0]}") from None
         self.inputs = {i.name: i for i in self.sess.get_inputs()}
