@@ -130,3 +130,49 @@ def test_torch_export_writes_constant_reshapes():
     assert "Shape" not in [node.op_type for node in model.graph.node]
     after, n = static_reshapes(model)
     assert n == 0 and len(after.graph.node) == len(model.graph.node)
+
+
+def _small_net() -> StepNet:
+    cfg = NetConfig(num_keypoints=3, crop_size=64, stride=16, kp_stride=8, d_model=32,
+                    num_heads=4, num_layers=1, ffn_dim=64, tower_width=16, omra_map_width=8,
+                    gmsp_width=16, gmsp_upsample=2)
+    torch.manual_seed(0)
+    return _energize(StepNet(cfg, pretrained=False)).eval()
+
+
+@pytest.mark.parametrize("legacy", [False, True], ids=["torch.export", "legacy"])
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # only the legacy exporter warns
+def test_both_exporters_write_the_bundle_graphs(tmp_path, legacy):
+    """Both graphs, from either exporter: the bundle's input and output names, the batch
+    (targets) axis dynamic, outputs equal to PyTorch at 1 and 3 targets."""
+    from steptrack.export.onnx_export import FRAME_OUTPUTS, MEMORY_INPUTS, _export_graphs
+
+    net = _small_net()
+    _export_graphs(net, tmp_path, legacy=legacy)
+    mem = ort.InferenceSession(str(tmp_path / "memory.onnx"), providers=["CPUExecutionProvider"])
+    frame = ort.InferenceSession(str(tmp_path / "frame.onnx"), providers=["CPUExecutionProvider"])
+    cache_names = ["mem_k", "mem_v", "weights"]
+    assert [i.name for i in mem.get_inputs()] == MEMORY_INPUTS
+    assert [o.name for o in mem.get_outputs()] == cache_names
+    assert [i.name for i in frame.get_inputs()] == ["crop", *cache_names]
+    assert [o.name for o in frame.get_outputs()] == FRAME_OUTPUTS
+    for v in [*mem.get_inputs(), *mem.get_outputs(), *frame.get_inputs(), *frame.get_outputs()]:
+        assert v.shape[0] == "targets" and all(isinstance(d, int) for d in v.shape[1:]), v
+    for b in (1, 3):
+        g = torch.Generator().manual_seed(b)
+        feat = torch.randn(b, 2, 32, 4, 4, generator=g)
+        bom, bgm = torch.rand(b, 2, 4, 4, 4, generator=g), torch.rand(b, 2, 4, 4, generator=g)
+        crop = torch.randint(0, 255, (b, 64, 64, 3), generator=g).float()
+        with torch.no_grad():
+            cache = net.memory_forward(feat, bom, bgm)
+            ref = net.frame_forward(crop, **cache)
+        got_c = mem.run(None, {"mem_feat": feat.numpy(), "mem_bom": bom.numpy(),
+                               "mem_bgm": bgm.numpy()})
+        for name, got in zip(cache_names, got_c):
+            np.testing.assert_allclose(got, cache[name].numpy(), atol=1e-4, rtol=1e-4,
+                                       err_msg=name)
+        got_f = frame.run(None, {"crop": crop.numpy(), **{k: v.numpy() for k, v in cache.items()}})
+        for name, got in zip(FRAME_OUTPUTS, got_f):
+            r = ref[name].numpy()
+            np.testing.assert_allclose(got, r, atol=1e-4 * max(1.0, np.abs(r).max()), rtol=0,
+                                       err_msg=name)
