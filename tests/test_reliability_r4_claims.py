@@ -534,7 +534,7 @@ def test_14_opencv_prints_nothing_of_its_own_on_a_failed_open(tmp_path, capfd):
 
 
 def test_a_url_password_is_never_printed(tmp_path, capfd):
-    from steptrack.redact import redact
+    from steptrack.io.redact import redact
 
     assert redact("rtsp://admin:hunter2@cam:554/s x") == "rtsp://***:***@cam:554/s x"
     assert redact("http://host/a@b") == "http://host/a@b"

@@ -14,7 +14,7 @@ import sys
 
 from .. import __version__
 from ..errors import StepError
-from ..redact import RedactFilter, redact
+from ..io.redact import RedactFilter, redact
 
 # subcommand -> (module in steptrack.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

@@ -33,8 +33,8 @@ from ..errors import InputError, ProcessorError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
+from ..io.redact import install_filter, redact, remove_filter
 from ..pipeline import RunStats, Sink, SteppingTracker
-from ..redact import install_filter, redact, remove_filter
 from .capture import (
     Capture,
     CaptureConfig,
@@ -469,7 +469,7 @@ def _discard(live: Live) -> None:
 def run_live(options: LiveOptions) -> LiveSummary:
     """Run ``steptrack live``: lock the folder, build, track until the end, finish the sinks.
 
-    The source's credentials never reach the log or an error message (:mod:`steptrack.redact`).
+    The source's credentials never reach the log or an error message (:mod:`steptrack.io.redact`).
     Start-up order (a start that fails, or is stopped, leaves the folder as it found it):
     the options' bounds and ``--serve`` address; the folder claimed (made when missing);
     its lock; its ``live.json`` / ``state.npz`` checked; the model, source and sinks; the

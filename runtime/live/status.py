@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.overlay import draw_frame
-from ..redact import redact
+from ..io.redact import redact
 from ..results import FrameResult
 from .publish import state_of
 from .timing import FrameClock
