@@ -19,11 +19,11 @@ import numpy as np
 import steptrack
 from _common import FLY_SLP, FLY_VIDEO, parser, write_json
 from steptrack.analysis.metrics import keypoint_distances, pdj_hits
-from steptrack.bundle import Bundle
 from steptrack.encoding import KP_DECODERS
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
-from steptrack.io.labels import read_labels
-from steptrack.tracker import Tracker
+from steptrack.labels.readers import read_labels
+from steptrack.model.bundle import Bundle
+from steptrack.tracking.tracker import Tracker
 
 
 def with_decoder(bundle: Bundle, kp_decoder: str) -> Bundle:

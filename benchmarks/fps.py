@@ -47,7 +47,7 @@ import cv2
 import numpy as np
 import steptrack
 from _common import ROOT, cpu_model, machine, parse_boxes, parser, write_json
-from steptrack.tracker import Tracker, TrackerConfig
+from steptrack.tracking.tracker import Tracker, TrackerConfig
 
 VARIANTS = ("cached", "full")
 
@@ -244,7 +244,7 @@ def paired_passes(bundle, frames, boxes, args) -> tuple[list[float], list[float]
 
 def reacquire_costs(bundle, frames, boxes, args) -> dict:
     """Re-acquisition on vs off where nobody is lost, and the cost of a lost frame."""
-    from steptrack.reacquire import sweep_frames
+    from steptrack.tracking.reacquire import sweep_frames
 
     on, off, trace = paired_passes(bundle, frames, boxes, args)
     steps = len(frames) - 1
@@ -318,7 +318,7 @@ def graph_flops_or_none(bundle, precision: str) -> dict | None:
 
 def bench_precision(bundle, sections, native, args) -> dict:
     """The sections for one precision, each printed as soon as it is measured."""
-    from steptrack.session import load_runner
+    from steptrack.model.session import load_runner
 
     tag = f"[{args.prec}]"
     runner = load_runner(bundle, threads=args.threads, precision=args.prec)
@@ -403,7 +403,7 @@ def clip_boxes(args) -> tuple[np.ndarray, str]:
         return parse_boxes(args.box), "--box"
     if args.boxes:
         return np.stack([s.box for s in load_boxes_file(args.boxes)]), shown(args.boxes)
-    from steptrack.autoinit import find_targets
+    from steptrack.autoinit.targets import find_targets
 
     return (np.asarray(find_targets(args.video_path, args.animals, init_frame=args.start_frame)),
             f"{args.animals} animals found by steptrack.autoinit")

@@ -5,7 +5,7 @@
 
 Op profile: onnxruntime's own profiler over ``--calls`` frame-graph calls, node times summed
 by op type (share of the total) and the ten slowest nodes. Session options: the shipped
-settings (runtime/session.py) against one change each, every variant called in turn on the
+settings (runtime/model/session.py) against one change each, every variant called in turn on the
 same inputs (round robin, so a shared machine's load hits all alike); medians of ms per call
 and their ratio to the shipped settings.
 """
@@ -29,7 +29,7 @@ ALL = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
 
 
 def options(threads: int, **change) -> ort.SessionOptions:
-    """The shipped session options (runtime/session.py Graph), with ``change`` applied."""
+    """The shipped session options (runtime/model/session.py Graph), with ``change`` applied."""
     o = ort.SessionOptions()
     o.intra_op_num_threads = change.get("n_threads", threads)
     o.inter_op_num_threads = 1

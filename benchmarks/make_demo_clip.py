@@ -22,7 +22,7 @@ import steptrack
 from _common import FLY_SLP, FLY_VIDEO, ROOT, parser
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
 from steptrack.io.atomic import write_text
-from steptrack.io.labels import read_labels
+from steptrack.labels.readers import read_labels
 
 CLIP, BOXES = "demo_flies.mp4", "demo_flies_boxes.json"
 

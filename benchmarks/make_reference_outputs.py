@@ -103,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=OUT)
     a = p.parse_args(argv)
     import torch
-    from steptrack.tracker import Tracker
+    from steptrack.tracking.tracker import Tracker
 
     frames, boxes = read_sequence(a.start, a.frames)
     out = track(Tracker(runner=torch_runner(a.checkpoint, a.threads)), frames, boxes)

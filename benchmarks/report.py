@@ -26,9 +26,9 @@ from steptrack.analysis.evaluation import evaluate_files
 from steptrack.analysis.report import format_table, write_json
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
 from steptrack.io.atomic import write_text
-from steptrack.io.labels import PoseData, read_labels
 from steptrack.io.tracks import TracksWriter
-from steptrack.tracker import Tracker
+from steptrack.labels.readers import PoseData, read_labels
+from steptrack.tracking.tracker import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -102,7 +102,7 @@ def flies(bundle, precision: str, out: Path) -> dict:
 
 
 def openfield(bundle, precision: str, out: Path, work: Path) -> dict:
-    from steptrack.export.frames import FrameStore
+    from steptrack.export.frame_cache import FrameStore
     from steptrack.export.synthetic import write_synthetic_sequences
 
     data = read_labels(OPENFIELD_CSV)

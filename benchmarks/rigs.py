@@ -28,8 +28,8 @@ import steptrack
 from steptrack.analysis.evaluation import evaluate_arrays
 from steptrack.geometry import xyxy_to_xywh
 from steptrack.io.atomic import write_text
-from steptrack.rescale import rescale_box, rescale_points
-from steptrack.tracker import Tracker, TrackerConfig
+from steptrack.tracking.rescale import rescale_box, rescale_points
+from steptrack.tracking.tracker import Tracker, TrackerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import FLY_VIDEO, ROOT, machine, parser, write_json  # noqa: E402
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
     p.add_argument("--doc", default=None, metavar="PAGE",
                    help="also write the table into this Markdown page (docs/rigs.md)")
     p.add_argument("--no-drift-rule", action="store_true",
-                   help="track without the drift rule (steptrack.drift), for comparison")
+                   help="track without the drift rule (steptrack.tracking.drift), for comparison")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--merge", nargs="+", default=None, metavar="JSON",
                    help="track nothing: join these runs' JSON files into --json (and --doc)")

@@ -11,7 +11,7 @@ is rendered again; the clean rendering is read from the source video itself.
 
 Labels follow the frames: a point x in source pixels is ``(x + 0.5) * s - 0.5`` in a
 rendering of scale ``s`` (pixel centres of an area resize), boxes likewise
-(:func:`steptrack.rescale.rescale_points` / ``rescale_box``).
+(:func:`steptrack.tracking.rescale.rescale_points` / ``rescale_box``).
 """
 
 from __future__ import annotations

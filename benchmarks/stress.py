@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import steptrack
 from steptrack.geometry import box_iou, xyxy_to_xywh
-from steptrack.tracker import Tracker, TrackerConfig
+from steptrack.tracking.tracker import Tracker, TrackerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import FLY_VIDEO, parser, write_json  # noqa: E402
@@ -51,8 +51,9 @@ class FrameProposer:
     """Blob proposals on a rendered clip: a scene learned from the clip's own frames."""
 
     def __init__(self, frames: list[np.ndarray]) -> None:
-        from steptrack import autoinit, background
-        from steptrack.proposals import BlobProposer
+        from steptrack.autoinit import background
+        from steptrack.autoinit import targets as autoinit
+        from steptrack.autoinit.proposals import BlobProposer
 
         idx = np.linspace(0, len(frames) - 1, min(60, len(frames))).round().astype(int)
         stack = np.stack([background.to_gray(frames[i]) for i in idx])

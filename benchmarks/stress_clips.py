@@ -58,7 +58,7 @@ class Clip:
 
 def load_keypoints(slp: Path = FLY_SLP) -> np.ndarray:
     """(F, 2, K, 2) label keypoints of the two flies, tracks in sorted order."""
-    from steptrack.io.labels import read_labels
+    from steptrack.labels.readers import read_labels
 
     data = read_labels(slp)
     tracks = sorted({i.track for lf in data.frames for i in lf.instances if i.track})

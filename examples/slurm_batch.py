@@ -22,8 +22,8 @@ from pathlib import Path
 
 import dask
 from dask_jobqueue import SLURMCluster
-from steptrack.batch.manifest import Entry, load_entries
 from steptrack.batch.run import BatchOptions, run_batch
+from steptrack.batch.videos import Entry, load_entries
 
 
 def main() -> int:

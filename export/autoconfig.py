@@ -10,7 +10,7 @@ COCO keypoint JSON):
 * crop geometry (search area factor, crop size, keypoint stride) by
   :func:`steptrack.export.geometry_probe.probe_geometry`;
 * left/right flips when the keypoint names have left/right pairs;
-* the train/test split (:mod:`steptrack.io.split`): DeepLabCut's ``TrainingFraction`` when
+* the train/test split (:mod:`steptrack.labels.split`): DeepLabCut's ``TrainingFraction`` when
   the project's ``config.yaml`` has one; per video by frame range (first 80% of the
   labelled frames train) for video labels; else a seeded 90/10 shuffle by image;
 * the DLC ``pcutoff`` (recorded in the exported bundle).
@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 from steptrack.errors import ConfigError
-from steptrack.io.dlc_labels import DlcProject, find_dlc_config, read_dlc_project
-from steptrack.io.labels import PoseData, read_labels
-from steptrack.io.split import IMAGE_FRACTION, VIDEO_FRACTION, Split, make_split, source_names
+from steptrack.labels.dlc_labels import DlcProject, find_dlc_config, read_dlc_project
+from steptrack.labels.readers import PoseData, read_labels
+from steptrack.labels.split import IMAGE_FRACTION, VIDEO_FRACTION, Split, make_split, source_names
 
 from .augment import infer_flip_pairs
 from .config import TrainConfig, _spread_geometry, config_from_dict, merge_dicts

@@ -9,14 +9,10 @@ box/memory path as it was, so tracking from first-frame boxes is the starting mo
 from __future__ import annotations
 
 import copy
-from typing import TYPE_CHECKING
 
 from torch import nn
 
 from .backbone import Lite0Trunk, Trunk, freeze_bn, set_frozen_bn_eval
-
-if TYPE_CHECKING:  # network imports this module
-    from .network import StepNet
 
 #: Top-level StepNet modules that only the keypoint outputs (kgm, kom) depend on.
 KEYPOINT_MODULES = ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc",
@@ -38,23 +34,25 @@ def own_fine_blocks(backbone: Trunk) -> nn.Sequential:
     return blocks
 
 
-def freeze_box_path(net: StepNet) -> int:
-    """Train the keypoint branch only: every other parameter frozen, its BatchNorm kept in
+def freeze_box_path(net: nn.Module) -> int:
+    """Of a StepNet (typed as a Module: network imports this module): train the keypoint branch only: every other parameter frozen, its BatchNorm kept in
     eval mode by ``StepNet.train``. Returns the number of trainable parameters."""
-    net.keypoints_only = True
+    net.keypoints_only = True  # type: ignore[assignment]  # StepNet's flag (not a Module)
     for name, p in net.named_parameters():
         p.requires_grad_(name.split(".")[0] in KEYPOINT_MODULES)
-    if net.fine_blocks is not None:
-        freeze_bn(net.fine_blocks)
+    blocks = getattr(net, "fine_blocks", None)
+    if blocks is not None:
+        freeze_bn(blocks)
     net.train(net.training)
     return sum(p.numel() for p in net.parameters() if p.requires_grad)
 
 
-def keep_frozen_in_eval(net: StepNet) -> None:
+def keep_frozen_in_eval(net: nn.Module) -> None:
     """After ``train()``: frozen modules keep their BatchNorm statistics (eval mode)."""
-    if net.fine_blocks is not None:
-        set_frozen_bn_eval(net.fine_blocks)
-    if net.keypoints_only:
+    blocks = getattr(net, "fine_blocks", None)
+    if blocks is not None:
+        set_frozen_bn_eval(blocks)
+    if getattr(net, "keypoints_only", False):
         for name, child in net.named_children():
             if name not in KEYPOINT_MODULES:
                 child.eval()

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from steptrack.geometry import box_from_keypoints
-from steptrack.io.labels import PoseData
+from steptrack.labels.readers import PoseData
 
 
 @dataclass(frozen=True)

@@ -84,11 +84,11 @@ def resolve_init_source(value: str) -> Path:
             if (p / name).is_file():
                 return p / name
         if (p / "model.json").is_file():
-            from steptrack.spec import ModelSpec
+            from steptrack.model.spec import ModelSpec
 
             return bundle_reference(p, ModelSpec.load(p / "model.json"))
         raise ConfigError(f"--init-from {value}: folder has no best.pt, checkpoint.pt or model.json")
-    from steptrack import bundle as bundles
+    from steptrack.model import bundle as bundles
 
     try:
         b = bundles.load(value)

@@ -22,7 +22,7 @@ import onnx
 import torch
 from steptrack.errors import StepError
 from steptrack.io.outputs import BUNDLE, check_special, claim_output
-from steptrack.spec import CropGeometry, ModelSpec
+from steptrack.model.spec import CropGeometry, ModelSpec
 from torch import nn
 from tqdm import tqdm
 
@@ -165,8 +165,8 @@ def _static_shapes(model: onnx.ModelProto, path: Path) -> None:
 
 def verify(bundle_dir: Path, net: StepNet, spec: ModelSpec, samples: list[dict]) -> dict[str, Any]:
     """onnx.checker + onnxruntime vs PyTorch on the given samples' crops (2 targets batched)."""
-    from steptrack.bundle import Bundle
-    from steptrack.session import OrtRunner
+    from steptrack.model.bundle import Bundle
+    from steptrack.model.session import OrtRunner
 
     from .reference import TorchRunner
 

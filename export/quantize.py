@@ -16,15 +16,15 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from steptrack.bundle import load
 from steptrack.geometry import xyxy_to_xywh
 from steptrack.io.atomic import write_text
-from steptrack.io.labels import read_labels
-from steptrack.spec import ModelSpec
-from steptrack.tracker import Tracker
+from steptrack.labels.readers import read_labels
+from steptrack.model.bundle import load
+from steptrack.model.spec import ModelSpec
+from steptrack.tracking.tracker import Tracker
 from tqdm import tqdm
 
-from .frames import FrameStore
+from .frame_cache import FrameStore
 from .sampler import SamplerConfig as _SC
 from .sampler import instance_box
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from steptrack.spec import ModelSpec
+from steptrack.model.spec import ModelSpec
 
 from .network import StepNet
 

@@ -3,7 +3,7 @@
 Pure NumPy + OpenCV. :class:`SequenceSampler` draws either natural samples (video frames
 of one track) or synthetic ones (one image moved by a smooth random similarity path,
 :func:`steptrack.trajectory.similarity_trajectory`), with pytracking-style centre/scale
-jitter of the crops; frames come from a :class:`~steptrack.export.frames.FrameStore`.
+jitter of the crops; frames come from a :class:`~steptrack.export.frame_cache.FrameStore`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from steptrack.encoding import (
 from steptrack.errors import ConfigError, InputError
 from steptrack.geometry import box_from_keypoints, search_crop, xyxy_center_size
 from steptrack.io.images import is_image
-from steptrack.io.labels import Instance, LabeledFrame, PoseData
+from steptrack.labels.readers import Instance, LabeledFrame, PoseData
 from steptrack.trajectory import DEFAULT_MOTION, Motion, affine_points, similarity_trajectory
 
 from .augment import (
@@ -38,7 +38,7 @@ from .augment import (
     render_rig,
     warp_box,
 )
-from .frames import FrameStore
+from .frame_cache import FrameStore
 
 log = logging.getLogger(__name__)
 

@@ -18,10 +18,10 @@ import cv2
 import numpy as np
 from steptrack.errors import InputError
 from steptrack.geometry import box_from_keypoints, xyxy_center_size, xyxy_to_xywh
-from steptrack.io.labels import PoseData
+from steptrack.labels.readers import PoseData
 from steptrack.trajectory import affine_points, evaluation_trajectory, points_inside
 
-from .frames import FrameStore
+from .frame_cache import FrameStore
 from .sampler import SamplerConfig
 
 log = logging.getLogger(__name__)

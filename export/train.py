@@ -27,14 +27,14 @@ from steptrack.encoding import decode
 from steptrack.errors import ConfigError, StepError
 from steptrack.geometry import box_iou
 from steptrack.io.atomic import write_text
-from steptrack.io.labels import PoseData, read_labels
-from steptrack.io.split import Split, SplitIndex, read_split, write_split
+from steptrack.labels.readers import PoseData, read_labels
+from steptrack.labels.split import Split, SplitIndex, read_split, write_split
 
 from .batches import Prefetcher, to_torch, validation_batches
 from .checkpoint import init_weights, load_checkpoint, save_checkpoint
 from .config import TrainConfig, config_to_dict, config_to_toml
 from .fine_branch import freeze_box_path
-from .frames import FrameStore
+from .frame_cache import FrameStore
 from .losses import LossWeights, step_loss
 from .network import StepNet
 from .progress import Progress, summary_lines

@@ -134,8 +134,8 @@ def drop_packets(src: Path, dst: Path, frames: list[int]) -> Path:
 
 def fake_bundle(folder: Path, name: str = "fake", weights: bytes = b"w1"):
     """A Bundle with three keypoints, fp32 and int8 'graphs' (placeholder files)."""
-    import steptrack.bundle
-    from steptrack.spec import ModelSpec
+    import steptrack.model.bundle
+    from steptrack.model.spec import ModelSpec
 
     folder.mkdir(parents=True, exist_ok=True)
     files = {
@@ -146,7 +146,7 @@ def fake_bundle(folder: Path, name: str = "fake", weights: bytes = b"w1"):
         if not (folder / f).exists():
             (folder / f).write_bytes(weights + f.encode())
     spec = ModelSpec(name=name, keypoints=KEYPOINTS, skeleton=((0, 1), (1, 2)), files=files)
-    return steptrack.bundle.Bundle(path=folder.resolve(), spec=spec)
+    return steptrack.model.bundle.Bundle(path=folder.resolve(), spec=spec)
 
 
 class FakeTracker:
@@ -222,8 +222,8 @@ def install_fakes(setattr_, bundle_root: Path) -> list[FakeTracker]:
 
     ``setattr_`` is ``monkeypatch.setattr`` in tests and ``setattr`` in the child process.
     """
-    import steptrack.bundle
     import steptrack.job.execute
+    import steptrack.model.bundle
     from steptrack.errors import BundleError
 
     made: list[FakeTracker] = []
@@ -237,7 +237,7 @@ def install_fakes(setattr_, bundle_root: Path) -> list[FakeTracker]:
         made.append(FakeTracker(plan))
         return made[-1]
 
-    setattr_(steptrack.bundle, "load", load)
+    setattr_(steptrack.model.bundle, "load", load)
     setattr_(steptrack.job.execute, "make_tracker", make_tracker)
     return made
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from steptrack.spec import CropGeometry, ModelSpec
+from steptrack.model.spec import CropGeometry, ModelSpec
 
 K = 4
 GEOMETRY = CropGeometry(crop_size=80, stride=16, search_area_factor=2.0, sigma_cells=0.7)

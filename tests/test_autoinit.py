@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from steptrack import autoinit as ai
+from steptrack.autoinit import targets as ai
 from steptrack.errors import InputError
 from steptrack.geometry import box_from_keypoints, box_iou, xywh_to_xyxy
 
@@ -104,7 +104,7 @@ def test_blob_to_box_rule():
 
 @functools.lru_cache(maxsize=1)
 def _fly_label_boxes() -> dict[int, list[np.ndarray]]:
-    from steptrack.io.labels import read_slp
+    from steptrack.labels.readers import read_slp
 
     pose = read_slp(FLY_SLP)
     return {
@@ -126,7 +126,7 @@ def test_flies_found_on_init_frames(frame: int):
 @pytest.mark.slow
 @pytest.mark.usefixtures("shared_data")
 def test_blob_scale_measurement_matches_constant():
-    from steptrack.io.labels import read_slp
+    from steptrack.labels.readers import read_slp
 
     pose = read_slp(FLY_SLP)
     kp = {lf.frame_index: np.stack([i.keypoints for i in lf.instances]) for lf in pose.frames}

@@ -26,8 +26,8 @@ import cv2
 import pytest
 import steptrack
 from steptrack import cli
-from steptrack.batch.manifest import Entry, load_entries
 from steptrack.batch.tasks import Formats, complete, make_tasks, output_stems
+from steptrack.batch.videos import Entry, load_entries
 from steptrack.errors import InputError
 from steptrack.io.tracks import partial_path
 
@@ -158,7 +158,7 @@ def test_the_record_resume_compares_names_the_inputs(clips, tmp_path):
 
 def test_one_process_loads_the_model_once_and_reuse_changes_nothing(clips, reference, tmp_path):
     from steptrack.batch import worker
-    from steptrack.session import RunnerCache
+    from steptrack.model.session import RunnerCache
 
     entries = load_entries(clips / "good.csv")
     (tmp_path / ".batch").mkdir()
@@ -270,7 +270,7 @@ def test_import_steptrack_imports_no_dask(tmp_path):
         """
         import sys
         import steptrack, steptrack.cli, steptrack.cli.batch, steptrack.cli.track
-        import steptrack.batch, steptrack.batch.manifest, steptrack.batch.tasks
+        import steptrack.batch, steptrack.batch.videos, steptrack.batch.tasks
         import steptrack.batch.worker
         bad = sorted(m for m in sys.modules if m.split(".")[0] in ("dask", "distributed"))
         print("DASK", bad)

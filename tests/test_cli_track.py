@@ -17,16 +17,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import steptrack.bundle
 import steptrack.cli.track as track_cmd
 import steptrack.job.execute
+import steptrack.model.bundle
 from steptrack import cli
 from steptrack.geometry import xywh_to_xyxy
 from steptrack.io.tracks import last_complete_frame, partial_path
 from steptrack.io.tracks_read import read_tracks
 from steptrack.job.plan import Plan
+from steptrack.model.spec import ModelSpec
 from steptrack.results import FrameResult, TargetResult
-from steptrack.spec import ModelSpec
 
 FLY_DIR = Path("/work/shared/data/flies")
 FLY_VIDEO = FLY_DIR / "20190128_113421.120s.mp4"
@@ -84,19 +84,19 @@ class FakeTracker:
 def fake(monkeypatch, tmp_path):
     """A fake bundle, and a fake tracker through ``make_tracker``; the trackers made."""
     spec = ModelSpec(name="fake", keypoints=("a", "b", "c"), skeleton=((0, 1), (1, 2)))
-    bundle = steptrack.bundle.Bundle(path=tmp_path, spec=spec)
+    bundle = steptrack.model.bundle.Bundle(path=tmp_path, spec=spec)
     made: list[FakeTracker] = []
 
     def load(name):
         if name != "fake":
-            raise steptrack.bundle.BundleError(f"unknown model {name!r}")
+            raise steptrack.model.bundle.BundleError(f"unknown model {name!r}")
         return bundle
 
     def make_tracker(plan: Plan, runners=None) -> FakeTracker:
         made.append(FakeTracker(plan))
         return made[-1]
 
-    monkeypatch.setattr(steptrack.bundle, "load", load)
+    monkeypatch.setattr(steptrack.model.bundle, "load", load)
     monkeypatch.setattr(steptrack.job.execute, "make_tracker", make_tracker)
     monkeypatch.chdir(tmp_path)
     return made
@@ -374,8 +374,8 @@ def test_fake_frame_record_is_reserved_and_absent_for_a_video(fake, video, tmp_p
 
 def _fake_bundle_with(monkeypatch, tmp_path, provenance) -> None:
     spec = ModelSpec(name="fake", keypoints=("a", "b", "c"), provenance=provenance)
-    bundle = steptrack.bundle.Bundle(path=tmp_path, spec=spec)
-    monkeypatch.setattr(steptrack.bundle, "load", lambda name: bundle)
+    bundle = steptrack.model.bundle.Bundle(path=tmp_path, spec=spec)
+    monkeypatch.setattr(steptrack.model.bundle, "load", lambda name: bundle)
 
 
 @pytest.mark.parametrize("where", ["provenance", "config"])
@@ -604,7 +604,7 @@ def test_resume_after_a_real_kill(fly_boxes, tmp_path):
 
 
 def test_models_and_info(fake, monkeypatch, capsys):
-    monkeypatch.setattr(steptrack.bundle, "list_bundles", lambda: ["fake"])
+    monkeypatch.setattr(steptrack.model.bundle, "list_bundles", lambda: ["fake"])
     assert cli.main(["models"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("fake") and "3 keypoints" in out and "fp32" in out

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from steptrack.encoding import decode
 from steptrack.errors import ConfigError, InputError
-from steptrack.export.frames import FrameStore
+from steptrack.export.frame_cache import FrameStore
 from steptrack.export.sampler import SamplerConfig, SequenceSampler
 from steptrack.export.synthetic import write_synthetic_sequences
 from steptrack.geometry import box_from_keypoints, search_crop, xyxy_center_size, xyxy_to_xywh
-from steptrack.io.labels import Instance, LabeledFrame, PoseData, read_dlc
+from steptrack.labels.readers import Instance, LabeledFrame, PoseData, read_dlc
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 if not DATA.exists():
@@ -77,7 +77,7 @@ def assert_same(a: dict, b: dict) -> None:
 @pytest.fixture(scope="module")
 def fly_setup(tmp_path_factory):
     pytest.importorskip("sleap_io")
-    from steptrack.io.labels import read_slp
+    from steptrack.labels.readers import read_slp
 
     data = read_slp(FLY_SLP)
     cache = tmp_path_factory.mktemp("frames")
@@ -309,7 +309,7 @@ def test_evaluation_sequences_keep_every_labelled_keypoint_on_frame_0() -> None:
     would draw, not a 16 x 16 box around the one keypoint left in the image."""
     from steptrack.export.synthetic import sequence_affines
     from steptrack.io.images import read_image
-    from steptrack.io.labels import read_labels
+    from steptrack.labels.readers import read_labels
     from steptrack.trajectory import affine_points, points_inside
 
     data = read_labels(M4S1_CSV)
@@ -333,7 +333,7 @@ def test_evaluation_sequences_keep_every_labelled_keypoint_on_frame_0() -> None:
 def test_held_out_openfield_sequences_start_from_the_whole_mouse(tmp_path: Path) -> None:
     """The report's held-out sequences (every 10th image; img0010 and img0050 used to start
     from a 16 x 16 box): frame 0 keeps every labelled keypoint and box.json is their box."""
-    from steptrack.io.labels import read_labels
+    from steptrack.labels.readers import read_labels
 
     data = read_labels(M4S1_CSV)
     val = [lf for i, lf in enumerate(data.frames) if i % 10 == 0]

@@ -1,13 +1,13 @@
-"""A tracked target never slides onto a held animal (steptrack.drift): the halved-gap rule as a
+"""A tracked target never slides onto a held animal (steptrack.tracking.drift): the halved-gap rule as a
 pure function, and the Tracker over a scripted runner whose decodings slide or move together."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from steptrack.drift import slid_onto
-from steptrack.step import TrackerConfig
-from steptrack.tracker import Tracker
+from steptrack.tracking.drift import slid_onto
+from steptrack.tracking.step import TrackerConfig
+from steptrack.tracking.tracker import Tracker
 
 from .scripted import CONFIDENT, Look, ScriptedRunner
 

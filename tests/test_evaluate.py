@@ -143,7 +143,7 @@ def test_files_image_folder_frames_by_position(tmp_path: Path):
 
 
 def test_files_model_sigmas_and_box_rule(tmp_path: Path):
-    from steptrack.spec import CropGeometry, ModelSpec
+    from steptrack.model.spec import CropGeometry, ModelSpec
 
     gt = _dlc_folder(tmp_path)
     bundle = tmp_path / "bundle"
@@ -190,7 +190,7 @@ def test_files_errors(tmp_path: Path):
 
 @pytest.mark.usefixtures("shared_data")
 def test_cli_on_sleap_labels(tmp_path: Path, capsys):
-    from steptrack.io.labels import read_slp
+    from steptrack.labels.readers import read_slp
 
     pose = read_slp(SLP)
     names = list(pose.keypoint_names)

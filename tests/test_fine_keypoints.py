@@ -114,9 +114,9 @@ def test_label_spikes_hand_case():
 def test_flip_augmentation_moves_labels_with_the_pixels(shared_data):
     """Mirror one real fly sample: the crop pixels under each (swapped) label must match
     the unflipped crop's pixels under the same body part, mirrored."""
-    from steptrack.export.frames import FrameStore
+    from steptrack.export.frame_cache import FrameStore
     from steptrack.export.sampler import SamplerConfig, SequenceSampler
-    from steptrack.io.labels import read_labels
+    from steptrack.labels.readers import read_labels
 
     data = read_labels(shared_data / "flies" / "20190128_113421.120s.predictions.slp")
     store = FrameStore(frame_range=(0, 30))
@@ -213,7 +213,7 @@ def test_geometry_probe_hand_case():
     """Square animals of side 100 px (80 + 10% per side... padded), moving 10 px a frame."""
     pytest.importorskip("torch")
     from steptrack.export.geometry_probe import probe_geometry
-    from steptrack.io.labels import Instance, LabeledFrame, PoseData
+    from steptrack.labels.readers import Instance, LabeledFrame, PoseData
 
     frames = []
     for t in range(50):

@@ -65,7 +65,7 @@ def test_read_frames_numbers_frames_as_tracking_does(gappy):
 
 
 def test_background_samples_are_the_numbered_frames(gappy):
-    from steptrack.background import _sample_file, to_gray
+    from steptrack.autoinit.background import _sample_file, to_gray
     from steptrack.io.frames import read_frames
 
     frames = _sample_file(gappy, 12, 40)

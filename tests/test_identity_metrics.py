@@ -228,7 +228,7 @@ def test_eval_cli_on_the_fly_labels(tmp_path, capsys):
 
     from steptrack.cli import main
     from steptrack.geometry import box_from_keypoints
-    from steptrack.io.labels import read_slp
+    from steptrack.labels.readers import read_slp
 
     from .test_evaluate import SLP, _write_tracks
 

@@ -47,8 +47,8 @@ def test_runtime_imports_without_torch():
     r = _run(
         """
         import steptrack
-        import steptrack.tracker, steptrack.session, steptrack.cli, steptrack.pipeline
-        import steptrack.geometry, steptrack.encoding, steptrack.bundle, steptrack.spec
+        import steptrack.tracking.tracker, steptrack.model.session, steptrack.cli, steptrack.tracking.pipeline
+        import steptrack.geometry, steptrack.encoding, steptrack.model.bundle, steptrack.model.spec
         import steptrack.cli.track, steptrack.cli.demo, steptrack.cli.eval, steptrack.cli.analyze
         import steptrack.cli.train, steptrack.cli.export, steptrack.cli.models, steptrack.cli.info
         import steptrack.analysis.evaluation, steptrack.analysis.behaviour

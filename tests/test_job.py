@@ -32,10 +32,10 @@ def demo() -> tuple[Path, Path]:
 
 
 def _batch_worker(video: Path, boxes: Path, out: Path, static_camera: bool = False) -> Path:
-    from steptrack.batch.manifest import Entry
     from steptrack.batch.tasks import Formats, make_tasks
+    from steptrack.batch.videos import Entry
     from steptrack.batch.worker import run_task
-    from steptrack.session import RunnerCache
+    from steptrack.model.session import RunnerCache
 
     entry = Entry(video=video, boxes=boxes, max_frames=FRAMES)
     (task,) = make_tasks([entry], out, Formats(), 1, static_camera)
@@ -100,7 +100,7 @@ def test_batch_static_camera_tracks_as_track_does(demo, tmp_path):
 
 def test_a_batch_workers_tracker_has_the_blob_proposer(demo, tmp_path, monkeypatch):
     import steptrack.job.execute as execute
-    from steptrack.proposals import BlobProposer
+    from steptrack.autoinit.proposals import BlobProposer
 
     made = []
     real = execute.make_tracker
@@ -120,8 +120,8 @@ def test_a_batch_workers_tracker_has_the_blob_proposer(demo, tmp_path, monkeypat
 def test_a_bundles_tracker_block_reaches_config_cli_and_record(tmp_path, monkeypatch):
     import dataclasses
 
-    import steptrack.bundle
-    from steptrack.spec import ModelSpec
+    import steptrack.model.bundle
+    from steptrack.model.spec import ModelSpec
 
     from .reliability_support import fake_bundle, install_fakes, write_clip
 
@@ -142,7 +142,7 @@ def test_a_bundles_tracker_block_reaches_config_cli_and_record(tmp_path, monkeyp
     base = fake_bundle(tmp_path / ".bundles" / "blk", "blk")
     bundle = dataclasses.replace(base, spec=dataclasses.replace(
         base.spec, tracker={"pcutoff": 0.4, "tau": 0.55}))
-    monkeypatch.setattr(steptrack.bundle, "load", lambda name: bundle)
+    monkeypatch.setattr(steptrack.model.bundle, "load", lambda name: bundle)
     monkeypatch.chdir(tmp_path)
     clip = write_clip(tmp_path / "c.avi", 6)
     common = ["track", str(clip), "--model", "blk", "--box", "10,10,30,20", "--max-frames", "4",

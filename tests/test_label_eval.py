@@ -106,8 +106,8 @@ def test_boxes_round_trip_into_track(tmp_path):
 
 @pytest.mark.usefixtures("shared_data")
 def test_boxes_clipped_to_the_image_with_a_warning(tmp_path, caplog):
-    from steptrack.io.label_boxes import label_boxes
-    from steptrack.io.labels import Instance, LabeledFrame, PoseData
+    from steptrack.labels.label_boxes import label_boxes
+    from steptrack.labels.readers import Instance, LabeledFrame, PoseData
 
     kp = np.array([[1.0, 2.0], [40.0, 30.0], [20.0, 10.0], [30.0, 5.0]])
     pose = PoseData(("a", "b", "c", "d"), (), [LabeledFrame(str(M4S1 / "img0003.png"), 0,
@@ -145,9 +145,9 @@ def test_tracks_csv_from_other_images_is_refused(tmp_path):
 
 @pytest.mark.usefixtures("shared_data")
 def test_auto_init_on_an_image_folder():
-    from steptrack.autoinit import find_targets
+    from steptrack.autoinit.targets import find_targets
     from steptrack.geometry import box_from_keypoints, box_iou, xywh_to_xyxy
-    from steptrack.io.labels import read_labels
+    from steptrack.labels.readers import read_labels
 
     (box,) = find_targets(str(M4S1), 1, init_frame=0)
     lab = box_from_keypoints(read_labels(OPENFIELD).frames[0].instances[0].keypoints)
@@ -156,7 +156,7 @@ def test_auto_init_on_an_image_folder():
 
 def test_natural_order_is_the_same_in_training_and_tracking(tmp_path):
     import cv2
-    from steptrack.export.frames import FrameStore
+    from steptrack.export.frame_cache import FrameStore
     from steptrack.io.video import VideoReader
 
     for i in (10, 2, 1):
@@ -231,8 +231,8 @@ def test_evaluation_trajectory_resamples_then_falls_back_to_the_identity():
 def test_label_view_sequences_start_from_the_labelled_image():
     from steptrack.analysis.label_views import synthetic_sequence
     from steptrack.io.images import read_image
-    from steptrack.io.labels import read_labels
-    from steptrack.spec import BoxRule
+    from steptrack.labels.readers import read_labels
+    from steptrack.model.spec import BoxRule
 
     data = read_labels(M4S1 / "CollectedData_Pranav.csv")
     for lf in data.frames:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from steptrack.errors import InputError
-from steptrack.io.labels import (
+from steptrack.labels.readers import (
     Instance,
     LabeledFrame,
     PoseData,

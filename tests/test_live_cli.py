@@ -69,7 +69,7 @@ def test_live_imports_without_torch():
     from .test_import_no_torch import _run
 
     r = _run("""
-        import steptrack.live, steptrack.live.job, steptrack.live.status, steptrack.cli.live
+        import steptrack.live, steptrack.live.run, steptrack.live.status, steptrack.cli.live
         bad = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch."))
         assert not bad, bad
         print("OK")

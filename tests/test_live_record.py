@@ -20,7 +20,7 @@ import pytest
 from steptrack.cli import main
 from steptrack.errors import OutputError
 from steptrack.live.capture import Capture, CaptureConfig, LiveSource
-from steptrack.live.record import VideoRecorder, partial_video, recover_videos, video_path
+from steptrack.live.recorder import VideoRecorder, partial_video, recover_videos, video_path
 from steptrack.live.segments import SegmentedTracks
 from steptrack.live.timing import FrameClock
 
@@ -174,7 +174,7 @@ def test_dropped_frames_and_gaps_keep_the_alignment(tmp_path, keep):
 
 
 def test_a_full_queue_repeats_the_last_image_and_is_counted(tmp_path, monkeypatch):
-    from steptrack.live import record
+    from steptrack.live import recorder as record
 
     slow, held = record._Video.write, threading.Event()
 
@@ -224,7 +224,7 @@ def test_resume_finishes_a_readable_video_and_keeps_an_unreadable_one(tmp_path):
 
 
 def test_a_video_name_taken_is_never_replaced(tmp_path):
-    from steptrack.live.record import _Video
+    from steptrack.live.recorder import _Video
     from steptrack.live.segments import segment_name
 
     utc = 1.8e9
@@ -275,7 +275,7 @@ def test_a_failed_run_keeps_its_video_and_resume_finishes_it(tmp_path):
 
 
 def test_no_mp4v_writer_is_one_line_before_any_output(tmp_path, capsys, monkeypatch):
-    from steptrack.live import record
+    from steptrack.live import recorder as record
 
     monkeypatch.setattr(record, "open_writer", lambda *a: None)
     out = tmp_path / "run"

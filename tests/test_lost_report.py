@@ -1,11 +1,11 @@
-"""What a lost target reports (steptrack.reacquire.lost_report), against hand-made boxes."""
+"""What a lost target reports (steptrack.tracking.reacquire.lost_report), against hand-made boxes."""
 
 import numpy as np
 import pytest
 from steptrack.geometry import xywh_to_xyxy
-from steptrack.reacquire import lost_report
-from steptrack.step import TrackerConfig
-from steptrack.tracker import Tracker
+from steptrack.tracking.reacquire import lost_report
+from steptrack.tracking.step import TrackerConfig
+from steptrack.tracking.tracker import Tracker
 
 from .scripted import CONFIDENT, Look, ScriptedRunner
 

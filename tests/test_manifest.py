@@ -1,6 +1,6 @@
 """Issue 13, defects 8 and 9: model.json is validated before it is trusted.
 
-``steptrack.manifest`` checks values (types, ranges), keeps graph files inside the bundle
+``steptrack.model.manifest`` checks values (types, ranges), keeps graph files inside the bundle
 folder and checks the graphs' shapes against the manifest; bundle loading and the Tracker
 use it, so a bad bundle is a one-line error before any output file exists.
 """
@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from steptrack.bundle import models_dir
 from steptrack.errors import BundleError
-from steptrack.manifest import check_graphs, validate_manifest
+from steptrack.model.bundle import models_dir
+from steptrack.model.manifest import check_graphs, validate_manifest
 
 from .support import FLY_VIDEO
 
@@ -156,13 +156,13 @@ def openfield_sessions():
 
 
 def test_graph_shapes_of_the_shipped_bundle_pass(flies_sessions):
-    from steptrack.bundle import load
+    from steptrack.model.bundle import load
 
     check_graphs(load("flies").spec, *flies_sessions)
 
 
 def test_another_bundles_graphs_are_caught(openfield_sessions):
-    from steptrack.bundle import load
+    from steptrack.model.bundle import load
 
     # openfield's graphs under the flies manifest: the first dimension that differs is named
     with pytest.raises(BundleError, match=r"'(crop|kgm)' has shape .*(crop_size|13 keypoints)"):
@@ -180,7 +180,7 @@ def test_another_bundles_graphs_are_caught(openfield_sessions):
 def test_graph_shapes_against_the_manifest(change, words, flies_sessions):
     import dataclasses
 
-    from steptrack.bundle import load
+    from steptrack.model.bundle import load
 
     spec = load("flies").spec
     g = spec.geometry  # the shipped graphs' own sizes
@@ -199,7 +199,7 @@ def test_graph_shapes_against_the_manifest(change, words, flies_sessions):
 
 
 def test_frame_cache_inputs_must_come_from_the_memory_graph():
-    from steptrack.bundle import load
+    from steptrack.model.bundle import load
 
     spec = load("flies").spec
     c = spec.geometry.crop_size

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from steptrack.errors import InputError
 from steptrack.io.overlay import letterbox
-from steptrack.rescale import rescale_box, rescale_points, rescale_state, size_ratio
-from steptrack.step import Candidate, MemorySlot, Search, TargetState
+from steptrack.tracking.rescale import rescale_box, rescale_points, rescale_state, size_ratio
+from steptrack.tracking.step import Candidate, MemorySlot, Search, TargetState
 
 M4S1 = Path("/work/shared/data/openfield/labeled-data/m4s1")
 
@@ -67,7 +67,7 @@ def test_rescale_state_by_hand():
 
 
 def test_tracker_rescale_then_step_on_the_new_size():
-    from steptrack.tracker import Tracker
+    from steptrack.tracking.tracker import Tracker
 
     from .scripted import ScriptedRunner
 

@@ -13,7 +13,7 @@ import importlib.util
 import numpy as np
 import pytest
 import steptrack
-from steptrack.tracker import Tracker, TrackerConfig
+from steptrack.tracking.tracker import Tracker, TrackerConfig
 
 from .support import FLY_VIDEO, ROOT, fly_boxes_xywh, read_frames
 

@@ -1,4 +1,4 @@
-"""``steptrack.pipeline.run``: the frame loop over a reader, a tracker and sinks."""
+"""``steptrack.tracking.pipeline.run``: the frame loop over a reader, a tracker and sinks."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from steptrack.errors import InputError
-from steptrack.pipeline import managed, run
 from steptrack.results import FrameResult, TargetResult
+from steptrack.tracking.pipeline import managed, run
 
 
 class Reader:

@@ -1,4 +1,4 @@
-"""Static-camera proposals (steptrack.proposals): blobs of the auto-init background model,
+"""Static-camera proposals (steptrack.autoinit.proposals): blobs of the auto-init background model,
 refused on a moving camera; ``steptrack track --static-camera`` end to end on the demo clip."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from steptrack.autoinit.proposals import BlobProposer
 from steptrack.errors import InputError
-from steptrack.proposals import BlobProposer
 
 from .support import ROOT
 

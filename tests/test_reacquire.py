@@ -1,5 +1,5 @@
-"""Re-acquisition of lost targets (steptrack.reacquire) and close-contact claims
-(steptrack.step.contact_claims): the search schedule, candidate scoring and assignment as
+"""Re-acquisition of lost targets (steptrack.tracking.reacquire) and close-contact claims
+(steptrack.tracking.step.contact_claims): the search schedule, candidate scoring and assignment as
 pure functions, and the Tracker driven by the scripted runner (no network)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 from steptrack.geometry import Crop, xyxy_center_size
-from steptrack.reacquire import (
+from steptrack.tracking.reacquire import (
     SearchPlan,
     assign,
     free_blobs,
@@ -20,7 +20,7 @@ from steptrack.reacquire import (
     sweep_frames,
     tile_side,
 )
-from steptrack.step import (
+from steptrack.tracking.step import (
     Candidate,
     Claim,
     Search,
@@ -30,7 +30,7 @@ from steptrack.step import (
     decode_target,
     resolve_claims,
 )
-from steptrack.tracker import Tracker
+from steptrack.tracking.tracker import Tracker
 
 from .scripted import CONFIDENT, GEOMETRY, LOST, UNSURE_BOX, UNSURE_KPS, Look, ScriptedRunner
 

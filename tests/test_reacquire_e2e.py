@@ -19,7 +19,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 def test_a_fly_that_jumps_is_taken_back_on_its_own_animal(shared_data, tmp_path):
     import steptrack
-    from steptrack.tracker import Tracker
+    from steptrack.tracking.tracker import Tracker
     from stress_clips import FLY_SLP, FLY_VIDEO, Clip, load_keypoints, render
 
     kp = load_keypoints(FLY_SLP)

@@ -365,7 +365,7 @@ def test_d7_image_of_another_size_rescales_the_tracker(fake, tmp_path, caplog):
 
 
 def test_d7_pipeline_refuses_other_sizes_from_any_source(tmp_path, caplog):
-    from steptrack.pipeline import run
+    from steptrack.tracking.pipeline import run
 
     from .test_pipeline import Sink, Tracker
 
@@ -438,7 +438,7 @@ def test_d10_eval_and_analyze_on_a_bad_tracks_file(command, what, tmp_path, caps
 
 
 def test_d10_eval_json_to_a_read_only_path(tmp_path, capsys, shared_data):
-    from steptrack.bundle import load
+    from steptrack.model.bundle import load
 
     tracks = _small_tracks(tmp_path / "t.csv", load("flies").spec.keypoints)
     gt = shared_data / "flies" / "20190128_113421.120s.predictions.slp"
@@ -496,7 +496,7 @@ def test_d13_resume_on_a_finished_output_says_so(fake, clip, tmp_path, caplog):
 
 def test_d7_api_step_on_a_frame_of_another_size_is_refused():
     from steptrack.errors import InputError
-    from steptrack.tracker import Tracker
+    from steptrack.tracking.tracker import Tracker
 
     from .scripted import ScriptedRunner
 
@@ -525,7 +525,7 @@ def test_d7_api_step_on_a_frame_of_another_size_is_refused():
 )
 def test_d13_api_tau_and_threads_out_of_range_are_refused(kwargs, words):
     from steptrack.errors import ParameterError
-    from steptrack.tracker import Tracker
+    from steptrack.tracking.tracker import Tracker
 
     from .scripted import ScriptedRunner
 

@@ -228,9 +228,9 @@ def test_d6_tiny_boxes_are_refused_before_any_allocation(fake, clip, tmp_path, c
 
 
 def test_d6_the_sweep_grid_is_bounded_for_any_target_size():
-    from steptrack.reacquire import sweep_centers
-    from steptrack.spec import CropGeometry
-    from steptrack.tracker import TrackerConfig
+    from steptrack.model.spec import CropGeometry
+    from steptrack.tracking.reacquire import sweep_centers
+    from steptrack.tracking.tracker import TrackerConfig
 
     cfg, g = TrackerConfig(), CropGeometry()
     for size in (1e-3, 0.1, 2.0):  # a speck: the grid stays a few thousand tiles

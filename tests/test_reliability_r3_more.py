@@ -48,7 +48,7 @@ def test_d9_resume_on_a_finished_output_checks_its_record(fake, clip, tmp_path, 
 
 
 def test_d11_a_duplicate_manifest_column_is_refused(tmp_path):
-    from steptrack.batch.manifest import load_entries
+    from steptrack.batch.videos import load_entries
 
     a, b = write_clip(tmp_path / "a.avi", 2), write_clip(tmp_path / "b.avi", 2)
     m = tmp_path / "m.csv"
@@ -111,7 +111,7 @@ def test_d13_analyze_refuses_duplicate_rows_negative_frames_and_nan(fake, clip, 
 
 
 def test_d14_deeply_nested_json_is_a_one_line_error(fake, clip, tmp_path, capsys):
-    from steptrack.io.labels import read_labels
+    from steptrack.labels.readers import read_labels
 
     deep = "[" * 100_000 + "]" * 100_000
     for opt in ("--boxes", "--reinit"):
@@ -127,7 +127,7 @@ def test_d14_deeply_nested_json_is_a_one_line_error(fake, clip, tmp_path, capsys
     b = tmp_path / "bundle"
     fake_bundle(b)
     (b / "model.json").write_text('{"name": ' + deep + "}")
-    from steptrack.manifest import read_manifest
+    from steptrack.model.manifest import read_manifest
 
     with pytest.raises(BundleError, match="nested"):
         read_manifest(b / "model.json")
@@ -144,10 +144,10 @@ def test_d15_time_budget_zero_is_refused(tmp_path, capsys):
 
 
 def test_d15_api_errors_are_step_errors():
-    from steptrack.bundle import load
     from steptrack.checks import max_threads, validate_boxes
-    from steptrack.spec import ModelSpec
-    from steptrack.tracker import Tracker
+    from steptrack.model.bundle import load
+    from steptrack.model.spec import ModelSpec
+    from steptrack.tracking.tracker import Tracker
 
     class Runner:
         spec = ModelSpec(name="r", keypoints=KEYPOINTS, skeleton=((0, 1),))

@@ -16,7 +16,7 @@ import stat
 from pathlib import Path
 
 import pytest
-import steptrack.bundle
+import steptrack.model.bundle
 from steptrack import cli
 
 from .reliability_support import write_clip
@@ -24,7 +24,7 @@ from .support import FLY_SLP
 
 CASES = ["user_file", "user_folder", "symlink", "fifo", "device"]
 USER = b"the user's own bytes\n"
-REAL_LOAD = steptrack.bundle.load  # demo tracks with the shipped model
+REAL_LOAD = steptrack.model.bundle.load  # demo tracks with the shipped model
 pytestmark = pytest.mark.usefixtures("alarm")  # a FIFO opened for writing blocks
 
 
@@ -126,7 +126,7 @@ def test_an_existing_output_is_refused_and_untouched(command, case, fake, clip, 
     if command == "batch":
         pytest.importorskip("distributed")
     if command == "demo":
-        monkeypatch.setattr(steptrack.bundle, "load", REAL_LOAD)
+        monkeypatch.setattr(steptrack.model.bundle, "load", REAL_LOAD)
     folder = command in FOLDER_COMMANDS
     out = tmp_path / (FILE_COMMANDS.get(command) or "outdir")
     inner = FOLDER_COMMANDS.get(command, "x")

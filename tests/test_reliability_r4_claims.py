@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import steptrack
-import steptrack.bundle
+import steptrack.model.bundle
 from steptrack import cli
 from steptrack.errors import InputError, OutputError, ParameterError
 
@@ -37,7 +37,7 @@ from .live_support import BOXES, CLIP, ROOT
 from .reliability_support import child_env, run_child, write_clip
 from .support import FLY_SLP
 
-REAL_LOAD = steptrack.bundle.load
+REAL_LOAD = steptrack.model.bundle.load
 BOX = "10,20,30,24"
 USER = b"the user's own bytes\n"
 pytestmark = pytest.mark.usefixtures("alarm")
@@ -176,7 +176,7 @@ def test_planted_links_and_files_at_lock_and_temp_names_survive(command, kind, f
     if command == "batch":
         pytest.importorskip("distributed")
     if command == "demo":
-        monkeypatch.setattr(steptrack.bundle, "load", REAL_LOAD)
+        monkeypatch.setattr(steptrack.model.bundle, "load", REAL_LOAD)
     argv, names = _case(command, tmp_path, clip)
     (tmp_path / "o").mkdir()
     for name in names:
@@ -490,7 +490,7 @@ def test_14_track_arguments_are_parameter_errors(kwargs, name):
 
 
 def test_14_tracker_ids_are_strings_or_integers():
-    from steptrack.tracker import target_ids
+    from steptrack.tracking.tracker import target_ids
 
     assert target_ids([1, "b"], 2) == ["1", "b"] and target_ids(None, 2) == ["0", "1"]
     for bad in ([1, None], [1.5, 2], "ab", ["", "x"]):

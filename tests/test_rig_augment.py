@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from steptrack.export.augment import RigRendering, draw_combined_rig, draw_rig, render_rig
-from steptrack.export.frames import FrameStore
+from steptrack.export.frame_cache import FrameStore
 from steptrack.export.sampler import SamplerConfig, SequenceSampler
 
 from .test_data import dot_data

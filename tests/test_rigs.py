@@ -10,7 +10,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from steptrack.rescale import rescale_points
+from steptrack.tracking.rescale import rescale_points
 
 from .support import ROOT
 

@@ -7,7 +7,7 @@ import json
 
 import pytest
 from steptrack.errors import BundleError
-from steptrack.spec import BoxRule, CropGeometry, ModelSpec
+from steptrack.model.spec import BoxRule, CropGeometry, ModelSpec
 
 from .support import ROOT
 

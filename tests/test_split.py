@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from steptrack.io.dlc_labels import find_dlc_config, read_dlc_project
-from steptrack.io.labels import read_labels
-from steptrack.io.split import (
+from steptrack.labels.dlc_labels import find_dlc_config, read_dlc_project
+from steptrack.labels.readers import read_labels
+from steptrack.labels.split import (
     Split,
     SplitIndex,
     make_split,

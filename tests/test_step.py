@@ -1,4 +1,4 @@
-"""The step chain (steptrack.step) as pure functions, and the Tracker driven by a scripted
+"""The step chain (steptrack.tracking.step) as pure functions, and the Tracker driven by a scripted
 runner whose maps the tests construct: confident, unsure, lost and colliding frames."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from steptrack.errors import ParameterError
 from steptrack.geometry import Crop, search_crop, xywh_to_xyxy
-from steptrack.spec import CropGeometry
-from steptrack.step import (
+from steptrack.model.spec import CropGeometry
+from steptrack.tracking.step import (
     Candidate,
     Estimate,
     MemorySlot,
@@ -27,7 +27,7 @@ from steptrack.step import (
     snap_region,
     update_due,
 )
-from steptrack.tracker import Tracker
+from steptrack.tracking.tracker import Tracker
 
 from .scripted import (
     CONFIDENT,

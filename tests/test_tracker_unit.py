@@ -10,9 +10,9 @@ import torch
 from steptrack.encoding import box_ltrb_map, gaussian_map
 from steptrack.errors import InputError, ParameterError
 from steptrack.geometry import search_crop, warp_crop, xywh_to_xyxy
+from steptrack.model.spec import CropGeometry, ModelSpec
 from steptrack.results import FrameResult
-from steptrack.spec import CropGeometry, ModelSpec
-from steptrack.tracker import (
+from steptrack.tracking.tracker import (
     Tracker,
     TrackerConfig,
     overlap_blocked,
@@ -252,7 +252,7 @@ class _Recorder:
 
 
 def test_top_down_crops_from_given_boxes(runner):
-    from steptrack.tracker import snap_region
+    from steptrack.tracking.tracker import snap_region
 
     frames = _frames(4)
     rec = _Recorder(runner)
@@ -328,7 +328,7 @@ def test_tracker_input_errors(runner):
 
 
 def test_overlap_movers_holds_the_target_that_jumped():
-    from steptrack.tracker import overlap_movers
+    from steptrack.tracking.tracker import overlap_movers
 
     boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [50, 50, 60, 60]], dtype=float)
     prev = np.array([[5, 5], [30, 5], [55, 55]], dtype=float)  # target 1 came from far away
@@ -340,7 +340,7 @@ def test_overlap_movers_holds_the_target_that_jumped():
 
 
 def test_snap_region_rounds_centre_and_log_size():
-    from steptrack.tracker import snap_region
+    from steptrack.tracking.tracker import snap_region
 
     c, s = snap_region(np.array([10.4, 20.6]), np.array([100.0, 100.0]))
     np.testing.assert_array_equal(c, [10.0, 21.0])

@@ -96,7 +96,7 @@ def test_wheel_contents(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     for need in (
         "steptrack/__init__.py",
-        "steptrack/pipeline.py",
+        "steptrack/tracking/pipeline.py",
         "steptrack/cli/__init__.py",
         "steptrack/cli/__main__.py",
         "steptrack/cli/track.py",

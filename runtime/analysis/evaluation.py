@@ -1,6 +1,6 @@
 """A tracks CSV scored against ground-truth labels (docs/architecture.md §5).
 
-Ground truth is anything :func:`steptrack.io.labels.read_labels` reads (SLEAP .slp,
+Ground truth is anything :func:`steptrack.labels.readers.read_labels` reads (SLEAP .slp,
 DeepLabCut project / CSV / H5, COCO JSON), turned into frame-aligned arrays by
 :func:`steptrack.analysis.ground_truth.ground_truth_arrays` (how CSV frames meet labelled
 video frames and images is described there).
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import BundleError, InputError, ParameterError
-from ..spec import ModelSpec
+from ..model.spec import ModelSpec
 from . import identity as ID
 from . import metrics as M
 from .ground_truth import ground_truth_arrays
@@ -289,7 +289,7 @@ def video_fps(paths: Sequence[str | os.PathLike]) -> float | None:
 
 def load_spec(model: str) -> ModelSpec:
     """The manifest of a shipped model name or bundle folder (for sigmas and box rule)."""
-    from .. import bundle as bundles
+    from ..model import bundle as bundles
 
     try:
         return bundles.load(model).spec
@@ -376,7 +376,7 @@ def evaluate_files(
 
     Args:
         tracks_path: tidy tracks CSV.
-        gt_path: labels for :func:`steptrack.io.labels.read_labels`.
+        gt_path: labels for :func:`steptrack.labels.readers.read_labels`.
         targets: track id -> ground-truth track name; default automatic matching.
         model: bundle name or folder for OKS sigmas and the box rule.
         frames: ``(A, B)`` evaluate frames A <= f < B (None = open).
@@ -394,8 +394,8 @@ def evaluate_files(
     """
     from ..io.frame_record import read_frame_record
     from ..io.images import is_image
-    from ..io.labels import read_labels
     from ..io.tracks_read import read_tracks
+    from ..labels.readers import read_labels
 
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise ParameterError("fps", f"{{name}} must be > 0, got {fps}")

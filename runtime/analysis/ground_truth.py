@@ -23,10 +23,10 @@ import numpy as np
 from ..errors import InputError, ParameterError
 from ..geometry import box_from_keypoints
 from ..io.images import is_image
-from ..spec import BoxRule
+from ..model.spec import BoxRule
 
 if TYPE_CHECKING:
-    from ..io.labels import PoseData
+    from ..labels.readers import PoseData
 
 log = logging.getLogger(__name__)
 

@@ -2,7 +2,7 @@
 
 The model runs on the labelled frames itself, so nothing depends on how a folder was
 ordered or tracked: frames are matched to the train/test split by *source name*
-(:mod:`steptrack.io.split`; the split the bundle recorded at export, or a split.json).
+(:mod:`steptrack.labels.split`; the split the bundle recorded at export, or a split.json).
 
 Two settings per split side, as in the paper:
 
@@ -33,8 +33,8 @@ import numpy as np
 from ..errors import BundleError, InputError, ParameterError
 from ..geometry import box_from_keypoints, xyxy_to_xywh
 from ..io.images import is_image
-from ..io.labels import LabeledFrame, PoseData
-from ..io.split import Split, SplitIndex, read_split, source_names
+from ..labels.readers import LabeledFrame, PoseData
+from ..labels.split import Split, SplitIndex, read_split, source_names
 from . import metrics as M
 from .evaluation import evaluate_arrays
 
@@ -140,7 +140,7 @@ class LabelEvaluator:
     def __init__(self, bundle, pose: PoseData, threads: int | None = None,
                  sequence_frames: int = SEQUENCE_FRAMES,
                  draw: Callable[..., None] | None = None) -> None:
-        from ..tracker import Tracker
+        from ..tracking.tracker import Tracker
 
         self.bundle, self.spec, self.pose = bundle, bundle.spec, pose
         self.tracker = Tracker(bundle, threads=threads)
@@ -322,7 +322,7 @@ def evaluate_labels(
     """Run ``model`` on the labelled frames of ``split`` and score them (module docstring).
 
     Args:
-        labels: anything :func:`steptrack.io.labels.read_labels` reads.
+        labels: anything :func:`steptrack.labels.readers.read_labels` reads.
         model: bundle name or folder.
         split: ``test``, ``train`` or ``all``.
         split_file: a split.json (default: the split the bundle recorded).
@@ -339,8 +339,8 @@ def evaluate_labels(
         ParameterError: ``split`` unknown or not recorded. InputError: unreadable inputs,
         nothing matching the split.
     """
-    from .. import bundle as bundles
-    from ..io.labels import read_labels
+    from ..labels.readers import read_labels
+    from ..model import bundle as bundles
     from .evaluation import load_spec
 
     try:

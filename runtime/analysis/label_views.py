@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 
 from ..geometry import box_from_keypoints
+from ..model.spec import BoxRule
 from ..results import FrameResult
-from ..spec import BoxRule
 from ..trajectory import affine_points, evaluation_trajectory, points_inside
 
 LABEL_COLOR = (255, 255, 255)

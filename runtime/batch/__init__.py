@@ -1,6 +1,6 @@
 """Many videos, one call: ``steptrack batch`` on a Dask cluster (needs ``steptrack[batch]``).
 
-- :mod:`.manifest` reads what to track (a manifest CSV, a folder or a glob of videos);
+- :mod:`.videos` reads what to track (a manifest CSV, a folder or a glob of videos);
 - :mod:`.tasks` turns each video into a :class:`~steptrack.batch.tasks.Task` (its
   :class:`~steptrack.job.TrackJob`, the output names, what ``--resume`` compares) and
   writes ``summary.csv``;

@@ -27,8 +27,7 @@ from ..errors import InputError, MissingDependencyError, OutputError
 from ..io.atomic import OutputLock
 from ..io.outputs import SUMMARY, claim_container, claim_output, claim_tracks_outputs
 from ..io.tracks import partial_path
-from ..pipeline import sigterm_as_interrupt
-from .manifest import Entry
+from ..tracking.pipeline import sigterm_as_interrupt
 from .tasks import (
     STATE_DIR,
     SUMMARY_NAME,
@@ -39,6 +38,7 @@ from .tasks import (
     summary_row,
     write_summary,
 )
+from .videos import Entry
 
 log = logging.getLogger(__name__)
 

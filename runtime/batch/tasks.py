@@ -22,13 +22,13 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..bundle import DEFAULT_MODEL
+from .. import jsonsafe
 from ..errors import StepError
-from ..io import jsonsafe
 from ..io.atomic import write_text
 from ..io.tracks import partial_path
 from ..job import TrackJob
-from .manifest import Entry
+from ..model.bundle import DEFAULT_MODEL
+from .videos import Entry
 
 STATE_DIR = ".batch"
 SUMMARY_NAME = "summary.csv"
@@ -141,7 +141,7 @@ def _stamp(path: Path) -> dict[str, object]:
 
 
 def _model_stamp(model: str | None) -> dict[str, object]:
-    from .. import bundle as bundles
+    from ..model import bundle as bundles
 
     name = model or bundles.DEFAULT_MODEL
     try:

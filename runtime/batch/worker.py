@@ -3,7 +3,7 @@
 :func:`run_task` runs the :class:`~steptrack.job.TrackJob` the task carries through
 :func:`steptrack.job.run`, the call under ``steptrack track``, so a batch output is what
 the single command writes. The loaded models (onnxruntime sessions) are kept in this
-process (:class:`~steptrack.session.RunnerCache`) and reused by the next video with the
+process (:class:`~steptrack.model.session.RunnerCache`) and reused by the next video with the
 same bundle, precision and thread count. A :class:`~steptrack.errors.StepError` (a missing
 or corrupt video, a bad boxes file) is this video's failure and is returned, not raised,
 so Dask does not retry it; anything else propagates and Dask retries the task.
@@ -18,7 +18,7 @@ import time
 from typing import Any
 
 from ..errors import StepError
-from ..session import RunnerCache
+from ..model.session import RunnerCache
 from .tasks import Task, count_tracks, note_attempt, write_record
 
 log = logging.getLogger(__name__)

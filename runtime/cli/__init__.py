@@ -12,9 +12,9 @@ import importlib
 import logging
 import sys
 
-from .. import __version__
 from ..errors import StepError
 from ..io.redact import RedactFilter, redact
+from ..release import __version__
 
 # subcommand -> (module in steptrack.cli, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

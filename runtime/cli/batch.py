@@ -100,9 +100,9 @@ def _check_formats(args: argparse.Namespace, out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``steptrack batch``; 0 all done or skipped, 1 some failed."""
-    from ..batch.manifest import Entry, load_entries
     from ..batch.run import BatchOptions, require_distributed, run_batch
     from ..batch.tasks import Formats
+    from ..batch.videos import Entry, load_entries
 
     require_distributed()
     log_level(args.quiet)

@@ -1,7 +1,7 @@
 """``steptrack boxes LABELS [--image NAME | --frame N]``: boxes from labels for ``--boxes``.
 
 Prints a boxes JSON (``[{"id", "box": [x, y, w, h], "frame", "source"}]``) made by the
-training box rule from one labelled frame (:func:`steptrack.io.label_boxes.label_boxes`),
+training box rule from one labelled frame (:func:`steptrack.labels.label_boxes.label_boxes`),
 so ``steptrack track VIDEO_OR_FOLDER --boxes FILE`` starts there.
 """
 
@@ -42,8 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print (or write) the boxes JSON; returns 0."""
     from ..io.atomic import write_text
-    from ..io.label_boxes import label_boxes
-    from ..io.labels import read_labels
+    from ..labels.label_boxes import label_boxes
+    from ..labels.readers import read_labels
 
     if args.out:
         from ..io.outputs import BOXES_JSON, claim_output

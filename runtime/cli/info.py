@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from ..bundle import Bundle
+from ..model.bundle import Bundle
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print the bundle's description; returns 0."""
-    from .. import bundle as bundles
+    from ..model import bundle as bundles
 
     b = bundles.load(args.bundle)
     if args.json:

@@ -95,7 +95,7 @@ def options_from(args: argparse.Namespace) -> object:
         boxes = [BoxSpec(str(i), parse_box(b.split(","), f"--box {b}"))
                  for i, b in enumerate(args.box)]
     from ..checks import check_target_count
-    from ..live.job import MAX_QUEUE, MIN_SEGMENT_S
+    from ..live.run import MAX_QUEUE, MIN_SEGMENT_S
 
     check_target_count(len(boxes), args.boxes or "--box")
     if args.init:

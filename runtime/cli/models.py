@@ -13,8 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print one line per shipped bundle (or its name only); returns 0."""
-    from .. import bundle as bundles
     from ..errors import BundleError
+    from ..model import bundle as bundles
 
     names = bundles.list_bundles()
     if args.names:

@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..bundle import DEFAULT_MODEL
 from ..errors import InputError, ParameterError
 from ..io.boxes import BoxSpec, parse_box
 from ..job import TrackJob
+from ..model.bundle import DEFAULT_MODEL
 from .common import log_level
 from .track_args import add_arguments, option
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..bundle import DEFAULT_MODEL
 from ..job.execute import OVERLAY_PCUTOFF
+from ..model.bundle import DEFAULT_MODEL
 from ..tracker_config import settings
 from .common import add_overwrite
 

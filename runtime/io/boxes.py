@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from .. import jsonsafe
 from ..errors import InputError
-from . import jsonsafe
 
 
 @dataclass(frozen=True)

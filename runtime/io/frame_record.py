@@ -20,8 +20,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import jsonsafe
 from ..errors import InputError
-from . import jsonsafe
 from .atomic import write_text
 
 __all__ = ["FrameRecord", "read_frame_record", "record_path", "write_frame_record"]

@@ -92,7 +92,7 @@ def done_record_path(tracks: str | Path) -> Path:
 
 def read_done_record(tracks: str | Path) -> dict | None:
     """The run record of a finished tracks CSV (None: missing or unreadable)."""
-    from .jsonsafe import loads
+    from ..jsonsafe import loads
 
     try:
         d = loads(done_record_path(tracks).read_text(encoding="utf-8"))
@@ -111,7 +111,7 @@ def _tracks_proof(p: Path) -> bool:
 
 def _is_run_record(p: Path) -> bool:
     """Whether ``p`` is a track run record (a JSON object with its ``record`` and ``video``)."""
-    from .jsonsafe import loads
+    from ..jsonsafe import loads
 
     try:
         d = loads(p.read_text(encoding="utf-8"))
@@ -126,7 +126,7 @@ def _train_run_proof(p: Path) -> bool:
 
 def _json_with(*keys: str) -> Callable[[Path], bool]:
     def proof(p: Path) -> bool:
-        from .jsonsafe import loads
+        from ..jsonsafe import loads
 
         try:
             d = loads(p.read_text(encoding="utf-8"))
@@ -138,7 +138,7 @@ def _json_with(*keys: str) -> Callable[[Path], bool]:
 
 
 def _boxes_proof(p: Path) -> bool:
-    from .jsonsafe import loads
+    from ..jsonsafe import loads
 
     try:
         d = loads(p.read_text(encoding="utf-8"))
@@ -310,7 +310,7 @@ LIVE_STATE_NAME = "state.npz"
 def read_live_record(folder: str | Path) -> dict | None:
     """A live folder's run record ``live.json``, when it is one (a JSON object with the
     record's ``record``, ``ids`` and ``segments``); None otherwise."""
-    from .jsonsafe import loads
+    from ..jsonsafe import loads
 
     p = Path(folder) / LIVE_RECORD_NAME
     try:

@@ -1,4 +1,4 @@
-"""The two streaming outputs of a run as :class:`steptrack.pipeline.Sink` objects.
+"""The two streaming outputs of a run as :class:`steptrack.tracking.pipeline.Sink` objects.
 
 :class:`TracksSink` streams tidy CSV rows to ``<out>.partial`` (renamed on close, kept on
 abort so the run can be resumed); :class:`OverlaySink` draws each frame into a temporary

@@ -74,7 +74,7 @@ class Row:
     decode_failed: bool
     keypoints: np.ndarray  # (K, 3)
     reacquired: bool = False
-    contested: bool = False  # its decoding slid onto another target's animal (steptrack.drift)
+    contested: bool = False  # its decoding slid onto another target's animal (steptrack.tracking.drift)
 
 
 def rows_for(

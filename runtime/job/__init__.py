@@ -7,7 +7,7 @@ file exists, locks its outputs, writes the run record, resumes and streams into 
 
 Modules: :mod:`.request` (:class:`TrackJob`, :class:`RunSummary`), :mod:`.plan` (the job
 checked against its files), :mod:`.checks`, :mod:`.record` (the run record ``resume``
-compares), :mod:`.outputs` (files made from the finished CSV), :mod:`.execute` (the run).
+compares), :mod:`.extras` (files made from the finished CSV), :mod:`.execute` (the run).
 """
 
 from __future__ import annotations

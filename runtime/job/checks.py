@@ -108,7 +108,7 @@ def resolve_start_frame(job: TrackJob, specs: list[BoxSpec] | None) -> int:
 
 def check_boxes(specs: list[BoxSpec], width: int, height: int, frame: int) -> None:
     """Every box has a positive size and overlaps the frame (the tracker's own check)."""
-    from ..tracker import validate_boxes
+    from ..tracking.tracker import validate_boxes
 
     for s in specs:
         try:

@@ -26,15 +26,15 @@ from ..errors import InputError, OutputError, ParameterError, StepError
 from ..io.atomic import OutputLock
 from ..io.tracks import partial_path
 from ..io.video import VideoReader
-from ..pipeline import RunStats, Sink, SteppingTracker
+from ..tracking.pipeline import RunStats, Sink, SteppingTracker
 from .checks import given_boxes, resolve_start_frame
-from .outputs import write_extras, write_sources
+from .extras import write_extras, write_sources
 from .plan import Plan, build_plan, resolve_resume
 from .record import finish_record, finished_record, record_path
 from .request import RunSummary, TrackJob
 
 if TYPE_CHECKING:  # onnxruntime loads when a tracker is made, not on import
-    from ..session import RunnerCache
+    from ..model.session import RunnerCache
 
 __all__ = ["OVERLAY_PCUTOFF", "make_tracker", "run", "track"]
 
@@ -46,12 +46,12 @@ OVERLAY_PCUTOFF = 0.5  # keypoints below this are drawn hollow when no pcutoff a
 def make_tracker(plan: Plan, runners: RunnerCache | None = None) -> SteppingTracker:
     """The tracker of a plan, on a runner from ``runners`` (loaded once per model) or a
     freshly loaded one (the seam tests replace with a fake)."""
-    from ..session import RunnerCache
-    from ..tracker import Tracker
+    from ..model.session import RunnerCache
+    from ..tracking.tracker import Tracker
 
     proposer = None
     if plan.static_camera:
-        from ..proposals import BlobProposer
+        from ..autoinit.proposals import BlobProposer
 
         proposer = BlobProposer.from_video(plan.video, plan.start)
     runners = runners if runners is not None else RunnerCache(size=0)
@@ -116,9 +116,9 @@ def execute(plan: Plan, reader: VideoReader, tracker: SteppingTracker) -> RunSum
     """Track ``reader`` into the plan's outputs (locked by the caller)."""
     from tqdm import tqdm
 
-    from .. import pipeline
     from ..io.atomic import write_text
     from ..io.sinks import OverlaySink, TracksSink
+    from ..tracking import pipeline
 
     spec, out, job = plan.bundle.spec, plan.outputs, plan.job
     record, part = record_path(out.tracks), partial_path(out.tracks)

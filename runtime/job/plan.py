@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from ..bundle import Bundle
 from ..errors import InputError
 from ..io.boxes import BoxSpec
 from ..io.tracks import partial_path
 from ..io.video import VideoReader
+from ..model.bundle import Bundle
 from ..tracker_config import TrackerConfig
 from .checks import Outputs, check_boxes, check_outputs, check_partial, input_paths, load_reinit
 from .record import (
@@ -79,8 +79,8 @@ class Plan:
 def build_plan(job: TrackJob, specs: list[BoxSpec] | None, start: int,
                reader: VideoReader) -> Plan:
     """Check the rest of the job against the open video; creates no file."""
-    from .. import bundle as bundles
-    from ..session import default_threads
+    from ..model import bundle as bundles
+    from ..model.session import default_threads
 
     if specs is not None:
         check_boxes(specs, reader.width, reader.height, start)
@@ -111,7 +111,7 @@ def build_plan(job: TrackJob, specs: list[BoxSpec] | None, start: int,
 
 def _find_targets(job: TrackJob, reader: VideoReader, start: int, bundle: Bundle) -> list[BoxSpec]:
     """Automatic initialisation: ``job.targets`` boxes on the start frame."""
-    from ..autoinit import find_targets
+    from ..autoinit.targets import find_targets
 
     found = find_targets(str(reader.path), int(job.targets or 0), init_frame=start,
                          box_rule=bundle.spec.box_rule)

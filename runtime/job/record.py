@@ -18,8 +18,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from .. import jsonsafe
 from ..errors import InputError, ParameterError
-from ..io import jsonsafe
 from ..io.outputs import done_record_path, read_done_record
 from ..io.tracks import partial_path
 
@@ -76,7 +76,7 @@ def video_identity(path: Path, frame_count: int) -> dict[str, Any]:
 
 def make_record(plan: Any) -> dict[str, Any]:
     """The run record of a plan: everything a resumed run must share with the first one."""
-    from .. import __version__
+    from ..release import __version__
 
     bundle = plan.bundle
     model_files = [bundle.graph(k, plan.precision) for k in ("memory", "frame")]

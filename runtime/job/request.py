@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from ..bundle import DEFAULT_MODEL
 from ..errors import ParameterError
 from ..io.boxes import BoxSpec, parse_box
+from ..model.bundle import DEFAULT_MODEL
 from ..tracker_config import TrackerConfig
 
 __all__ = ["RunSummary", "TrackJob", "as_boxes"]

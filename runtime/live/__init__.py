@@ -1,6 +1,6 @@
 """``steptrack live``: track cameras and network streams as they run (see docs/live.md).
 
-The same pipeline as ``steptrack track`` (:func:`steptrack.pipeline.run`) with a live
+The same pipeline as ``steptrack track`` (:func:`steptrack.tracking.pipeline.run`) with a live
 source (:class:`LiveSource` over a :class:`Capture` thread) and live sinks: segmented tracks
 CSVs (and a video beside each), a UDP publisher, processors, a status page and snapshots
 for ``--resume``.
@@ -9,9 +9,9 @@ for ``--resume``.
 from __future__ import annotations
 
 from .capture import Capture, CaptureConfig, LiveSource, Stamp
-from .job import LiveOptions, LiveSummary, build, run_live
 from .publish import Processor, UdpPublisher, load_processor
-from .record import VideoRecorder
+from .recorder import VideoRecorder
+from .run import LiveOptions, LiveSummary, build, run_live
 
 __all__ = ["Capture", "CaptureConfig", "LiveOptions", "LiveSource", "LiveSummary", "Processor",
            "Stamp", "UdpPublisher", "VideoRecorder", "build", "load_processor", "run_live"]

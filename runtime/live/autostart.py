@@ -14,12 +14,12 @@ import logging
 import cv2
 import numpy as np
 
-from ..autoinit import Scene, blobs_in_frame
-from ..background import WORK_MAX_SIDE, estimate_background, estimate_polarity, to_gray
-from ..blobs import blob_to_box
+from ..autoinit.background import WORK_MAX_SIDE, estimate_background, estimate_polarity, to_gray
+from ..autoinit.blobs import blob_to_box
+from ..autoinit.targets import Scene, blobs_in_frame
 from ..errors import InputError
 from ..geometry import xyxy_to_xywh
-from ..spec import BoxRule
+from ..model.spec import BoxRule
 from .capture import Capture
 
 log = logging.getLogger(__name__)
@@ -47,7 +47,7 @@ def watch(capture: Capture, seconds: float, samples: int = 40) -> list[np.ndarra
 
 
 def scene_of(frames: list[np.ndarray]) -> Scene:
-    """The scene (:class:`~steptrack.autoinit.Scene`) of frames of one static camera."""
+    """The scene (:class:`~steptrack.autoinit.targets.Scene`) of frames of one static camera."""
     gray = [to_gray(f) for f in frames]
     h, w = gray[0].shape
     scale = min(1.0, WORK_MAX_SIDE / max(h, w))

@@ -1,4 +1,4 @@
-"""Live frames for :func:`steptrack.pipeline.run`: a reader thread, a bounded queue, drops.
+"""Live frames for :func:`steptrack.tracking.pipeline.run`: a reader thread, a bounded queue, drops.
 
 :class:`Capture` reads a camera, a stream URL or a video file in its own thread and stamps
 every frame when it arrives (:class:`Stamp`: monotonic time, UTC and the source's own
@@ -9,7 +9,7 @@ frame is dropped (``drop="oldest"``, the default) or the new one is (``drop="new
 it still gets its row.
 A lost camera or stream is reopened with exponential backoff; the frames the outage cost
 (its length times the frame rate) are numbered and yielded as ``gap`` frames, so frame
-numbers stay true to time. :class:`LiveSource` is the :class:`~steptrack.pipeline.FrameSource`:
+numbers stay true to time. :class:`LiveSource` is the :class:`~steptrack.tracking.pipeline.FrameSource`:
 it yields ``(index, frame)`` for every captured frame and ``(index, None)`` for every
 dropped or missing one, and tells the sinks the :class:`Stamp` of the frame being handled
 (with ``keep_dropped``, also a dropped frame's image, ``current_image``: the video recorder
@@ -437,7 +437,7 @@ class Capture:
 
 
 class LiveSource:
-    """A :class:`~steptrack.pipeline.FrameSource` over a :class:`Capture` (module doc).
+    """A :class:`~steptrack.tracking.pipeline.FrameSource` over a :class:`Capture` (module doc).
 
     ``current`` is the stamp of the frame last yielded, for the sinks of the same run. A
     resumed run may yield gap frames before its first captured one (``leading_gaps``).

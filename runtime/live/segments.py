@@ -150,7 +150,7 @@ def recover_partials(out_dir: Path, n_targets: int, names: Collection[str] = ())
 
 
 class SegmentedTracks:
-    """The segment writer, a :class:`~steptrack.pipeline.Sink` (module doc).
+    """The segment writer, a :class:`~steptrack.tracking.pipeline.Sink` (module doc).
 
     Args:
         out_dir: the run's folder.

@@ -23,8 +23,8 @@ import numpy as np
 from ..errors import InputError
 from ..io.atomic import atomic_output
 from ..results import FrameResult
-from ..step import MemorySlot, TargetState
-from ..tracker import Tracker
+from ..tracking.step import MemorySlot, TargetState
+from ..tracking.tracker import Tracker
 from .timing import FrameClock
 
 log = logging.getLogger(__name__)

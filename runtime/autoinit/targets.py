@@ -4,12 +4,12 @@
 convention of training, so ``steptrack track --init auto`` can start without hand-drawn
 boxes. The steps:
 
-1. Learn the scene (:mod:`steptrack.background`): sample frames spread over the whole
+1. Learn the scene (:mod:`steptrack.autoinit.background`): sample frames spread over the whole
    video, vote the animals' polarity (brighter or darker than the background) and estimate
    a background that is robust to animals that rest.
 2. Foreground on the init frame: the polarity-flipped difference to the background,
    thresholded and closed to join body, wings and legs.
-3. Blobs (:mod:`steptrack.blobs`): plausible connected components ranked by area; the N
+3. Blobs (:mod:`steptrack.autoinit.blobs`): plausible connected components ranked by area; the N
    largest are the targets, each boxed by its body and nearby appendages. When fewer than
    N show, blobs of touching animals are split.
 4. Blob boxes -> keypoint-extent boxes: scaled by :data:`BLOB_TO_KEYPOINT_SCALE` (fitted
@@ -29,6 +29,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..errors import InputError
+from ..geometry import box_from_keypoints, box_iou, xyxy_to_xywh
+from ..model.spec import BoxRule
 from .background import (
     estimate_background,
     estimate_polarity,
@@ -37,9 +40,6 @@ from .background import (
     to_gray,
 )
 from .blobs import BLOB_TO_KEYPOINT_SCALE, Blob, blob_to_box, find_blobs, typical_blob_area
-from .errors import InputError
-from .geometry import box_from_keypoints, box_iou, xyxy_to_xywh
-from .spec import BoxRule
 
 __all__ = [
     "BLOB_TO_KEYPOINT_SCALE",
@@ -115,7 +115,7 @@ def detect_blobs(
 
 def _read_frame(video_path: str | Path, index: int) -> np.ndarray:
     """Frame ``index`` as tracking numbers it (:func:`steptrack.io.video.read_frame`)."""
-    from .io.video import read_frame
+    from ..io.video import read_frame
 
     return read_frame(video_path, index)
 
@@ -140,7 +140,7 @@ def measure_blob_scale(
     Returns:
         ``(scale, log_sd, n_instances)``; the log-sd is the spread of the log ratios.
     """
-    from .io.frames import read_frames
+    from ..io.frames import read_frames
 
     scene = learn_scene(video_path, min(keypoints), sample_frames)
     logs: list[float] = []

@@ -2,7 +2,7 @@
 
 On a static camera the background model of ``--init auto`` (:mod:`steptrack.autoinit`) shows
 where the animals are on any frame; a lost target then scores a few crops on the blobs no
-other target holds instead of sweeping the whole frame (:mod:`steptrack.reacquire`).
+other target holds instead of sweeping the whole frame (:mod:`steptrack.tracking.reacquire`).
 
     proposer = BlobProposer.from_video("video.mp4")     # InputError on a moving camera
     tracker = Tracker(bundle, proposer=proposer)
@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .autoinit import Scene, blobs_in_frame, learn_scene
+from ..errors import InputError
 from .background import foreground_mask
-from .errors import InputError
+from .targets import Scene, blobs_in_frame, learn_scene
 
 log = logging.getLogger(__name__)
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 from collections.abc import Collection
 from pathlib import Path
 
-from ..bundle import Bundle
 from ..errors import OutputError
 from ..io.video import VideoReader
+from ..model.bundle import Bundle
 from .checks import Outputs
 
 

@@ -6,7 +6,7 @@ tracker) and keeps every graph file inside the bundle folder. :func:`check_graph
 the two ONNX graphs' input and output shapes against the manifest: keypoint count, crop
 size, feature grid and memory size, and that the frame graph's cache inputs are what the
 memory graph produces. Keys this module does not know are left to
-:class:`steptrack.spec.ModelSpec`, which rejects unknown ones.
+:class:`steptrack.model.spec.ModelSpec`, which rejects unknown ones.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
-from .checks import is_int, is_number
-from .errors import BundleError
-from .io import jsonsafe
+from .. import jsonsafe
+from ..checks import is_int, is_number
+from ..errors import BundleError
 
 GRAPH_KINDS = ("memory", "frame")
 
@@ -115,18 +115,20 @@ def check_bundle_file(name: Any, bundle_dir: Path, path: str) -> Path:
     return full
 
 
-def validate_manifest(d: Mapping[str, Any], bundle_dir: Path) -> None:
+def validate_manifest(d: Mapping[str, Any], bundle_dir: Path | None) -> None:
     """Check a parsed ``model.json`` value by value; every graph file inside ``bundle_dir``.
 
     Args:
         d: the parsed manifest.
-        bundle_dir: the bundle folder its file names are relative to.
+        bundle_dir: the bundle folder its file names are relative to; None for a manifest
+            read on its own (:meth:`~steptrack.model.spec.ModelSpec.load`): its graph files
+            are the bundle's to check (:func:`steptrack.load`).
 
     Raises:
         BundleError: the first bad value, in one line naming its key.
     """
     if not isinstance(d, Mapping):
-        raise BundleError(f"{bundle_dir}/model.json is not a model manifest (not an object)")
+        raise BundleError(f"{bundle_dir or '.'}/model.json is not a model manifest (not an object)")
     if "name" in d:
         _check_str(d["name"], "name")
     kps = d.get("keypoints")
@@ -163,7 +165,7 @@ def validate_manifest(d: Mapping[str, Any], bundle_dir: Path) -> None:
         _check_number(d["norm_mean"], "norm_mean")
     if "norm_std" in d:
         _check_number(d["norm_std"], "norm_std", 0, False)
-    from .tracker_config import check_block
+    from ..tracker_config import check_block
 
     old = {k: d[k] for k in ("tau", "min_update_interval") if k in d}  # older manifests
     check_block(old, "model.json: ")
@@ -180,7 +182,8 @@ def validate_manifest(d: Mapping[str, Any], bundle_dir: Path) -> None:
     for key in ("provenance", "metrics", "export_check"):
         if key in d and not isinstance(d[key], Mapping):
             raise BundleError(f"{_where(key)} must be an object, got {type(d[key]).__name__}")
-    _check_files(d, bundle_dir)
+    if bundle_dir is not None:
+        _check_files(d, bundle_dir)
 
 
 def _check_files(d: Mapping[str, Any], bundle_dir: Path) -> None:
@@ -244,7 +247,7 @@ def check_graphs(spec: Any, memory: GraphIO, frame: GraphIO, where: str = "bundl
     """The graphs' input and output shapes agree with the manifest and with each other.
 
     Args:
-        spec: the bundle's :class:`~steptrack.spec.ModelSpec`.
+        spec: the bundle's :class:`~steptrack.model.spec.ModelSpec`.
         memory: the memory graph's session; frame: the frame graph's session.
         where: names the bundle in the message.
 

@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from .. import jsonsafe
 from ..errors import InputError
-from . import jsonsafe
-from .atomic import write_text
+from ..io.atomic import write_text
 
 __all__ = [
     "Split",

@@ -1,11 +1,11 @@
 """A tracked target never slides onto an animal another target holds (pure functions).
 
 Two rules already keep targets apart: touching holders split the overlap of their boxes
-(:func:`steptrack.step.contact_claims`), and of two targets collapsed onto one animal the
-one that moved further holds still (:func:`steptrack.step.resolve_collisions`). Neither
+(:func:`steptrack.tracking.step.contact_claims`), and of two targets collapsed onto one animal the
+one that moved further holds still (:func:`steptrack.tracking.step.resolve_collisions`). Neither
 catches a target whose decoding slides toward its neighbour while the boxes still overlap
 little -- on a small or blurred animal the target model scores the neighbour nearly as high
-as its own (:mod:`steptrack.reacquire`), and a crop holding both lets its peak wander.
+as its own (:mod:`steptrack.tracking.reacquire`), and a crop holding both lets its peak wander.
 
 The rule here is geometric and scale-free. On each frame, two holders *slid together* when
 the distance between their decoded centres is less than half the distance between their
@@ -29,8 +29,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .geometry import Crop
-from .spec import CropGeometry
+from ..geometry import Crop
+from ..model.spec import CropGeometry
 from .step import Claim, Estimate, TrackerConfig, decode_target
 
 

@@ -7,7 +7,7 @@ each scored by the lost target's own cached model (its cache row, repeated). In 
    target, so that when several compete for one animal the assignment can compare their
    own scores on it;
 2. proposals (static camera): foreground blobs of the background model that no target holds,
-   nearest first (:class:`steptrack.proposals.BlobProposer`);
+   nearest first (:class:`steptrack.autoinit.proposals.BlobProposer`);
 3. the sweep: crops at the target's last confident scale tiled over the whole frame
    (``cfg.search_stride`` crop sides apart) and visited nearest-first from its last
    confident position, so the search widens frame by frame to the whole frame, then starts
@@ -17,7 +17,7 @@ All lost targets share one budget of ``cfg.search_budget`` crops per frame, so t
 a lost frame is bounded and a sweep is spread over frames (:func:`sweep_frames`). A frame
 with nobody lost plans nothing.
 
-Every search crop is decoded with every holder's box masked (:func:`steptrack.step.
+Every search crop is decoded with every holder's box masked (:func:`steptrack.tracking.step.
 contact_claims`): an animal another target holds is never taken. A decoding scoring at
 least the lost threshold is a *sighting*; the sightings of all lost targets are grouped by
 animal and assigned one animal per target by their own scores (:func:`assign`). The assigned
@@ -52,8 +52,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Crop, box_iou, xyxy_center_size
-from .spec import CropGeometry
+from ..geometry import Crop, box_iou, xyxy_center_size
+from ..model.spec import CropGeometry
 from .step import (
     Candidate,
     Claim,

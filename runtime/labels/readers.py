@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import jsonsafe
 from ..errors import InputError, MissingDependencyError
-from . import jsonsafe
 from .pose import Instance, LabeledFrame, PoseData, check_file
 
 log = logging.getLogger(__name__)
@@ -98,7 +98,7 @@ def read_slp(path: str | os.PathLike) -> PoseData:
 def read_dlc(path: str | os.PathLike) -> PoseData:
     """Read DeepLabCut labels: a CollectedData CSV/H5, its folder, or a project folder.
 
-    The reader lives in :mod:`steptrack.io.dlc_labels` (with the ``config.yaml`` reader).
+    The reader lives in :mod:`steptrack.labels.dlc_labels` (with the ``config.yaml`` reader).
     """
     from .dlc_labels import read_dlc as _read_dlc
 

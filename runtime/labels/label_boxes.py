@@ -17,9 +17,9 @@ import numpy as np
 
 from ..errors import InputError, ParameterError
 from ..geometry import box_from_keypoints, xyxy_to_xywh
-from ..spec import BoxRule
-from .images import is_image
-from .labels import LabeledFrame, PoseData
+from ..io.images import is_image
+from ..model.spec import BoxRule
+from .readers import LabeledFrame, PoseData
 from .split import names_match
 
 log = logging.getLogger(__name__)
@@ -44,7 +44,7 @@ class LabelBox:
 
 def _frame_size(lf: LabeledFrame) -> tuple[int, int]:
     """(width, height) of a labelled frame's image."""
-    from .video import VideoReader
+    from ..io.video import VideoReader
 
     src = Path(lf.source)
     if is_image(lf.source):
@@ -65,7 +65,7 @@ def _track_frame(lf: LabeledFrame) -> int:
     """The frame number ``steptrack track`` gives this labelled frame."""
     if not is_image(lf.source):
         return int(lf.frame_index)
-    from .video import list_images
+    from ..io.video import list_images
 
     names = [p.name for p in list_images(Path(lf.source).parent)]
     name = Path(lf.source).name

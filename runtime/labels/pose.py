@@ -1,8 +1,8 @@
 """The labelled-data types every label reader returns, and the helpers the readers share.
 
 :class:`PoseData` holds keypoint names, skeleton edges and :class:`LabeledFrame` s of
-:class:`Instance` s; the readers are :mod:`steptrack.io.labels` (SLEAP, COCO, dispatch)
-and :mod:`steptrack.io.dlc_labels` (DeepLabCut), which both build on this module.
+:class:`Instance` s; the readers are :mod:`steptrack.labels.readers` (SLEAP, COCO, dispatch)
+and :mod:`steptrack.labels.dlc_labels` (DeepLabCut), which both build on this module.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 
-log = logging.getLogger("steptrack.io.labels")
+log = logging.getLogger("steptrack.labels.readers")
 
 __all__ = ["Instance", "LabeledFrame", "PoseData", "check_file", "edges_from_names"]
 

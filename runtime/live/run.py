@@ -1,4 +1,4 @@
-"""A live run: source, tracker and sinks built in one place, then :func:`steptrack.pipeline.run`.
+"""A live run: source, tracker and sinks built in one place, then :func:`steptrack.tracking.pipeline.run`.
 
 :func:`build` makes every part from :class:`LiveOptions` (the one function a front end or
 the library job re-wires); :func:`run_live` locks the output folder, runs the pipeline and
@@ -26,15 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
-from ..bundle import Bundle
 from ..checks import check_target_count
 from ..errors import InputError, ProcessorError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
 from ..io.redact import install_filter, redact, remove_filter
-from ..pipeline import RunStats, Sink, SteppingTracker
+from ..model.bundle import Bundle
+from ..release import __version__
+from ..tracking.pipeline import RunStats, Sink, SteppingTracker
 from .capture import (
     Capture,
     CaptureConfig,
@@ -47,7 +47,7 @@ from .capture import (
 )
 from .clock import REAL_CLOCK, Clock
 from .publish import ProcessorSink, UdpPublisher, load_processor
-from .record import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
+from .recorder import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
 from .segments import SegmentedTracks, last_row, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .startcheck import StartCheck
@@ -144,7 +144,7 @@ class Extras:
     def write(self, path: Path) -> None:
         """Write the segment's missing extras with the one writer of track, batch and live."""
         from ..job.checks import Outputs
-        from ..job.outputs import write_extras
+        from ..job.extras import write_extras
 
         todo = self.missing(path)
         if not todo:
@@ -184,8 +184,8 @@ def build(options: LiveOptions) -> Live:
 
     Nothing is written here (``run_live`` writes ``live.json`` once everything started).
     """
-    from .. import bundle as bundles
-    from ..tracker import Tracker
+    from ..model import bundle as bundles
+    from ..tracking.tracker import Tracker
 
     o, out = options, Path(options.out_dir)
     if o.record_video:
@@ -496,7 +496,7 @@ def _run_live(options: LiveOptions) -> LiveSummary:
     """:func:`run_live`, its credentials filter aside."""
     from tqdm import tqdm
 
-    from .. import pipeline
+    from ..tracking import pipeline
 
     check_options(options)
     serve = parse_serve(options.serve) if options.serve is not None else None

@@ -16,9 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .encoding import KP_DECODERS
-from .errors import BundleError
-from .io import jsonsafe
+from ..encoding import KP_DECODERS
+from ..errors import BundleError
 
 FORMAT_VERSION = 2  # 2: a "geometry" object, flip_pairs; 1: flat geometry keys
 SUPPORTED_VERSIONS = (1, 2)
@@ -239,7 +238,7 @@ class ModelSpec:
             raise BundleError("model.json: the flat geometry keys "
                               f"{sorted(flat)} disagree with its \"geometry\" object")
         if "tracker" in d:
-            from .tracker_config import check_block
+            from ..tracker_config import check_block
 
             d["tracker"] = check_block(d["tracker"])
         try:
@@ -257,13 +256,10 @@ class ModelSpec:
 
     @classmethod
     def load(cls, path: str | Path) -> ModelSpec:
-        p = Path(path)
-        try:
-            d = jsonsafe.loads(p.read_text())
-        except FileNotFoundError:
-            raise BundleError(f"{p.parent} is not a model bundle (no model.json)") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise BundleError(f"{p} is not valid JSON: {e}") from None
-        if not isinstance(d, dict):
-            raise BundleError(f"{p} is not a model manifest")
+        """A ``model.json`` on its own, through the one validation path of a bundle's
+        manifest (:mod:`.manifest`), its graph files left to :func:`steptrack.load`."""
+        from .manifest import read_manifest, validate_manifest
+
+        d = read_manifest(Path(path))
+        validate_manifest(d, None)
         return cls.from_dict(d)

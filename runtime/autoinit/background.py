@@ -27,8 +27,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import InputError
-from .io.images import list_images, read_image
+from ..errors import InputError
+from ..io.images import list_images, read_image
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +81,8 @@ def _sample_folder(path: Path, n: int, init_frame: int) -> dict[int, np.ndarray]
 def _sample_file(path: Path, n: int, init_frame: int) -> dict[int, np.ndarray]:
     """Sampled grayscale frames of a video file by frame number (as tracking numbers
     them: :func:`steptrack.io.frames.read_frames`)."""
-    from .io.frames import read_frames
-    from .io.video import VideoReader
+    from ..io.frames import read_frames
+    from ..io.video import VideoReader
 
     with VideoReader(path, prefetch=0) as r:
         count = r.frame_count

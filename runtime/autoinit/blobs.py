@@ -21,14 +21,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..model.spec import BoxRule
 from .background import foreground_mask
-from .spec import BoxRule
 
 log = logging.getLogger(__name__)
 
 #: Blob box -> tight keypoint-extent box, as one scale of width and height about the blob
 #: centre (the box rule's padding is applied after it). MEASURED with
-#: :func:`steptrack.autoinit.measure_blob_scale` on the fly video
+#: :func:`steptrack.autoinit.targets.measure_blob_scale` on the fly video
 #: (20190128_113421.120s.mp4, bright flies with legs and wings, 13 keypoints up to the leg
 #: tips): training frames 0-2399, every 20th, 224 fly instances (112 frames; frames where
 #: the flies touch skipped) against the unpadded keypoint extent of the .slp labels gave a

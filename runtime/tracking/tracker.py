@@ -2,10 +2,10 @@
 updates, cached memory between updates, a lost state, batched targets, top-down mode.
 
 The :class:`Tracker` is the facade: it validates input, runs the two graphs (batched over
-targets) and keeps one :class:`~steptrack.step.TargetState` per target; what happens in
-one step between the graph calls is the pure functions of :mod:`steptrack.step` (plan,
+targets) and keeps one :class:`~steptrack.tracking.step.TargetState` per target; what happens in
+one step between the graph calls is the pure functions of :mod:`steptrack.tracking.step` (plan,
 decode, close-contact claims, collisions, update rule, advance) and, while a target is
-lost, of :mod:`steptrack.reacquire` (its search crops ride in the same batched call).
+lost, of :mod:`steptrack.tracking.reacquire` (its search crops ride in the same batched call).
 """
 
 from __future__ import annotations
@@ -18,11 +18,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .bundle import Bundle
-from .checks import is_number, validate_boxes
+from ..checks import is_number, validate_boxes
+from ..errors import InputError, ParameterError
+from ..geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
+from ..model.bundle import Bundle
+from ..model.spec import ModelSpec
+from ..results import FrameResult, TargetResult
+from ..tracker_config import TrackerConfig
 from .drift import refuse_drift
-from .errors import InputError, ParameterError
-from .geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
 from .reacquire import (
     SearchPlan,
     found_where_lost,
@@ -32,8 +35,6 @@ from .reacquire import (
     stay_lost,
 )
 from .rescale import rescale_state, size_ratio
-from .results import FrameResult, TargetResult
-from .spec import ModelSpec
 from .step import (
     Estimate,
     MemorySlot,
@@ -55,7 +56,6 @@ from .step import (
     start_state,
     update_due,
 )
-from .tracker_config import TrackerConfig
 
 __all__ = [
     "MemorySlot", "Proposer", "Runner", "Stats", "TargetState", "Tracker", "TrackerConfig",
@@ -83,7 +83,7 @@ class Runner(Protocol):
 
 
 class Proposer(Protocol):
-    """Where animals may be on a frame (e.g. :class:`steptrack.proposals.BlobProposer`)."""
+    """Where animals may be on a frame (e.g. :class:`steptrack.autoinit.proposals.BlobProposer`)."""
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         """(M, 4) xyxy boxes in image pixels."""
@@ -109,7 +109,7 @@ class Stats:
     search_frames: int = 0  # steps with at least one target searching (lost)
     search_crops: int = 0  # extra crops scored by the search
     reacquired: int = 0  # targets taken back by the wide search
-    contested: int = 0  # target frames refused for sliding onto a held animal (drift.py)
+    contested: int = 0  # target frames refused for sliding onto a held animal (tracking/drift.py)
     search_seconds: float = 0.0  # time of those steps, whole (ms per lost frame)
 
     def add(self, key: str, t0: float) -> float:
@@ -167,7 +167,7 @@ class Tracker:
         precision: str | None = None,
         **options: Any,
     ) -> None:
-        """Track with loaded graphs (``runner``, e.g. :func:`steptrack.session.load_runner`,
+        """Track with loaded graphs (``runner``, e.g. :func:`steptrack.model.session.load_runner`,
         reused across trackers), or load them from a :class:`Bundle` (at ``precision``, with
         the config's ``threads``); ``options`` are :class:`TrackerConfig` settings applied
         over ``config`` (default: the bundle's, :meth:`TrackerConfig.from_spec`).
@@ -181,7 +181,7 @@ class Tracker:
         config = (config.replace(**options) if config is not None
                   else TrackerConfig.from_spec(spec, **options))
         if isinstance(runner, Bundle):
-            from .session import load_runner
+            from ..model.session import load_runner
 
             runner = load_runner(runner, threads=config.threads, precision=precision)
         self.runner: Runner = runner
@@ -375,7 +375,7 @@ class Tracker:
 
     def _claims(self, estimates: list[Estimate], searching: list[int], out: Arrays,
                 crops: list[Crop], top_down: bool) -> tuple[list[Estimate], np.ndarray]:
-        """Close contact (:func:`~steptrack.step.contact_claims`), in two passes.
+        """Close contact (:func:`~steptrack.tracking.step.contact_claims`), in two passes.
 
         First the lost targets are decoded again without the holders' cells (their own
         centre: their last confident one); those found again where they were lost then hold
@@ -414,7 +414,7 @@ class Tracker:
     def rescale(self, width: int, height: int) -> None:
         """Follow the scene onto frames of ``width`` x ``height`` (e.g. an image folder of two
         cameras' sizes): every target's positions and sizes are mapped by the per-axis size
-        ratio (:func:`steptrack.rescale.rescale_state`; the crop-based memory is kept), and
+        ratio (:func:`steptrack.tracking.rescale.rescale_state`; the crop-based memory is kept), and
         later frames must have the new size.
 
         Raises:

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .encoding import box_ltrb_map, cell_centers, decode, gaussian_map
-from .geometry import Crop, box_iou, center_size_to_xyxy, search_crop, xyxy_center_size
-from .spec import CropGeometry
-from .tracker_config import TrackerConfig
+from ..encoding import box_ltrb_map, cell_centers, decode, gaussian_map
+from ..geometry import Crop, box_iou, center_size_to_xyxy, search_crop, xyxy_center_size
+from ..model.spec import CropGeometry
+from ..tracker_config import TrackerConfig
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,7 +40,7 @@ class Candidate:
 
 @dataclass(frozen=True, eq=False)
 class Search:
-    """A lost target's re-acquisition progress (see :mod:`steptrack.reacquire`)."""
+    """A lost target's re-acquisition progress (see :mod:`steptrack.tracking.reacquire`)."""
 
     frames: int = 0  # frames lost so far
     cursor: int = 0  # next tile of the sweep, in its nearest-first order
@@ -75,7 +75,7 @@ class Estimate:
     hold: bool = False  # collapsed onto another target: keep the last position
     blocked: bool = False  # overlaps another target: no memory update
     reacquired: bool = False  # a lost target taken back by the wide search on this frame
-    contested: bool = False  # slid onto another target's animal: refused (steptrack.drift)
+    contested: bool = False  # slid onto another target's animal: refused (steptrack.tracking.drift)
 
 
 @dataclass(frozen=True, eq=False)
@@ -161,7 +161,7 @@ def plan_crop(state: TargetState, given_xyxy: np.ndarray | None, geometry: CropG
     """Where to look for a target: the given box (top-down), else its last position.
 
     While lost: around its last confident position, in a region ``cfg.lost_search_scale``
-    times wider (the search crops of :mod:`steptrack.reacquire` look farther) -- unless it
+    times wider (the search crops of :mod:`steptrack.tracking.reacquire` look farther) -- unless it
     is ``crowded`` (lost beside another target, :func:`crowded`) and re-acquisition is on:
     then at its last confident scale, as a wider crop shrinks the animal in it and lets the
     touching neighbour fill it, which is how a target in close contact stays lost.
@@ -381,7 +381,7 @@ def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
     """The state after one frame.
 
     A target is lost while its box score is below ``cfg.lost_threshold`` (a ``contested``
-    frame holds it instead, :mod:`steptrack.drift`). Unless lost or held, it moves to its
+    frame holds it instead, :mod:`steptrack.tracking.drift`). Unless lost or held, it moves to its
     anchor box, with the search size smoothed (sides floored at ``cfg.min_size_ratio`` of it,
     scale-free); that position becomes the last confident one when the score exceeds tau or
     memory is updated. ``update`` (the new recent memory frame, when update_due held)

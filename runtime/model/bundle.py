@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .errors import BundleError
+from ..errors import BundleError
 from .manifest import read_manifest, validate_manifest
 from .spec import ModelSpec
 

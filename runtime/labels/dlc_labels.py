@@ -1,6 +1,6 @@
 """DeepLabCut labels: CollectedData CSV/H5 files, project folders and their ``config.yaml``.
 
-:func:`read_dlc` returns the :class:`~steptrack.io.labels.PoseData` of a CollectedData
+:func:`read_dlc` returns the :class:`~steptrack.labels.readers.PoseData` of a CollectedData
 file, its folder, or a whole project (every ``labeled-data/*/CollectedData_*``).
 :func:`read_dlc_project` reads what training needs from a project's ``config.yaml``
 (bodyparts, skeleton, ``TrainingFraction``, ``pcutoff``, multi-animal settings) without a

@@ -25,8 +25,8 @@ from typing import Protocol, TypeVar
 
 import numpy as np
 
-from .errors import InputError
-from .results import FrameResult
+from ..errors import InputError
+from ..results import FrameResult
 
 log = logging.getLogger(__name__)
 

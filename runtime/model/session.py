@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from ..errors import BundleError
 from .bundle import Bundle
-from .errors import BundleError
 
 #: onnxruntime graph rewrites left off: SkipLayerNormFusion fuses the residual Add + bias Add +
 #: LayerNormalization of the torch.export-based graphs (issue 31) into SkipLayerNormalization,
