@@ -34,3 +34,14 @@ def test_the_docs_home_page_links_every_page():
     linked = set(re.findall(r"\]\(([a-z-]+\.md)", index))
     pages = {p.name for p in docs.glob("*.md")} - {"index.md"}
     assert pages <= linked, sorted(pages - linked)
+
+
+def test_every_results_file_is_listed_in_its_readme():
+    import fnmatch
+
+    results = ROOT / "benchmarks" / "results"
+    listed = re.findall(r"`([^`/ ]+/?)`", (results / "README.md").read_text())
+    names = [p.name + ("/" if p.is_dir() else "") for p in results.iterdir()
+             if p.name != "README.md"]  # fmt: skip
+    unlisted = [n for n in names if not any(fnmatch.fnmatch(n, pat) for pat in listed)]
+    assert not unlisted, unlisted
