@@ -120,13 +120,25 @@ def sample_video_frames(
         raise InputError(f"cannot read frame {init_frame} of {path.name}")
     if len(frames) < 5:
         raise InputError(f"could read only {len(frames)} frames of {path.name}")
-    h, w = frames[init_frame].shape
-    scale = min(1.0, WORK_MAX_SIDE / max(h, w))
-    if scale < 1.0:
-        size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        frames = {k: cv2.resize(v, size, interpolation=cv2.INTER_AREA) for k, v in frames.items()}
+    scale = working_scale(frames[init_frame].shape)
+    frames = {k: to_working(v, scale) for k, v in frames.items()}
     stack = np.stack([frames[k] for k in sorted(frames)])
     return stack, frames[init_frame], scale
+
+
+def working_scale(shape: tuple[int, ...]) -> float:
+    """original -> working pixels: frames are worked on at most :data:`WORK_MAX_SIDE` wide."""
+    h, w = shape[:2]
+    return min(1.0, WORK_MAX_SIDE / max(h, w))
+
+
+def to_working(gray: np.ndarray, scale: float) -> np.ndarray:
+    """A grey frame at the working resolution (area resampling)."""
+    if scale >= 1.0:
+        return gray
+    h, w = gray.shape[:2]
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    return cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
 
 
 def _quantile(sorted_stack: np.ndarray, q: float) -> np.ndarray:

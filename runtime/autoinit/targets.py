@@ -22,7 +22,7 @@ brightness; an animal that never moves in the sampled frames is part of the back
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +38,8 @@ from .background import (
     foreground_mask,
     sample_video_frames,
     to_gray,
+    to_working,
+    working_scale,
 )
 from .blobs import BLOB_TO_KEYPOINT_SCALE, Blob, blob_to_box, find_blobs, typical_blob_area
 
@@ -54,6 +56,7 @@ __all__ = [
     "find_targets",
     "foreground_mask",
     "learn_scene",
+    "scene_from_frames",
     "measure_blob_scale",
     "sample_video_frames",
 ]
@@ -74,6 +77,20 @@ class Scene:
 def learn_scene(video_path: str | Path, init_frame: int = 0, sample_frames: int = 60) -> Scene:
     """Sample a video and estimate its polarity and background (steps 1-3)."""
     stack, _, scale = sample_video_frames(video_path, sample_frames, init_frame)
+    return _scene(stack, scale)
+
+
+def scene_from_frames(frames: Sequence[np.ndarray]) -> Scene:
+    """The scene of frames of one static camera (BGR or grey, original size): what a live
+    source's ``--init auto`` learns from the frames it watched."""
+    if not frames:
+        raise ValueError("a scene needs frames")
+    scale = working_scale(frames[0].shape)
+    return _scene(np.stack([to_working(to_gray(f), scale) for f in frames]), scale)
+
+
+def _scene(stack: np.ndarray, scale: float) -> Scene:
+    """Polarity and background of a grey stack at the working resolution."""
     ss = np.sort(stack, axis=0)
     polarity = estimate_polarity(stack, sorted_stack=ss)
     return Scene(estimate_background(stack, polarity, ss), polarity, scale, stack)

@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import logging
 
-import cv2
 import numpy as np
 
-from ..autoinit.background import WORK_MAX_SIDE, estimate_background, estimate_polarity, to_gray
 from ..autoinit.blobs import blob_to_box
-from ..autoinit.targets import Scene, blobs_in_frame
+from ..autoinit.targets import blobs_in_frame, scene_from_frames
 from ..errors import InputError
 from ..geometry import xyxy_to_xywh
 from ..model.spec import BoxRule
@@ -46,20 +44,6 @@ def watch(capture: Capture, seconds: float, samples: int = 40) -> list[np.ndarra
     return frames
 
 
-def scene_of(frames: list[np.ndarray]) -> Scene:
-    """The scene (:class:`~steptrack.autoinit.targets.Scene`) of frames of one static camera."""
-    gray = [to_gray(f) for f in frames]
-    h, w = gray[0].shape
-    scale = min(1.0, WORK_MAX_SIDE / max(h, w))
-    if scale < 1.0:
-        size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        gray = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray]
-    stack = np.stack(gray)
-    ss = np.sort(stack, axis=0)
-    polarity = estimate_polarity(stack, sorted_stack=ss)
-    return Scene(estimate_background(stack, polarity, ss), polarity, scale, stack)
-
-
 def auto_boxes(capture: Capture, n_targets: int, box_rule: BoxRule | None,
                seconds: float = 10.0) -> np.ndarray:
     """``(n, 4)`` xywh boxes of the animals on the newest frame after watching ``seconds``.
@@ -71,7 +55,7 @@ def auto_boxes(capture: Capture, n_targets: int, box_rule: BoxRule | None,
     if len(frames) < 5:
         raise InputError(f"{capture.source}: only {len(frames)} frame(s) in {seconds:g} s; "
                          "auto-init needs a running source")  # fmt: skip
-    scene = scene_of(frames)
+    scene = scene_from_frames(frames)
     blobs = blobs_in_frame(scene, frames[-1], n_targets)
     if len(blobs) < n_targets:
         raise InputError(f"auto-init found {len(blobs)} animal(s), not {n_targets}: give "
