@@ -4,6 +4,8 @@ runner in tests/test_step.py covers the branches that need known scores)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -232,6 +234,39 @@ def test_full_recompute_matches_cached(runner):
                 assert ta.box_score == pytest.approx(tb.box_score, abs=1e-5)
                 assert ta.memory_updated == tb.memory_updated
                 assert ta.lost == tb.lost
+
+
+@pytest.mark.parametrize("make", [lambda: every_frame(min_update_interval=3, reacquire=False),
+                                  TrackerConfig], ids=["updating", "lost-searching"])
+def test_snapshot_restored_on_a_fresh_tracker_steps_exactly_like_the_original(runner, make):
+    frames = _frames()
+    tr, _ = _run(runner, make(), frames[:6])
+    state = tr.snapshot()
+    assert (state.model, state.frame_index, state.frame_size) == ("tiny", 5, (H, W))
+    assert [t.target_id for t in state.targets] == ["0", "1"] and len(state.border) == 3
+    fresh = Tracker(runner=runner, config=make())
+    fresh.restore(state)
+    assert fresh.frame_index == 5 and fresh.states == list(state.targets)
+    for f in frames[6:]:
+        a, b = tr.step(f), fresh.step(f)
+        assert a.frame_index == b.frame_index
+        for ta, tb in zip(a, b):
+            assert (ta.target_id, ta.lost, ta.memory_updated, ta.reacquired) == (
+                tb.target_id, tb.lost, tb.memory_updated, tb.reacquired)
+            np.testing.assert_array_equal(ta.box_xyxy, tb.box_xyxy)
+            np.testing.assert_array_equal(ta.keypoints, tb.keypoints)
+            assert ta.box_score == tb.box_score
+    if make is TrackerConfig:  # the random network loses both: the search state came back
+        assert all(st.search is not None for st in fresh.states)
+
+
+def test_snapshot_before_init_and_restore_of_another_model_are_refused(runner):
+    with pytest.raises(InputError, match="before init"):
+        Tracker(runner=runner).snapshot()
+    tr, _ = _run(runner, TrackerConfig(), _frames(2))
+    other = dataclasses.replace(tr.snapshot(), model="flies")
+    with pytest.raises(InputError, match="model 'flies', not 'tiny'"):
+        Tracker(runner=runner).restore(other)
 
 
 class _Recorder:

@@ -3,9 +3,10 @@
 :class:`SnapshotSink` writes ``DIR/state.npz`` every ``every_s`` seconds of capture (and at
 the end): per target its memory frames (features and box maps), search centre and size,
 last confident box, lost flag and update counters, plus the frame number and the frame
-size. A run started with ``--resume`` wraps its tracker in :class:`ResumedTracker`, whose
-``init`` puts that state back (the memory graph rebuilds the cache from the memory frames)
-and steps on the first live frame: the same ids continue from their last boxes, and a
+size (:meth:`steptrack.Tracker.snapshot`). A run started with ``--resume`` wraps its tracker
+in :class:`ResumedTracker`, whose ``init`` puts that state back
+(:meth:`steptrack.Tracker.restore`: the memory graph rebuilds the cache from the memory
+frames) and steps on the first live frame: the same ids continue from their last boxes, and a
 target whose animal has moved is lost there and found again by the wide search.
 """
 
@@ -24,7 +25,7 @@ from ..errors import InputError
 from ..io.atomic import atomic_output
 from ..results import FrameResult
 from ..tracking.step import MemorySlot, TargetState
-from ..tracking.tracker import Tracker
+from ..tracking.tracker import Tracker, TrackerState
 from .timing import FrameClock
 
 log = logging.getLogger(__name__)
@@ -35,10 +36,12 @@ _VECTORS = ("center", "size", "last_good_center", "last_good_size")
 
 
 def save_state(path: Path, tracker: Tracker, frame_index: int, utc: float) -> None:
-    """Write the tracker's targets to ``path`` atomically (module doc)."""
+    """Write the tracker's :meth:`~steptrack.Tracker.snapshot` to ``path`` atomically, as of
+    the source's frame ``frame_index`` (module doc)."""
+    state = tracker.snapshot()
     arrays: dict[str, np.ndarray] = {}
     targets = []
-    for i, st in enumerate(tracker.states):
+    for i, st in enumerate(state.targets):
         for name in _VECTORS:
             arrays[f"t{i}_{name}"] = np.asarray(getattr(st, name), np.float64)
         for j, m in enumerate(st.memory):
@@ -47,10 +50,10 @@ def save_state(path: Path, tracker: Tracker, frame_index: int, utc: float) -> No
         targets.append({"id": st.target_id, "lost": bool(st.lost), "memory": len(st.memory),
                         "frames_since_update": int(st.frames_since_update),
                         "updates": int(st.updates)})  # fmt: skip
-    size = tracker._size or (0, 0)
+    height, width = state.frame_size
     meta = {"version": STATE_VERSION, "frame": int(frame_index), "utc": utc,
-            "height": int(size[0]), "width": int(size[1]), "model": tracker.spec.name,
-            "border": list(np.atleast_1d(tracker._border).astype(float)), "targets": targets}
+            "height": int(height), "width": int(width), "model": state.model,
+            "border": list(state.border), "targets": targets}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     with atomic_output(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, **arrays)  # type: ignore[arg-type]
@@ -84,7 +87,8 @@ def load_state(path: Path) -> tuple[dict[str, Any], list[TargetState]]:
 
 
 class ResumedTracker:
-    """A tracker whose ``init`` puts a snapshot back instead of starting from boxes.
+    """A tracker whose ``init`` puts a snapshot back (:meth:`~steptrack.Tracker.restore`)
+    instead of starting from boxes.
 
     Args:
         tracker: a fresh :class:`~steptrack.Tracker` of the snapshot's model.
@@ -97,23 +101,19 @@ class ResumedTracker:
         if meta.get("model") != tracker.spec.name:
             raise InputError(f"the snapshot is of model {meta.get('model')!r}, not "
                              f"{tracker.spec.name!r}; resume with the same --model")  # fmt: skip
+        self.state = TrackerState(str(meta["model"]), int(meta["frame"]),
+                                  (int(meta["height"]), int(meta["width"])),
+                                  tuple(float(v) for v in meta["border"]), tuple(self.states))
 
     def init(self, frame: np.ndarray, boxes_xywh: Any, ids: Sequence[str] | None = None
              ) -> FrameResult:
         """Restore the snapshot on this frame (same size as before) and step on it."""
-        tr, m = self.tracker, self.meta
-        h, w = frame.shape[:2]
-        if (h, w) != (m["height"], m["width"]):
-            raise InputError(f"frames are {w}x{h}, the snapshot's were {m['width']}x"
-                             f"{m['height']}: another camera?")  # fmt: skip
-        tr._size = (h, w)
-        border = [float(v) for v in m["border"]]
-        tr._border = tuple(border) if len(border) > 1 else border[0]
-        tr.frame_index = int(m["frame"])
-        tr.states = list(self.states)
-        tr.cache = tr.runner.zero_cache(len(self.states))
-        tr._run_memory(range(len(self.states)), [s.memory for s in self.states])
-        return tr.step(frame)
+        (h, w), (sh, sw) = frame.shape[:2], self.state.frame_size
+        if (h, w) != (sh, sw):
+            raise InputError(f"frames are {w}x{h}, the snapshot's were {sw}x{sh}: another "
+                             "camera?")
+        self.tracker.restore(self.state)
+        return self.tracker.step(frame)
 
     def step(self, frame: np.ndarray) -> FrameResult:
         return self.tracker.step(frame)

@@ -59,7 +59,7 @@ from .step import (
 
 __all__ = [
     "MemorySlot", "Proposer", "Runner", "Stats", "TargetState", "Tracker", "TrackerConfig",
-    "cells_inside", "overlap_blocked", "overlap_movers", "should_update_memory",
+    "TrackerState", "cells_inside", "overlap_blocked", "overlap_movers", "should_update_memory",
     "snap_region", "validate_boxes",
 ]
 
@@ -117,6 +117,28 @@ class Stats:
         t = time.perf_counter()
         self.times[key] += t - t0
         return t
+
+
+@dataclass(frozen=True)
+class TrackerState:
+    """A tracker between two frames (:meth:`Tracker.snapshot`), to put back with :meth:`Tracker.restore`.
+
+    The cache is not kept: it is a function of the targets' memory frames, and
+    :meth:`Tracker.restore` rebuilds it with the memory graph.
+
+    Attributes:
+        model: the bundle's name (a state is restored only on a tracker of the same model).
+        frame_index: the number of the last frame tracked.
+        frame_size: (height, width) of the frames the boxes are in.
+        border: the colour outside the image in crops (the init frame's mean, BGR).
+        targets: one state per target, in the tracker's order.
+    """
+
+    model: str
+    frame_index: int
+    frame_size: tuple[int, int]
+    border: tuple[float, ...]
+    targets: tuple[TargetState, ...]
 
 
 def target_ids(ids: Sequence[Any] | None, n: int) -> list[str]:
@@ -435,6 +457,39 @@ class Tracker:
             raise InputError(f"frame is {frame.shape[1]}x{frame.shape[0]}, but tracking started "
                              f"on {w}x{h} frames; rescale() or init() again for another size")
         return frame
+
+    def snapshot(self) -> TrackerState:
+        """The tracker's state now (targets, frame number, frame size, border), for :meth:`restore`.
+
+        Raises:
+            InputError: before :meth:`init`.
+        """
+        if not self.states or self._size is None:
+            raise InputError("Tracker.snapshot() called before init()")
+        border = tuple(float(v) for v in np.atleast_1d(self._border))
+        return TrackerState(self.spec.name, self.frame_index, self._size, border,
+                            tuple(self.states))
+
+    def restore(self, state: TrackerState) -> None:
+        """Put a :meth:`snapshot` back; the memory graph rebuilds the cache from its memory frames.
+
+        Raises:
+            InputError: a state of another model, or without targets.
+        """
+        if state.model != self.spec.name:
+            raise InputError(f"the tracker state is of model {state.model!r}, not "
+                             f"{self.spec.name!r}")
+        if not state.targets:
+            raise InputError("the tracker state has no targets")
+        h, w = state.frame_size
+        self._size = (int(h), int(w))
+        border = tuple(float(v) for v in state.border)
+        self._border = border if len(border) > 1 else border[0]
+        self.stats = Stats()
+        self.frame_index = int(state.frame_index)
+        self.states = list(state.targets)
+        self.cache = self.runner.zero_cache(len(self.states))
+        self._run_memory(range(len(self.states)), [st.memory for st in self.states])
 
     def reset(self) -> None:
         """Forget all targets."""
