@@ -35,6 +35,7 @@ from ..io.redact import install_filter, redact, remove_filter
 from ..model.bundle import Bundle
 from ..release import __version__
 from ..tracking.pipeline import RunStats, Sink, SteppingTracker
+from ..tracking.tracker import Tracker
 from .capture import (
     Capture,
     CaptureConfig,
@@ -183,154 +184,267 @@ def build(options: LiveOptions) -> Live:
     """Source, tracker and sinks of a live run; the output folder must exist and be locked.
 
     Nothing is written here (``run_live`` writes ``live.json`` once everything started).
+    The steps: the model and tracker (:func:`_load_tracker`), where the run starts
+    (:func:`_starting_point`: resumed or fresh), the capture (:func:`_open_capture`, with
+    ``--init auto`` :func:`_find_targets`), the DLC / SLEAP worker (:func:`_extras`), the
+    sinks (:func:`_make_sinks`).
     """
-    from ..model import bundle as bundles
-    from ..tracking.tracker import Tracker
-
     o, out = options, Path(options.out_dir)
+    bundle, tracker = _load_tracker(o, out)
+    start = _starting_point(o, out, bundle, tracker)
+    capture = _open_capture(o, start)
+    if o.auto_targets and not start.resuming:
+        _find_targets(capture, o, bundle, start)
+    source = LiveSource(capture)
+    clock = FrameClock(source, clock=o.clock)
+    extras = _extras(o, out, bundle, start)
+    hooks = _RecordHooks(out / RECORD, start.record, extras)
+    made = _make_sinks(o, out, bundle, tracker, source, clock, start, hooks)
+    # live.json is written by run_live once the status server listens: a start that fails
+    # leaves the folder as it found it.
+    return Live(o, bundle, source, start.tracker, made.sinks, start.boxes, start.ids, clock,
+                made.segments, made.board, start.record, extras, start.resuming,
+                made.recorder, start=made.start)  # fmt: skip
+
+
+def _load_tracker(o: LiveOptions, out: Path) -> tuple[Bundle, Tracker]:
+    """The bundle and a fresh tracker (``--record-video``: the video codec checked first)."""
+    from ..model import bundle as bundles
+
     if o.record_video:
         check_codec(out)
     bundle = bundles.load(o.model or bundles.DEFAULT_MODEL)
     tracker = Tracker(bundle, threads=o.threads, precision=o.precision)
-    stepping: SteppingTracker = tracker
-    record_path = out / RECORD
-    old = read_live_record(out)  # checked by claim_live_folder: a live run's, or none
-    # A record without a snapshot is a run that never tracked a frame (its start failed or
-    # was killed before its first snapshot): a fresh start takes it over, --resume starts
-    # it again from its boxes.
-    started = old is not None and (out / STATE_FILE).exists()
-    resuming = o.resume and (old is not None or not (o.boxes or o.auto_targets))
+    return bundle, tracker
+
+
+@dataclass
+class _Start:
+    """Where a run starts: its record, targets and first frame, fresh or resumed."""
+
+    record: dict[str, Any]
+    ids: list[str]
+    boxes: np.ndarray  # (T, 4) x, y, w, h on the first frame (a snapshot: unused zeros)
+    first: int  # the first frame number of this run
+    resuming: bool
+    tracker: SteppingTracker  # the tracker, or a ResumedTracker over it
     after: tuple[int, float] | None = None  # a resumed run's last row: its gap starts there
-    video_size: tuple[int, int] | None = None
-    if resuming:  # (--resume with boxes or --init auto starts afresh when there is no run)
-        if old is None:
-            raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
-        record = old
-        if not started:  # killed before its first snapshot: from its boxes again
-            if not record.get("ids") or not record.get("boxes"):
-                raise InputError(f"{out}: its live run never tracked a frame (no {STATE_FILE} "
-                                 "to resume from, no boxes): start it with --boxes, --box or "
-                                 "--init auto")  # fmt: skip
-            meta: dict[str, Any] = {"frame": -1}
-            ids, boxes = list(record["ids"]), np.asarray(record["boxes"], float).reshape(-1, 4)
-        else:
-            meta, states = load_state(out / STATE_FILE)
-            stepping = ResumedTracker(tracker, meta, states)
-            ids = [s.target_id for s in states]
-            boxes = np.zeros((len(ids), 4))
-            video_size = (int(meta["width"]), int(meta["height"]))
-        opened = _open_segments(record)  # listed before their .partial was made: ours only
-        recovered = recover_partials(out, len(ids), opened)
-        # a segment finished (renamed into place) but killed before the record listed it as
-        # finished is still listed as open: its rows count, or their numbers come twice
-        done_open = [n for n in opened if (out / n).is_file()]
-        record["segments"] = sorted({*record.get("segments", []),
-                                     *(p.name for p in recovered), *done_open})
-        record["open"] = []  # recovered, or gone
-        # (no row at all: the numbers from 0 up to the snapshot's are gaps)
-        after = last_row([out / n for n in record["segments"]]) or (-1, math.nan)
-        first = max(int(meta["frame"]), after[0], int(record.get("last_frame", -1))) + 1
-        record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
-        videos = recover_videos(out)  # a killed run's video temps (--record-video)
-        if videos or "videos" in record:
-            record["videos"] = [*record.get("videos", []), *videos]
-        log.info("resuming %s from frame %d with targets %s", out, first, ", ".join(ids))
+    video_size: tuple[int, int] | None = None  # a resumed run's frame size (its videos')
+
+
+def _starting_point(o: LiveOptions, out: Path, bundle: Bundle, tracker: Tracker) -> _Start:
+    """Resume the folder's run or start a fresh one (``--record-video``: the record lists
+    its videos).
+
+    A record without a snapshot is a run that never tracked a frame (its start failed or
+    was killed before its first snapshot): a fresh start takes it over, ``--resume``
+    starts it again from its boxes. ``--resume`` with boxes or ``--init auto`` starts
+    afresh when there is no run.
+    """
+    old = read_live_record(out)  # checked by claim_live_folder: a live run's, or none
+    started = old is not None and (out / STATE_FILE).exists()
+    if o.resume and (old is not None or not (o.boxes or o.auto_targets)):
+        start = _resumed(out, old, started, tracker)
     else:
-        if started:
-            raise InputError(f"{out} holds a live run already: --resume to continue it, or "
-                             "choose another --out")  # fmt: skip
-        if not o.boxes and not o.auto_targets:
-            raise InputError("live needs --boxes (or --box) for the first frame, --init auto "
-                             "--targets N, or --resume")  # fmt: skip
-        ids, first = [b.target_id for b in o.boxes], 0
-        boxes = np.stack([b.box for b in o.boxes]) if o.boxes else np.zeros((0, 4))
-        kept: list[str] = []
-        if old is not None:  # an unstarted run's record: taken over, its segments kept
-            kept = sorted({*old.get("segments", []),
-                           *(q.name for q in recover_partials(out, len(old.get("ids", [])),
-                                                              _open_segments(old)))})
-            first = _last_frame_of([out / n for n in kept if (out / n).is_file()]) + 1
-            log.info("%s: taking over a live run that never tracked a frame", out)
-        record = {"record": 1, "steptrack": __version__, "source": redact(o.source),
-                  "model": {"name": bundle.name, "path": str(bundle.path)},
-                  "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
-                  "runs": [{"started_utc": time.time(), "first_frame": first}],
-                  "segments": kept}  # fmt: skip
+        start = _fresh(o, out, old, started, bundle, tracker)
     if o.record_video:
-        record.setdefault("videos", [])
+        start.record.setdefault("videos", [])
+    return start
+
+
+def _resumed(out: Path, old: dict[str, Any] | None, started: bool, tracker: Tracker) -> _Start:
+    """A resumed run: from its snapshot (or its boxes, when it never tracked a frame); its
+    ``.partial`` segments and video temps recovered, a new entry in its ``runs``.
+
+    Raises:
+        InputError: no run to resume, or one with neither a snapshot nor boxes.
+    """
+    if old is None:
+        raise InputError(f"{out}: no {RECORD} of an earlier live run to resume")
+    record = old
+    stepping: SteppingTracker = tracker
+    video_size: tuple[int, int] | None = None
+    if not started:  # killed before its first snapshot: from its boxes again
+        if not record.get("ids") or not record.get("boxes"):
+            raise InputError(f"{out}: its live run never tracked a frame (no {STATE_FILE} "
+                             "to resume from, no boxes): start it with --boxes, --box or "
+                             "--init auto")  # fmt: skip
+        meta: dict[str, Any] = {"frame": -1}
+        ids, boxes = list(record["ids"]), np.asarray(record["boxes"], float).reshape(-1, 4)
+    else:
+        meta, states = load_state(out / STATE_FILE)
+        stepping = ResumedTracker(tracker, meta, states)
+        ids = [s.target_id for s in states]
+        boxes = np.zeros((len(ids), 4))
+        video_size = (int(meta["width"]), int(meta["height"]))
+    opened = _open_segments(record)  # listed before their .partial was made: ours only
+    recovered = recover_partials(out, len(ids), opened)
+    # a segment finished (renamed into place) but killed before the record listed it as
+    # finished is still listed as open: its rows count, or their numbers come twice
+    done_open = [n for n in opened if (out / n).is_file()]
+    record["segments"] = sorted({*record.get("segments", []),
+                                 *(p.name for p in recovered), *done_open})
+    record["open"] = []  # recovered, or gone
+    # (no row at all: the numbers from 0 up to the snapshot's are gaps)
+    after = last_row([out / n for n in record["segments"]]) or (-1, math.nan)
+    first = max(int(meta["frame"]), after[0], int(record.get("last_frame", -1))) + 1
+    record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
+    videos = recover_videos(out)  # a killed run's video temps (--record-video)
+    if videos or "videos" in record:
+        record["videos"] = [*record.get("videos", []), *videos]
+    log.info("resuming %s from frame %d with targets %s", out, first, ", ".join(ids))
+    return _Start(record, ids, boxes, first, True, stepping, after, video_size)
+
+
+def _fresh(o: LiveOptions, out: Path, old: dict[str, Any] | None, started: bool,
+           bundle: Bundle, tracker: Tracker) -> _Start:
+    """A fresh run's record and targets; an unstarted run's record is taken over (its
+    segments kept, the numbering going on after them).
+
+    Raises:
+        InputError: the folder holds a started run, or no targets were given.
+    """
+    if started:
+        raise InputError(f"{out} holds a live run already: --resume to continue it, or "
+                         "choose another --out")  # fmt: skip
+    if not o.boxes and not o.auto_targets:
+        raise InputError("live needs --boxes (or --box) for the first frame, --init auto "
+                         "--targets N, or --resume")  # fmt: skip
+    ids, first = [b.target_id for b in o.boxes], 0
+    boxes = np.stack([b.box for b in o.boxes]) if o.boxes else np.zeros((0, 4))
+    kept: list[str] = []
+    if old is not None:  # an unstarted run's record: taken over, its segments kept
+        kept = sorted({*old.get("segments", []),
+                       *(q.name for q in recover_partials(out, len(old.get("ids", [])),
+                                                          _open_segments(old)))})
+        first = _last_frame_of([out / n for n in kept if (out / n).is_file()]) + 1
+        log.info("%s: taking over a live run that never tracked a frame", out)
+    record = {"record": 1, "steptrack": __version__, "source": redact(o.source),
+              "model": {"name": bundle.name, "path": str(bundle.path)},
+              "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
+              "runs": [{"started_utc": time.time(), "first_frame": first}],
+              "segments": kept}  # fmt: skip
+    return _Start(record, ids, boxes, first, False, tracker)
+
+
+def _open_capture(o: LiveOptions, start: _Start) -> Capture:
+    """The capture from the run's first frame, opened: a source that does not open fails
+    before anything is written (``--record-video``: dropped frames' images kept)."""
     cfg = o.capture
     if o.record_video and not cfg.keep_dropped:  # dropped frames' images go to the video
         cfg = dataclasses.replace(cfg, keep_dropped=KEEP_DROPPED)
-    capture = Capture(o.source, cfg, opener=o.opener, first_index=first, clock=o.clock,
-                      resume_after=after)  # fmt: skip
-    capture.open()  # a source that does not open fails before anything is written
-    if o.auto_targets and not resuming:
-        from .autostart import auto_boxes
+    capture = Capture(o.source, cfg, opener=o.opener, first_index=start.first, clock=o.clock,
+                      resume_after=start.after)  # fmt: skip
+    capture.open()
+    return capture
 
-        capture.start()
-        try:
-            boxes = auto_boxes(capture, o.auto_targets, bundle.spec.box_rule, o.auto_seconds)
-        except BaseException:
-            capture.join()
-            raise
-        ids = [str(i) for i in range(len(boxes))]
-        record.update(ids=ids, boxes=boxes.tolist(), init="auto")
-    source = LiveSource(capture)
-    clock = FrameClock(source, clock=o.clock)
-    extras = Extras(bundle, o, redact(o.source)) if (o.dlc or o.slp) else None
-    if extras is not None and resuming:  # finished segments whose extras a stop cut short
-        for name in record["segments"]:
+
+def _find_targets(capture: Capture, o: LiveOptions, bundle: Bundle, start: _Start) -> None:
+    """``--init auto``: start the capture, watch the scene, box the animals; the boxes and
+    ids go to ``start`` and its record (the capture is joined when this fails)."""
+    from .autostart import auto_boxes
+
+    capture.start()
+    try:
+        boxes = auto_boxes(capture, int(o.auto_targets or 0), bundle.spec.box_rule,
+                           o.auto_seconds)  # fmt: skip
+    except BaseException:
+        capture.join()
+        raise
+    start.ids = [str(i) for i in range(len(boxes))]
+    start.boxes = boxes
+    start.record.update(ids=start.ids, boxes=boxes.tolist(), init="auto")
+
+
+def _extras(o: LiveOptions, out: Path, bundle: Bundle, start: _Start) -> Extras | None:
+    """The DLC / SLEAP worker (``--dlc``, ``--slp``); resumed, it is given the finished
+    segments whose extras a stop cut short."""
+    if not (o.dlc or o.slp):
+        return None
+    extras = Extras(bundle, o, redact(o.source))
+    if start.resuming:
+        for name in start.record["segments"]:
             if (out / name).is_file() and extras.missing(out / name):
                 extras.jobs.put(out / name)
-    live_record, record_lock = record, threading.Lock()  # the video thread writes it too
+    return extras
 
-    def started_segment(path: Path) -> None:
-        with record_lock:  # listed before its .partial exists: --resume recovers only these
-            live_record["open"] = sorted({*live_record.get("open", []), path.name})
-            write_text(record_path, json.dumps(live_record, indent=1) + "\n")
 
-    def finished(path: Path) -> None:
-        with record_lock:
-            live_record["segments"] = sorted({*live_record["segments"], path.name})
-            live_record["open"] = [n for n in live_record.get("open", []) if n != path.name]
-            write_text(record_path, json.dumps(live_record, indent=1) + "\n")
-        if extras is not None:
-            extras.jobs.put(path)
+class _RecordHooks:
+    """Keep ``live.json`` up to date as segments and videos start and finish (the video
+    thread writes it too, hence the lock); a finished segment goes to the extras."""
 
-    def video_finished(entry: dict[str, Any]) -> None:
-        with record_lock:
-            live_record["videos"].append(entry)
-            write_text(record_path, json.dumps(live_record, indent=1) + "\n")
+    def __init__(self, path: Path, record: dict[str, Any], extras: Extras | None) -> None:
+        self.path, self.record, self.extras = path, record, extras
+        self.lock = threading.Lock()
 
+    def _write(self) -> None:
+        write_text(self.path, json.dumps(self.record, indent=1) + "\n")
+
+    def started_segment(self, path: Path) -> None:
+        """Listed before its .partial exists: ``--resume`` recovers only these."""
+        with self.lock:
+            self.record["open"] = sorted({*self.record.get("open", []), path.name})
+            self._write()
+
+    def finished(self, path: Path) -> None:
+        """A segment renamed into place: listed as finished, its extras queued."""
+        with self.lock:
+            self.record["segments"] = sorted({*self.record["segments"], path.name})
+            self.record["open"] = [n for n in self.record.get("open", []) if n != path.name]
+            self._write()
+        if self.extras is not None:
+            self.extras.jobs.put(path)
+
+    def video_finished(self, entry: dict[str, Any]) -> None:
+        """A finished video's entry (``--record-video``)."""
+        with self.lock:
+            self.record["videos"].append(entry)
+            self._write()
+
+
+@dataclass
+class _Sinks:
+    """The sinks of a run, in the order they see a frame, and those run_live reads."""
+
+    sinks: list[Sink]
+    segments: SegmentedTracks
+    start: StartCheck
+    board: StatusBoard | None = None
+    recorder: VideoRecorder | None = None
+
+
+def _make_sinks(o: LiveOptions, out: Path, bundle: Bundle, tracker: Tracker,
+                source: LiveSource, clock: FrameClock, start: _Start,
+                hooks: _RecordHooks) -> _Sinks:
+    """Every sink, in order: the clock, publishers, processors, the start check, the status
+    board, the segments, the video recorder, the snapshots."""
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
     pcutoff = o.pcutoff if o.pcutoff is not None else tracker.config.pcutoff
-    segments = SegmentedTracks(out, bundle.spec.keypoints, ids, clock, o.segment_s, pcutoff,
-                               on_finished=finished, on_started=started_segment)  # fmt: skip
+    segments = SegmentedTracks(out, bundle.spec.keypoints, start.ids, clock, o.segment_s,
+                               pcutoff, on_finished=hooks.finished,
+                               on_started=hooks.started_segment)  # fmt: skip
     sinks: list[Sink] = [clock]
     sinks += [UdpPublisher(url, clock) for url in o.publish]
     sinks += [ProcessorSink(load_processor(p), p) for p in o.processors]
-    start = StartCheck()
-    sinks.append(start)
+    check = StartCheck()
+    sinks.append(check)
     board = None
     if o.serve is not None:
         board = StatusBoard(clock, source, out, bundle.spec.skeleton, label=o.source,
-                            start=start)  # fmt: skip
-        sinks.append(board)
-    if board is not None:
+                            start=check)  # fmt: skip
         board.segments = segments
+        sinks.append(board)
     sinks.append(segments)
     recorder = None
     if o.record_video:  # after the segments: it sees a rotation on the segment's first frame
-        recorder = VideoRecorder(segments, source, clock, source.fps, on_finished=video_finished,
-                                 size=video_size)  # fmt: skip
+        recorder = VideoRecorder(segments, source, clock, source.fps,
+                                 on_finished=hooks.video_finished,
+                                 size=start.video_size)  # fmt: skip
         sinks.append(recorder)
         if board is not None:
             board.recorder = recorder
     sinks.append(SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s))
-    # live.json is written by run_live once the status server listens: a start that fails
-    # leaves the folder as it found it.
-    return Live(o, bundle, source, stepping, sinks, boxes, ids, clock, segments, board, record,
-                extras, resuming, recorder, start=start)  # fmt: skip
+    return _Sinks(sinks, segments, check, board, recorder)
 
 
 @dataclass(frozen=True)
