@@ -94,3 +94,54 @@ def test_one_command_line_starts_then_resumes(tmp_path, capsys):
     a, b = read_tracks(segs[0]), read_tracks(segs[1])
     assert a.target_ids == b.target_ids == ["fly0", "fly1"]
     assert int(b.frames[0]) == int(a.frames[-1]) + 1  # numbers go on
+
+
+def test_tracker_options_are_track_s_and_reach_the_tracker(tmp_path):
+    """``steptrack live`` takes the tracker options ``steptrack track`` takes (the same
+    declarations), and they reach the built tracker's config and the segments."""
+    from steptrack.cli import build_parser
+    from steptrack.cli.live import options_from
+    from steptrack.live.run import _discard, build
+    from steptrack.tracker_config import TrackerConfig, settings
+
+    parser = build_parser(["live"])
+    live = next(a for a in parser._actions if a.dest == "command").choices["live"]
+    opts = {a.dest: a for a in live._actions}
+    for name, s in settings().items():
+        if s.cli and name != "threads":  # (live's --threads is its own: the runner's)
+            assert opts[name].help == s.help, name
+            assert opts[name].option_strings == ["--" + name.replace("_", "-")]
+    out = tmp_path / "run"
+    out.mkdir()
+    args = parser.parse_args(["live", str(CLIP), "--boxes", str(BOXES), "--out", str(out),
+                              "--tau", "0.45", "--min-update-interval", "3", "--pcutoff",
+                              "0.2", "--quiet"])  # fmt: skip
+    options = options_from(args)
+    assert options.settings == {"tau": 0.45, "min_update_interval": 3, "pcutoff": 0.2}
+    built = build(options)
+    try:
+        cfg = built.tracker.config
+        assert (cfg.tau, cfg.min_update_interval, cfg.pcutoff) == (0.45, 3, 0.2)
+        assert built.segments.pcutoff == 0.2
+    finally:
+        _discard(built)
+    plain = build(options_from(parser.parse_args(["live", str(CLIP), "--boxes", str(BOXES),
+                                                  "--out", str(out)])))
+    try:  # none given: the bundle's
+        assert plain.tracker.config == TrackerConfig.from_spec(plain.bundle.spec)
+    finally:
+        _discard(plain)
+
+
+def test_a_bad_tracker_option_is_named_as_the_option(tmp_path, capsys):
+    from steptrack.live import LiveOptions
+
+    out = tmp_path / "run"
+    rc = main(["live", str(CLIP), "--boxes", str(BOXES), "--out", str(out), "--tau", "2"])
+    assert rc == 2
+    assert "--tau must be between 0 and 1 (exclusive), got 2.0" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(InputError, match="unknown tracker setting bogus"):
+        LiveOptions(source=str(CLIP), out_dir=out, settings={"bogus": 1})
+    with pytest.raises(InputError, match="LiveOptions.threads"):
+        LiveOptions(source=str(CLIP), out_dir=out, settings={"threads": 1})

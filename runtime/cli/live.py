@@ -13,7 +13,8 @@ import re
 from pathlib import Path
 
 from ..errors import InputError
-from .common import log_level
+from .common import log_level, option_names
+from .tracker_args import add_settings, option_of_setting, settings_of
 
 _UNITS = {"": 1.0, "s": 1.0, "m": 60.0, "min": 60.0, "h": 3600.0, "d": 86400.0}
 
@@ -45,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", metavar="NAME|DIR", help="model bundle (default: flies)")
     parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
     parser.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads")
+    add_settings(parser, skip=("threads",))  # the tracker's options, as steptrack track's
     parser.add_argument("--segment", default="1h", metavar="T",
                         help="segment length (1h; at least 1s)")
     parser.add_argument("--duration", metavar="T", help="stop after T of capture (e.g. 60s)")
@@ -73,7 +75,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how long --init auto watches the scene (10s)")
     parser.add_argument("--snapshot-every", default="5s", metavar="T",
                         help="how often the targets are snapshotted for --resume (5s)")
-    parser.add_argument("--pcutoff", type=float, metavar="P", help="keypoints below P as NaN")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -108,8 +109,6 @@ def options_from(args: argparse.Namespace) -> object:
                          "long (each is a file, and finishing one rewrites live.json)")
     if args.threads is not None and args.threads < 1:
         raise InputError(f"--threads must be >= 1, got {args.threads}")
-    if args.pcutoff is not None and not 0 <= args.pcutoff <= 1:
-        raise InputError(f"--pcutoff must be between 0 and 1, got {args.pcutoff}")
     if args.realtime and not Path(args.source).is_file():
         raise InputError(f"--realtime paces a video file; {args.source} is not one")
     duration = parse_duration(args.duration, "--duration") if args.duration is not None else None
@@ -132,16 +131,19 @@ def options_from(args: argparse.Namespace) -> object:
 
         for url in args.publish:
             parse_udp(url)
-    return LiveOptions(
-        source=args.source, out_dir=Path(args.out), boxes=tuple(boxes), model=args.model,
-        precision=args.precision, threads=args.threads, capture=capture,
-        segment_s=segment_s, publish=tuple(args.publish),
-        processors=tuple(args.processor), serve=args.serve, dlc=args.dlc, slp=args.slp,
-        resume=args.resume, auto_targets=args.targets if args.init else None,
-        auto_seconds=parse_duration(args.init_seconds, "--init-seconds"), snapshot_s=parse_duration(args.snapshot_every, "--snapshot-every"),
-        pcutoff=args.pcutoff, quiet=args.quiet, record_video=args.record_video,
-        wait_for_source=args.wait_for_source,
-    )  # fmt: skip
+    auto_seconds = parse_duration(args.init_seconds, "--init-seconds")
+    snapshot_s = parse_duration(args.snapshot_every, "--snapshot-every")
+    with option_names(option_of_setting()):  # a bad tracker setting is named as its option
+        return LiveOptions(
+            source=args.source, out_dir=Path(args.out), boxes=tuple(boxes), model=args.model,
+            precision=args.precision, threads=args.threads, capture=capture,
+            segment_s=segment_s, publish=tuple(args.publish),
+            processors=tuple(args.processor), serve=args.serve, dlc=args.dlc, slp=args.slp,
+            resume=args.resume, auto_targets=args.targets if args.init else None,
+            auto_seconds=auto_seconds, snapshot_s=snapshot_s, quiet=args.quiet,
+            record_video=args.record_video, wait_for_source=args.wait_for_source,
+            settings=settings_of(args),
+        )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

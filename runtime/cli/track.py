@@ -17,6 +17,7 @@ from ..job import TrackJob
 from ..model.bundle import DEFAULT_MODEL
 from .common import log_level
 from .track_args import add_arguments, option
+from .tracker_args import settings_of
 
 __all__ = ["add_arguments", "job_from_args", "run"]
 
@@ -36,15 +37,13 @@ def job_from_args(args: argparse.Namespace) -> TrackJob:
     if args.box:
         boxes = tuple(BoxSpec(str(i), parse_box(b.replace(" ", "").split(","), f"--box {b!r}"))
                       for i, b in enumerate(args.box))  # fmt: skip
-    settings = {name: getattr(args, name) for name in args._settings
-                if getattr(args, name) is not None}  # fmt: skip
     return TrackJob(
         source=Path(args.video), boxes=boxes, targets=args.targets, init_frame=args.init_frame,
         model=args.model or DEFAULT_MODEL, precision=args.precision, out=args.out,
         dlc=args.dlc, slp=args.slp, video_out=args.video_out, start_frame=args.start_frame,
         max_frames=args.max_frames, reinit=args.reinit, static_camera=bool(args.static_camera),
         resume=bool(args.resume), overwrite=bool(args.overwrite), quiet=bool(args.quiet),
-        settings=settings,
+        settings=settings_of(args),
     )  # fmt: skip
 
 

@@ -1,4 +1,5 @@
-"""The arguments of ``steptrack track``; the tracker's options come from its settings.
+"""The arguments of ``steptrack track``; the tracker's options come from its settings
+(:mod:`steptrack.cli.tracker_args`, shared with ``steptrack live``).
 
 Every :class:`~steptrack.TrackerConfig` setting declared with ``cli=True`` is an option
 (``--`` + its name with dashes), with the setting's help text: declaring one adds it here.
@@ -10,29 +11,10 @@ import argparse
 
 from ..job.execute import OVERLAY_PCUTOFF
 from ..model.bundle import DEFAULT_MODEL
-from ..tracker_config import settings
 from .common import add_overwrite
+from .tracker_args import add_settings, option
 
-
-def option(name: str) -> str:
-    """The option of a library parameter: ``max_frames`` -> ``--max-frames``."""
-    return "--" + name.replace("_", "-")
-
-
-def add_settings(parser: argparse.ArgumentParser) -> list[str]:
-    """An option per command-line tracker setting; their names."""
-    names = []
-    for name, s in settings().items():
-        if not s.cli:
-            continue
-        kw: dict[str, object] = {"help": s.help}
-        if s.kind is bool:
-            kw["action"] = argparse.BooleanOptionalAction
-        else:
-            kw.update(type=s.kind, metavar=s.metavar)
-        parser.add_argument(option(name), dest=name, default=None, **kw)  # type: ignore[arg-type]
-        names.append(name)
-    return names
+__all__ = ["add_arguments", "add_settings", "option"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--start-frame", type=int, metavar="N", help="first frame (default 0)")
     parser.add_argument("--max-frames", type=int, metavar="N", help="track at most N frames")
-    parser.set_defaults(_settings=add_settings(parser))
+    add_settings(parser)
     parser.add_argument(
         "--reinit",
         metavar="FILE",

@@ -18,7 +18,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,13 +27,14 @@ from typing import Any
 import numpy as np
 
 from ..checks import check_target_count
-from ..errors import InputError, ProcessorError, StepError
+from ..errors import InputError, ParameterError, ProcessorError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
 from ..io.redact import install_filter, redact, remove_filter
 from ..model.bundle import Bundle
 from ..release import __version__
+from ..tracker_config import TrackerConfig
 from ..tracking.pipeline import RunStats, Sink, SteppingTracker
 from ..tracking.tracker import Tracker
 from .capture import (
@@ -64,7 +65,12 @@ MAX_QUEUE = 64  # frames waiting for the tracker: a 1080p frame is 6 MB, so 64 i
 
 @dataclass(frozen=True)
 class LiveOptions:
-    """Everything one live run needs (the command's options, checked)."""
+    """Everything one live run needs (the command's options, checked).
+
+    ``settings`` are :class:`~steptrack.TrackerConfig` settings over the bundle's (``tau``,
+    ``pcutoff``...), as a :class:`~steptrack.job.TrackJob`'s: checked on construction
+    (:class:`~steptrack.errors.ParameterError` naming the setting), handed to the tracker.
+    """
 
     source: str
     out_dir: Path
@@ -83,12 +89,19 @@ class LiveOptions:
     auto_targets: int | None = None  # --init auto --targets N: find the animals first
     auto_seconds: float = 10.0  # how long auto-init watches the scene
     snapshot_s: float = 5.0
-    pcutoff: float | None = None
     quiet: bool = False
     record_video: bool = False  # an MP4 beside each segment, frame k = row frame k
     wait_for_source: bool = False  # a camera or stream down at start is waited for (resume too)
     clock: Clock = field(default=REAL_CLOCK, compare=False, repr=False)  # tests: a fake one
     opener: Opener = field(default=open_capture, compare=False, repr=False)  # tests: fakes
+    settings: Mapping[str, Any] = field(default_factory=dict)  # TrackerConfig settings
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "settings", dict(self.settings))
+        if "threads" in self.settings:
+            raise ParameterError("threads", "give {name} as LiveOptions.threads, not in its "
+                                 "settings")
+        TrackerConfig().replace(**self.settings)  # unknown names and ranges, once
 
 
 @dataclass
@@ -214,7 +227,7 @@ def _load_tracker(o: LiveOptions, out: Path) -> tuple[Bundle, Tracker]:
     if o.record_video:
         check_codec(out)
     bundle = bundles.load(o.model or bundles.DEFAULT_MODEL)
-    tracker = Tracker(bundle, threads=o.threads, precision=o.precision)
+    tracker = Tracker(bundle, threads=o.threads, precision=o.precision, **o.settings)
     return bundle, tracker
 
 
@@ -419,9 +432,8 @@ def _make_sinks(o: LiveOptions, out: Path, bundle: Bundle, tracker: Tracker,
     """Every sink, in order: the clock, publishers, processors, the start check, the status
     board, the segments, the video recorder, the snapshots."""
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
-    pcutoff = o.pcutoff if o.pcutoff is not None else tracker.config.pcutoff
     segments = SegmentedTracks(out, bundle.spec.keypoints, start.ids, clock, o.segment_s,
-                               pcutoff, on_finished=hooks.finished,
+                               tracker.config.pcutoff, on_finished=hooks.finished,
                                on_started=hooks.started_segment)  # fmt: skip
     sinks: list[Sink] = [clock]
     sinks += [UdpPublisher(url, clock) for url in o.publish]
