@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, ParameterError
 
 MAX_TARGETS = 64  # each target holds ~14.5 MB of memory graph state: 64 is ~0.9 GB
 
@@ -32,6 +32,17 @@ def max_threads() -> int:
     """The most onnxruntime threads a tracker takes: 4 x the CPU count (more only
     oversubscribe, and 1000 would start 2000 OS threads)."""
     return 4 * (os.cpu_count() or 1)
+
+
+def check_threads(value: Any, name: str = "threads") -> int | None:
+    """An onnxruntime thread count (None: the runner's default), else ParameterError naming
+    ``{name}``: an integer between 1 and :func:`max_threads`."""
+    if value is None:
+        return None
+    if not is_int(value) or not 1 <= int(value) <= max_threads():
+        raise ParameterError(name, f"{{name}} must be between 1 and {max_threads()}, got "
+                             f"{value!r}")
+    return int(value)
 
 
 def is_int(v: Any) -> bool:

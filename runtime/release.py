@@ -4,7 +4,8 @@ A leaf: it imports nothing of steptrack, so any module may ask it for ``__versio
 The old paths keep working for one release: importing ``steptrack.bundle`` gives
 ``steptrack.model.bundle`` with a DeprecationWarning that names the new path
 (:func:`keep_old_paths`, called by ``import steptrack``). Remove :data:`MOVED` and the
-finder in the release after.
+finder in the release after. :data:`MOVED_SETTINGS` names where a former tracker setting
+went (``threads``: the runner's option).
 """
 
 from __future__ import annotations
@@ -45,6 +46,14 @@ MOVED: dict[str, str] = {
     "steptrack.live.job": "steptrack.live.run",
     "steptrack.job.outputs": "steptrack.job.extras",
     "steptrack.export.frames": "steptrack.export.frame_cache",
+}
+
+
+#: old TrackerConfig setting -> where it is now (issue 31): refused with this one line
+MOVED_SETTINGS: dict[str, str] = {
+    "threads": "an option of the runner, not a tracker setting: give it to the tracker or the "
+    "job (Tracker(bundle, threads=N), TrackJob(threads=N), steptrack.track(..., threads=N), "
+    "steptrack track --threads N)",
 }
 
 

@@ -21,11 +21,10 @@ from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .checks import is_int, max_threads
+from .checks import is_int
 from .errors import BundleError, ParameterError
 
-__all__ = ["Setting", "TrackerConfig", "check_block", "max_threads", "recorded_pcutoff",
-           "settings"]
+__all__ = ["Setting", "TrackerConfig", "check_block", "recorded_pcutoff", "settings"]
 
 
 @dataclass(frozen=True)
@@ -110,10 +109,6 @@ class TrackerConfig:
         None, low=0.0, high=1.0, optional=True, cli=True, metavar="P",
         help="write keypoints scoring below P as NaN (scores kept); default: the bundle's, "
         "e.g. the pcutoff recorded from its training labels (a DeepLabCut config.yaml)")
-    threads: int | None = setting(
-        None, kind=int, low=1, high=max_threads, optional=True, cli=True, bundle=False,
-        metavar="N", help="onnxruntime threads, 1 to 4 x the CPU count (default: the CPU "
-        "count, at most 8)")
     lost_threshold: float = setting(0.25, low=0.0, high=1.0)
     lost_search_scale: float = setting(1.25, low=1.0)
     size_smoothing: float = setting(0.5, low=0.0, high=1.0)  # weight of the new box size
@@ -128,6 +123,10 @@ class TrackerConfig:
     confirm_frames: int = setting(2, kind=int, low=1)  # confident frames before a take-back
     refuse_drift: bool = setting(True, kind=bool)  # a decoding past the midpoint to a holder
     min_size_ratio: float = setting(0.1, low=0.0, high=1.0, low_open=True)  # sides >= x search
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> TrackerConfig:
+        _known(kwargs)  # a former setting (release.MOVED_SETTINGS): one line naming its place
+        return super().__new__(cls)
 
     def __post_init__(self) -> None:
         for name, s in settings().items():
@@ -159,8 +158,12 @@ def settings() -> dict[str, Setting]:
 
 
 def _known(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    from .release import MOVED_SETTINGS
+
     known = settings()
     for k in overrides:
+        if k in MOVED_SETTINGS:
+            raise ParameterError(k, f"{{name}} is {MOVED_SETTINGS[k]}")
         if k not in known:
             raise ParameterError(k, f"unknown tracker setting {{name}} (settings: "
                                  f"{', '.join(known)})")
@@ -172,10 +175,14 @@ def check_block(block: Any, prefix: str = "model.json: tracker.") -> dict[str, A
     (``prefix`` + its name)."""
     if not isinstance(block, Mapping):
         raise BundleError(f"{prefix.rstrip('.')} must be an object, got {block!r}")
+    from .release import MOVED_SETTINGS
+
     known = settings()
     out = {}
     for k, v in block.items():
         s = known.get(k)
+        if k in MOVED_SETTINGS:
+            raise BundleError(f"{prefix}{k} is {MOVED_SETTINGS[k]}; delete it from the block")
         if s is None or not s.bundle:
             allowed = ", ".join(n for n, s in known.items() if s.bundle)
             raise BundleError(f"{prefix}{k} is not a tracker setting a bundle sets "

@@ -167,7 +167,8 @@ def test_job_carries_the_options(fake, video, tmp_path):
     plan = fake[0].job
     assert isinstance(plan, Plan) and isinstance(plan.job, steptrack.TrackJob)
     cfg = plan.config
-    assert (plan.start, plan.job.max_frames, cfg.threads, cfg.tau) == (2, 3, 3, 0.4)
+    assert (plan.start, plan.job.max_frames, plan.threads, cfg.tau) == (2, 3, 3, 0.4)
+    assert plan.record["threads"] == 3 and "threads" not in plan.record["tracker"]
     assert (cfg.min_update_interval, cfg.pcutoff, plan.precision) == (2, 0.2, "fp32")
     assert plan.targets == ("0", "1")
     assert plan.boxes.tolist() == [[10, 10, 30, 20], [80, 60, 20, 20]]

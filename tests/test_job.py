@@ -64,7 +64,7 @@ def test_api_takes_boxes_in_code_and_names_bad_values(demo, tmp_path):
     given = {b["id"]: b["box"] for b in json.loads(boxes.read_text())}
     out = tmp_path / "d.csv"
     s = steptrack.run(steptrack.TrackJob(video, given, max_frames=3, out=out, quiet=True,
-                                         settings={"threads": 1}))  # fmt: skip
+                                         threads=1))  # fmt: skip
     assert s.frames == 3 and out.read_text().splitlines()[1].split(",")[1] == "fly0"
     for kwargs, words in [({"tau": 1.5}, "tau must be between 0 and 1"),
                           ({"max_frames": 0}, "max_frames must be an integer >= 1"),
@@ -133,7 +133,7 @@ def test_a_bundles_tracker_block_reaches_config_cli_and_record(tmp_path, monkeyp
     again = ModelSpec.from_dict(json.loads(spec.to_json()))
     assert again.tracker == spec.tracker
     for block, words in [({"tau": 2}, "model.json: tracker.tau must be between 0 and 1"),
-                         ({"threads": 2}, "tracker.threads is not a tracker setting a bundle"),
+                         ({"threads": 2}, "tracker.threads is an option of the runner"),
                          ({"reacquire": "yes"}, "tracker.reacquire must be true or false")]:
         with pytest.raises(BundleError, match=words):
             ModelSpec.from_dict({**json.loads(spec.to_json()), "tracker": block})
@@ -188,3 +188,34 @@ def test_tracker_takes_a_loaded_runner_and_a_config():
     assert steptrack.Tracker(runner, cfg, tau=0.7).config.tau == 0.7
     frame = np.zeros((120, 160, 3), np.uint8)
     assert len(a.init(frame, [[10, 10, 30, 30]]).targets) == 1
+
+
+def test_threads_is_the_runners_option_not_a_tracker_setting(monkeypatch):
+    """Issue 31: threads goes to the runner (Tracker, TrackJob), never through TrackerConfig.
+    A TrackerConfig given threads is refused in one line naming the new place; the old
+    ``TrackJob(settings={"threads": N})`` works for one release, with a DeprecationWarning."""
+    from steptrack.job import TrackJob
+    from steptrack.model import session
+
+    from .scripted import ScriptedRunner
+
+    assert "threads" not in (ROOT / "runtime" / "tracker_config.py").read_text("utf-8")
+    assert "threads" not in settings()
+    for make in (lambda: TrackerConfig(threads=2), lambda: TrackerConfig().replace(threads=2),
+                 lambda: steptrack.Tracker(steptrack.load("flies"), threads=0),
+                 lambda: steptrack.Tracker(ScriptedRunner(), threads=2)):
+        with pytest.raises(ParameterError, match="threads") as e:
+            make()
+        assert "\n" not in str(e.value)
+    with pytest.raises(ParameterError, match="TrackJob\\(threads=N\\)"):
+        TrackerConfig(threads=2)
+    with pytest.warns(DeprecationWarning, match="TrackJob\\(threads=N\\)"):
+        job = TrackJob("v.mp4", [[1, 1, 5, 5]], settings={"threads": 2, "tau": 0.5})
+    assert (job.threads, job.settings) == (2, {"tau": 0.5})
+    seen = []
+    monkeypatch.setattr(session, "load_runner",
+                        lambda bundle, threads=None, precision=None: seen.append(
+                            (threads, precision)) or ScriptedRunner())
+    bundle = steptrack.load("flies")
+    steptrack.Tracker(bundle, threads=3, precision="fp32")
+    assert seen == [(3, "fp32")]

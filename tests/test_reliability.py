@@ -529,6 +529,14 @@ def test_d13_api_tau_and_threads_out_of_range_are_refused(kwargs, words):
 
     from .scripted import ScriptedRunner
 
+    if "threads" in kwargs:  # the runner's option: checked before a session is made
+        import steptrack
+
+        with pytest.raises(ParameterError, match=words):
+            Tracker(steptrack.load("flies"), **kwargs)
+        with pytest.raises(ParameterError, match="threads goes with a bundle"):
+            Tracker(runner=ScriptedRunner(), **kwargs)
+        return
     with pytest.raises(ParameterError, match=words):
         Tracker(runner=ScriptedRunner(), **kwargs)
 

@@ -153,7 +153,7 @@ def test_d15_api_errors_are_step_errors():
         spec = ModelSpec(name="r", keypoints=KEYPOINTS, skeleton=((0, 1),))
 
     with pytest.raises(ParameterError, match="threads"):
-        Tracker(Runner(), threads=1000 + max_threads())  # type: ignore[arg-type]
+        Tracker(load("flies"), threads=1000 + max_threads())
     for bad in (0, 1.7):
         with pytest.raises(ParameterError, match="min_update_interval"):
             Tracker(Runner(), min_update_interval=bad)  # type: ignore[arg-type]

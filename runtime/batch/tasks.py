@@ -187,7 +187,7 @@ def track_job(entry: Entry, task: Task, threads: int | None,
         video_out=task.path(".overlay.mp4") if f.overlay else None,
         start_frame=entry.start_frame, max_frames=entry.max_frames,
         static_camera=static_camera, quiet=True,
-        settings={} if threads is None else {"threads": threads},
+        threads=threads,
     )  # fmt: skip
 
 

@@ -40,7 +40,8 @@ def job_from_args(args: argparse.Namespace) -> TrackJob:
                 if getattr(args, name) is not None}  # fmt: skip
     return TrackJob(
         source=Path(args.video), boxes=boxes, targets=args.targets, init_frame=args.init_frame,
-        model=args.model or DEFAULT_MODEL, precision=args.precision, out=args.out,
+        model=args.model or DEFAULT_MODEL, precision=args.precision,
+        threads=args.threads, out=args.out,
         dlc=args.dlc, slp=args.slp, video_out=args.video_out, start_frame=args.start_frame,
         max_frames=args.max_frames, reinit=args.reinit, static_camera=bool(args.static_camera),
         resume=bool(args.resume), overwrite=bool(args.overwrite), quiet=bool(args.quiet),

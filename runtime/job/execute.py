@@ -55,7 +55,7 @@ def make_tracker(plan: Plan, runners: RunnerCache | None = None) -> SteppingTrac
 
         proposer = BlobProposer.from_video(plan.video, plan.start)
     runners = runners if runners is not None else RunnerCache(size=0)
-    runner = runners.get(plan.bundle, threads=plan.config.threads, precision=plan.precision)
+    runner = runners.get(plan.bundle, threads=plan.threads, precision=plan.precision)
     return Tracker(runner, plan.config, proposer)
 
 

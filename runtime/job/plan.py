@@ -58,8 +58,9 @@ class Plan:
     frame_count: int
     bundle: Bundle
     outputs: Outputs
-    config: TrackerConfig  # the bundle's settings, then the job's; threads resolved
+    config: TrackerConfig  # the bundle's settings, then the job's
     precision: str = field(metadata=_rec("precision"))
+    threads: int = field(metadata=_rec("threads"))  # the runner's (the job's, or the default)
     start: int = field(metadata=_rec("start_frame"))  # the frame the boxes are on
     targets: tuple[str, ...] = field(metadata=_rec("targets"))
     boxes: np.ndarray = field(metadata=_rec("boxes"))  # (T, 4) xywh on the start frame
@@ -88,8 +89,6 @@ def build_plan(job: TrackJob, specs: list[BoxSpec] | None, start: int,
     precision = job.precision or bundle.spec.default_precision
     bundle.graph("frame", precision)  # BundleError when the bundle lacks that precision
     config = TrackerConfig.from_spec(bundle.spec, **job.settings)
-    if config.threads is None:
-        config = config.replace(threads=default_threads())
     if "pcutoff" not in job.settings and config.pcutoff is not None:
         log.info("keypoints scoring below %g are written as NaN: the pcutoff model %r "
                  "recorded (--pcutoff changes it)", config.pcutoff, bundle.name)
@@ -103,7 +102,8 @@ def build_plan(job: TrackJob, specs: list[BoxSpec] | None, start: int,
     reserved = {reader.path, *(p for _, p in inputs), *(p for _, p in outputs.every_path())}
     return Plan(
         job=job, video=reader.path, frame_count=reader.frame_count, bundle=bundle,
-        outputs=outputs, config=config, precision=precision, start=start, targets=tuple(ids),
+        outputs=outputs, config=config, precision=precision,
+        threads=job.threads or default_threads(), start=start, targets=tuple(ids),
         boxes=np.stack([s.box for s in specs]), init=job.init, reinit=reinit,
         static_camera=job.static_camera, reserved=frozenset(reserved),
     )  # fmt: skip

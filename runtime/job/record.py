@@ -23,7 +23,8 @@ from ..errors import InputError, ParameterError
 from ..io.outputs import done_record_path, read_done_record
 from ..io.tracks import partial_path
 
-RECORD_VERSION = 3  # 2: records --static-camera; 3: every tracker setting under "tracker"
+RECORD_VERSION = 4  # 2: records --static-camera; 3: every tracker setting under "tracker";
+# 4: threads beside precision (the runner's options), no longer under "tracker"
 
 
 def record_path(tracks: Path) -> Path:

@@ -12,6 +12,7 @@ naming the field; a front end names its option instead); everything that needs t
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import check_threads
 from ..errors import ParameterError
 from ..io.boxes import BoxSpec, parse_box
 from ..model.bundle import DEFAULT_MODEL
@@ -39,6 +41,7 @@ class TrackJob:
         init_frame: the frame automatic initialisation looks on (it becomes the start).
         model: a shipped bundle name or a bundle folder.
         precision: the graph precision (default: the bundle's).
+        threads: onnxruntime threads of the runner (default: the CPU count, at most 8).
         out: the tracks CSV (default: ``./<video stem>.tracks.csv``).
         dlc, slp, video_out: also a DeepLabCut file, a SLEAP file, an overlay video.
         start_frame: the first frame (default: the boxes file's frame, else 0).
@@ -58,6 +61,7 @@ class TrackJob:
     init_frame: int | None = None
     model: str = DEFAULT_MODEL
     precision: str | None = None
+    threads: int | None = None
     out: Path | None = None
     dlc: Path | None = None
     slp: Path | None = None
@@ -83,7 +87,16 @@ class TrackJob:
                                          f"{v!r}")
                 object.__setattr__(self, name, Path(v))
         object.__setattr__(self, "model", str(self.model))
-        object.__setattr__(self, "settings", dict(self.settings))
+        settings = dict(self.settings)
+        if "threads" in settings:  # before issue 31 a tracker setting; for one release
+            warnings.warn("TrackJob(settings={'threads': N}) is deprecated: threads is the "
+                          "runner's option, TrackJob(threads=N)", DeprecationWarning,
+                          stacklevel=3)
+            moved = settings.pop("threads")
+            if self.threads is None:
+                object.__setattr__(self, "threads", moved)
+        object.__setattr__(self, "settings", settings)
+        object.__setattr__(self, "threads", check_threads(self.threads))
         if isinstance(self.boxes, str | Path):
             object.__setattr__(self, "boxes", Path(self.boxes))
         elif self.boxes is not None:

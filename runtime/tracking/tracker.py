@@ -164,26 +164,32 @@ class Tracker:
         config: TrackerConfig | None = None,
         proposer: Proposer | None = None,
         *,
+        threads: int | None = None,
         precision: str | None = None,
         **options: Any,
     ) -> None:
         """Track with loaded graphs (``runner``, e.g. :func:`steptrack.model.session.load_runner`,
-        reused across trackers), or load them from a :class:`Bundle` (at ``precision``, with
-        the config's ``threads``); ``options`` are :class:`TrackerConfig` settings applied
-        over ``config`` (default: the bundle's, :meth:`TrackerConfig.from_spec`).
+        reused across trackers), or load them from a :class:`Bundle` (the runner's options:
+        ``threads`` onnxruntime threads, ``precision``); ``options`` are
+        :class:`TrackerConfig` settings applied over ``config`` (default: the bundle's,
+        :meth:`TrackerConfig.from_spec`).
 
         Raises:
-            ParameterError: a setting out of its range, or an unknown one.
+            ParameterError: a setting or ``threads`` out of its range, an unknown setting,
+                or ``threads`` with a loaded runner.
         """
         if runner is None:
             raise ParameterError("runner", "Tracker needs a bundle or a runner ({name})")
+        if threads is not None and not isinstance(runner, Bundle):
+            raise ParameterError("threads", "{name} goes with a bundle: a loaded runner keeps "
+                                 "the threads it was loaded with")
         spec = runner.spec
         config = (config.replace(**options) if config is not None
                   else TrackerConfig.from_spec(spec, **options))
         if isinstance(runner, Bundle):
             from ..model.session import load_runner
 
-            runner = load_runner(runner, threads=config.threads, precision=precision)
+            runner = load_runner(runner, threads=threads, precision=precision)
         self.runner: Runner = runner
         self.spec = runner.spec
         self.config = config
