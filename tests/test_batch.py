@@ -156,6 +156,44 @@ def test_the_record_resume_compares_names_the_inputs(clips, tmp_path):
     assert complete(dlc) is None  # an output this batch asks for is missing
 
 
+def test_resume_tracks_again_when_a_graph_file_changed(clips, tmp_path):
+    """Issue 31: batch --resume compares the model as the job's run record names it (its
+    manifest and graphs hashed), not model.json alone: a bundle whose frame.onnx changed is
+    another model, so its video is not skipped: ``--resume`` alone refuses its stale output
+    (the output rule), ``--resume --overwrite`` tracks it again."""
+    import shutil
+
+    from steptrack.model.bundle import load as load_bundle
+
+    shipped = load_bundle("flies").path
+    bundle = tmp_path / "flies_copy"
+    shutil.copytree(shipped, bundle)
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(f"video,boxes,model,max_frames\n{clips / 'clip600.avi'},"
+                        f"{clips / 'clip600.boxes.json'},{bundle},3\n")  # fmt: skip
+    out = tmp_path / "o"
+    args = ["batch", str(manifest), "--out", str(out), "--workers", "1",
+            "--threads-per-worker", "1", "--quiet"]  # fmt: skip
+    assert cli.main(args) == 0
+    assert cli.main([*args, "--resume"]) == 0
+    assert read_summary(out)["clip600"]["status"] == "skipped"  # nothing changed
+    # An unknown protobuf field (number 1000, 1 byte long) at the end of the ModelProto:
+    # other graph bytes, the same graph to onnxruntime; model.json is untouched.
+    with open(bundle / "frame.onnx", "ab") as f:
+        f.write(bytes([0xC2, 0x3E, 0x01]) + b"x")
+    before = (out / "clip600.tracks.csv").stat().st_mtime_ns
+    assert cli.main([*args, "--resume"]) == 2  # not skipped: its output is refused as stale
+    assert read_summary(out)["clip600"]["status"] == "skipped"  # (the batch changed nothing)
+    assert cli.main([*args, "--resume", "--overwrite"]) == 0  # current ones skipped, it redone
+    assert (out / "clip600.tracks.csv").stat().st_mtime_ns != before
+    row = read_summary(out)["clip600"]
+    assert (row["status"], row["frames"], row["attempts"]) == ("done", "3", "1"), row
+    run_record = json.loads((out / "clip600.tracks.csv.run.json").read_text())
+    fingerprint = json.loads(json.loads((out / ".batch" / "clip600.json").read_text())[
+        "fingerprint"])
+    assert fingerprint["model"] == run_record["model"]  # one identity of the model
+
+
 def test_one_process_loads_the_model_once_and_reuse_changes_nothing(clips, reference, tmp_path):
     from steptrack.batch import worker
     from steptrack.model.session import RunnerCache

@@ -6,7 +6,9 @@ stem, made unique with ``-2``, ``-3``, ... when two videos share one. Beside the
 ``DIR/.batch/`` keeps per video a record of the finished run (``<name>.json``: what the
 outputs were made from, frames, targets) and an attempts log (``<name>.attempts``: one line
 per try). ``--resume`` skips a video whose outputs all exist, whose ``.partial`` is gone and
-whose record matches the video, boxes, model and options of this batch.
+whose record matches the video, boxes, model and options of this batch (the model as the
+job's run record names it: its manifest and graph files hashed, so a changed ``.onnx``
+tracks the video again).
 """
 
 from __future__ import annotations
@@ -141,14 +143,17 @@ def _stamp(path: Path) -> dict[str, object]:
 
 
 def _model_stamp(model: str | None) -> dict[str, object]:
+    """The model as the job's run record names it (its manifest and graphs hashed:
+    :func:`steptrack.job.record.model_identity`), so a changed graph re-tracks."""
+    from ..job.record import model_identity
     from ..model import bundle as bundles
 
     name = model or bundles.DEFAULT_MODEL
     try:
         b = bundles.load(name)
+        return {"model": model_identity(b, b.spec.default_precision)}
     except StepError:
         return {"model": name}
-    return {"model": str(b.path), "model_json": _sha256(b.path / "model.json")}
 
 
 def fingerprint(entry: Entry, models: dict[str | None, dict[str, object]] | None = None,

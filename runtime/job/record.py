@@ -75,18 +75,24 @@ def video_identity(path: Path, frame_count: int) -> dict[str, Any]:
             "frames": int(frame_count)}
 
 
+def model_identity(bundle: Any, precision: str) -> dict[str, Any]:
+    """The model a run tracks with: its name, folder and a hash of its manifest and of the
+    two graphs at ``precision`` (so a changed ``.onnx`` is another model). The run record's
+    ``model``, and what ``steptrack batch --resume`` compares (its fingerprint)."""
+    model_files = [bundle.graph(k, precision) for k in ("memory", "frame")]
+    model_hash = _sha256(iter([bundle.spec.to_json().encode(), *_file_chunks(model_files)]))
+    return {"name": bundle.name, "path": str(bundle.path), "sha256": model_hash}
+
+
 def make_record(plan: Any) -> dict[str, Any]:
     """The run record of a plan: everything a resumed run must share with the first one."""
     from ..release import __version__
 
-    bundle = plan.bundle
-    model_files = [bundle.graph(k, plan.precision) for k in ("memory", "frame")]
-    model_hash = _sha256(iter([bundle.spec.to_json().encode(), *_file_chunks(model_files)]))
     rec = {
         "record": RECORD_VERSION,
         "steptrack": __version__,
         "video": video_identity(plan.video, plan.frame_count),
-        "model": {"name": bundle.name, "path": str(bundle.path), "sha256": model_hash},
+        "model": model_identity(plan.bundle, plan.precision),
         **{key: _plain(getattr(plan, key)) for key in recorded(plan)},
         "tracker": plan.config.values(),
     }
