@@ -26,7 +26,7 @@ from typing import Any
 from ..errors import InputError, MissingDependencyError, OutputError
 from ..io.atomic import OutputLock
 from ..io.outputs import SUMMARY, claim_container, claim_output, claim_tracks_outputs
-from ..io.tracks import partial_path
+from ..io.records import partial_path, run_record_path
 from ..tracking.pipeline import sigterm_as_interrupt
 from .tasks import (
     STATE_DIR,
@@ -313,8 +313,6 @@ def run_batch(entries: Sequence[Entry], options: BatchOptions) -> BatchResult:
 def _claim(tasks: Sequence[Task], todo: Sequence[Task], entries: Sequence[Entry],
            summary: Path, options: BatchOptions) -> None:
     """No output is an input; existing outputs only as --resume / --overwrite allow."""
-    from ..job.record import record_path
-
     inputs = {os.path.abspath(e.video): e.video for e in entries}
     for t in tasks:
         for p in t.outputs():
@@ -332,7 +330,7 @@ def _claim(tasks: Sequence[Task], todo: Sequence[Task], entries: Sequence[Entry]
         extras = [("output", p) for p in t.outputs()[1:]]
         if t.formats.overlay:
             extras.append(("overlay video (.avi fallback)", t.path(".overlay.avi")))
-        claim_tracks_outputs(t.tracks, extras, partial_path(t.tracks), record_path(t.tracks),
+        claim_tracks_outputs(t.tracks, extras, partial_path(t.tracks), run_record_path(t.tracks),
                              options.overwrite, t.resume)
 
 

@@ -27,12 +27,12 @@ from pathlib import Path
 from .. import jsonsafe
 from ..errors import StepError
 from ..io.atomic import write_text
-from ..io.tracks import partial_path
+from ..io.records import BATCH_DIR, batch_attempts_path, batch_record_path, partial_path
 from ..job import TrackJob
 from ..model.bundle import DEFAULT_MODEL
 from .videos import Entry
 
-STATE_DIR = ".batch"
+STATE_DIR = BATCH_DIR  # the per-video records: io/records.py names them
 SUMMARY_NAME = "summary.csv"
 SUMMARY_COLUMNS = (
     "video", "output", "status", "frames", "targets", "seconds", "fps", "attempts", "error",
@@ -95,12 +95,12 @@ class Task:
     @property
     def record(self) -> Path:
         """The record of the finished run."""
-        return Path(self.out_dir) / STATE_DIR / f"{self.name}.json"
+        return batch_record_path(self.out_dir, self.name)
 
     @property
     def attempts_log(self) -> Path:
         """One line per attempt (PID and host of the worker)."""
-        return Path(self.out_dir) / STATE_DIR / f"{self.name}.attempts"
+        return batch_attempts_path(self.out_dir, self.name)
 
 
 def output_stems(videos: Sequence[Path]) -> list[str]:

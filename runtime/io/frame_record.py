@@ -23,6 +23,7 @@ from pathlib import Path
 from .. import jsonsafe
 from ..errors import InputError
 from .atomic import write_text
+from .records import frame_record_path as record_path  # out.tracks.csv -> out.tracks.frames.json
 
 __all__ = ["FrameRecord", "read_frame_record", "record_path", "write_frame_record"]
 
@@ -38,12 +39,6 @@ class FrameRecord:
     def frame_of(self) -> dict[str, int]:
         """File name -> frame number (image folders)."""
         return {name: i for i, name in enumerate(self.files)}
-
-
-def record_path(tracks_csv: str | os.PathLike) -> Path:
-    """``out.tracks.csv`` -> ``out.tracks.frames.json``."""
-    p = Path(tracks_csv)
-    return p.with_name(p.stem + ".frames.json")
 
 
 def write_frame_record(tracks_csv: str | os.PathLike, video: str | os.PathLike,

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import OutputError
+from .records import LIVE_RECORD, LIVE_STATE, done_record_path, run_record_path
 
 TRACKS_HEADER_START = "frame,target,x1,y1,x2,y2,"
-DONE_RECORD_SUFFIX = ".run.json"
 
 
 def _special(mode: int) -> str | None:
@@ -84,12 +84,6 @@ def _first_line(path: Path, limit: int = 4096) -> str:
         return ""
 
 
-def done_record_path(tracks: str | Path) -> Path:
-    """The run record a finished tracks CSV keeps beside it: ``<out>.run.json``."""
-    p = Path(tracks)
-    return p.with_name(p.name + DONE_RECORD_SUFFIX)
-
-
 def read_done_record(tracks: str | Path) -> dict | None:
     """The run record of a finished tracks CSV (None: missing or unreadable)."""
     from ..jsonsafe import loads
@@ -103,9 +97,8 @@ def read_done_record(tracks: str | Path) -> dict | None:
 
 def _tracks_proof(p: Path) -> bool:
     """The tracks header, and the run record of a finished run (``<out>.run.json``) or of one
-    whose DLC / SLEAP files are still to write (``<out>.partial.json``, as named by
-    :func:`steptrack.job.record.record_path`)."""
-    recorded = read_done_record(p) is not None or Path(f"{p}.partial.json").is_file()
+    whose DLC / SLEAP files are still to write (``<out>.partial.json``)."""
+    recorded = read_done_record(p) is not None or run_record_path(p).is_file()
     return recorded and _first_line(p).startswith(TRACKS_HEADER_START)
 
 
@@ -303,16 +296,12 @@ def claim_in_folder(folder: str | Path, names: list[str], kind: OutputKind,
     return f
 
 
-LIVE_RECORD_NAME = "live.json"
-LIVE_STATE_NAME = "state.npz"
-
-
 def read_live_record(folder: str | Path) -> dict | None:
     """A live folder's run record ``live.json``, when it is one (a JSON object with the
     record's ``record``, ``ids`` and ``segments``); None otherwise."""
     from ..jsonsafe import loads
 
-    p = Path(folder) / LIVE_RECORD_NAME
+    p = Path(folder) / LIVE_RECORD
     try:
         if not stat.S_ISREG(os.lstat(p).st_mode):
             return None
@@ -358,8 +347,8 @@ def claim_live_folder(folder: str | Path) -> list[Path]:
 
 def check_live_files(folder: Path) -> None:
     """The run files of a live folder are a live run's, or absent (see claim_live_folder)."""
-    rec, state = folder / LIVE_RECORD_NAME, folder / LIVE_STATE_NAME
-    for name in (LIVE_RECORD_NAME, LIVE_STATE_NAME):
+    rec, state = folder / LIVE_RECORD, folder / LIVE_STATE
+    for name in (LIVE_RECORD, LIVE_STATE):
         check_special(folder / name, f"live run's {name}")
         if os.path.lexists(folder / name) and not os.path.isfile(folder / name):
             raise OutputError(f"{folder / name}: a folder where the live run keeps a file: "

@@ -24,6 +24,8 @@ import numpy as np
 from ..errors import InputError, OutputError
 from ..results import FrameResult
 from .atomic import open_nofollow, write_failed
+from .records import PARTIAL_SUFFIX as PARTIAL_SUFFIX  # named with the record files
+from .records import partial_path as partial_path
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +45,6 @@ BASE_COLUMNS = (
 )
 #: Absent from files of older versions (read as 0).
 OPTIONAL_COLUMNS = ("decode_failed", "reacquired", "contested")
-PARTIAL_SUFFIX = ".partial"
 NAN_TEXT = "nan"
 
 
@@ -53,12 +54,6 @@ def header(keypoint_names: Sequence[str]) -> list[str]:
     for k in keypoint_names:
         cols += [f"{k}_x", f"{k}_y", f"{k}_score"]
     return cols
-
-
-def partial_path(path: str | Path) -> Path:
-    """Where a run in progress writes ``path``."""
-    p = Path(path)
-    return p.with_name(p.name + PARTIAL_SUFFIX)
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,9 @@ import numpy as np
 from ..errors import InputError, ParameterError
 from ..io.atomic import lock_path
 from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file
-from ..io.outputs import claim_tracks_outputs, done_record_path
+from ..io.outputs import claim_tracks_outputs
+from ..io.records import done_record_path, frame_record_path, run_record_path
 from ..io.tracks import partial_path
-from .record import record_path
 from .request import TrackJob
 
 VIDEO_OUT_SUFFIXES = (".mp4", ".avi", ".mov", ".m4v", ".mkv")
@@ -60,7 +60,7 @@ class Outputs:
             OutputError: an existing output this run may not replace.
         """
         claim_tracks_outputs(self.tracks, self.extras(), partial_path(self.tracks),
-                             record_path(self.tracks), overwrite, resume)
+                             run_record_path(self.tracks), overwrite, resume)
 
     def every_path(self) -> list[tuple[str, Path]]:
         """The final outputs, then every file a run writes beside them."""
@@ -68,7 +68,7 @@ class Outputs:
         beside = [("tracks CSV's frame record", self.frames)] if self.frames is not None else []
         return finals + [
             ("tracks CSV's .partial", partial_path(self.tracks)),
-            ("tracks CSV's run record", record_path(self.tracks)),
+            ("tracks CSV's run record", run_record_path(self.tracks)),
             ("finished tracks CSV's run record", done_record_path(self.tracks)),
             *beside,
         ] + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
@@ -145,7 +145,6 @@ def check_outputs(job: TrackJob, video: Path, inputs: Sequence[tuple[str, Path]]
     """The output paths: right suffixes, writable, and distinct from each other and from
     every input (the video, the boxes and reinit files, the model's files), including the
     ``.partial``, run record and lock files a run writes beside them."""
-    from ..io import frame_record
     from ..io.dlc import check_dlc_path
     from ..io.slp import check_slp_path
 
@@ -156,7 +155,7 @@ def check_outputs(job: TrackJob, video: Path, inputs: Sequence[tuple[str, Path]]
         dlc=job.dlc,
         slp=job.slp,
         overlay=job.video_out,
-        frames=frame_record.record_path(tracks) if video.is_dir() else None,
+        frames=frame_record_path(tracks) if video.is_dir() else None,
     )
     if o.tracks.suffix.lower() != ".csv":
         raise InputError(f"{o.tracks}: the tracks output must end in .csv")

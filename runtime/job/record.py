@@ -20,17 +20,14 @@ from typing import Any
 
 from .. import jsonsafe
 from ..errors import InputError, ParameterError
-from ..io.outputs import done_record_path, read_done_record
-from ..io.tracks import partial_path
+from ..io.outputs import read_done_record
+from ..io.records import done_record_path, run_record_path
 
 RECORD_VERSION = 4  # 2: records --static-camera; 3: every tracker setting under "tracker";
 # 4: threads beside precision (the runner's options), no longer under "tracker"
 
 
-def record_path(tracks: Path) -> Path:
-    """The run record of a tracks output: ``<out>.partial.json``."""
-    part = partial_path(tracks)
-    return part.with_name(part.name + ".json")
+record_path = run_record_path  # the run record of a tracks output: <out>.partial.json
 
 
 def recorded(plan: Any) -> dict[str, str]:

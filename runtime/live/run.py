@@ -31,6 +31,7 @@ from ..errors import InputError, ProcessorError, StepError
 from ..io.atomic import OutputLock, write_text
 from ..io.boxes import BoxSpec
 from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
+from ..io.records import LIVE_RECORD
 from ..io.redact import install_filter, redact, remove_filter
 from ..model.bundle import Bundle
 from ..release import __version__
@@ -56,7 +57,7 @@ from .timing import FrameClock
 
 log = logging.getLogger(__name__)
 
-RECORD = "live.json"
+RECORD = LIVE_RECORD  # io/records.py names the record files
 MIN_SEGMENT_S = 1.0  # shorter segments make a file (and rewrite live.json) every frame
 MAX_QUEUE = 64  # frames waiting for the tracker: a 1080p frame is 6 MB, so 64 is ~400 MB
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import atomic_output
+from ..io.records import LIVE_STATE
 from ..results import FrameResult
 from ..tracking.step import MemorySlot, TargetState
 from ..tracking.tracker import Tracker
@@ -29,7 +30,7 @@ from .timing import FrameClock
 
 log = logging.getLogger(__name__)
 
-STATE_FILE = "state.npz"
+STATE_FILE = LIVE_STATE  # io/records.py names the record files
 STATE_VERSION = 1
 _VECTORS = ("center", "size", "last_good_center", "last_good_size")
 
