@@ -128,9 +128,10 @@ def sections_frames(frames, boxes, counts, copies: bool):
     return out
 
 
-def track_pass(runner, spec, frames, boxes, threads: int, full: bool) -> dict:
-    """One pass: init on frame 0, step through the rest (timed); counts from its results."""
-    tr = Tracker(runner, TrackerConfig.from_spec(spec, full_recompute=full, threads=threads))
+def track_pass(runner, spec, frames, boxes, full: bool) -> dict:
+    """One pass: init on frame 0, step through the rest (timed); counts from its results.
+    ``runner`` was loaded with its threads (the runner's option, not a tracker setting)."""
+    tr = Tracker(runner, TrackerConfig.from_spec(spec, full_recompute=full))
     tr.init(frames[0], boxes)
     lost = updated = update_frames = 0
     t, cpu = time.perf_counter(), time.process_time()
@@ -151,11 +152,11 @@ def track_pass(runner, spec, frames, boxes, threads: int, full: bool) -> dict:
 def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
     """Both variants, a warm-up pass each, then --repeats passes each, alternating."""
     for full in (False, True):
-        track_pass(runner, spec, frames[: min(len(frames), 10)], boxes, args.threads, full)
+        track_pass(runner, spec, frames[: min(len(frames), 10)], boxes, full)
     runs: dict[str, list[dict]] = {v: [] for v in VARIANTS}
     for k in range(args.repeats):
         for v in VARIANTS if k % 2 == 0 else VARIANTS[::-1]:
-            runs[v].append(track_pass(runner, spec, frames, boxes, args.threads, v == "full"))
+            runs[v].append(track_pass(runner, spec, frames, boxes, v == "full"))
     n, out = len(boxes), {}
     for v, rs in runs.items():
         fps = statistics.median(r["fps"] for r in rs)
