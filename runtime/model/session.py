@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from ..checks import check_threads
 from ..errors import BundleError
 from .bundle import Bundle
 
@@ -52,13 +51,14 @@ class Graph:
 
 class OrtRunner:
     """The two bundle graphs behind the runner interface the Tracker uses; the runner's
-    options are ``threads`` (onnxruntime threads, 1 to :func:`steptrack.checks.max_threads`;
-    default :func:`default_threads`) and ``precision`` (default: the bundle's)."""
+    options are ``threads`` (onnxruntime threads, default :func:`default_threads`; the
+    front ends check it: :func:`steptrack.checks.check_threads`) and ``precision``
+    (default: the bundle's)."""
 
     def __init__(self, bundle: Bundle, threads: int | None = None,
                  precision: str | None = None) -> None:
         self.spec = bundle.spec
-        self.threads = check_threads(threads) or default_threads()  # before any session
+        self.threads = threads or default_threads()
         self.precision = precision or bundle.spec.default_precision
         self.memory_graph = Graph(bundle.graph("memory", self.precision), self.threads)
         self.frame_graph = Graph(bundle.graph("frame", self.precision), self.threads)

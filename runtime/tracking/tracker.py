@@ -18,7 +18,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..checks import is_number, validate_boxes
+from ..checks import check_threads, is_number, validate_boxes
 from ..errors import InputError, ParameterError
 from ..geometry import Crop, center_size_to_xyxy, warp_crop, xywh_to_xyxy, xyxy_center_size
 from ..model.bundle import Bundle
@@ -189,7 +189,7 @@ class Tracker:
         if isinstance(runner, Bundle):
             from ..model.session import load_runner
 
-            runner = load_runner(runner, threads=threads, precision=precision)
+            runner = load_runner(runner, threads=check_threads(threads), precision=precision)
         self.runner: Runner = runner
         self.spec = runner.spec
         self.config = config
