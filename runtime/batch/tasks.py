@@ -6,7 +6,9 @@ stem, made unique with ``-2``, ``-3``, ... when two videos share one. Beside the
 ``DIR/.batch/`` keeps per video a record of the finished run (``<name>.json``: what the
 outputs were made from, frames, targets) and an attempts log (``<name>.attempts``: one line
 per try). ``--resume`` skips a video whose outputs all exist, whose ``.partial`` is gone and
-whose record matches the video, boxes, model and options of this batch.
+whose record matches the video, boxes, model and options of this batch (the model as the
+job's run record names it: its manifest and graph files hashed, so a changed ``.onnx``
+tracks the video again).
 """
 
 from __future__ import annotations
@@ -25,12 +27,12 @@ from pathlib import Path
 from .. import jsonsafe
 from ..errors import StepError
 from ..io.atomic import write_text
-from ..io.tracks import partial_path
+from ..io.records import BATCH_DIR, batch_attempts_path, batch_record_path, partial_path
 from ..job import TrackJob
 from ..model.bundle import DEFAULT_MODEL
 from .videos import Entry
 
-STATE_DIR = ".batch"
+STATE_DIR = BATCH_DIR  # the per-video records: io/records.py names them
 SUMMARY_NAME = "summary.csv"
 SUMMARY_COLUMNS = (
     "video", "output", "status", "frames", "targets", "seconds", "fps", "attempts", "error",
@@ -93,12 +95,12 @@ class Task:
     @property
     def record(self) -> Path:
         """The record of the finished run."""
-        return Path(self.out_dir) / STATE_DIR / f"{self.name}.json"
+        return batch_record_path(self.out_dir, self.name)
 
     @property
     def attempts_log(self) -> Path:
         """One line per attempt (PID and host of the worker)."""
-        return Path(self.out_dir) / STATE_DIR / f"{self.name}.attempts"
+        return batch_attempts_path(self.out_dir, self.name)
 
 
 def output_stems(videos: Sequence[Path]) -> list[str]:
@@ -141,14 +143,17 @@ def _stamp(path: Path) -> dict[str, object]:
 
 
 def _model_stamp(model: str | None) -> dict[str, object]:
+    """The model as the job's run record names it (its manifest and graphs hashed:
+    :func:`steptrack.job.record.model_identity`), so a changed graph re-tracks."""
+    from ..job.record import model_identity
     from ..model import bundle as bundles
 
     name = model or bundles.DEFAULT_MODEL
     try:
         b = bundles.load(name)
+        return {"model": model_identity(b, b.spec.default_precision)}
     except StepError:
         return {"model": name}
-    return {"model": str(b.path), "model_json": _sha256(b.path / "model.json")}
 
 
 def fingerprint(entry: Entry, models: dict[str | None, dict[str, object]] | None = None,
@@ -187,7 +192,7 @@ def track_job(entry: Entry, task: Task, threads: int | None,
         video_out=task.path(".overlay.mp4") if f.overlay else None,
         start_frame=entry.start_frame, max_frames=entry.max_frames,
         static_camera=static_camera, quiet=True,
-        settings={} if threads is None else {"threads": threads},
+        threads=threads,
     )  # fmt: skip
 
 

@@ -50,7 +50,10 @@ class Graph:
 
 
 class OrtRunner:
-    """The two bundle graphs behind the runner interface the Tracker uses."""
+    """The two bundle graphs behind the runner interface the Tracker uses; the runner's
+    options are ``threads`` (onnxruntime threads, default :func:`default_threads`; the
+    front ends check it: :func:`steptrack.checks.check_threads`) and ``precision``
+    (default: the bundle's)."""
 
     def __init__(self, bundle: Bundle, threads: int | None = None,
                  precision: str | None = None) -> None:
