@@ -3,12 +3,22 @@ the fake tracker, a barcode clip and a hang alarm of the reliability tests."""
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
 
 from .reliability_support import alarm_after, install_fakes, write_clip
 from .support import FLY_SLP, FLY_VIDEO
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Children get SIGINT as a terminal gives it, however the suite was started: a shell
+    starts a background job (``cmd &``) with SIGINT ignored, every child inherits that, and
+    the tests that stop a child with Ctrl-C then wait for nothing (a handler here is reset
+    to the default at exec, which a Python child turns into KeyboardInterrupt)."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

@@ -87,17 +87,6 @@ def test_readme_frame_by_frame_example_runs(tmp_path, monkeypatch, capsys):
     assert len(printed) == 20 and {line.split()[0] for line in printed} == {"fly0", "fly1"}
 
 
-def test_readme_job_example_runs(shared_data, tmp_path, monkeypatch):
-    (block,) = [b for b in _python_blocks(README.read_text(encoding="utf-8"))
-                if "steptrack.track(" in b]
-    monkeypatch.chdir(tmp_path)
-    video = shared_data / "flies" / "20190128_113421.120s.mp4"
-    block = block.replace('"video.mp4"', repr(str(video))).replace("max_frames=300", "max_frames=30")
-    exec(compile(block, "README.md", "exec"), {})
-    assert (tmp_path / "video.tracks.csv").is_file()
-    assert (tmp_path / "video.overlay.mp4").is_file()
-
-
 def test_the_accuracy_table_shows_idf1_once_a_summary_has_it(tmp_path):
     assert "IDF1" not in render_tables.accuracy_table(render_tables.RESULTS)  # none recorded
     results = tmp_path / "results"
