@@ -26,8 +26,9 @@ def parser(doc: str, json_out: bool = True) -> argparse.ArgumentParser:
     """A parser described by the first line of a script's docstring (and ``--json OUT``)."""
     p = argparse.ArgumentParser(description=doc.splitlines()[0])
     if json_out:
-        p.add_argument("--json", default=None, metavar="OUT",
-                       help="write the results to this JSON file")
+        p.add_argument(
+            "--json", default=None, metavar="OUT", help="write the results to this JSON file"
+        )
     return p
 
 
@@ -51,8 +52,7 @@ def machine() -> dict[str, Any]:
     """Where a timing ran: ``cpu``, ``cpu_count`` and the ``onnxruntime`` version."""
     import onnxruntime
 
-    return {"cpu": cpu_model(), "cpu_count": os.cpu_count(),
-            "onnxruntime": onnxruntime.__version__}
+    return {"cpu": cpu_model(), "cpu_count": os.cpu_count(), "onnxruntime": onnxruntime.__version__}
 
 
 def write_json(path: str | Path | None, obj: Any, indent: int = 2) -> None:

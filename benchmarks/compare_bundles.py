@@ -63,9 +63,16 @@ def main(argv: list[str] | None = None) -> int:
     boxes = parse_boxes(a.box or BOXES)
     frames = _frames(Path(a.video), a.frames)
     bundles = {"old": steptrack.load(a.old), "new": steptrack.load(a.new)}
-    result: dict = {"old": a.old, "new": a.new, "frames": len(frames) - 1,
-                    "threads": a.threads, "repeats": a.repeats, **machine(),
-                    "loadavg_start": os.getloadavg(), "targets": {}}
+    result: dict = {
+        "old": a.old,
+        "new": a.new,
+        "frames": len(frames) - 1,
+        "threads": a.threads,
+        "repeats": a.repeats,
+        **machine(),
+        "loadavg_start": os.getloadavg(),
+        "targets": {},
+    }
     for n in range(1, len(boxes) + 1):
         runs: dict[str, list[float]] = {"old": [], "new": []}
         cpu: dict[str, list[float]] = {"old": [], "new": []}
@@ -78,14 +85,23 @@ def main(argv: list[str] | None = None) -> int:
                 cpu[name].append(per_cpu)
         med = {k: statistics.median(v) for k, v in runs.items()}
         mc = {k: statistics.median(v) for k, v in cpu.items()}
-        result["targets"][n] = {"fps_old": med["old"], "fps_new": med["new"],
-                                "ratio_new_over_old": med["new"] / med["old"], "runs": runs,
-                                "cpu_fps_old": mc["old"], "cpu_fps_new": mc["new"],
-                                "cpu_ratio_new_over_old": mc["new"] / mc["old"], "cpu_runs": cpu}
-        print(f"{n} target(s): old {med['old']:.1f} FPS, new {med['new']:.1f} FPS, "
-              f"new/old {med['new'] / med['old']:.3f} (median of {a.repeats}); per CPU-second: "
-              f"old {mc['old']:.1f}, new {mc['new']:.1f} frames, new/old "
-              f"{mc['new'] / mc['old']:.3f}", flush=True)
+        result["targets"][n] = {
+            "fps_old": med["old"],
+            "fps_new": med["new"],
+            "ratio_new_over_old": med["new"] / med["old"],
+            "runs": runs,
+            "cpu_fps_old": mc["old"],
+            "cpu_fps_new": mc["new"],
+            "cpu_ratio_new_over_old": mc["new"] / mc["old"],
+            "cpu_runs": cpu,
+        }
+        print(
+            f"{n} target(s): old {med['old']:.1f} FPS, new {med['new']:.1f} FPS, "
+            f"new/old {med['new'] / med['old']:.3f} (median of {a.repeats}); per CPU-second: "
+            f"old {mc['old']:.1f}, new {mc['new']:.1f} frames, new/old "
+            f"{mc['new'] / mc['old']:.3f}",
+            flush=True,
+        )
     result["loadavg_end"] = os.getloadavg()
     write_json(a.json, result)
     return 0

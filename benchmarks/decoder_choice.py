@@ -73,11 +73,16 @@ def main(argv: list[str] | None = None) -> int:
     for dec in KP_DECODERS:
         e = np.concatenate(errs[dec])
         e = e[np.isfinite(e)]
-        res["decoders"][dec] = {"pdj@0.05": hits[dec][0] / max(hits[dec][1], 1),
-                                "median_px": float(np.median(e)), "mean_px": float(e.mean()),
-                                "keypoints": int(hits[dec][1])}
-        print(f"{dec:7s} PDJ@0.05 {res['decoders'][dec]['pdj@0.05']:.4f}  "
-              f"median {np.median(e):.2f} px  mean {e.mean():.2f} px  ({hits[dec][1]} keypoints)")
+        res["decoders"][dec] = {
+            "pdj@0.05": hits[dec][0] / max(hits[dec][1], 1),
+            "median_px": float(np.median(e)),
+            "mean_px": float(e.mean()),
+            "keypoints": int(hits[dec][1]),
+        }
+        print(
+            f"{dec:7s} PDJ@0.05 {res['decoders'][dec]['pdj@0.05']:.4f}  "
+            f"median {np.median(e):.2f} px  mean {e.mean():.2f} px  ({hits[dec][1]} keypoints)"
+        )
     write_json(a.json, res)
     return 0
 

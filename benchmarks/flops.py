@@ -26,7 +26,9 @@ def graph_flops(path: str | Path, targets: int = 1) -> dict[str, float]:
     import onnxruntime as ort
 
     model = onnx.load(str(path))
-    counted = [n for n in model.graph.node if n.op_type in ("Conv", "ConvTranspose", "MatMul", "Gemm")]
+    counted = [
+        n for n in model.graph.node if n.op_type in ("Conv", "ConvTranspose", "MatMul", "Gemm")
+    ]
     inits = {i.name: list(i.dims) for i in model.graph.initializer}
     wanted = {t for n in counted for t in list(n.input[:2]) + [n.output[0]] if t not in inits}
     existing = {o.name for o in model.graph.output}
@@ -44,8 +46,7 @@ def graph_flops(path: str | Path, targets: int = 1) -> dict[str, float]:
     out: dict[str, float] = defaultdict(float)
     for node in counted:
         op = node.op_type
-        x, w, y = (shapes.get(node.input[0]), shapes.get(node.input[1]),
-                   shapes.get(node.output[0]))
+        x, w, y = (shapes.get(node.input[0]), shapes.get(node.input[1]), shapes.get(node.output[0]))
         if op == "Conv":  # each output element: Cin/groups * kh * kw MACs
             macs = np.prod(y) * np.prod(w[1:])
         elif op == "ConvTranspose":  # each input element scatters Cout/groups * kh * kw

@@ -79,8 +79,9 @@ def synthetic_frames(n: int, targets: int, size: int = 1024, seed: int = 0):
     for t in range(n):
         f = np.full((size, size, 3), 8, np.uint8)
         for c in start + vel * t:
-            cv2.ellipse(f, (int(c[0]), int(c[1])), (40, 22), (t * 2) % 360, 0, 360,
-                        (200, 200, 200), -1)
+            cv2.ellipse(
+                f, (int(c[0]), int(c[1])), (40, 22), (t * 2) % 360, 0, 360, (200, 200, 200), -1
+            )
         frames.append(f)
     boxes = np.array([[c[0] - 50, c[1] - 50, 100, 100] for c in start])
     return frames, boxes
@@ -107,8 +108,10 @@ def side_by_side(frames: list[np.ndarray], boxes: np.ndarray):
     """Two copies of the clip side by side and the boxes of both halves (the right half's
     are the same boxes shifted by the frame's width): twice the targets."""
     w = frames[0].shape[1]
-    return ([np.hstack([f, f]) for f in frames],
-            np.concatenate([boxes, boxes + np.array([w, 0, 0, 0])]))
+    return (
+        [np.hstack([f, f]) for f in frames],
+        np.concatenate([boxes, boxes + np.array([w, 0, 0, 0])]),
+    )
 
 
 def sections_frames(frames, boxes, counts, copies: bool):
@@ -123,8 +126,10 @@ def sections_frames(frames, boxes, counts, copies: bool):
                 wide = side_by_side(frames, boxes)
             out[n] = (wide[0], wide[1][:n], True)
         else:
-            say(f"{n} targets: left out (the clip has {len(boxes)} boxes"
-                + (", twice that side by side)" if copies else ")"))
+            say(
+                f"{n} targets: left out (the clip has {len(boxes)} boxes"
+                + (", twice that side by side)" if copies else ")")
+            )
     return out
 
 
@@ -143,10 +148,15 @@ def track_pass(runner, spec, frames, boxes, full: bool) -> dict:
         update_frames += k > 0
     dt, dcpu = time.perf_counter() - t, time.process_time() - cpu
     steps, n = len(frames) - 1, len(boxes)
-    return {"seconds": dt, "fps": steps / dt, "frames_per_cpu_s": steps / max(dcpu, 1e-9),
-            "lost": lost / (steps * n),
-            "memory_frames": update_frames / steps, "memory_targets": updated / (steps * n),
-            "stats": tr.stats}
+    return {
+        "seconds": dt,
+        "fps": steps / dt,
+        "frames_per_cpu_s": steps / max(dcpu, 1e-9),
+        "lost": lost / (steps * n),
+        "memory_frames": update_frames / steps,
+        "memory_targets": updated / (steps * n),
+        "stats": tr.stats,
+    }
 
 
 def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
@@ -162,7 +172,9 @@ def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
         fps = statistics.median(r["fps"] for r in rs)
         st = rs[-1]["stats"]
         out[v] = {
-            "fps": fps, "target_frames_per_s": fps * n, "ms_per_frame": 1000.0 / fps,
+            "fps": fps,
+            "target_frames_per_s": fps * n,
+            "ms_per_frame": 1000.0 / fps,
             "fps_repeats": [r["fps"] for r in rs],
             "frames_per_cpu_s": statistics.median(r["frames_per_cpu_s"] for r in rs),
             "lost_fraction": statistics.median(r["lost"] for r in rs),
@@ -171,23 +183,29 @@ def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
             "stages_ms_per_frame": stage_ms(st, st.frames),
         }
     out["cached_over_full"] = out["cached"]["fps"] / out["full"]["fps"]
-    out["cached_over_full_cpu"] = (out["cached"]["frames_per_cpu_s"]
-                                   / out["full"]["frames_per_cpu_s"])
+    out["cached_over_full_cpu"] = (
+        out["cached"]["frames_per_cpu_s"] / out["full"]["frames_per_cpu_s"]
+    )
     out["cached_over_full_paired"] = statistics.median(
-        a["fps"] / b["fps"] for a, b in zip(runs["cached"], runs["full"]))
+        a["fps"] / b["fps"] for a, b in zip(runs["cached"], runs["full"])
+    )
     return out
 
 
-def run_tracker(bundle, frames, boxes, threads, precision, full=False, reacquire=True,
-                trace=None):
+def run_tracker(bundle, frames, boxes, threads, precision, full=False, reacquire=True, trace=None):
     """One pass: init on frame 0, step through the rest; returns (seconds for steps, stats).
 
     ``reacquire=False`` turns re-acquisition and close-contact claims off; ``trace`` (a
     list) receives each frame's FrameResult.
     """
-    tr = Tracker(bundle, threads=threads, precision=precision,
-                 config=TrackerConfig.from_spec(bundle.spec, full_recompute=full,
-                                                reacquire=reacquire, claims=reacquire))
+    tr = Tracker(
+        bundle,
+        threads=threads,
+        precision=precision,
+        config=TrackerConfig.from_spec(
+            bundle.spec, full_recompute=full, reacquire=reacquire, claims=reacquire
+        ),
+    )
     res = tr.init(frames[0], boxes)
     if trace is not None:
         trace.append(res)
@@ -219,9 +237,14 @@ def paired_passes(bundle, frames, boxes, args) -> tuple[list[float], list[float]
 
     Returns the summed step seconds of each pass (on, off) and the first on-pass's results.
     """
+
     def make(flag: bool) -> Tracker:
-        return Tracker(bundle, threads=args.threads, precision=args.prec,
-                       config=TrackerConfig.from_spec(bundle.spec, reacquire=flag, claims=flag))
+        return Tracker(
+            bundle,
+            threads=args.threads,
+            precision=args.prec,
+            config=TrackerConfig.from_spec(bundle.spec, reacquire=flag, claims=flag),
+        )
 
     on, off, trace = [], [], []
     for k in range(args.repeats + 1):  # the first pass warms up
@@ -257,10 +280,12 @@ def reacquire_costs(bundle, frames, boxes, args) -> dict:
     size = boxes[-1, 2:]
     cfg = TrackerConfig()
     return {
-        "cached_on": steps / statistics.median(on), "cached_off": steps / statistics.median(off),
+        "cached_on": steps / statistics.median(on),
+        "cached_off": steps / statistics.median(off),
         "on_over_off": statistics.median([b / a for a, b in zip(on, off)]),
         "lost_on_clip": lost_any,
-        "lost_frames": st.search_frames, "reacquired_while_hidden": st.reacquired,
+        "lost_frames": st.search_frames,
+        "reacquired_while_hidden": st.reacquired,
         "ms_per_lost_frame": 1000 * st.search_seconds / max(1, st.search_frames),
         "ms_per_frame_nobody_lost": 1000 * statistics.median(on) / steps,
         "crops_per_lost_frame": st.search_crops / max(1, st.search_frames),
@@ -311,8 +336,9 @@ def graph_flops_or_none(bundle, precision: str) -> dict | None:
     except ImportError:
         return None
     try:
-        return {k: graph_flops(bundle.graph(k, precision))["total"] / 1e9
-                for k in ("frame", "memory")}
+        return {
+            k: graph_flops(bundle.graph(k, precision))["total"] / 1e9 for k in ("frame", "memory")
+        }
     except ImportError:
         return None
 
@@ -327,11 +353,18 @@ def bench_precision(bundle, sections, native, args) -> dict:
     for n, (frames, boxes, wide) in sections.items():
         s = cached_vs_full(runner, bundle.spec, frames, boxes, args)
         h, w = frames[0].shape[:2]
-        s.update({"targets": n, "frame_size": [w, h], "side_by_side": wide,
-                  "load_average": load_avg()[0]})
+        s.update(
+            {
+                "targets": n,
+                "frame_size": [w, h],
+                "side_by_side": wide,
+                "load_average": load_avg()[0],
+            }
+        )
         out["sections"][str(n)] = s
         c, f = s["cached"], s["full"]
-        say(f"{tag} {n} target{'s' if n > 1 else ''}"
+        say(
+            f"{tag} {n} target{'s' if n > 1 else ''}"
             + (f" ({w}x{h}, side by side)" if wide else "")
             + f": cached {c['fps']:.1f} FPS ({c['target_frames_per_s']:.1f} target-frames/s, "
             f"{c['ms_per_frame']:.1f} ms/frame), full {f['fps']:.1f} FPS "
@@ -339,16 +372,20 @@ def bench_precision(bundle, sections, native, args) -> dict:
             f" cached/full {s['cached_over_full']:.2f}x (CPU time {s['cached_over_full_cpu']:.2f}x);"
             f" lost {100 * c['lost_fraction']:.1f}% "
             f"of target-frames, memory updates on {100 * c['memory_update_fraction']:.0f}% of "
-            f"frames; load {s['load_average']:.1f}")
+            f"frames; load {s['load_average']:.1f}"
+        )
     first = out["sections"][str(min(sections))]
-    out.update({
-        "cached": first["cached"]["fps"], "full": first["full"]["fps"],
-        "cached_over_full": first["cached_over_full"],
-        "t100_s": 100.0 / first["cached"]["fps"],
-        "stages_ms_per_frame": first["cached"]["stages_ms_per_frame"],
-        "memory_update_rate": first["cached"]["memory_target_update_fraction"],
-        "lost_frame_rate": first["cached"]["lost_fraction"],
-    })
+    out.update(
+        {
+            "cached": first["cached"]["fps"],
+            "full": first["full"]["fps"],
+            "cached_over_full": first["cached_over_full"],
+            "t100_s": 100.0 / first["cached"]["fps"],
+            "stages_ms_per_frame": first["cached"]["stages_ms_per_frame"],
+            "memory_update_rate": first["cached"]["memory_target_update_fraction"],
+            "lost_frame_rate": first["cached"]["lost_fraction"],
+        }
+    )
     if len(sections) > 1:
         last = out["sections"][str(max(sections))]
         out["batched_per_target"] = last["cached"]["target_frames_per_s"]
@@ -357,10 +394,12 @@ def bench_precision(bundle, sections, native, args) -> dict:
         out["gflop_per_call"] = flops
         fg_s = out["stages_ms_per_frame"]["frame_graph"] / 1000  # a call for min(sections)
         out["frame_graph_gflops_per_s"] = flops["frame"] * min(sections) / fg_s if fg_s else None
-        say(f"{tag} frame graph {flops['frame']:.2f} GFLOP/call "
+        say(
+            f"{tag} frame graph {flops['frame']:.2f} GFLOP/call "
             f"({out['frame_graph_gflops_per_s']:.0f} GFLOP/s achieved, {min(sections)} "
             f"target{'s' if min(sections) > 1 else ''} cached), memory graph "
-            f"{flops['memory']:.2f} GFLOP/call")
+            f"{flops['memory']:.2f} GFLOP/call"
+        )
     if args.full and native is not None:
         full_sections(bundle, *native, args, out)
     return out
@@ -375,25 +414,42 @@ def full_sections(bundle, frames, boxes, args, out: dict) -> None:
         out["sequential"] = seq
         if batched:
             out["batched_over_sequential"] = batched / seq
-        say(f"{tag} {n} targets one after another {seq:.1f} FPS"
-            + (f", batched/sequential {batched / seq:.2f}x" if batched else ""))
+        say(
+            f"{tag} {n} targets one after another {seq:.1f} FPS"
+            + (f", batched/sequential {batched / seq:.2f}x" if batched else "")
+        )
     ra = out["reacquire"] = reacquire_costs(bundle, frames, boxes, args)
-    say(f"{tag} {n} targets, re-acquisition on {ra['cached_on']:.1f} FPS vs off "
+    say(
+        f"{tag} {n} targets, re-acquisition on {ra['cached_on']:.1f} FPS vs off "
         f"{ra['cached_off']:.1f} FPS: ratio {ra['on_over_off']:.3f} (nobody lost: "
         f"{not ra['lost_on_clip']}); one target hidden: {ra['ms_per_lost_frame']:.1f} ms "
         f"per lost frame ({ra['crops_per_lost_frame']:.1f} search crops) vs "
         f"{ra['ms_per_frame_nobody_lost']:.1f} ms; full sweep "
-        f"{ra['full_sweep_frames']} frames at {ra['search_budget']} crops a frame")
+        f"{ra['full_sweep_frames']} frames at {ra['search_budget']} crops a frame"
+    )
     if args.video_path:
         for name, pf in (("end_to_end_reader_thread", 4), ("end_to_end_same_thread", 0)):
             out[name] = statistics.median(
-                end_to_end_fps(bundle, args.video_path, args.start_frame, len(frames), one,
-                               args.threads, args.prec, pf) for _ in range(args.repeats))
-        out["reader_thread_speedup"] = (out["end_to_end_reader_thread"]
-                                        / out["end_to_end_same_thread"])
-        say(f"{tag} decode + track: {out['end_to_end_reader_thread']:.1f} FPS with a reader "
+                end_to_end_fps(
+                    bundle,
+                    args.video_path,
+                    args.start_frame,
+                    len(frames),
+                    one,
+                    args.threads,
+                    args.prec,
+                    pf,
+                )
+                for _ in range(args.repeats)
+            )
+        out["reader_thread_speedup"] = (
+            out["end_to_end_reader_thread"] / out["end_to_end_same_thread"]
+        )
+        say(
+            f"{tag} decode + track: {out['end_to_end_reader_thread']:.1f} FPS with a reader "
             f"thread, {out['end_to_end_same_thread']:.1f} FPS without "
-            f"({out['reader_thread_speedup']:.2f}x)")
+            f"({out['reader_thread_speedup']:.2f}x)"
+        )
 
 
 def clip_boxes(args) -> tuple[np.ndarray, str]:
@@ -406,31 +462,51 @@ def clip_boxes(args) -> tuple[np.ndarray, str]:
         return np.stack([s.box for s in load_boxes_file(args.boxes)]), shown(args.boxes)
     from steptrack.autoinit.targets import find_targets
 
-    return (np.asarray(find_targets(args.video_path, args.animals, init_frame=args.start_frame)),
-            f"{args.animals} animals found by steptrack.autoinit")
+    return (
+        np.asarray(find_targets(args.video_path, args.animals, init_frame=args.start_frame)),
+        f"{args.animals} animals found by steptrack.autoinit",
+    )
 
 
 def main(argv=None) -> int:
     p = parser(__doc__)
     p.add_argument("--model", default=None, help="bundle name or folder (default: flies)")
     p.add_argument("--video", default=None, help="your own clip (default: the demo clip)")
-    p.add_argument("--boxes", default=None, metavar="FILE",
-                   help="first-frame boxes of --video (JSON or CSV, as steptrack track takes)")
+    p.add_argument(
+        "--boxes",
+        default=None,
+        metavar="FILE",
+        help="first-frame boxes of --video (JSON or CSV, as steptrack track takes)",
+    )
     p.add_argument("--box", action="append", default=None, help="x,y,w,h (repeat per target)")
-    p.add_argument("--animals", type=int, default=2,
-                   help="animals to find on --video's first frame without --boxes/--box")
-    p.add_argument("--synthetic", action="store_true",
-                   help="synthetic frames (moving ellipses) instead of a real clip")
+    p.add_argument(
+        "--animals",
+        type=int,
+        default=2,
+        help="animals to find on --video's first frame without --boxes/--box",
+    )
+    p.add_argument(
+        "--synthetic",
+        action="store_true",
+        help="synthetic frames (moving ellipses) instead of a real clip",
+    )
     p.add_argument("--start-frame", type=int, default=0)
     p.add_argument("--frames", type=int, default=100)
     p.add_argument("--targets", type=int, nargs="+", default=[1, 2, 4])
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--precision", nargs="+", default=None,
-                   help="default: the bundle's own; int8 only where the bundle ships it")
+    p.add_argument(
+        "--precision",
+        nargs="+",
+        default=None,
+        help="default: the bundle's own; int8 only where the bundle ships it",
+    )
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--full", action="store_true",
-                   help="also the long sections: sequential targets, re-acquisition costs, "
-                        "reader-thread variants")
+    p.add_argument(
+        "--full",
+        action="store_true",
+        help="also the long sections: sequential targets, re-acquisition costs, "
+        "reader-thread variants",
+    )
     args = p.parse_args(argv)
     if args.synthetic and (args.video or args.boxes or args.box):
         p.error("--synthetic takes no --video, --boxes or --box")
@@ -442,11 +518,16 @@ def main(argv=None) -> int:
     args.video_path = None if args.synthetic else (args.video or str(data / "demo_flies.mp4"))
     if demo:
         args.boxes = str(data / "demo_flies_boxes.json")
-    clip = ("synthetic 1024x1024 frames (moving ellipses)" if args.synthetic
-            else shown(args.video_path) + (f" with {shown(args.boxes)}" if args.boxes else ""))
+    clip = (
+        "synthetic 1024x1024 frames (moving ellipses)"
+        if args.synthetic
+        else shown(args.video_path) + (f" with {shown(args.boxes)}" if args.boxes else "")
+    )
     la = load_avg()
-    say(f"machine: {cpu_model()}, {os.cpu_count()} cores, load average "
-        f"{la[0]:.2f} {la[1]:.2f} {la[2]:.2f}; clip: {clip}")
+    say(
+        f"machine: {cpu_model()}, {os.cpu_count()} cores, load average "
+        f"{la[0]:.2f} {la[1]:.2f} {la[2]:.2f}; clip: {clip}"
+    )
 
     bundle = steptrack.load(args.model or steptrack.DEFAULT_MODEL)
     decode_ms, source = None, "synthetic"
@@ -466,18 +547,29 @@ def main(argv=None) -> int:
     native = (frames, boxes[: max(own)]) if own else None
     precisions = args.precision or [bundle.spec.default_precision]
     h, w = frames[0].shape[:2]
-    say(f"{bundle.spec.name} ({shown(bundle.path)}): {len(frames)} frames {w}x{h}"
+    say(
+        f"{bundle.spec.name} ({shown(bundle.path)}): {len(frames)} frames {w}x{h}"
         + (f" (decode {decode_ms:.2f} ms/frame)" if decode_ms is not None else "")
         + (f", boxes: {source}" if args.video and not args.boxes else "")
         + f", targets {', '.join(map(str, sections))}, {args.threads} threads, median of "
         f"{args.repeats} (cached and full alternating)"
-        + ("" if args.full else "; --full for the long sections"))
+        + ("" if args.full else "; --full for the long sections")
+    )
     report = {
-        "model": str(bundle.path), "video": args.video_path or "synthetic",
-        "boxes": None if args.synthetic else source, "synthetic": args.synthetic,
-        "frames": len(frames), "frame_size": [w, h], "targets": list(sections),
-        "threads": args.threads, "repeats": args.repeats, "full": args.full, **machine(),
-        "load_average_start": la, "decode_ms_per_frame": decode_ms, "precision": {},
+        "model": str(bundle.path),
+        "video": args.video_path or "synthetic",
+        "boxes": None if args.synthetic else source,
+        "synthetic": args.synthetic,
+        "frames": len(frames),
+        "frame_size": [w, h],
+        "targets": list(sections),
+        "threads": args.threads,
+        "repeats": args.repeats,
+        "full": args.full,
+        **machine(),
+        "load_average_start": la,
+        "decode_ms_per_frame": decode_ms,
+        "precision": {},
     }
     for prec in precisions:
         args.prec = prec
@@ -486,8 +578,10 @@ def main(argv=None) -> int:
     report["fps"] = {k: main_p[k] for k in ("cached", "full", "batched_per_target") if k in main_p}
     report["t100_s"] = main_p["t100_s"]
     report["load_average_end"] = load_avg()
-    say(f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} "
-        f"repeats, load average {report['load_average_end'][0]:.2f} at the end")
+    say(
+        f"cpu: {report['cpu']}, threads {args.threads}, {len(frames)} frames x {args.repeats} "
+        f"repeats, load average {report['load_average_end'][0]:.2f} at the end"
+    )
     write_json(args.json, report)
     return 0
 

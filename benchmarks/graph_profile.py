@@ -81,10 +81,14 @@ def op_profile(path: Path, feeds: dict, threads: int, calls: int) -> dict:
     return {
         "calls": n,
         "node_ms_per_call": total / n / 1000,
-        "by_op": {k: {"ms": v / n / 1000, "share": v / total}
-                  for k, v in sorted(by_op.items(), key=lambda kv: -kv[1])},
-        "slowest_nodes": [{"node": k, "op": node_op[k], "ms": v / n / 1000}
-                          for k, v in sorted(by_node.items(), key=lambda kv: -kv[1])[:10]],
+        "by_op": {
+            k: {"ms": v / n / 1000, "share": v / total}
+            for k, v in sorted(by_op.items(), key=lambda kv: -kv[1])
+        },
+        "slowest_nodes": [
+            {"node": k, "op": node_op[k], "ms": v / n / 1000}
+            for k, v in sorted(by_node.items(), key=lambda kv: -kv[1])[:10]
+        ],
     }
 
 
@@ -93,7 +97,9 @@ def variants(threads: int, tmp: Path) -> dict[str, ort.SessionOptions | tuple]:
     basic = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
     return {
         "shipped (ORT_ENABLE_ALL, sequential, no spinning)": options(threads),
-        "ORT_ENABLE_EXTENDED": options(threads, level=ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED),
+        "ORT_ENABLE_EXTENDED": options(
+            threads, level=ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
+        ),
         "ORT_ENABLE_BASIC": options(threads, level=basic),
         "no memory pattern": options(threads, mem_pattern=False),
         "no CPU memory arena": options(threads, arena=False),
@@ -114,8 +120,9 @@ def time_variants(path: Path, targets: int, threads: int, calls: int) -> dict:
                 so.optimized_model_filepath = str(o[1])
                 ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
                 o = options(threads, level=ort.GraphOptimizationLevel.ORT_DISABLE_ALL)
-                sessions[name] = ort.InferenceSession(str(Path(tmp) / "opt.onnx"), o,
-                                                      providers=["CPUExecutionProvider"])
+                sessions[name] = ort.InferenceSession(
+                    str(Path(tmp) / "opt.onnx"), o, providers=["CPUExecutionProvider"]
+                )
                 continue
             sessions[name] = ort.InferenceSession(str(path), o, providers=["CPUExecutionProvider"])
         feeds = feeds_for(next(iter(sessions.values())), targets)
@@ -130,8 +137,9 @@ def time_variants(path: Path, targets: int, threads: int, calls: int) -> dict:
                 s.run(None, feeds)
                 ms[name].append(1000 * (time.perf_counter() - t))
     base = statistics.median(next(iter(ms.values())))
-    return {k: {"ms": statistics.median(v), "ratio": statistics.median(v) / base}
-            for k, v in ms.items()}
+    return {
+        k: {"ms": statistics.median(v), "ratio": statistics.median(v) / base} for k, v in ms.items()
+    }
 
 
 def main(argv=None) -> int:
@@ -145,16 +153,27 @@ def main(argv=None) -> int:
     path = Path(bundle.graph("frame", bundle.spec.default_precision))
     sess = ort.InferenceSession(str(path), options(a.threads), providers=["CPUExecutionProvider"])
     prof = op_profile(path, feeds_for(sess, a.targets), a.threads, a.calls)
-    print(f"{bundle.spec.name} ({bundle.path}) frame graph, {a.targets} target(s), "
-          f"{a.threads} threads: {prof['node_ms_per_call']:.2f} ms of node time per call")
+    print(
+        f"{bundle.spec.name} ({bundle.path}) frame graph, {a.targets} target(s), "
+        f"{a.threads} threads: {prof['node_ms_per_call']:.2f} ms of node time per call"
+    )
     for op, r in list(prof["by_op"].items())[:12]:
         print(f"  {op:24s} {r['ms']:7.2f} ms  {100 * r['share']:5.1f}%")
     sys.stdout.flush()
     opts = time_variants(path, a.targets, a.threads, a.calls)
     for name, r in opts.items():
         print(f"  {name:52s} {r['ms']:7.2f} ms/call  x{r['ratio']:.3f}")
-    write_json(a.json, {"model": str(bundle.path), "targets": a.targets, "threads": a.threads,
-                        **machine(), "profile": prof, "session_options": opts})
+    write_json(
+        a.json,
+        {
+            "model": str(bundle.path),
+            "targets": a.targets,
+            "threads": a.threads,
+            **machine(),
+            "profile": prof,
+            "session_options": opts,
+        },
+    )
     return 0
 
 

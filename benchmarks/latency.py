@@ -46,8 +46,11 @@ DATA = Path(steptrack.__file__).parent / "data"
 CLIP, BOXES = DATA / "demo_flies.mp4", DATA / "demo_flies_boxes.json"
 
 
-def loop_clips(folder: Path, four: bool, bounce: bool = True,
-               ) -> dict[int, tuple[Path, list[BoxSpec]]]:
+def loop_clips(
+    folder: Path,
+    four: bool,
+    bounce: bool = True,
+) -> dict[int, tuple[Path, list[BoxSpec]]]:
     """The looped clip by target count, with its first-frame boxes (1 target: fly0 only).
 
     ``bounce``: played forward then backward, a seamless loop (a camera stand-in whose
@@ -66,8 +69,12 @@ def loop_clips(folder: Path, four: bool, bounce: bool = True,
 
     def write(name: str, images) -> Path:
         path = folder / name
-        out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0,
-                              (images[0].shape[1], images[0].shape[0]))
+        out = cv2.VideoWriter(
+            str(path),
+            cv2.VideoWriter_fourcc(*"mp4v"),
+            25.0,
+            (images[0].shape[1], images[0].shape[0]),
+        )
         for im in images:
             out.write(im)
         out.release()
@@ -80,11 +87,15 @@ def loop_clips(folder: Path, four: bool, bounce: bool = True,
         res = tr.init(seq[0], np.stack([s.box for s in specs]), ids=["fly0", "fly1"])
         for f in seq[1:76]:
             res = tr.step(f)
-        right = [BoxSpec(f"fly{2 + i}", xyxy_to_xywh(t.box_xyxy) + [w, 0, 0, 0])
-                 for i, t in enumerate(res.targets)]
+        right = [
+            BoxSpec(f"fly{2 + i}", xyxy_to_xywh(t.box_xyxy) + [w, 0, 0, 0])
+            for i, t in enumerate(res.targets)
+        ]
         n = len(seq)
-        clips[4] = (write("four_flies.mp4", [np.hstack([seq[i], seq[(i + 75) % n]])
-                                              for i in range(n)]), [*specs, *right])
+        clips[4] = (
+            write("four_flies.mp4", [np.hstack([seq[i], seq[(i + 75) % n]]) for i in range(n)]),
+            [*specs, *right],
+        )
     return clips
 
 
@@ -124,8 +135,13 @@ def pct(values: list[float]) -> dict[str, float | None]:
     return {f"p{q}": round(float(np.percentile(values, q)), 1) for q in (50, 95, 99)}
 
 
-def measure(clip: Path, boxes: list[BoxSpec], fps: float, seconds: float, warmup: float,
-            ) -> dict[str, Any]:
+def measure(
+    clip: Path,
+    boxes: list[BoxSpec],
+    fps: float,
+    seconds: float,
+    warmup: float,
+) -> dict[str, Any]:
     """One paced run; latencies and drops from its rows after the warm-up."""
     with tempfile.TemporaryDirectory() as tmp:
         udp = Listener()
@@ -148,8 +164,11 @@ def measure(clip: Path, boxes: list[BoxSpec], fps: float, seconds: float, warmup
     start = float(rows[0]["capture_s"]) + warmup
     kept = [r for r in rows if float(r["capture_s"]) >= start]
     tracked = [r for r in kept if r["dropped"] == "0" and r["gap"] == "0"]
-    lost = {r["frame"] for r in all_rows if r["lost"] == "1"
-            and float(r["capture_s"]) >= start and r["dropped"] == "0"}
+    lost = {
+        r["frame"]
+        for r in all_rows
+        if r["lost"] == "1" and float(r["capture_s"]) >= start and r["dropped"] == "0"
+    }
     cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (t1 - t0)
     return {
         "fps": fps, "targets": len(boxes), "frames": len(kept), "tracked": len(tracked),
@@ -186,8 +205,15 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def soak(clip: Path, boxes: list[BoxSpec], frames: int, sample_s: float, fps: float | None,
-         drop: str = "oldest", seconds: float | None = None) -> dict[str, Any]:
+def soak(
+    clip: Path,
+    boxes: list[BoxSpec],
+    frames: int,
+    sample_s: float,
+    fps: float | None,
+    drop: str = "oldest",
+    seconds: float | None = None,
+) -> dict[str, Any]:
     """One long looping run of ``clip`` (paced at ``fps``, None: unpaced; at most
     ``seconds``); RSS over time."""
     samples: list[tuple[float, float]] = []
@@ -234,28 +260,43 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=20.0, help="measured seconds per run")
     p.add_argument("--warmup", type=float, default=3.0, help="seconds left out at the start")
     p.add_argument("--md", metavar="OUT", help="also write the table as Markdown")
-    p.add_argument("--loop", choices=["bounce", "restart"], default="bounce",
-                   help="forward then backward (no jump), or forward only (a jump every 6 s)")
+    p.add_argument(
+        "--loop",
+        choices=["bounce", "restart"],
+        default="bounce",
+        help="forward then backward (no jump), or forward only (a jump every 6 s)",
+    )
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
-    p.add_argument("--soak-fps", type=float, default=25.0,
-                   help="pace of the soak's source (0: unpaced, as fast as it decodes)")
-    p.add_argument("--soak-drop", choices=["oldest", "newest", "none"], default="oldest",
-                   help="the soak's drop policy (none: every frame tracked)")
+    p.add_argument(
+        "--soak-fps",
+        type=float,
+        default=25.0,
+        help="pace of the soak's source (0: unpaced, as fast as it decodes)",
+    )
+    p.add_argument(
+        "--soak-drop",
+        choices=["oldest", "newest", "none"],
+        default="oldest",
+        help="the soak's drop policy (none: every frame tracked)",
+    )
     p.add_argument("--soak-seconds", type=float, help="stop the soak after this long")
     p.add_argument("--soak-targets", type=int, choices=[1, 2], default=2)
     a = p.parse_args()
     if a.soak:
         with tempfile.TemporaryDirectory() as tmp:
             clip, boxes = loop_clips(Path(tmp), False, bounce=a.loop == "bounce")[a.soak_targets]
-            run = soak(clip, boxes, a.frames, a.sample_s, a.soak_fps or None, a.soak_drop,
-                       a.soak_seconds)
+            run = soak(
+                clip, boxes, a.frames, a.sample_s, a.soak_fps or None, a.soak_drop, a.soak_seconds
+            )
         out: dict[str, Any] = {"machine": machine(), "loop": a.loop, "soak": run}
         write_json(a.json, out)
         s = out["soak"]
-        print(f"{s['frames']} frames ({s['tracked']} tracked) in {s['seconds']} s; RSS "
-              f"{s['rss_mb_after_warmup']} -> {s['rss_mb_end']} MB (max {s['rss_mb_max']})")
+        print(
+            f"{s['frames']} frames ({s['tracked']} tracked) in {s['seconds']} s; RSS "
+            f"{s['rss_mb_after_warmup']} -> {s['rss_mb_end']} MB (max {s['rss_mb_max']})"
+        )
         return 0
     results = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -265,10 +306,18 @@ def main() -> int:
                 clip, boxes = clips[n]
                 r = measure(clip, boxes, fps, a.seconds, a.warmup)
                 results.append(r)
-                print(f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
-                      f"{r['pose_ms']['p95']} ms, CPU {r['cpu_cores']}", file=sys.stderr)
-    out = {"machine": machine(), "seconds": a.seconds, "warmup": a.warmup, "loop": a.loop,
-           "results": results}
+                print(
+                    f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
+                    f"{r['pose_ms']['p95']} ms, CPU {r['cpu_cores']}",
+                    file=sys.stderr,
+                )
+    out = {
+        "machine": machine(),
+        "seconds": a.seconds,
+        "warmup": a.warmup,
+        "loop": a.loop,
+        "results": results,
+    }
     write_json(a.json, out)
     md = table(results)
     if a.md:

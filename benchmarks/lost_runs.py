@@ -53,11 +53,18 @@ def main(argv=None) -> int:
         shown = ", ".join(f"{s}-{e} ({n})" for s, e, n in runs) or "none"
         print(f"{tid}: {int(t.lost[:, j].sum())} lost frames; runs: {shown}")
     report["longest_run_in_view"] = max(
-        (n for runs in report["lost_runs"].values() for s, e, n in runs
-         if in_view[np.searchsorted(t.frames, s)]), default=0)
+        (
+            n
+            for runs in report["lost_runs"].values()
+            for s, e, n in runs
+            if in_view[np.searchsorted(t.frames, s)]
+        ),
+        default=0,
+    )
     report["same_fly"] = same_fly_frames(t, kp)
-    report["reacquired"] = {tid: [int(f) for f in t.frames[t.reacquired[:, j]]]
-                            for j, tid in enumerate(t.target_ids)}
+    report["reacquired"] = {
+        tid: [int(f) for f in t.frames[t.reacquired[:, j]]] for j, tid in enumerate(t.target_ids)
+    }
     print(f"longest lost run with the fly in view: {report['longest_run_in_view']} frames")
     print(f"same-fly frames: {len(report['same_fly'])} {report['same_fly']}")
     print(f"re-acquired on: {report['reacquired']}")

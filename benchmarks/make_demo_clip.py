@@ -91,7 +91,10 @@ def main() -> None:
     os.replace(tmp, a.out / CLIP)
     shift = np.array([x0, y0, 0, 0], dtype=np.float64)
     entries = [
-        {"id": f"fly{i}", "box": [round(float(v), 1) for v in xyxy_to_xywh(boxes[a.start][t]) - shift]}
+        {
+            "id": f"fly{i}",
+            "box": [round(float(v), 1) for v in xyxy_to_xywh(boxes[a.start][t]) - shift],
+        }
         for i, t in enumerate(tracks)
     ]
     write_text(a.out / BOXES, json.dumps(entries) + "\n")

@@ -68,8 +68,9 @@ def torch_runner(checkpoint: Path = CHECKPOINT, threads: int = 2) -> Any:
     return TorchRunner(net, steptrack.load("flies").spec)
 
 
-def track(tracker: Any, frames: Sequence[np.ndarray], boxes: np.ndarray,
-          ids: Sequence[str] = IDS) -> dict[str, np.ndarray]:
+def track(
+    tracker: Any, frames: Sequence[np.ndarray], boxes: np.ndarray, ids: Sequence[str] = IDS
+) -> dict[str, np.ndarray]:
     """Init on frames[0], step through the rest; the per-frame outputs as arrays (T, N, ...)."""
     res = [tracker.init(frames[0], boxes, ids=list(ids))]
     res += [tracker.step(f) for f in frames[1:]]
@@ -108,17 +109,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     frames, boxes = read_sequence(a.start, a.frames)
     out = track(Tracker(runner=torch_runner(a.checkpoint, a.threads)), frames, boxes)
     meta = {
-        "video": FLY_VIDEO.name, "start": a.start, "frames": a.frames, "ids": list(IDS),
-        "init_boxes_xywh": boxes.tolist(), "bundle": "flies",
-        "checkpoint": a.checkpoint.name, "checkpoint_sha256_16": sha256_16(a.checkpoint),
-        "torch": torch.__version__, "threads": a.threads,
+        "video": FLY_VIDEO.name,
+        "start": a.start,
+        "frames": a.frames,
+        "ids": list(IDS),
+        "init_boxes_xywh": boxes.tolist(),
+        "bundle": "flies",
+        "checkpoint": a.checkpoint.name,
+        "checkpoint_sha256_16": sha256_16(a.checkpoint),
+        "torch": torch.__version__,
+        "threads": a.threads,
         "command": "python benchmarks/make_reference_outputs.py " + " ".join(sys.argv[1:]),
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(a.out, meta=np.array(json.dumps(meta)), **out)
     upd = out["memory_updated"][1:]
-    print(f"wrote {a.out}: {a.frames} frames x {len(IDS)} targets, "
-          f"{int(upd.sum())} memory updates, {int(out['lost'].sum())} lost target-frames")
+    print(
+        f"wrote {a.out}: {a.frames} frames x {len(IDS)} targets, "
+        f"{int(upd.sum())} memory updates, {int(out['lost'].sum())} lost target-frames"
+    )
     return 0
 
 

@@ -26,8 +26,10 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 BLOCK = re.compile(r"(<!-- table:([\w-]+) -->\n)(.*?)(<!-- /table -->)", re.S)
 #: Where each shipped bundle's training data comes from (the licence is the data's).
-DATA = {"flies": "SLEAP two-fly example video (Clear BSD)",
-        "openfield": "DeepLabCut openfield mouse labels (LGPL-3.0)"}
+DATA = {
+    "flies": "SLEAP two-fly example video (Clear BSD)",
+    "openfield": "DeepLabCut openfield mouse labels (LGPL-3.0)",
+}
 LEG_TIPS = ("forelegL4", "forelegR4", "midlegL4", "midlegR4", "hindlegL4", "hindlegR4")
 #: The shipped flies bundle (v6.1: v6's weights, the faster export of issue 22) and the file of
 #: its timing against v5 (benchmarks/compare_bundles.py).
@@ -58,11 +60,19 @@ def models_table(results: Path) -> str:
     for name in sorted(DATA):
         spec = json.loads((ROOT / "models" / name / "model.json").read_text(encoding="utf-8"))
         res = _summary(results, name)
-        rows.append([f"`{name}`", DATA[name], str(len(spec["keypoints"])),
-                     ", ".join(spec["files"]), _f(res["step"]["pdj@0.05"]),
-                     _f(res["step_star"]["pdj@0.05"])])
-    return _table(["bundle", "trained on", "keypoints", "precisions",
-                   "STEP PDJ@0.05", "STEP* PDJ@0.05"], rows)
+        rows.append(
+            [
+                f"`{name}`",
+                DATA[name],
+                str(len(spec["keypoints"])),
+                ", ".join(spec["files"]),
+                _f(res["step"]["pdj@0.05"]),
+                _f(res["step_star"]["pdj@0.05"]),
+            ]
+        )
+    return _table(
+        ["bundle", "trained on", "keypoints", "precisions", "STEP PDJ@0.05", "STEP* PDJ@0.05"], rows
+    )
 
 
 def accuracy_table(results: Path) -> str:
@@ -72,25 +82,37 @@ def accuracy_table(results: Path) -> str:
     before identity metrics existed have none, and none are made up for them).
     """
     found = []
-    for name, what in (("flies", "flies (frames 2400-2999, 2 flies)"),
-                       ("openfield", "openfield (12 synthetic sequences)")):
+    for name, what in (
+        ("flies", "flies (frames 2400-2999, 2 flies)"),
+        ("openfield", "openfield (12 synthetic sequences)"),
+    ):
         for precision, res in _load(results, f"{name}_summary.json")["results"].items():
-            for setting, label in (("step", "STEP (first-frame boxes)"),
-                                   ("step_star", "STEP* (per-frame boxes)")):
+            for setting, label in (
+                ("step", "STEP (first-frame boxes)"),
+                ("step_star", "STEP* (per-frame boxes)"),
+            ):
                 found.append(([what, precision, label], res[setting]))
     identity = any("idf1" in r for _, r in found)
     rows = []
     for head, r in found:
         swaps = r.get("swap_frames")
-        row = head + [_f(r["pdj@0.05"]), _f(r["pdj@0.08"]), _f(r["oks"]), _f(r["mean_iou"]),
-                      "-" if swaps is None else str(swaps)]
+        row = head + [
+            _f(r["pdj@0.05"]),
+            _f(r["pdj@0.08"]),
+            _f(r["oks"]),
+            _f(r["mean_iou"]),
+            "-" if swaps is None else str(swaps),
+        ]
         if identity:
             sw = r.get("id_switches")
             row += [_f(r.get("idf1")), "-" if sw is None else str(sw)]
         rows.append(row + [str(r["lost_frames"])])
-    return _table(["bundle", "precision", "setting", "PDJ@0.05", "PDJ@0.08", "OKS",
-                   "mean IoU", "swap frames"] + (["IDF1", "ID switches"] if identity else [])
-                  + ["lost frames"], rows)
+    return _table(
+        ["bundle", "precision", "setting", "PDJ@0.05", "PDJ@0.08", "OKS", "mean IoU", "swap frames"]
+        + (["IDF1", "ID switches"] if identity else [])
+        + ["lost frames"],
+        rows,
+    )
 
 
 def speed_table(results: Path) -> str:
@@ -98,18 +120,30 @@ def speed_table(results: Path) -> str:
     (compare_bundles.py)."""
     d = _load(results, SPEED_RESULT)
     t = d["targets"]
-    rows = [[f"`flies` {SHIPPED} (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
-            ["`flies` v5", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
-            [f"{SHIPPED} / v5", _f(t["1"]["ratio_new_over_old"], 3),
-             _f(t["2"]["ratio_new_over_old"], 3)]]
+    rows = [
+        [f"`flies` {SHIPPED} (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
+        ["`flies` v5", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
+        [
+            f"{SHIPPED} / v5",
+            _f(t["1"]["ratio_new_over_old"], 3),
+            _f(t["2"]["ratio_new_over_old"], 3),
+        ],
+    ]
     runs = d.get("runs", [d])
-    note = (f"{d['cpu']}, {d['cpu_count']} cores, {d['threads']} onnxruntime threads, fp32, "
-            f"{d['frames']} fly frames, median of {d['repeats']} alternating runs (FPS)")
+    note = (
+        f"{d['cpu']}, {d['cpu_count']} cores, {d['threads']} onnxruntime threads, fp32, "
+        f"{d['frames']} fly frames, median of {d['repeats']} alternating runs (FPS)"
+    )
     if len(runs) > 1:
-        per = "; ".join(", ".join(_f(r["targets"][n]["ratio_new_over_old"], 3) for r in runs)
-                        + f" ({n} target{'s' if n != '1' else ''})" for n in ("1", "2"))
-        note += (f", then the median over {len(runs)} such runs one after another "
-                 f"(ratios per run: {per})")
+        per = "; ".join(
+            ", ".join(_f(r["targets"][n]["ratio_new_over_old"], 3) for r in runs)
+            + f" ({n} target{'s' if n != '1' else ''})"
+            for n in ("1", "2")
+        )
+        note += (
+            f", then the median over {len(runs)} such runs one after another "
+            f"(ratios per run: {per})"
+        )
     note += ":\n\n"
     return note + _table(["bundle", "1 target", "2 flies batched"], rows)
 
@@ -118,12 +152,13 @@ def keypoints_table(results: Path) -> str:
     """Per-keypoint STEP PDJ@0.05 on the flies validation frames, v5 and the shipped bundle."""
     v5 = _load(results, "flies_v5_step_fp32.json")["overall"]["per_keypoint"]
     v6 = _load(results, "flies_step_fp32.json")["overall"]["per_keypoint"]
-    rows = [[f"`{k}`", _f(v5[k]["pdj@0.05"]), _f(v["pdj@0.05"]), _f(v["median_px"], 1)]
-            for k, v in v6.items()]
+    rows = [
+        [f"`{k}`", _f(v5[k]["pdj@0.05"]), _f(v["pdj@0.05"]), _f(v["median_px"], 1)]
+        for k, v in v6.items()
+    ]
     tips = [sum(x[k]["pdj@0.05"] for k in LEG_TIPS) / len(LEG_TIPS) for x in (v5, v6)]
     rows.append(["leg-tip mean", _f(tips[0]), _f(tips[1]), ""])
-    return _table(["keypoint", "v5", f"{SHIPPED} (shipped)", f"{SHIPPED} median error (px)"],
-                  rows)
+    return _table(["keypoint", "v5", f"{SHIPPED} (shipped)", f"{SHIPPED} median error (px)"], rows)
 
 
 def history_table(results: Path) -> str:
@@ -131,18 +166,34 @@ def history_table(results: Path) -> str:
     v4 = _load(results, "flies_v4_candidate.json")
     v5 = _load(results, "flies_v5_candidates.json")
     rows = [["v2", "-", _f(v5["v2_leg_tip_mean_pdj@0.05"]), "-", "-"]]
-    runs = [("v3", v4["step"]["v3"], v4["step_star"]["v3"]),
-            ("v4 (not shipped)", v4["step"]["v4"], v4["step_star"]["v4"])]
-    runs += [(name.split(" (")[0], c["step"], c["step_star"])
-             for name, c in v5["candidates"].items() if not name.startswith("v3")]
+    runs = [
+        ("v3", v4["step"]["v3"], v4["step_star"]["v3"]),
+        ("v4 (not shipped)", v4["step"]["v4"], v4["step_star"]["v4"]),
+    ]
+    runs += [
+        (name.split(" (")[0], c["step"], c["step_star"])
+        for name, c in v5["candidates"].items()
+        if not name.startswith("v3")
+    ]
     v6 = _load(results, "flies_v6_candidates.json")["candidates"]
-    runs += [(name.split(":")[0].split(" (")[0], c["step"], c["step_star"])
-             for name, c in v6.items() if name.startswith("v6")]
+    runs += [
+        (name.split(":")[0].split(" (")[0], c["step"], c["step_star"])
+        for name, c in v6.items()
+        if name.startswith("v6")
+    ]
     for name, step, star in runs:
-        rows.append([name, _f(step["pdj@0.05"]), _f(step["leg_tip_mean_pdj@0.05"]),
-                     str(step["swap_frames"]), _f(star["pdj@0.05"])])
-    return _table(["candidate", "STEP PDJ@0.05", "leg-tip mean", "swap frames",
-                   "STEP* PDJ@0.05"], rows)
+        rows.append(
+            [
+                name,
+                _f(step["pdj@0.05"]),
+                _f(step["leg_tip_mean_pdj@0.05"]),
+                str(step["swap_frames"]),
+                _f(star["pdj@0.05"]),
+            ]
+        )
+    return _table(
+        ["candidate", "STEP PDJ@0.05", "leg-tip mean", "swap frames", "STEP* PDJ@0.05"], rows
+    )
 
 
 def _stems(results: Path, pattern: str) -> list[tuple[str, dict]]:
@@ -153,16 +204,23 @@ def _stems(results: Path, pattern: str) -> list[tuple[str, dict]]:
 def compare_table(results: Path) -> str:
     """Bundle against bundle: every compare_*.json of benchmarks/compare_bundles.py."""
     rows = _stems(results, "compare_*.json")
-    out = ["| comparison | targets | old FPS | new FPS | new/old (wall) | new/old (CPU time) "
-           "| load avg |", "|---|---|---|---|---|---|---|"]
+    out = [
+        "| comparison | targets | old FPS | new FPS | new/old (wall) | new/old (CPU time) "
+        "| load avg |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for stem, d in rows:
         load = d.get("loadavg_start")
         for n, t in d["targets"].items():
             cpu = t.get("cpu_ratio_new_over_old")
-            out.append(f"| `{stem}`: {Path(d['old']).name} -> {Path(d['new']).name} | {n} | "
-                       f"{t['fps_old']:.1f} | {t['fps_new']:.1f} | {t['ratio_new_over_old']:.3f} | "
-                       + (f"{cpu:.3f}" if cpu else "-") + " | "
-                       + (f"{load[0]:.1f}" if load else "-") + " |")
+            out.append(
+                f"| `{stem}`: {Path(d['old']).name} -> {Path(d['new']).name} | {n} | "
+                f"{t['fps_old']:.1f} | {t['fps_new']:.1f} | {t['ratio_new_over_old']:.3f} | "
+                + (f"{cpu:.3f}" if cpu else "-")
+                + " | "
+                + (f"{load[0]:.1f}" if load else "-")
+                + " |"
+            )
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -171,16 +229,22 @@ def roofline_table(results: Path) -> str:
     out: list[str] = []
     rows = _stems(results, "roofline_*.json")
     for stem, d in rows:
-        out += [f"`{stem}` ({d['model']}): {d['cores']} cores x {d['clock_mhz']:.0f} MHz x "
-                f"{d['flops_per_cycle_per_core']} FLOP/cycle = **{d['peak_gflops']:.0f} GFLOP/s** "
-                f"fp32 peak; NumPy sgemm reached {d['numpy_sgemm_gflops']:.0f} GFLOP/s.", "",
-                "| graph | targets | GFLOP/call | ms/call | GFLOP/s | share of peak |",
-                "|---|---|---|---|---|---|"]
+        out += [
+            f"`{stem}` ({d['model']}): {d['cores']} cores x {d['clock_mhz']:.0f} MHz x "
+            f"{d['flops_per_cycle_per_core']} FLOP/cycle = **{d['peak_gflops']:.0f} GFLOP/s** "
+            f"fp32 peak; NumPy sgemm reached {d['numpy_sgemm_gflops']:.0f} GFLOP/s.",
+            "",
+            "| graph | targets | GFLOP/call | ms/call | GFLOP/s | share of peak |",
+            "|---|---|---|---|---|---|",
+        ]
         for r in d["graphs"]:
             share = r.get("share_of_peak")
-            out.append(f"| {r['graph']} | {r['targets']} | {r['gflop_per_call']:.3f} | "
-                       f"{r['ms_per_call']:.2f} | {r['gflops_per_s']:.1f} | "
-                       + (f"{100 * share:.0f}%" if share else "-") + " |")
+            out.append(
+                f"| {r['graph']} | {r['targets']} | {r['gflop_per_call']:.3f} | "
+                f"{r['ms_per_call']:.2f} | {r['gflops_per_s']:.1f} | "
+                + (f"{100 * share:.0f}%" if share else "-")
+                + " |"
+            )
         out.append("")
     return "\n".join(out).rstrip() + "\n"
 
@@ -191,23 +255,37 @@ def profile_table(results: Path) -> str:
     rows = _stems(results, "graph_profile_*.json")
     for stem, d in rows:
         prof = d["profile"]
-        out += [f"`{stem}` ({d['model']}, {d['targets']} target, {d['threads']} threads): "
-                f"{prof['node_ms_per_call']:.2f} ms of node time per call.", "",
-                "| op | ms/call | share |", "|---|---|---|"]
-        out += [f"| {op} | {r['ms']:.2f} | {100 * r['share']:.1f}% |"
-                for op, r in list(prof["by_op"].items())[:8]]
+        out += [
+            f"`{stem}` ({d['model']}, {d['targets']} target, {d['threads']} threads): "
+            f"{prof['node_ms_per_call']:.2f} ms of node time per call.",
+            "",
+            "| op | ms/call | share |",
+            "|---|---|---|",
+        ]
+        out += [
+            f"| {op} | {r['ms']:.2f} | {100 * r['share']:.1f}% |"
+            for op, r in list(prof["by_op"].items())[:8]
+        ]
         out += ["", "| session options | ms/call | x shipped |", "|---|---|---|"]
-        out += [f"| {k} | {r['ms']:.2f} | {r['ratio']:.3f} |"
-                for k, r in d["session_options"].items()]
+        out += [
+            f"| {k} | {r['ms']:.2f} | {r['ratio']:.3f} |" for k, r in d["session_options"].items()
+        ]
         out.append("")
     return "\n".join(out).rstrip() + "\n"
 
 
 def tables() -> dict[str, Callable[[Path], str]]:
     """Every table a page can hold, by the name in its marker."""
-    return {"models": models_table, "accuracy": accuracy_table, "speed": speed_table,
-            "keypoints": keypoints_table, "flies-history": history_table,
-            "compare": compare_table, "roofline": roofline_table, "graph-profile": profile_table}
+    return {
+        "models": models_table,
+        "accuracy": accuracy_table,
+        "speed": speed_table,
+        "keypoints": keypoints_table,
+        "flies-history": history_table,
+        "compare": compare_table,
+        "roofline": roofline_table,
+        "graph-profile": profile_table,
+    }
 
 
 def render(text: str, results: Path = RESULTS) -> str:

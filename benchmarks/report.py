@@ -61,8 +61,9 @@ def track_sequence(bundle, frames, init_boxes, ids, gt_boxes, precision, csv_pat
 
 def rule_boxes(kps: np.ndarray, rule) -> np.ndarray:
     """(T, K, 2) keypoints -> (T, 4) xywh boxes by the bundle's keypoint-extent rule."""
-    return np.stack([xyxy_to_xywh(box_from_keypoints(k, rule.pad_frac, rule.min_pad_px))
-                     for k in kps])
+    return np.stack(
+        [xyxy_to_xywh(box_from_keypoints(k, rule.pad_frac, rule.min_pad_px)) for k in kps]
+    )
 
 
 def flies(bundle, precision: str, out: Path) -> dict:
@@ -90,12 +91,20 @@ def flies(bundle, precision: str, out: Path) -> dict:
     result = {}
     for mode in ("step", "step_star"):
         csv = out / f"flies_{mode}_{precision}.csv"
-        dt, st = track_sequence(bundle, frames, gt[0], tracks, gt, precision, csv,
-                                topdown=(mode == "step_star"))
-        ev = evaluate_files(csv, FLY_SLP, targets={t: t for t in tracks}, model=str(bundle.path),
-                            frames=(start, stop))
-        ev["speed"] = {"ms_per_frame_2_targets": 1000 * dt,
-                       "memory_update_rate": st.memory_target_updates / max(1, st.target_frames)}
+        dt, st = track_sequence(
+            bundle, frames, gt[0], tracks, gt, precision, csv, topdown=(mode == "step_star")
+        )
+        ev = evaluate_files(
+            csv,
+            FLY_SLP,
+            targets={t: t for t in tracks},
+            model=str(bundle.path),
+            frames=(start, stop),
+        )
+        ev["speed"] = {
+            "ms_per_frame_2_targets": 1000 * dt,
+            "memory_update_rate": st.memory_target_updates / max(1, st.target_frames),
+        }
         write_json(ev, out / f"flies_{mode}_{precision}.json")
         result[mode] = ev
     return result
@@ -125,22 +134,36 @@ def openfield(bundle, precision: str, out: Path, work: Path) -> dict:
             init = np.array([json.loads((sq / "box.json").read_text())["box"]])
             csv = out / "openfield_csv" / f"{sq.name}_{mode}_{precision}.csv"
             csv.parent.mkdir(parents=True, exist_ok=True)
-            dt, _ = track_sequence(bundle, frames, init, ["mouse"], gt, precision, csv,
-                                   topdown=(mode == "step_star"))
+            dt, _ = track_sequence(
+                bundle, frames, init, ["mouse"], gt, precision, csv, topdown=(mode == "step_star")
+            )
             times.append(dt)
-            per.append(evaluate_files(csv, next(sq.glob("CollectedData_*.csv")),
-                                      model=str(bundle.path)))
+            per.append(
+                evaluate_files(csv, next(sq.glob("CollectedData_*.csv")), model=str(bundle.path))
+            )
         w = np.array([p["overall"]["visible_keypoints"] for p in per], dtype=np.float64)
         keys = ["mse", "oks", "pdj@0.05", "pdj@0.08", "mean_iou", "op_auc"]
-        pooled = {k: float(np.nansum([p["overall"][k] * wi for p, wi in zip(per, w)]) / w.sum())
-                  for k in keys}
+        pooled = {
+            k: float(np.nansum([p["overall"][k] * wi for p, wi in zip(per, w)]) / w.sum())
+            for k in keys
+        }
         curve = np.mean([p["overall"]["op_curve"] for p in per], axis=0).tolist()
-        pooled.update({"sequences": len(seqs), "frames": int(sum(p["overall"]["frames"] for p in per)),
-                       "lost_frames": int(sum(p["overall"]["lost_frames"] for p in per)),
-                       **pooled_identity(per),
-                       "op_curve": curve, "ms_per_frame": 1000 * float(np.median(times))})
-        res = {"overall": pooled, "per_sequence": [p["overall"] for p in per],
-               "op_thresholds": per[0]["op_thresholds"], "weighting": "visible keypoints"}
+        pooled.update(
+            {
+                "sequences": len(seqs),
+                "frames": int(sum(p["overall"]["frames"] for p in per)),
+                "lost_frames": int(sum(p["overall"]["lost_frames"] for p in per)),
+                **pooled_identity(per),
+                "op_curve": curve,
+                "ms_per_frame": 1000 * float(np.median(times)),
+            }
+        )
+        res = {
+            "overall": pooled,
+            "per_sequence": [p["overall"] for p in per],
+            "op_thresholds": per[0]["op_thresholds"],
+            "weighting": "visible keypoints",
+        }
         write_json(res, out / f"openfield_{mode}_{precision}.json")
         result[mode] = res
     return result
@@ -150,8 +173,10 @@ def pooled_identity(per: list[dict]) -> dict:
     """IDF1 from the IDTP / IDFP / IDFN summed over sequences, and their identity switches."""
     ids = [p["identity"] for p in per]
     tp, fp, fn = (sum(int(i[k]) for i in ids) for k in ("idtp", "idfp", "idfn"))
-    return {"idf1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else float("nan"),
-            "id_switches": sum(int(i["id_switches"]) for i in ids)}
+    return {
+        "idf1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else float("nan"),
+        "id_switches": sum(int(i["id_switches"]) for i in ids),
+    }
 
 
 def plot_op(results: dict, path: Path, title: str) -> None:
@@ -179,26 +204,37 @@ def plot_op(results: dict, path: Path, title: str) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("bundle", choices=["flies", "openfield"], help="which validation set")
-    p.add_argument("--model", default=None,
-                   help="bundle name or folder to evaluate (default: the shipped one of that name)")
+    p.add_argument(
+        "--model",
+        default=None,
+        help="bundle name or folder to evaluate (default: the shipped one of that name)",
+    )
     p.add_argument("--precision", nargs="+", default=["fp32"])
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--work", default=str(ROOT / "runs"))
-    p.add_argument("--write-metrics", action="store_true",
-                   help="record the results in the bundle's model.json")
+    p.add_argument(
+        "--write-metrics", action="store_true", help="record the results in the bundle's model.json"
+    )
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     bundle = steptrack.load(a.model or a.bundle)
     curves = {}
-    summary = {"bundle": a.bundle, "machine": platform.processor() or platform.machine(),
-               "results": {}}
+    summary = {
+        "bundle": a.bundle,
+        "machine": platform.processor() or platform.machine(),
+        "results": {},
+    }
     for prec in a.precision:
-        r = flies(bundle, prec, out) if a.bundle == "flies" else openfield(
-            bundle, prec, out, Path(a.work))
-        summary["results"][prec] = {m: r[m]["overall"] | ({"speed": r[m].get("speed")}
-                                                          if "speed" in r[m] else {})
-                                    for m in r}
+        r = (
+            flies(bundle, prec, out)
+            if a.bundle == "flies"
+            else openfield(bundle, prec, out, Path(a.work))
+        )
+        summary["results"][prec] = {
+            m: r[m]["overall"] | ({"speed": r[m].get("speed")} if "speed" in r[m] else {})
+            for m in r
+        }
         for m in r:
             curves[f"{'STEP' if m == 'step' else 'STEP*'} {prec}"] = r[m]
             if "targets" in r[m]:
@@ -206,9 +242,14 @@ def main(argv=None) -> int:
                 print(format_table(r[m]))
             else:
                 o = r[m]["overall"]
-                print(f"== {a.bundle} {m} {prec}: " + ", ".join(
-                    f"{k} {o[k]:.3f}" for k in ("pdj@0.05", "pdj@0.08", "oks", "mean_iou", "idf1"))
-                    + f", id_switches {o['id_switches']}")
+                print(
+                    f"== {a.bundle} {m} {prec}: "
+                    + ", ".join(
+                        f"{k} {o[k]:.3f}"
+                        for k in ("pdj@0.05", "pdj@0.08", "oks", "mean_iou", "idf1")
+                    )
+                    + f", id_switches {o['id_switches']}"
+                )
     plot_op(curves, out / f"{a.bundle}_op_curve.png", f"{a.bundle}: OP_T on validation")
     write_json(summary, out / f"{a.bundle}_summary.json")
     if a.write_metrics:
@@ -218,8 +259,20 @@ def main(argv=None) -> int:
 
 def record_metrics(manifest: Path, summary: dict) -> None:
     """Copy the headline validation numbers into the bundle's model.json (metrics.tracking)."""
-    keys = ("pdj@0.05", "pdj@0.08", "oks", "mse", "mean_iou", "op_auc", "swap_frames",
-            "idf1", "id_switches", "switches_per_hour", "lost_frames", "frames")
+    keys = (
+        "pdj@0.05",
+        "pdj@0.08",
+        "oks",
+        "mse",
+        "mean_iou",
+        "op_auc",
+        "swap_frames",
+        "idf1",
+        "id_switches",
+        "switches_per_hour",
+        "lost_frames",
+        "frames",
+    )
     d = json.loads(manifest.read_text())
     d.setdefault("metrics", {})["tracking"] = {
         prec: {mode: {k: r[mode].get(k) for k in keys if k in r[mode]} for mode in r}

@@ -57,8 +57,10 @@ class Rendering:
 
     def size(self, width: int, height: int) -> tuple[int, int]:
         """Output (width, height) for a source of ``width`` x ``height`` (even, for H.264)."""
-        return (max(2, 2 * round(width * self.scale / 2)),
-                max(2, 2 * round(height * self.scale / 2)))
+        return (
+            max(2, 2 * round(width * self.scale / 2)),
+            max(2, 2 * round(height * self.scale / 2)),
+        )
 
     def describe(self) -> str:
         """A short human description, e.g. ``0.375x, blur 1.0, JPEG 25``."""
@@ -118,8 +120,13 @@ def degrade(frame: np.ndarray, r: Rendering, index: int) -> np.ndarray:
 
 def _recipe(r: Rendering, video: Path, frames: range) -> dict:
     st = video.stat()
-    return {"rendering": asdict(r), "video": str(video), "size": st.st_size,
-            "mtime_ns": st.st_mtime_ns, "frames": [frames.start, frames.stop]}
+    return {
+        "rendering": asdict(r),
+        "video": str(video),
+        "size": st.st_size,
+        "mtime_ns": st.st_mtime_ns,
+        "frames": [frames.start, frames.stop],
+    }
 
 
 def source_frames(video: Path, frames: range) -> Iterator[np.ndarray]:
@@ -136,15 +143,35 @@ def source_frames(video: Path, frames: range) -> Iterator[np.ndarray]:
         cap.release()
 
 
-def _encode_h264(frames: Iterator[np.ndarray], size: tuple[int, int], crf: int,
-                 path: Path) -> None:
+def _encode_h264(frames: Iterator[np.ndarray], size: tuple[int, int], crf: int, path: Path) -> None:
     import imageio_ffmpeg
 
     w, h = size
-    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-f", "rawvideo",
-           "-pix_fmt", "bgr24", "-s", f"{w}x{h}", "-r", str(FPS), "-i", "-",
-           "-c:v", "libx264", "-preset", "medium", "-crf", str(crf), "-pix_fmt", "yuv420p",
-           str(path)]
+    cmd = [
+        imageio_ffmpeg.get_ffmpeg_exe(),
+        "-loglevel",
+        "error",
+        "-y",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "bgr24",
+        "-s",
+        f"{w}x{h}",
+        "-r",
+        str(FPS),
+        "-i",
+        "-",
+        "-c:v",
+        "libx264",
+        "-preset",
+        "medium",
+        "-crf",
+        str(crf),
+        "-pix_fmt",
+        "yuv420p",
+        str(path),
+    ]
     with subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
         assert proc.stdin is not None and proc.stderr is not None
         for f in frames:
@@ -174,8 +201,11 @@ def render(r: Rendering, video: Path, frames: range, cache: Path = DEFAULT_CACHE
         cap.release()
         _encode_h264(done, r.size(w, h), r.h264_crf, tmp / "clip.mp4")
     else:
-        ext, params = ((".jpg", [cv2.IMWRITE_JPEG_QUALITY, r.jpeg]) if r.jpeg is not None
-                       else (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1]))
+        ext, params = (
+            (".jpg", [cv2.IMWRITE_JPEG_QUALITY, r.jpeg])
+            if r.jpeg is not None
+            else (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        )
         for f, img in zip(frames, done):
             if not cv2.imwrite(str(tmp / f"{f:06d}{ext}"), img, params):
                 raise RuntimeError(f"cannot write {tmp / f'{f:06d}{ext}'}")
@@ -189,8 +219,9 @@ def render(r: Rendering, video: Path, frames: range, cache: Path = DEFAULT_CACHE
     return folder
 
 
-def frames_of(r: Rendering, video: Path, frames: range,
-              cache: Path = DEFAULT_CACHE) -> Iterator[np.ndarray]:
+def frames_of(
+    r: Rendering, video: Path, frames: range, cache: Path = DEFAULT_CACHE
+) -> Iterator[np.ndarray]:
     """The rendered frames in order (rendered into the cache first when needed)."""
     if r.clean:
         yield from source_frames(video, frames)

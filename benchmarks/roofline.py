@@ -47,8 +47,11 @@ def flops_per_cycle(flags: set[str]) -> int:
 def clock_mhz() -> float | None:
     """Mean of the cores' current clocks in /proc/cpuinfo (None where it is not reported)."""
     try:
-        mhz = [float(line.split(":")[1]) for line in Path("/proc/cpuinfo").read_text().splitlines()
-               if line.startswith("cpu MHz")]
+        mhz = [
+            float(line.split(":")[1])
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("cpu MHz")
+        ]
     except (OSError, ValueError):
         return None
     return sum(mhz) / len(mhz) if mhz else None
@@ -105,24 +108,45 @@ def main(argv=None) -> int:
     blas, mhz = blas_gflops()
     fpc = flops_per_cycle(cpu_flags())
     peak = cores * (mhz or 0.0) / 1000 * fpc
-    print(f"cpu {machine()['cpu']}: {cores} cores x {mhz or float('nan'):.0f} MHz x {fpc} "
-          f"FLOP/cycle = {peak:.1f} GFLOP/s fp32 peak; NumPy sgemm reaches {blas:.1f} GFLOP/s")
+    print(
+        f"cpu {machine()['cpu']}: {cores} cores x {mhz or float('nan'):.0f} MHz x {fpc} "
+        f"FLOP/cycle = {peak:.1f} GFLOP/s fp32 peak; NumPy sgemm reaches {blas:.1f} GFLOP/s"
+    )
     rows = []
     for graph in ("frame", "memory"):
         path = Path(bundle.graph(graph, bundle.spec.default_precision))
         for n in a.targets:
             gflop = graph_flops(path, n)["total"] / 1e9
             ms = graph_ms(path, n, a.threads, a.calls)
-            r = {"graph": graph, "targets": n, "gflop_per_call": gflop, "ms_per_call": ms,
-                 "gflops_per_s": gflop / ms * 1000, "share_of_peak": gflop / ms * 1000 / peak
-                 if peak else None}
+            r = {
+                "graph": graph,
+                "targets": n,
+                "gflop_per_call": gflop,
+                "ms_per_call": ms,
+                "gflops_per_s": gflop / ms * 1000,
+                "share_of_peak": gflop / ms * 1000 / peak if peak else None,
+            }
             rows.append(r)
-            print(f"{graph:6s} graph, {n} target(s): {gflop:.3f} GFLOP/call, {ms:.2f} ms/call, "
-                  f"{r['gflops_per_s']:.1f} GFLOP/s" + (f" ({100 * r['share_of_peak']:.0f}% of peak)"
-                                                       if peak else ""), flush=True)
-    write_json(a.json, {"model": str(bundle.path), "threads": a.threads, **machine(),
-                        "clock_mhz": mhz, "flops_per_cycle_per_core": fpc, "cores": cores,
-                        "peak_gflops": peak, "numpy_sgemm_gflops": blas, "graphs": rows})
+            print(
+                f"{graph:6s} graph, {n} target(s): {gflop:.3f} GFLOP/call, {ms:.2f} ms/call, "
+                f"{r['gflops_per_s']:.1f} GFLOP/s"
+                + (f" ({100 * r['share_of_peak']:.0f}% of peak)" if peak else ""),
+                flush=True,
+            )
+    write_json(
+        a.json,
+        {
+            "model": str(bundle.path),
+            "threads": a.threads,
+            **machine(),
+            "clock_mhz": mhz,
+            "flops_per_cycle_per_core": fpc,
+            "cores": cores,
+            "peak_gflops": peak,
+            "numpy_sgemm_gflops": blas,
+            "graphs": rows,
+        },
+    )
     return 0
 
 

@@ -59,8 +59,9 @@ class FrameProposer:
         stack = np.stack([background.to_gray(frames[i]) for i in idx])
         ss = np.sort(stack, axis=0)
         polarity = background.estimate_polarity(stack, sorted_stack=ss)
-        scene = autoinit.Scene(background.estimate_background(stack, polarity, ss), polarity,
-                               1.0, stack)
+        scene = autoinit.Scene(
+            background.estimate_background(stack, polarity, ss), polarity, 1.0, stack
+        )
         self.inner = BlobProposer(scene)
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
@@ -74,8 +75,14 @@ def config(bundle, off: bool) -> TrackerConfig:
     return cfg
 
 
-def track_clip(bundle, frames: list[np.ndarray], boxes0: np.ndarray, cfg: TrackerConfig,
-               threads: int, proposer=None) -> dict:
+def track_clip(
+    bundle,
+    frames: list[np.ndarray],
+    boxes0: np.ndarray,
+    cfg: TrackerConfig,
+    threads: int,
+    proposer=None,
+) -> dict:
     """Boxes, lost and reacquired flags of both targets on every frame of a clip."""
     tr = Tracker(bundle, threads=threads, config=cfg, proposer=proposer)
     res = [tr.init(frames[0], xyxy_to_xywh(boxes0), ids=["0", "1"])]
@@ -86,7 +93,8 @@ def track_clip(bundle, frames: list[np.ndarray], boxes0: np.ndarray, cfg: Tracke
         "boxes": np.stack([[t.box_xyxy for t in r] for r in res]),
         "lost": np.array([[t.lost for t in r] for r in res]),
         "reacquired": np.array([[getattr(t, "reacquired", False) for t in r] for r in res]),
-        "seconds": dt, "frames": len(frames) - 1,
+        "seconds": dt,
+        "frames": len(frames) - 1,
         "search_frames": getattr(tr.stats, "search_frames", 0),
         "search_seconds": getattr(tr.stats, "search_seconds", 0.0),
     }
@@ -107,7 +115,9 @@ def score(clip: Clip, gt: np.ndarray, tracked: dict) -> dict:
             break
     hidden = np.array(clip.hidden[GRACE:], dtype=int)
     return {
-        "event": clip.name, "kind": clip.kind, "fly": f,
+        "event": clip.name,
+        "kind": clip.kind,
+        "fly": f,
         "source_frames": f"{clip.frames[0]}-{clip.frames[-1]}",
         "back": back,
         "on_other": int(on_other[start:].sum()),
@@ -124,12 +134,23 @@ def passes(row: dict) -> bool:
 
 
 def table(rows: list[dict]) -> str:
-    head = ["event", "source_frames", "back", "on_other", "swap", "hidden_tracked",
-            "hidden_reacq", "lost_frames", "pass"]
+    head = [
+        "event",
+        "source_frames",
+        "back",
+        "on_other",
+        "swap",
+        "hidden_tracked",
+        "hidden_reacq",
+        "lost_frames",
+        "pass",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [str(r[h]) if h != "back" else ("-" if r["back"] is None else str(r["back"]))
-                 for h in head[:-1]]
+        cells = [
+            str(r[h]) if h != "back" else ("-" if r["back"] is None else str(r["back"]))
+            for h in head[:-1]
+        ]
         lines.append("| " + " | ".join(cells + ["yes" if passes(r) else "NO"]) + " |")
     return "\n".join(lines)
 
@@ -140,8 +161,12 @@ def main(argv=None) -> int:
     p = parser(__doc__)
     p.add_argument("--model", default=steptrack.DEFAULT_MODEL)
     p.add_argument("--work", default=str(DEFAULT_WORK))
-    p.add_argument("--kinds", nargs="+", default=["jump", "occlusion", "exit"],
-                   choices=["jump", "occlusion", "exit"])
+    p.add_argument(
+        "--kinds",
+        nargs="+",
+        default=["jump", "occlusion", "exit"],
+        choices=["jump", "occlusion", "exit"],
+    )
     p.add_argument("--only", nargs="+", default=None, help="event names to run")
     p.add_argument("--off", action="store_true", help="re-acquisition and claims off")
     p.add_argument("--static-camera", action="store_true", help="blob proposals")
@@ -163,18 +188,31 @@ def main(argv=None) -> int:
         if tracked["search_frames"]:
             lost_ms.append(1000 * tracked["search_seconds"] / tracked["search_frames"])
         rows.append(row)
-        print(f"{row['event']}: back {row['back']}, on_other {row['on_other']}, swap "
-              f"{row['swap']}, hidden_tracked {row['hidden_tracked']}, hidden_reacq "
-              f"{row['hidden_reacq']} ({'pass' if passes(row) else 'FAIL'})", flush=True)
+        print(
+            f"{row['event']}: back {row['back']}, on_other {row['on_other']}, swap "
+            f"{row['swap']}, hidden_tracked {row['hidden_tracked']}, hidden_reacq "
+            f"{row['hidden_reacq']} ({'pass' if passes(row) else 'FAIL'})",
+            flush=True,
+        )
     print(table(rows))
     n_pass = sum(passes(r) for r in rows)
-    print(f"{n_pass}/{len(rows)} events pass; model {bundle.path}; "
-          f"{'off' if a.off else 'on'}{', static camera' if a.static_camera else ''}")
+    print(
+        f"{n_pass}/{len(rows)} events pass; model {bundle.path}; "
+        f"{'off' if a.off else 'on'}{', static camera' if a.static_camera else ''}"
+    )
     if lost_ms:
         print(f"ms per lost frame (median over clips): {float(np.median(lost_ms)):.1f}")
-    write_json(a.json, {"model": str(bundle.path), "off": a.off,
-                        "static_camera": a.static_camera, "events": rows, "passed": n_pass},
-               indent=1)
+    write_json(
+        a.json,
+        {
+            "model": str(bundle.path),
+            "off": a.off,
+            "static_camera": a.static_camera,
+            "events": rows,
+            "passed": n_pass,
+        },
+        indent=1,
+    )
     return 0
 
 

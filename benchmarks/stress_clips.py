@@ -152,8 +152,9 @@ def jump_events(kp: np.ndarray, per_fly: int = 3, spacing: int = 200) -> list[Cl
     return clips
 
 
-def occlusion_events(kp: np.ndarray, per_fly: int = 3, hide: int = 30, move: float = 100.0,
-                     spacing: int = 200) -> list[Clip]:
+def occlusion_events(
+    kp: np.ndarray, per_fly: int = 3, hide: int = 30, move: float = 100.0, spacing: int = 200
+) -> list[Clip]:
     """30 painted frames of one fly, which walks >= ``move`` px meanwhile, while the other
     stays >= 100 px away (module doc)."""
     th = _thorax(kp)
@@ -168,8 +169,16 @@ def occlusion_events(kp: np.ndarray, per_fly: int = 3, hide: int = 30, move: flo
             walked = np.linalg.norm(th[s + hide, fly] - th[s, fly])
             if dist[s - 5 : s + hide + 10].min() >= 100 and walked >= move:
                 frames = list(range(s - PRE, s + hide + POST))
-                clips.append(Clip(f"occlusion_f{fly}_{s}", "occlusion", fly, frames,
-                                  PRE + hide, list(range(PRE, PRE + hide))))
+                clips.append(
+                    Clip(
+                        f"occlusion_f{fly}_{s}",
+                        "occlusion",
+                        fly,
+                        frames,
+                        PRE + hide,
+                        list(range(PRE, PRE + hide)),
+                    )
+                )
                 last = s
     return clips
 
@@ -206,11 +215,23 @@ def exit_events(kp: np.ndarray, size: tuple[int, int], per_fly: int = 2) -> list
                         continue
                     if any(c.fly == fly and abs(c.frames[0] - a) < 300 for c in clips):
                         continue
-                    crop = {"left": [cut, 0, w, h], "right": [0, 0, cut, h],
-                            "top": [0, cut, w, h], "bottom": [0, 0, w, cut]}[side]
-                    clips.append(Clip(f"exit_f{fly}_{s}_{side}", "exit", fly,
-                                      list(range(a, z)), post - a,
-                                      list(range(s - a, e - a)), crop))
+                    crop = {
+                        "left": [cut, 0, w, h],
+                        "right": [0, 0, cut, h],
+                        "top": [0, cut, w, h],
+                        "bottom": [0, 0, w, cut],
+                    }[side]
+                    clips.append(
+                        Clip(
+                            f"exit_f{fly}_{s}_{side}",
+                            "exit",
+                            fly,
+                            list(range(a, z)),
+                            post - a,
+                            list(range(s - a, e - a)),
+                            crop,
+                        )
+                    )
                     break
     return clips
 
@@ -218,8 +239,12 @@ def exit_events(kp: np.ndarray, size: tuple[int, int], per_fly: int = 2) -> list
 # ------------------------------------------------------------------ build and render
 
 
-def build(work: Path = DEFAULT_WORK, video: Path = FLY_VIDEO, slp: Path = FLY_SLP,
-          kinds: tuple[str, ...] = ("jump", "occlusion", "exit")) -> list[Clip]:
+def build(
+    work: Path = DEFAULT_WORK,
+    video: Path = FLY_VIDEO,
+    slp: Path = FLY_SLP,
+    kinds: tuple[str, ...] = ("jump", "occlusion", "exit"),
+) -> list[Clip]:
     """Write ``work``/clips.json and background.png (reused when present); the clips."""
     work.mkdir(parents=True, exist_ok=True)
     kp = load_keypoints(slp)
@@ -242,8 +267,9 @@ def build(work: Path = DEFAULT_WORK, video: Path = FLY_VIDEO, slp: Path = FLY_SL
     return clips
 
 
-def render(clip: Clip, kp: np.ndarray, background: np.ndarray,
-           video: Path = FLY_VIDEO) -> list[np.ndarray]:
+def render(
+    clip: Clip, kp: np.ndarray, background: np.ndarray, video: Path = FLY_VIDEO
+) -> list[np.ndarray]:
     """The clip's frames: source frames, the fly painted out where hidden, cropped."""
     src = read_frames(video, clip.frames)
     hidden = set(clip.hidden) if clip.kind == "occlusion" else set()

@@ -49,8 +49,13 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     batches = [to_torch(train_s.sample_batch(rng, bs), torch.device("cpu")) for _ in range(3)]
     sample_ms = 1000 * (time.perf_counter() - t) / (3 * bs)
-    report = {"config": a.config, "batch_size": bs, "threads": a.threads,
-              "sampler_ms_per_sample": sample_ms, "variants": {}}
+    report = {
+        "config": a.config,
+        "batch_size": bs,
+        "threads": a.threads,
+        "sampler_ms_per_sample": sample_ms,
+        "variants": {},
+    }
     for name, bf16 in (("fp32", False), ("bf16_trunk", True)):
         torch.manual_seed(0)
         net = StepNet(cfg.model).train()
@@ -59,24 +64,33 @@ def main(argv=None) -> int:
         timed_steps(net, opt, batches, cfg, 2)  # warm-up
         ts = timed_steps(net, opt, batches, cfg, a.steps)
         med = statistics.median(ts)
-        report["variants"][name] = {"s_per_step": med, "s_per_sample": med / bs,
-                                    "samples_per_s": bs / med}
-        print(f"{name}: {med / bs:.3f} s per sample ({bs / med:.1f} samples/s), batch {bs}, "
-              f"{a.threads} thread(s)")
+        report["variants"][name] = {
+            "s_per_step": med,
+            "s_per_sample": med / bs,
+            "samples_per_s": bs / med,
+        }
+        print(
+            f"{name}: {med / bs:.3f} s per sample ({bs / med:.1f} samples/s), batch {bs}, "
+            f"{a.threads} thread(s)"
+        )
     # Where the time goes, for the configured variant.
     net = StepNet(cfg.model).train()
     net.bf16_backbone = cfg.optim.bf16_backbone
     opt = make_optimizer(net, cfg)
     timed_steps(net, opt, batches, cfg, 1)
-    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU],
-                                record_shapes=False) as prof:
+    with torch.profiler.profile(
+        activities=[torch.profiler.ProfilerActivity.CPU], record_shapes=False
+    ) as prof:
         timed_steps(net, opt, batches, cfg, 2)
     table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15)
     print(table)
     total = sum(e.self_cpu_time_total for e in prof.key_averages())
     report["profile_top"] = [
-        {"op": e.key, "self_ms_per_step": e.self_cpu_time_total / 2000,
-         "share": e.self_cpu_time_total / total}
+        {
+            "op": e.key,
+            "self_ms_per_step": e.self_cpu_time_total / 2000,
+            "share": e.self_cpu_time_total / total,
+        }
         for e in sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:15]
     ]
     # Trunk vs the rest: time the frozen trunk's forward alone on this batch's crops.

@@ -53,8 +53,13 @@ def export_frame(cfg: NetConfig, path: Path) -> None:
         shutil.move(Path(tmp) / "frame.onnx", path)
 
 
-def time_graph(path: Path, threads: int, calls: int, targets: int = 1,
-               opt_level=ort.GraphOptimizationLevel.ORT_ENABLE_ALL) -> float:
+def time_graph(
+    path: Path,
+    threads: int,
+    calls: int,
+    targets: int = 1,
+    opt_level=ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+) -> float:
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
@@ -63,9 +68,11 @@ def time_graph(path: Path, threads: int, calls: int, targets: int = 1,
     feeds = {}
     for i in s.get_inputs():
         shape = [targets if not isinstance(v, int) else v for v in i.shape]
-        feeds[i.name] = (np.random.default_rng(0).integers(0, 255, shape).astype(np.uint8)
-                         if "uint8" in i.type else np.random.default_rng(0).standard_normal(
-                             shape).astype(np.float32))
+        feeds[i.name] = (
+            np.random.default_rng(0).integers(0, 255, shape).astype(np.uint8)
+            if "uint8" in i.type
+            else np.random.default_rng(0).standard_normal(shape).astype(np.float32)
+        )
     for _ in range(5):
         s.run(None, feeds)
     ts = []
@@ -92,16 +99,24 @@ def main(argv=None) -> int:
                 export_frame(cfg, path)
             ms = time_graph(path, a.threads, a.calls)
             base_ms = time_graph(base_path, a.threads, a.calls)  # same-run baseline
-            rows[name] = {"ms": ms, "baseline_ms": base_ms, "ratio": ms / base_ms,
-                          "gflop": graph_flops(path)["total"] / 1e9}
-            print(f"{name:55s} {ms:6.2f} ms  (baseline {base_ms:5.2f} ms, x{ms / base_ms:.2f}) "
-                  f"{rows[name]['gflop']:.2f} GFLOP")
+            rows[name] = {
+                "ms": ms,
+                "baseline_ms": base_ms,
+                "ratio": ms / base_ms,
+                "gflop": graph_flops(path)["total"] / 1e9,
+            }
+            print(
+                f"{name:55s} {ms:6.2f} ms  (baseline {base_ms:5.2f} ms, x{ms / base_ms:.2f}) "
+                f"{rows[name]['gflop']:.2f} GFLOP"
+            )
         # Runtime settings on the baseline graph.
         for name, kw in {
             "threads 1": {"threads": 1},
             "threads 2": {"threads": 2},
-            "no graph optimisation (no constant folding / fusion)":
-                {"threads": a.threads, "opt_level": ort.GraphOptimizationLevel.ORT_DISABLE_ALL},
+            "no graph optimisation (no constant folding / fusion)": {
+                "threads": a.threads,
+                "opt_level": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+            },
             "2 targets in one call": {"threads": a.threads, "targets": 2},
         }.items():
             ms = time_graph(base_path, calls=a.calls, **kw)

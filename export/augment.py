@@ -40,11 +40,11 @@ def _mirror_name(name: str) -> str | None:
     for word, other in (("left", "right"), ("right", "left")):
         i = name.lower().find(word)
         if i >= 0:
-            orig = name[i:i + len(word)]
+            orig = name[i : i + len(word)]
             rep_ = other.capitalize() if orig[0].isupper() else other
             if orig.isupper():
                 rep_ = other.upper()
-            return name[:i] + rep_ + name[i + len(word):]
+            return name[:i] + rep_ + name[i + len(word) :]
     return None
 
 
@@ -84,8 +84,6 @@ def label_spikes(kps: np.ndarray, diag: np.ndarray, frac: float) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         out[1:-1] = (d_prev > thr) & (d_next > thr) & (d_nb < 0.5 * thr)
     return out
-
-
 
 
 def draw_flip_rotation(
@@ -155,8 +153,9 @@ def draw_rig(rng: np.random.Generator, prob: float, min_scale: float) -> RigRend
     )
 
 
-def draw_combined_rig(rng: np.random.Generator, prob: float,
-                      min_scale: float) -> RigRendering | None:
+def draw_combined_rig(
+    rng: np.random.Generator, prob: float, min_scale: float
+) -> RigRendering | None:
     """A random rig with probability ``prob`` whose degradations come together, as on a
     second-hand camera in a dim enclosure: each is on with probability 0.7, with strengths over
     the range users meet (resolution to ``min_scale``, blur sigma to 1.5, JPEG 20-95, contrast

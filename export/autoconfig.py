@@ -38,8 +38,12 @@ from .geometry_probe import GeometryProbe, probe_geometry
 log = logging.getLogger(__name__)
 
 #: Optimiser settings of inferred configs (those of the shipped configs).
-OPTIM_DEFAULTS: dict[str, Any] = {"lr": 3e-4, "lr_backbone": 5e-5, "val_every": 200,
-                                  "val_samples": 64}
+OPTIM_DEFAULTS: dict[str, Any] = {
+    "lr": 3e-4,
+    "lr_backbone": 5e-5,
+    "val_every": 200,
+    "val_samples": 64,
+}
 #: Steps of an inferred run: synthetic sequences from images, natural video samples.
 MAX_STEPS = {"synthetic": 1200, "natural": 2000}
 
@@ -66,13 +70,13 @@ def frame_keys(data: PoseData) -> list[tuple[str, int]]:
     return [(names[lf.source], int(lf.frame_index)) for lf in data.frames]
 
 
-def infer_split(data: PoseData, mode: str, seed: int,
-                project: DlcProject | None = None) -> Split:
+def infer_split(data: PoseData, mode: str, seed: int, project: DlcProject | None = None) -> Split:
     """The default split of the labels (module docstring)."""
     keys = frame_keys(data)
     if project is not None and project.training_fraction is not None:
-        return make_split(keys, rule="dlc_training_fraction",
-                          fraction=project.training_fraction, seed=seed)
+        return make_split(
+            keys, rule="dlc_training_fraction", fraction=project.training_fraction, seed=seed
+        )
     if mode == "natural":
         return make_split(keys, rule="frame_range", fraction=VIDEO_FRACTION, seed=seed)
     return make_split(keys, rule="by_image", fraction=IMAGE_FRACTION, seed=seed)
@@ -90,13 +94,15 @@ def split_from_rules(cfg: TrainConfig, data: PoseData, seed: int = 0) -> Split |
         (a, b), (c, e) = d.train_frames, d.val_frames
         train = tuple(k for k in keys if a <= k[1] < b)
         test = tuple(k for k in keys if c <= k[1] < e)
-        return Split(train, test, "frame_range", seed, None,
-                     {"train_frames": [a, b], "val_frames": [c, e]})
+        return Split(
+            train, test, "frame_range", seed, None, {"train_frames": [a, b], "val_frames": [c, e]}
+        )
     return None
 
 
-def infer_config(labels: str | Path, overrides: dict[str, Any] | None = None,
-                 seed: int = 0) -> Inferred:
+def infer_config(
+    labels: str | Path, overrides: dict[str, Any] | None = None, seed: int = 0
+) -> Inferred:
     """Infer a training config and split from ``labels``; ``overrides`` (a config dict,
     paths already absolute) replaces any inferred value.
 
@@ -113,15 +119,23 @@ def infer_config(labels: str | Path, overrides: dict[str, Any] | None = None,
         if cfg_yaml is not None:
             project = read_dlc_project(cfg_yaml)
             if project.bodyparts and set(project.bodyparts) != set(data.keypoint_names):
-                log.warning("%s: bodyparts %s differ from the labels' %s", cfg_yaml,
-                            list(project.bodyparts), list(data.keypoint_names))
+                log.warning(
+                    "%s: bodyparts %s differ from the labels' %s",
+                    cfg_yaml,
+                    list(project.bodyparts),
+                    list(data.keypoint_names),
+                )
     mode = "natural" if data.is_video and data.tracks else "synthetic"
     probe = probe_geometry(data)
     pairs = infer_flip_pairs(data.keypoint_names)
     d: dict[str, Any] = {
         "name": path.stem if path.is_file() else path.name,
-        "geometry": {"crop_size": probe.crop_size, "stride": 16, "kp_stride": probe.kp_stride,
-                     "search_area_factor": probe.search_area_factor},
+        "geometry": {
+            "crop_size": probe.crop_size,
+            "stride": 16,
+            "kp_stride": probe.kp_stride,
+            "search_area_factor": probe.search_area_factor,
+        },
         "model": {"num_keypoints": data.num_keypoints},
         "data": {"labels": str(path), "mode": mode},
         "sampler": {"flip_prob": 0.5 if pairs else 0.0},
@@ -135,8 +149,10 @@ def infer_config(labels: str | Path, overrides: dict[str, Any] | None = None,
         d = merge_dicts(_spread_geometry(d), _spread_geometry(overrides))
     cfg = config_from_dict(d)
     if cfg.model.num_keypoints != data.num_keypoints:
-        raise ConfigError(f"[model] num_keypoints = {cfg.model.num_keypoints} but the labels "
-                          f"have {data.num_keypoints} keypoints")
+        raise ConfigError(
+            f"[model] num_keypoints = {cfg.model.num_keypoints} but the labels "
+            f"have {data.num_keypoints} keypoints"
+        )
     split = split_from_rules(cfg, data, seed) or infer_split(data, cfg.data.mode, seed, project)
     lines = [
         f"labels: {path} ({len(data.frames)} labelled frames, "
@@ -151,8 +167,12 @@ def infer_config(labels: str | Path, overrides: dict[str, Any] | None = None,
         + f", seed {split.seed})",
     ]
     if pairs:
-        lines.append("flips: " + ", ".join(f"{data.keypoint_names[a]}/{data.keypoint_names[b]}"
-                                           for a, b in pairs))
+        lines.append(
+            "flips: "
+            + ", ".join(f"{data.keypoint_names[a]}/{data.keypoint_names[b]}" for a, b in pairs)
+        )
     if cfg.data.pcutoff is not None:
-        lines.append(f"pcutoff: {cfg.data.pcutoff:g} (from {project.config if project else 'config'})")
+        lines.append(
+            f"pcutoff: {cfg.data.pcutoff:g} (from {project.config if project else 'config'})"
+        )
     return Inferred(cfg, data, split, probe, project, tuple(lines))

@@ -51,8 +51,9 @@ class Prefetcher:
     thread ran. A failure in the thread (a labelled image missing on disk) fails the run
     at the next :meth:`get` with one line, instead of a thread traceback and a hang."""
 
-    def __init__(self, sampler, seed: int, first: int, batch_size: int, photo: bool,
-                 depth: int = 3) -> None:
+    def __init__(
+        self, sampler, seed: int, first: int, batch_size: int, photo: bool, depth: int = 3
+    ) -> None:
         self.q: queue.Queue = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -93,8 +94,9 @@ class Prefetcher:
         text = (str(e).strip().splitlines() or [type(e).__name__])[0]
         if isinstance(e, StepError):
             return StepError(f"training batch of step {self._error_step}: {text}")
-        return StepError(f"training batch of step {self._error_step} failed "
-                         f"({type(e).__name__}: {text})")
+        return StepError(
+            f"training batch of step {self._error_step} failed ({type(e).__name__}: {text})"
+        )
 
     def close(self) -> None:
         self._stop.set()

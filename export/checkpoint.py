@@ -26,9 +26,18 @@ from .prune import narrowed_tower_sources
 log = logging.getLogger(__name__)
 
 
-def save_checkpoint(path: Path, net, opt, step: int, cfg: TrainConfig, best: float,
-                    rng: np.random.Generator, extra: dict | None = None, seed: int = 0,
-                    run: dict | None = None) -> None:
+def save_checkpoint(
+    path: Path,
+    net,
+    opt,
+    step: int,
+    cfg: TrainConfig,
+    best: float,
+    rng: np.random.Generator,
+    extra: dict | None = None,
+    seed: int = 0,
+    run: dict | None = None,
+) -> None:
     """Plain state dicts + the config as a dict; written to a temp file then renamed.
 
     ``run`` (the training command, split file and sizes) goes into the exported bundle's
@@ -68,7 +77,9 @@ def load_checkpoint(path: str | Path, needs: tuple[str, ...] = ("model",)) -> di
         raise StepError(f"{path}: not a readable PyTorch checkpoint ({type(e).__name__})") from None
     missing = [k for k in needs if not isinstance(ckpt, dict) or k not in ckpt]
     if missing or not isinstance(ckpt.get("model"), dict):
-        raise StepError(f"{path}: not a steptrack checkpoint (no {', '.join(missing or ['model'])})")
+        raise StepError(
+            f"{path}: not a steptrack checkpoint (no {', '.join(missing or ['model'])})"
+        )
     return ckpt
 
 
@@ -78,8 +89,11 @@ def upgrade_state_dict(state: dict) -> dict:
     Attention key biases (softmax-invariant) and the decoder's single-query self-attention
     q/k projections; removing them leaves every output unchanged.
     """
-    return {k: v for k, v in state.items()
-            if not (k.endswith(".k.bias") or ".self_attn.q." in k or ".self_attn.k." in k)}
+    return {
+        k: v
+        for k, v in state.items()
+        if not (k.endswith(".k.bias") or ".self_attn.q." in k or ".self_attn.k." in k)
+    }
 
 
 def init_weights(net: StepNet, path: str | Path) -> dict[str, int]:
@@ -130,14 +144,21 @@ def compact_checkpoint(ckpt: dict) -> dict:
 
     def stage(key: str) -> str:  # "backbone.stem." or "backbone.blocks.<i>."
         parts = key.split(".")
-        return ".".join(parts[:3 if parts[1] == "blocks" else 2]) + "."
+        return ".".join(parts[: 3 if parts[1] == "blocks" else 2]) + "."
 
-    changed = {stage(k) for k, v in state.items() if k.startswith("backbone.")
-               and not (k in pypi and pypi[k].shape == v.shape and torch.equal(pypi[k], v))}
-    model = {k: v for k, v in state.items()
-             if not k.startswith("backbone.") or stage(k) in changed}
-    return {"config": ckpt["config"], "model": model, "step": ckpt["step"],
-            "extra": ckpt.get("extra", {})}
+    changed = {
+        stage(k)
+        for k, v in state.items()
+        if k.startswith("backbone.")
+        and not (k in pypi and pypi[k].shape == v.shape and torch.equal(pypi[k], v))
+    }
+    model = {k: v for k, v in state.items() if not k.startswith("backbone.") or stage(k) in changed}
+    return {
+        "config": ckpt["config"],
+        "model": model,
+        "step": ckpt["step"],
+        "extra": ckpt.get("extra", {}),
+    }
 
 
 def resolve_checkpoint(path: str | Path) -> Path:

@@ -124,8 +124,13 @@ def _spread_geometry(d: dict[str, Any]) -> dict[str, Any]:
 
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """Build a TrainConfig from nested dicts (TOML tables or a checkpoint's copy)."""
-    sections = {"model": NetConfig, "data": DataConfig, "sampler": SamplerConfig,
-                "loss": LossWeights, "optim": OptimConfig}
+    sections = {
+        "model": NetConfig,
+        "data": DataConfig,
+        "sampler": SamplerConfig,
+        "loss": LossWeights,
+        "optim": OptimConfig,
+    }
     d = _spread_geometry(d)
     unknown = set(d) - set(sections) - {"name"}
     if unknown:
@@ -153,8 +158,11 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 
 
 #: Path-valued keys per section; in a TOML file they are relative to the file's folder.
-PATH_KEYS = {"data": ("labels", "cache_dir", "split"), "model": ("backbone_weights",),
-             "optim": ("init_from",)}
+PATH_KEYS = {
+    "data": ("labels", "cache_dir", "split"),
+    "model": ("backbone_weights",),
+    "optim": ("init_from",),
+}
 
 
 def _looks_like_path(value: str) -> bool:
@@ -224,8 +232,10 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Tr
     """
     d = read_toml(path)
     if "stage" in d:
-        raise ConfigError(f"{path} has [[stage]] tables: read it with load_stages "
-                          "(steptrack train runs its stages in order)")
+        raise ConfigError(
+            f"{path} has [[stage]] tables: read it with load_stages "
+            "(steptrack train runs its stages in order)"
+        )
     if overrides:
         d = merge_dicts(_spread_geometry(d), _spread_geometry(overrides))
     return config_from_dict(d)
@@ -265,11 +275,15 @@ def load_stages(path: str | Path, overrides: dict[str, Any] | None = None) -> li
         t = dict(table)
         name = t.pop("name", f"stage{i}")
         if not isinstance(name, str) or not name or not name.replace("-", "_").isidentifier():
-            raise ConfigError(f"{path}: [[stage]] {i} name must be a word (letters, digits, "
-                              f"- and _), not {name!r}")
+            raise ConfigError(
+                f"{path}: [[stage]] {i} name must be a word (letters, digits, "
+                f"- and _), not {name!r}"
+            )
         if i > 1 and "init_from" in t.get("optim", {}):
-            raise ConfigError(f"{path}: [[stage]] {name!r} sets init_from, but a later stage "
-                              "starts from the previous stage's output")
+            raise ConfigError(
+                f"{path}: [[stage]] {name!r} sets init_from, but a later stage "
+                "starts from the previous stage's output"
+            )
         merged = merge_dicts(_spread_geometry(d), _spread_geometry(t))
         try:
             cfg = config_from_dict(merge_dicts(merged, over) if over else merged)
@@ -294,8 +308,11 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        return repr(v) if v == v and abs(v) != float("inf") else ("nan" if v != v else
-                                                                   ("inf" if v > 0 else "-inf"))
+        return (
+            repr(v)
+            if v == v and abs(v) != float("inf")
+            else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+        )
     if isinstance(v, str):
         return json.dumps(v)
     if isinstance(v, (list, tuple)):

@@ -15,8 +15,16 @@ from torch import nn
 from .backbone import Lite0Trunk, Trunk, freeze_bn, set_frozen_bn_eval
 
 #: Top-level StepNet modules that only the keypoint outputs (kgm, kom) depend on.
-KEYPOINT_MODULES = ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc",
-                    "omra_t1", "omra_t2", "omra_out")
+KEYPOINT_MODULES = (
+    "fine_blocks",
+    "lateral",
+    "w_kp",
+    "w_kloc",
+    "kp_loc",
+    "omra_t1",
+    "omra_t2",
+    "omra_out",
+)
 
 
 def own_fine_blocks(backbone: Trunk) -> nn.Sequential:
@@ -28,7 +36,7 @@ def own_fine_blocks(backbone: Trunk) -> nn.Sequential:
     if not isinstance(backbone, Lite0Trunk):  # the one trunk with fine_first
         raise ValueError("kp_trunk = 'own' needs the lite0 backbone")
     first, last = backbone.fine_first, backbone.fine_block
-    blocks = nn.Sequential(*copy.deepcopy(list(backbone.blocks[first:last + 1])))
+    blocks = nn.Sequential(*copy.deepcopy(list(backbone.blocks[first : last + 1])))
     backbone.fine_block = first - 1  # the trunk now hands over block first-1's output
     freeze_bn(blocks)
     return blocks

@@ -52,8 +52,9 @@ def _nearest(kps: np.ndarray) -> float:
     return float(d.min())
 
 
-def probe_geometry(data: PoseData, pad_frac: float = 0.1, min_pad_px: float = 8.0,
-                   max_instances: int = 4000) -> GeometryProbe:
+def probe_geometry(
+    data: PoseData, pad_frac: float = 0.1, min_pad_px: float = 8.0, max_instances: int = 4000
+) -> GeometryProbe:
     """Measure the labels and choose the crop geometry by the rule in the module docstring."""
     sides: list[float] = []
     nearest: list[float] = []
@@ -69,7 +70,8 @@ def probe_geometry(data: PoseData, pad_frac: float = 0.1, min_pad_px: float = 8.
             box = box_from_keypoints(kps, pad_frac, min_pad_px)
             if inst.track is not None and data.is_video:
                 tracks.setdefault((lf.source, inst.track), []).append(
-                    (lf.frame_index, (box[:2] + box[2:]) / 2))
+                    (lf.frame_index, (box[:2] + box[2:]) / 2)
+                )
             n += 1
             if n % step:
                 continue

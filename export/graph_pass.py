@@ -42,11 +42,22 @@ def _conv_for_transpose(t: nn.ConvTranspose2d) -> nn.Conv2d | None:
     if isinstance(t.padding, str) or len(t.kernel_size) != 2:  # typed so; never for 2-D
         return None
     (kh, kw), (ph, pw) = t.kernel_size, t.padding
-    if not (t.stride == (1, 1) and t.groups == 1 and t.dilation == (1, 1)
-            and t.output_padding == (0, 0) and ph <= kh - 1 and pw <= kw - 1):
+    if not (
+        t.stride == (1, 1)
+        and t.groups == 1
+        and t.dilation == (1, 1)
+        and t.output_padding == (0, 0)
+        and ph <= kh - 1
+        and pw <= kw - 1
+    ):
         return None
-    conv = nn.Conv2d(t.in_channels, t.out_channels, (kh, kw),
-                     padding=(kh - 1 - ph, kw - 1 - pw), bias=t.bias is not None)
+    conv = nn.Conv2d(
+        t.in_channels,
+        t.out_channels,
+        (kh, kw),
+        padding=(kh - 1 - ph, kw - 1 - pw),
+        bias=t.bias is not None,
+    )
     with torch.no_grad():
         conv.weight.copy_(t.weight.transpose(0, 1).flip(2, 3))
         if t.bias is not None and conv.bias is not None:
@@ -55,8 +66,9 @@ def _conv_for_transpose(t: nn.ConvTranspose2d) -> nn.Conv2d | None:
 
 
 def _dims(value_info: onnx.ValueInfoProto) -> list[int | str]:
-    return [d.dim_param if d.dim_param else d.dim_value
-            for d in value_info.type.tensor_type.shape.dim]
+    return [
+        d.dim_param if d.dim_param else d.dim_value for d in value_info.type.tensor_type.shape.dim
+    ]
 
 
 def static_reshapes(model: onnx.ModelProto) -> tuple[onnx.ModelProto, int]:
@@ -77,8 +89,11 @@ def static_reshapes(model: onnx.ModelProto) -> tuple[onnx.ModelProto, int]:
         if node.op_type != "Reshape" or node.output[0] not in shapes:
             continue
         dims = shapes[node.output[0]]
-        if not dims or not isinstance(dims[0], str) or not all(
-                isinstance(d, int) and d > 0 for d in dims[1:]):
+        if (
+            not dims
+            or not isinstance(dims[0], str)
+            or not all(isinstance(d, int) and d > 0 for d in dims[1:])
+        ):
             continue
         shape = np.array([-1, *dims[1:]], dtype=np.int64)
         old = consts.get(node.input[1])

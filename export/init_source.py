@@ -66,8 +66,10 @@ def bundle_reference(bundle_dir: Path, spec) -> Path:
     msg = f"bundle {spec.name!r} ({bundle_dir}) ships ONNX graphs only and no PyTorch weights"
     if tried:
         msg += f" ({', '.join(tried)} belong to another network)"
-    raise BundleError(msg + "; pass a checkpoint .pt or run folder, or re-export the bundle "
-                      "with `steptrack export RUN BUNDLE --reference BUNDLE/reference.pt`")
+    raise BundleError(
+        msg + "; pass a checkpoint .pt or run folder, or re-export the bundle "
+        "with `steptrack export RUN BUNDLE --reference BUNDLE/reference.pt`"
+    )
 
 
 def resolve_init_source(value: str) -> Path:
@@ -87,11 +89,15 @@ def resolve_init_source(value: str) -> Path:
             from steptrack.model.spec import ModelSpec
 
             return bundle_reference(p, ModelSpec.load(p / "model.json"))
-        raise ConfigError(f"--init-from {value}: folder has no best.pt, checkpoint.pt or model.json")
+        raise ConfigError(
+            f"--init-from {value}: folder has no best.pt, checkpoint.pt or model.json"
+        )
     from steptrack.model import bundle as bundles
 
     try:
         b = bundles.load(value)
     except BundleError:
-        raise ConfigError(f"--init-from {value}: no such checkpoint, run folder or bundle") from None
+        raise ConfigError(
+            f"--init-from {value}: no such checkpoint, run folder or bundle"
+        ) from None
     return bundle_reference(Path(b.path), b.spec)

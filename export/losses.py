@@ -83,12 +83,16 @@ def step_loss(out: dict, batch: dict, cfg_scale: float, w: LossWeights) -> dict[
         "bgm": target_classification_loss(out["bgm"], batch["test_bgm"], thr),
         "giou": ltrb_giou_loss(out["ltrb"], batch["test_bom"], (batch["test_bgm"] > thr).float()),
         "kgm": target_classification_loss(out["kgm"], kgm_t, thr),
-        "kom": hinged_offset_loss(out["kom"], batch["test_kom"], kgm_t > thr, vis, cfg_scale,
-                                  w.offset_hinge),
+        "kom": hinged_offset_loss(
+            out["kom"], batch["test_kom"], kgm_t > thr, vis, cfg_scale, w.offset_hinge
+        ),
         "gmsp": target_classification_loss(out["gmsp_mem"], batch["mem_kgmsp"], thr),
     }
     parts["loss"] = (
-        w.bgm * parts["bgm"] + w.giou * parts["giou"] + w.kgm * parts["kgm"]
-        + w.kom * parts["kom"] + w.gmsp * parts["gmsp"]
+        w.bgm * parts["bgm"]
+        + w.giou * parts["giou"]
+        + w.kgm * parts["kgm"]
+        + w.kom * parts["kom"]
+        + w.gmsp * parts["gmsp"]
     )
     return parts

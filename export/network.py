@@ -125,7 +125,10 @@ class StepNet(nn.Module):
         )
         # Target-state encoding (paper Eq. 4).
         self.psi_b = nn.Sequential(
-            nn.Conv2d(4, d // 4, 1), nn.ReLU(), nn.Conv2d(d // 4, d, 1), nn.ReLU(),
+            nn.Conv2d(4, d // 4, 1),
+            nn.ReLU(),
+            nn.Conv2d(d // 4, d, 1),
+            nn.ReLU(),
             nn.Conv2d(d, d, 1),
         )
         self.phi_loc = nn.Parameter(torch.randn(d) * 0.1)
@@ -134,15 +137,21 @@ class StepNet(nn.Module):
         # GMSP: 2 conv + 2 deconv blocks -> k soft maps at gmsp_upsample x the feature size.
         g, up = cfg.gmsp_width, cfg.gmsp_upsample
         self.gmsp = nn.Sequential(
-            *_cnr(d, g), *_cnr(g, g),
+            *_cnr(d, g),
+            *_cnr(g, g),
             nn.ConvTranspose2d(g, g, 4 if up >= 2 else 3, 2 if up >= 2 else 1, 1, bias=False),
-            nn.BatchNorm2d(g), nn.ReLU(),
+            nn.BatchNorm2d(g),
+            nn.ReLU(),
             nn.ConvTranspose2d(g, g, 4 if up >= 4 else 3, 2 if up >= 4 else 1, 1, bias=False),
-            nn.BatchNorm2d(g), nn.ReLU(),
+            nn.BatchNorm2d(g),
+            nn.ReLU(),
             nn.Conv2d(g, k, 1),
         )
-        self.register_buffer("pos", sine_position_encoding(
-            d, hw, hw, (cfg.trained_crop or cfg.crop_size) // cfg.stride), persistent=False)
+        self.register_buffer(
+            "pos",
+            sine_position_encoding(d, hw, hw, (cfg.trained_crop or cfg.crop_size) // cfg.stride),
+            persistent=False,
+        )
         self.encoder = nn.ModuleList(
             [EncoderLayer(d, cfg.num_heads, cfg.ffn_dim) for _ in range(cfg.num_layers)]
         )
@@ -240,10 +249,18 @@ class StepNet(nn.Module):
             q = layer(q, qpos, mem, pos_m)
         w = q[:, 0]
         kl = self.w_kloc(w).reshape(b, self.cfg.num_keypoints, d)
-        return torch.cat([self.w_loc(w)[:, None], self.w_br(w)[:, None], self.w_kp(w)[:, None], kl], 1)
+        return torch.cat(
+            [self.w_loc(w)[:, None], self.w_br(w)[:, None], self.w_kp(w)[:, None], kl], 1
+        )
 
-    def heads(self, z: torch.Tensor, w: torch.Tensor, test_kmaps: torch.Tensor,
-              fine: torch.Tensor | None = None, test_full: torch.Tensor | None = None):
+    def heads(
+        self,
+        z: torch.Tensor,
+        w: torch.Tensor,
+        test_kmaps: torch.Tensor,
+        fine: torch.Tensor | None = None,
+        test_full: torch.Tensor | None = None,
+    ):
         """Heads on encoded test features z (B, d, H, W) with weights w (B, 3 + k, d).
 
         With the fine branch, the keypoint localiser and OMRA run on z upsampled to the
@@ -265,8 +282,11 @@ class StepNet(nn.Module):
             same = self.cfg.feature_size * self.cfg.gmsp_upsample == n  # static, for tracing
             if test_full is None:
                 raise ValueError("the fine branch needs the full-resolution GMSP maps")
-            kmaps = test_full if same else F.interpolate(
-                test_full, size=(n, n), mode="bilinear", align_corners=False)
+            kmaps = (
+                test_full
+                if same
+                else F.interpolate(test_full, size=(n, n), mode="bilinear", align_corners=False)
+            )
             att_k = _attend(zk, w[:, 2:] * scale)
             a_kp, a_kloc = att_k[:, 0:1], att_k[:, 1:]
         else:
@@ -303,7 +323,7 @@ class StepNet(nn.Module):
         b, m = mem_crops.shape[:2]
         feats, tap = self._trunk(torch.cat([mem_crops.flatten(0, 1), test_crop], dim=0))
         mem_feat = feats[: b * m].reshape(b, m, *feats.shape[1:])
-        test_x, test_fine = feats[b * m:], self._fine(tap[b * m:])  # memory needs no fine maps
+        test_x, test_fine = feats[b * m :], self._fine(tap[b * m :])  # memory needs no fine maps
         mem_tok, mem_gmsp = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
         test_gmsp = self.gmsp_maps(test_x)
         test_tok = self._test_tokens(test_x)
@@ -335,8 +355,9 @@ class StepNet(nn.Module):
         mask[:tm, tm:] = float("-inf")
         return mask
 
-    def forward_full_masked(self, mem_feat, mem_bom, mem_bgm, test_x,
-                            test_fine=None) -> dict[str, torch.Tensor]:
+    def forward_full_masked(
+        self, mem_feat, mem_bom, mem_bgm, test_x, test_fine=None
+    ) -> dict[str, torch.Tensor]:
         """Reference: one concatenated sequence through the encoder with the block mask."""
         m = mem_feat.shape[1]
         mem_tok, _ = self._mem_tokens(mem_feat, mem_bom, mem_bgm)
@@ -384,8 +405,9 @@ class StepNet(nn.Module):
             w = self.predict_weights(mem_out, pos_m)
         else:
             for i, layer in enumerate(self._encoder_layers()):
-                test_tok = layer.forward_test(test_tok, pos_t, cache["mem_k"][:, i],
-                                              cache["mem_v"][:, i])
+                test_tok = layer.forward_test(
+                    test_tok, pos_t, cache["mem_k"][:, i], cache["mem_v"][:, i]
+                )
             w = cache["weights"]
         out = self._heads_from_tokens(test_tok, w, test_gmsp, fine)
         out["feat"] = x

@@ -72,8 +72,7 @@ class FrameGraph(nn.Module):
         return tuple(out[n] for n in FRAME_OUTPUTS)
 
 
-def _export_graphs(net: StepNet, out: Path, opset: int | None = None,
-                   legacy: bool = False) -> None:
+def _export_graphs(net: StepNet, out: Path, opset: int | None = None, legacy: bool = False) -> None:
     """Write memory.onnx and frame.onnx for ``net`` (its graph-equivalent copy) into ``out``.
 
     ``legacy``: torch's TorchScript-based exporter (deprecated since torch 2.9, kept only to
@@ -86,15 +85,15 @@ def _export_graphs(net: StepNet, out: Path, opset: int | None = None,
         _export_both(fast, out, opset or OPSET)
 
 
-def _examples(net: StepNet, n: int = 2) -> tuple[MemoryGraph, tuple[torch.Tensor, ...],
-                                                FrameGraph, tuple[torch.Tensor, ...]]:
+def _examples(
+    net: StepNet, n: int = 2
+) -> tuple[MemoryGraph, tuple[torch.Tensor, ...], FrameGraph, tuple[torch.Tensor, ...]]:
     """Both graph modules and example inputs for ``n`` targets (torch.export needs 2 or
     more: it takes a size-1 dimension for a constant; the legacy tracer used 1)."""
     c = net.cfg
     hw, m, d = c.feature_size, c.num_memory, c.d_model
     mg = MemoryGraph(net).eval()
-    mem_args = (torch.randn(n, m, d, hw, hw),
-                torch.rand(n, m, 4, hw, hw), torch.rand(n, m, hw, hw))
+    mem_args = (torch.randn(n, m, d, hw, hw), torch.rand(n, m, 4, hw, hw), torch.rand(n, m, hw, hw))
     with torch.no_grad():
         cache = mg(*mem_args)
     fg = FrameGraph(net, mg.names).eval()
@@ -112,8 +111,14 @@ def _export_both(net: StepNet, out: Path, opset: int) -> None:
     graphs = [
         ("memory.onnx", mg, mem_args, MEMORY_INPUTS, mg.names, (batch,) * len(mem_args)),
         # FrameGraph.forward(crop, *cache): the cache tensors are one tuple argument
-        ("frame.onnx", fg, frame_args, ["crop", *mg.names], FRAME_OUTPUTS,
-         (batch, (batch,) * (len(frame_args) - 1))),
+        (
+            "frame.onnx",
+            fg,
+            frame_args,
+            ["crop", *mg.names],
+            FRAME_OUTPUTS,
+            (batch, (batch,) * (len(frame_args) - 1)),
+        ),
     ]
     registry_log = logging.getLogger("torch.onnx._internal.exporter._registration")
     level = registry_log.level
@@ -121,15 +126,24 @@ def _export_both(net: StepNet, out: Path, opset: int) -> None:
         with warnings.catch_warnings():
             # torch's own notes, nothing to act on: every input's batch axis is one Dim,
             # and torch.export's pytree uses a deprecated isinstance check of its own
-            warnings.filterwarnings("ignore", message=".*shares the same shape constraints",
-                                    category=UserWarning)
+            warnings.filterwarnings(
+                "ignore", message=".*shares the same shape constraints", category=UserWarning
+            )
             warnings.filterwarnings("ignore", message=".*LeafSpec", category=FutureWarning)
             registry_log.setLevel(logging.ERROR)  # "torchvision is not installed" x4
             try:
                 program = torch.onnx.export(
-                    module, args, None, input_names=inputs, output_names=outputs,
-                    dynamic_shapes=dynamic, opset_version=opset, dynamo=True, optimize=True,
-                    verbose=False)
+                    module,
+                    args,
+                    None,
+                    input_names=inputs,
+                    output_names=outputs,
+                    dynamic_shapes=dynamic,
+                    opset_version=opset,
+                    dynamo=True,
+                    optimize=True,
+                    verbose=False,
+                )
             finally:
                 registry_log.setLevel(level)
         assert program is not None  # f=None: the program is returned, nothing written
@@ -147,11 +161,20 @@ def _export_both_legacy(net: StepNet, out: Path, opset: int) -> None:
         dyn = {n: {0: "targets"} for n in [*inputs, *outputs]}
         with warnings.catch_warnings():
             # torch notes at every strided Slice that it does not fold it; nothing to act on.
-            warnings.filterwarnings("ignore", message="Constant folding - Only steps=1",
-                                    category=UserWarning)
-            torch.onnx.export(module, args, str(out / file), opset_version=opset,
-                              input_names=inputs, output_names=outputs, dynamic_axes=dyn,
-                              dynamo=False, do_constant_folding=True)
+            warnings.filterwarnings(
+                "ignore", message="Constant folding - Only steps=1", category=UserWarning
+            )
+            torch.onnx.export(
+                module,
+                args,
+                str(out / file),
+                opset_version=opset,
+                input_names=inputs,
+                output_names=outputs,
+                dynamic_axes=dyn,
+                dynamo=False,
+                do_constant_folding=True,
+            )
         _static_shapes(onnx.load(str(out / file)), out / file)
 
 
@@ -185,29 +208,57 @@ def verify(bundle_dir: Path, net: StepNet, spec: ModelSpec, samples: list[dict])
         test = np.ascontiguousarray(s["test_crop"], dtype=np.float32)
         f_t, f_o = ref.frame(test, c_t), ort_r.frame(test, c_t)
         for k in c_t:
-            worst[f"memory.{k}"] = max(worst.get(f"memory.{k}", 0.0),
-                                       float(np.abs(c_t[k] - c_o[k]).max()))
+            worst[f"memory.{k}"] = max(
+                worst.get(f"memory.{k}", 0.0), float(np.abs(c_t[k] - c_o[k]).max())
+            )
         for k in f_t:
-            worst[f"frame.{k}"] = max(worst.get(f"frame.{k}", 0.0),
-                                      float(np.abs(f_t[k] - f_o[k]).max()))
-    return {"max_abs_diff": max(worst.values()), "per_output": worst,
-            "tolerance": EXPORT_TOLERANCE, "samples": int(sum(len(s["test_crop"]) for s in samples))}
+            worst[f"frame.{k}"] = max(
+                worst.get(f"frame.{k}", 0.0), float(np.abs(f_t[k] - f_o[k]).max())
+            )
+    return {
+        "max_abs_diff": max(worst.values()),
+        "per_output": worst,
+        "tolerance": EXPORT_TOLERANCE,
+        "samples": int(sum(len(s["test_crop"]) for s in samples)),
+    }
 
 
-def spec_from(cfg: TrainConfig, name: str, keypoints, skeleton, sigmas, provenance,
-              metrics, kp_decoder: str = "offset") -> ModelSpec:
+def spec_from(
+    cfg: TrainConfig,
+    name: str,
+    keypoints,
+    skeleton,
+    sigmas,
+    provenance,
+    metrics,
+    kp_decoder: str = "offset",
+) -> ModelSpec:
     m, s = cfg.model, cfg.sampler
     geometry = CropGeometry(
-        crop_size=m.crop_size, stride=m.stride, search_area_factor=s.search_area_factor,
-        sigma_cells=s.sigma_cells, gmsp_upsample=m.gmsp_upsample, pad_frac=s.pad_frac,
-        min_pad_px=s.min_pad_px, kp_stride=m.kp_stride, kp_decoder=kp_decoder,
+        crop_size=m.crop_size,
+        stride=m.stride,
+        search_area_factor=s.search_area_factor,
+        sigma_cells=s.sigma_cells,
+        gmsp_upsample=m.gmsp_upsample,
+        pad_frac=s.pad_frac,
+        min_pad_px=s.min_pad_px,
+        kp_stride=m.kp_stride,
+        kp_decoder=kp_decoder,
     )
     return ModelSpec(
-        name=name, keypoints=tuple(keypoints), skeleton=tuple(tuple(e) for e in skeleton),
-        oks_sigmas=tuple(float(v) for v in sigmas), geometry=geometry,
-        flip_pairs=infer_flip_pairs(keypoints), norm_mean=m.norm_mean, norm_std=m.norm_std,
-        num_memory=m.num_memory, d_model=m.d_model, encoder=m.encoder,
-        provenance=provenance, metrics=metrics,
+        name=name,
+        keypoints=tuple(keypoints),
+        skeleton=tuple(tuple(e) for e in skeleton),
+        oks_sigmas=tuple(float(v) for v in sigmas),
+        geometry=geometry,
+        flip_pairs=infer_flip_pairs(keypoints),
+        norm_mean=m.norm_mean,
+        norm_std=m.norm_std,
+        num_memory=m.num_memory,
+        d_model=m.d_model,
+        encoder=m.encoder,
+        provenance=provenance,
+        metrics=metrics,
     )
 
 
@@ -231,11 +282,19 @@ def _put_in_place(tmp: Path, bundle_dir: Path, replace: bool) -> None:
     shutil.rmtree(aside, ignore_errors=True)
 
 
-def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int | None = None,
-                  name: str | None = None, quiet: bool = False,
-                  verify_samples: int = 4, min_update_interval: int = 1,
-                  kp_decoder: str = "offset", with_weights: bool = False,
-                  overwrite: bool = False, legacy_exporter: bool = False) -> ModelSpec:
+def export_bundle(
+    checkpoint: str | Path,
+    bundle_dir: Path,
+    opset: int | None = None,
+    name: str | None = None,
+    quiet: bool = False,
+    verify_samples: int = 4,
+    min_update_interval: int = 1,
+    kp_decoder: str = "offset",
+    with_weights: bool = False,
+    overwrite: bool = False,
+    legacy_exporter: bool = False,
+) -> ModelSpec:
     """Export, verify and write a bundle atomically (temp folder, then rename).
 
     ``checkpoint`` may be a run folder (its best.pt). ``with_weights`` also stores the
@@ -258,11 +317,15 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int | None = 
     data, _, val_s = build_samplers(cfg)
     sha = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()[:16]
     provenance = {
-        "labels": cfg.data.labels, "train_frames": cfg.data.train_frames,
-        "val_frames": cfg.data.val_frames, "val_every": cfg.data.val_every,
-        "steps": int(ckpt["step"]), "checkpoint_sha256_16": sha,
+        "labels": cfg.data.labels,
+        "train_frames": cfg.data.train_frames,
+        "val_frames": cfg.data.val_frames,
+        "val_every": cfg.data.val_every,
+        "steps": int(ckpt["step"]),
+        "checkpoint_sha256_16": sha,
         "exported": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "torch": torch.__version__, "onnx": onnx.__version__,
+        "torch": torch.__version__,
+        "onnx": onnx.__version__,
         "opset": opset or (LEGACY_OPSET if legacy_exporter else OPSET),
         "exporter": "torchscript" if legacy_exporter else "torch.export",
         "config": ckpt["config"],
@@ -270,8 +333,16 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int | None = 
     }
     if with_weights:
         provenance["reference"] = "reference.pt"
-    spec = spec_from(cfg, name or cfg.name, data.keypoint_names, data.skeleton,
-                     resolve_sigmas(cfg), provenance, dict(ckpt.get("extra", {})), kp_decoder)
+    spec = spec_from(
+        cfg,
+        name or cfg.name,
+        data.keypoint_names,
+        data.skeleton,
+        resolve_sigmas(cfg),
+        provenance,
+        dict(ckpt.get("extra", {})),
+        kp_decoder,
+    )
     spec = dataclasses.replace(spec, min_update_interval=int(min_update_interval))
     bundle_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=bundle_dir.parent))
@@ -286,8 +357,10 @@ def export_bundle(checkpoint: str | Path, bundle_dir: Path, opset: int | None = 
         check = verify(tmp, net, spec, samples)
         steps.update(1)
         if check["max_abs_diff"] > EXPORT_TOLERANCE:
-            raise StepError(f"export check failed: max |onnxruntime - torch| = "
-                            f"{check['max_abs_diff']:.2e} > {EXPORT_TOLERANCE:g}")
+            raise StepError(
+                f"export check failed: max |onnxruntime - torch| = "
+                f"{check['max_abs_diff']:.2e} > {EXPORT_TOLERANCE:g}"
+            )
         spec = dataclasses.replace(spec, export_check=check)
         (tmp / "model.json").write_text(spec.to_json())
         tmp.chmod(0o755)

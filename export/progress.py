@@ -66,8 +66,15 @@ class Progress:
         quiet: no bar and no progress lines (the logger level decides the rest).
     """
 
-    def __init__(self, start_step: int, max_steps: int, sizes: dict[str, Any],
-                 budget_s: float = 0.0, quiet: bool = False, t0: float | None = None) -> None:
+    def __init__(
+        self,
+        start_step: int,
+        max_steps: int,
+        sizes: dict[str, Any],
+        budget_s: float = 0.0,
+        quiet: bool = False,
+        t0: float | None = None,
+    ) -> None:
         self.t0 = time.perf_counter() if t0 is None else t0
         self.start, self.max_steps = start_step, max_steps
         self.planned = max_steps
@@ -76,8 +83,9 @@ class Progress:
         self.quiet = quiet
         self.bar = None
         if not quiet and sys.stderr.isatty():
-            self.bar = tqdm(total=max_steps, initial=start_step, desc="train", unit="step",
-                            dynamic_ncols=True)
+            self.bar = tqdm(
+                total=max_steps, initial=start_step, desc="train", unit="step", dynamic_ncols=True
+            )
         self._times: list[float] = []
         self._last = time.perf_counter()
         self._last_line = self._last
@@ -99,10 +107,16 @@ class Progress:
             self._probe(step)
         elif n > PROBE_STEPS:
             self.step_s = 0.9 * self.step_s + 0.1 * self._times[-1]
-            if (self.bar is None and not self.quiet and now - self._last_line >= LOG_SECONDS):
+            if self.bar is None and not self.quiet and now - self._last_line >= LOG_SECONDS:
                 self._last_line = now
-                log.info("step %d/%d loss %.4f, %.2f s/step, ETA %s", step, self.planned, loss,
-                         self.step_s, _fmt_time(self.eta(step)))
+                log.info(
+                    "step %d/%d loss %.4f, %.2f s/step, ETA %s",
+                    step,
+                    self.planned,
+                    loss,
+                    self.step_s,
+                    _fmt_time(self.eta(step)),
+                )
 
     def _probe(self, step: int) -> None:
         t = self._times[1:] if len(self._times) > 1 else self._times
@@ -113,12 +127,17 @@ class Progress:
             self.planned = max(step, min(self.max_steps, fit))
         sz = ", ".join(f"{k} {v}" for k, v in self.sizes.items())
         self.probe = {"s_per_step": self.step_s, "planned_steps": self.planned, **self.sizes}
-        line = (f"timing: {self.step_s:.2f} s/step; {sz}; {self.planned - step} steps to go, "
-                f"ETA {_fmt_time(self.eta(step))}")
+        line = (
+            f"timing: {self.step_s:.2f} s/step; {sz}; {self.planned - step} steps to go, "
+            f"ETA {_fmt_time(self.eta(step))}"
+        )
         if self.budget > 0:
             line += f" (time budget {_fmt_time(self.budget)}"
-            line += (f": stops near step {self.planned} of {self.max_steps})"
-                     if self.planned < self.max_steps else ")")
+            line += (
+                f": stops near step {self.planned} of {self.max_steps})"
+                if self.planned < self.max_steps
+                else ")"
+            )
         if self.bar is not None:
             self.bar.write("steptrack: " + line, file=sys.stderr)
         else:
@@ -154,18 +173,28 @@ class Progress:
 def summary_lines(summary: dict[str, Any], keypoints: Sequence[str]) -> list[str]:
     """The end summary of a run as log lines."""
     best = summary.get("best") or {}
-    lines = [f"done: {summary['steps']} steps in {_fmt_time(summary['wall_s'])}"
-             + (" (stopped by the time budget)" if summary.get("stopped_by_budget") else "")
-             + (f", {summary['s_per_step']:.2f} s/step" if summary.get("s_per_step") else "")]
+    lines = [
+        f"done: {summary['steps']} steps in {_fmt_time(summary['wall_s'])}"
+        + (" (stopped by the time budget)" if summary.get("stopped_by_budget") else "")
+        + (f", {summary['s_per_step']:.2f} s/step" if summary.get("s_per_step") else "")
+    ]
     if best:
-        lines.append(f"best: step {best['step']}: PDJ@0.05 {best['pdj05']:.3f}, "
-                     f"OKS {best['oks']:.3f}, IoU {best['iou']:.3f} -> {summary['best_checkpoint']}")
+        lines.append(
+            f"best: step {best['step']}: PDJ@0.05 {best['pdj05']:.3f}, "
+            f"OKS {best['oks']:.3f}, IoU {best['iou']:.3f} -> {summary['best_checkpoint']}"
+        )
         per = best.get("pdj05_per_keypoint") or []
         if per and len(per) == len(keypoints):
-            lines.append("best PDJ@0.05 per keypoint: " + ", ".join(
-                f"{k} {'-' if v is None else f'{v:.2f}'}" for k, v in zip(keypoints, per)))
+            lines.append(
+                "best PDJ@0.05 per keypoint: "
+                + ", ".join(
+                    f"{k} {'-' if v is None else f'{v:.2f}'}" for k, v in zip(keypoints, per)
+                )
+            )
     last = summary.get("last") or {}
     if last and last.get("step") != best.get("step"):
-        lines.append(f"last: step {last['step']}: PDJ@0.05 {last['pdj05']:.3f}, "
-                     f"OKS {last['oks']:.3f}, IoU {last['iou']:.3f}")
+        lines.append(
+            f"last: step {last['step']}: PDJ@0.05 {last['pdj05']:.3f}, "
+            f"OKS {last['oks']:.3f}, IoU {last['iou']:.3f}"
+        )
     return lines

@@ -15,8 +15,13 @@ import torch
 KP_TOWERS = ("kp_loc", "omra_t1", "omra_out")
 
 
-def channel_scores(gamma: torch.Tensor, beta: torch.Tensor, var: torch.Tensor,
-                   next_weight: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+def channel_scores(
+    gamma: torch.Tensor,
+    beta: torch.Tensor,
+    var: torch.Tensor,
+    next_weight: torch.Tensor,
+    eps: float = 1e-5,
+) -> torch.Tensor:
     """Importance of a block's output channels: how far the BatchNorm can lift each above
     the ReLU (|gamma| / sigma, plus a positive beta) times the next conv's L1 use of it."""
     lift = gamma.abs() / torch.sqrt(var + eps) + beta.clamp(min=0)
@@ -49,8 +54,9 @@ def narrowed_tower_sources(state: dict, own: dict) -> dict:
         convs = blocks[prefix]
         if not convs or convs != _blocks(own, prefix):
             return {}
-        if all(state[f"{prefix}.{i}.weight"].shape == own[f"{prefix}.{i}.weight"].shape
-               for i in convs):
+        if all(
+            state[f"{prefix}.{i}.weight"].shape == own[f"{prefix}.{i}.weight"].shape for i in convs
+        ):
             if prefix == "omra_t1":
                 kept_t1 = torch.arange(state[f"{prefix}.{convs[-1]}.weight"].shape[0])
             continue
@@ -77,11 +83,12 @@ def narrowed_tower_sources(state: dict, own: dict) -> dict:
             if j + 1 < len(convs):
                 nxt = state[f"{prefix}.{convs[j + 1]}.weight"]
             elif prefix == "omra_t1":
-                nxt = state[f"omra_out.{blocks['omra_out'][0]}.weight"][:, :w.shape[0]]
+                nxt = state[f"omra_out.{blocks['omra_out'][0]}.weight"][:, : w.shape[0]]
             else:
                 nxt = torch.ones(1, w.shape[0], 1, 1)
-            score = channel_scores(state[f"{bn}.weight"], state[f"{bn}.bias"],
-                                   state[f"{bn}.running_var"], nxt)
+            score = channel_scores(
+                state[f"{bn}.weight"], state[f"{bn}.bias"], state[f"{bn}.running_var"], nxt
+            )
             keep = torch.sort(torch.topk(score, target[0]).indices).values
             out[f"{prefix}.{i}.weight"] = w[keep].clone()
             for name in ("weight", "bias", "running_mean", "running_var"):

@@ -31,16 +31,26 @@ from .sampler import instance_box
 log = logging.getLogger(__name__)
 
 
-def calibration_feeds(bundle_dir: Path, labels: str, frames: tuple[int, int] | None,
-                      max_calls: int = 64, seq_len: int = 16, quiet: bool = False,
-                      skip_every: int = 0) -> list[dict]:
+def calibration_feeds(
+    bundle_dir: Path,
+    labels: str,
+    frames: tuple[int, int] | None,
+    max_calls: int = 64,
+    seq_len: int = 16,
+    quiet: bool = False,
+    skip_every: int = 0,
+) -> list[dict]:
     """Frame-graph inputs recorded while the fp32 tracker follows labelled targets."""
     bundle = load(bundle_dir)
     data = read_labels(labels)
     store = FrameStore()
-    lfs = [lf for i, lf in enumerate(data.frames) if lf.instances
-           and (frames is None or frames[0] <= lf.frame_index < frames[1])
-           and not (skip_every and i % skip_every == 0)]  # keep validation images out
+    lfs = [
+        lf
+        for i, lf in enumerate(data.frames)
+        if lf.instances
+        and (frames is None or frames[0] <= lf.frame_index < frames[1])
+        and not (skip_every and i % skip_every == 0)
+    ]  # keep validation images out
     rng = np.random.default_rng(0)
     feeds: list[dict] = []
     tr = Tracker(bundle, threads=2)
@@ -79,16 +89,22 @@ class _Reader:
         rows = []
         for f in feeds:
             for i in range(len(f["crop"])):
-                rows.append({k: v[i: i + 1] for k, v in f.items()})
+                rows.append({k: v[i : i + 1] for k, v in f.items()})
         self.it = iter(rows)
 
     def get_next(self):
         return next(self.it, None)
 
 
-def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | None = None,
-                    calls: int = 64, quiet: bool = False, skip_every: int = 0,
-                    scope: str = "all") -> ModelSpec:
+def quantize_bundle(
+    bundle_dir: Path,
+    labels: str,
+    frames: tuple[int, int] | None = None,
+    calls: int = 64,
+    quiet: bool = False,
+    skip_every: int = 0,
+    scope: str = "all",
+) -> ModelSpec:
     """Write frame_int8.onnx beside frame.onnx and list precision 'int8' in model.json."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -96,8 +112,7 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
     bundle_dir = Path(bundle_dir)
     spec = ModelSpec.load(bundle_dir / "model.json")
     fp32 = bundle_dir / spec.files["fp32"]["frame"]
-    feeds = calibration_feeds(bundle_dir, labels, frames, calls, quiet=quiet,
-                              skip_every=skip_every)
+    feeds = calibration_feeds(bundle_dir, labels, frames, calls, quiet=quiet, skip_every=skip_every)
     with tempfile.TemporaryDirectory() as td:
         pre = Path(td) / "pre.onnx"
         quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
@@ -106,12 +121,21 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
         if scope == "backbone":  # the trunk only; heads and attention stay fp32
             import onnx
 
-            nodes = [n.name for n in onnx.load(str(pre)).graph.node
-                     if n.name.startswith("/backbone/") and n.op_type == "Conv"]
+            nodes = [
+                n.name
+                for n in onnx.load(str(pre)).graph.node
+                if n.name.startswith("/backbone/") and n.op_type == "Conv"
+            ]
         quantize_static(
-            str(pre), str(out), _Reader(feeds), quant_format=QuantFormat.QDQ,
-            per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-            op_types_to_quantize=["Conv", "MatMul", "Gemm"], nodes_to_quantize=nodes,
+            str(pre),
+            str(out),
+            _Reader(feeds),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            op_types_to_quantize=["Conv", "MatMul", "Gemm"],
+            nodes_to_quantize=nodes,
             calibrate_method=CalibrationMethod.MinMax,
             extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
         )
@@ -119,11 +143,15 @@ def quantize_bundle(bundle_dir: Path, labels: str, frames: tuple[int, int] | Non
     d = json.loads((bundle_dir / "model.json").read_text())
     d["files"]["int8"] = {"memory": spec.files["fp32"]["memory"], "frame": "frame_int8.onnx"}
     d.setdefault("provenance", {})["int8"] = {
-        "calibration": {"labels": labels, "frames": frames, "skip_every": skip_every,
-                        "frame_graph_calls": len(feeds)},
+        "calibration": {
+            "labels": labels,
+            "frames": frames,
+            "skip_every": skip_every,
+            "frame_graph_calls": len(feeds),
+        },
         "scheme": "static QDQ, per-channel int8 weights, uint8 activations, MinMax; "
-                  + ("backbone convolutions only" if scope == "backbone" else "Conv/MatMul/Gemm")
-                  + "; memory graph fp32",
+        + ("backbone convolutions only" if scope == "backbone" else "Conv/MatMul/Gemm")
+        + "; memory graph fp32",
     }
     write_text(bundle_dir / "model.json", json.dumps(d, indent=2))
     return ModelSpec.from_dict(d)
@@ -135,10 +163,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--labels", required=True, help="labels whose frames calibrate (training split)")
     p.add_argument("--frames", default=None, help="A:B video frame range for calibration")
     p.add_argument("--calls", type=int, default=64)
-    p.add_argument("--skip-every", type=int, default=0,
-                   help="image labels: leave out every n-th image (the validation split)")
-    p.add_argument("--scope", choices=["all", "backbone"], default="all",
-                   help="quantise every Conv/MatMul/Gemm, or the backbone convolutions only")
+    p.add_argument(
+        "--skip-every",
+        type=int,
+        default=0,
+        help="image labels: leave out every n-th image (the validation split)",
+    )
+    p.add_argument(
+        "--scope",
+        choices=["all", "backbone"],
+        default="all",
+        help="quantise every Conv/MatMul/Gemm, or the backbone convolutions only",
+    )
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
     fr = None

@@ -15,18 +15,22 @@ class TorchRunner:
     def __init__(self, net: StepNet, spec: ModelSpec) -> None:
         self.net = net.eval()
         self.spec = spec
-        self.cache_names = ["mem_tok"] if net.cfg.encoder == "joint" else ["mem_k", "mem_v", "weights"]
+        self.cache_names = (
+            ["mem_tok"] if net.cfg.encoder == "joint" else ["mem_k", "mem_v", "weights"]
+        )
 
     @torch.no_grad()
     def memory(self, mem_feat, mem_bom, mem_bgm) -> dict[str, np.ndarray]:
-        out = self.net.memory_forward(torch.from_numpy(mem_feat), torch.from_numpy(mem_bom),
-                                      torch.from_numpy(mem_bgm))
+        out = self.net.memory_forward(
+            torch.from_numpy(mem_feat), torch.from_numpy(mem_bom), torch.from_numpy(mem_bgm)
+        )
         return {k: v.numpy() for k, v in out.items()}
 
     @torch.no_grad()
     def frame(self, crops: np.ndarray, cache: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        out = self.net.frame_forward(torch.from_numpy(crops),
-                                     **{k: torch.from_numpy(v) for k, v in cache.items()})
+        out = self.net.frame_forward(
+            torch.from_numpy(crops), **{k: torch.from_numpy(v) for k, v in cache.items()}
+        )
         return {k: v.numpy() for k, v in out.items()}
 
     def zero_cache(self, n: int) -> dict[str, np.ndarray]:

@@ -21,8 +21,15 @@ from steptrack.io.outputs import TRAIN_RUN, check_special, claim_output
 from .config import TrainConfig, config_to_dict, load_config
 
 #: What a train run writes in its folder (removed by --overwrite, and nothing else).
-RUN_FILES = ("config.toml", "split.json", "config.json", "metrics.jsonl", "checkpoint.pt",
-             "best.pt", "summary.json")
+RUN_FILES = (
+    "config.toml",
+    "split.json",
+    "config.json",
+    "metrics.jsonl",
+    "checkpoint.pt",
+    "best.pt",
+    "summary.json",
+)
 #: Values a resumed run may change: how long it trains, and the (unused) init source.
 RESUME_MAY_CHANGE = {("optim", "max_steps"), ("optim", "time_budget_s"), ("optim", "init_from")}
 
@@ -43,9 +50,11 @@ def claim_run_folder(out: Path, resume: bool, overwrite: bool) -> str:
         claim_output(out, TRAIN_RUN, overwrite, "run folder")
     except OutputError as e:
         if "pass --overwrite" in str(e):
-            raise OutputError(f"{out} is already a steptrack train run: pass --resume to "
-                              "continue it or --overwrite to start it again, or give a new "
-                              "--out") from None
+            raise OutputError(
+                f"{out} is already a steptrack train run: pass --resume to "
+                "continue it or --overwrite to start it again, or give a new "
+                "--out"
+            ) from None
         raise
     for name in RUN_FILES:  # a claimed run: its own files only
         p = out / name
@@ -83,18 +92,24 @@ def check_resume(out: Path, labels: str, overrides: dict[str, Any]) -> TrainConf
         if os.path.realpath(lab) != os.path.realpath(out / "config.toml"):
             given = load_config(lab).data.labels
             if not _same_labels(given, recorded.data.labels):
-                raise ConfigError(f"--resume: {labels} trains on {given}, the run {out} on "
-                                  f"{recorded.data.labels}; give a new --out to train on them")
+                raise ConfigError(
+                    f"--resume: {labels} trains on {given}, the run {out} on "
+                    f"{recorded.data.labels}; give a new --out to train on them"
+                )
     elif not _same_labels(lab, recorded.data.labels):
-        raise ConfigError(f"--resume: the run {out} trains on {recorded.data.labels}, not "
-                          f"{labels}; give a new --out to train on other labels")
+        raise ConfigError(
+            f"--resume: the run {out} trains on {recorded.data.labels}, not "
+            f"{labels}; give a new --out to train on other labels"
+        )
     merged = load_config(out / "config.toml", overrides or None)
     old, new = _flat(config_to_dict(recorded)), _flat(config_to_dict(merged))
     for key in sorted(set(old) | set(new)):
         if key in RESUME_MAY_CHANGE or old.get(key) == new.get(key):
             continue
         name = ".".join(key)
-        raise ConfigError(f"--resume: --config changes {name} ({old.get(key)!r} -> "
-                          f"{new.get(key)!r}) of the run {out}; a resumed run keeps its config "
-                          "(only max_steps and time_budget_s may change): give a new --out")
+        raise ConfigError(
+            f"--resume: --config changes {name} ({old.get(key)!r} -> "
+            f"{new.get(key)!r}) of the run {out}; a resumed run keeps its config "
+            "(only max_steps and time_budget_s may change): give a new --out"
+        )
     return merged

@@ -377,7 +377,12 @@ class SequenceSampler:
         draw = draw_combined_rig if cfg.rig_combined else draw_rig
         rig = draw(rng, cfg.rig_prob, cfg.rig_min_scale)
         out_mem: dict[str, list[np.ndarray]] = {
-            "crops": [], "box": [], "bom": [], "bgm": [], "kgmsp": []}
+            "crops": [],
+            "box": [],
+            "bom": [],
+            "bgm": [],
+            "kgmsp": [],
+        }
         for n, v in enumerate(views):
             raw = self.store.get_raw(v.frame.source, v.frame.frame_index)
             border = self.store.mean_color(v.frame.source, v.frame.frame_index)
@@ -408,8 +413,9 @@ class SequenceSampler:
                 "test_box": box_c.astype(np.float32),
                 "test_bom": bom,
                 "test_bgm": bgm,
-                "test_kgm": keypoint_gaussian_maps(tk, cfg.kp_size, ks,
-                                                   cfg.sigma_cells * cfg.stride / ks),
+                "test_kgm": keypoint_gaussian_maps(
+                    tk, cfg.kp_size, ks, cfg.sigma_cells * cfg.stride / ks
+                ),
                 "test_kom": keypoint_offset_map(tk, cfg.kp_size, ks, s),
                 "test_kps": tk.astype(np.float32),
                 "test_vis": vis,

@@ -73,8 +73,10 @@ def split_for(cfg: TrainConfig, data: PoseData, seed: int = 0) -> Split:
 def split_filters(cfg: TrainConfig, data: PoseData, split: Split | None = None):
     """(train filter, validation filter) over LabeledFrames; validation is the test side."""
     idx = SplitIndex(split if split is not None else split_for(cfg, data))
-    return ((lambda lf: idx.side(lf.source, lf.frame_index) == "train"),
-            (lambda lf: idx.side(lf.source, lf.frame_index) == "test"))
+    return (
+        (lambda lf: idx.side(lf.source, lf.frame_index) == "train"),
+        (lambda lf: idx.side(lf.source, lf.frame_index) == "test"),
+    )
 
 
 def _video_span(data: PoseData, keep) -> tuple[int, int] | None:
@@ -108,8 +110,9 @@ def build_samplers(cfg: TrainConfig, split: Split | None = None, data: PoseData 
 
 # ------------------------------------------------------------------ validation
 @torch.no_grad()
-def evaluate(net: StepNet, batches: list[dict], device, sigmas: np.ndarray,
-             weights: LossWeights) -> dict[str, Any]:
+def evaluate(
+    net: StepNet, batches: list[dict], device, sigmas: np.ndarray, weights: LossWeights
+) -> dict[str, Any]:
     """PDJ@0.05, OKS and IoU of decoded test-frame predictions (crop space) on fixed samples."""
     net.eval()
     bf16, net.bf16_backbone = net.bf16_backbone, False  # validate as exported: fp32
@@ -139,10 +142,13 @@ def evaluate(net: StepNet, batches: list[dict], device, sigmas: np.ndarray,
             ious.append(float(box_iou(dec.box_xyxy, box)))
     net.train()
     net.bf16_backbone = bf16
-    return {"pdj05": float(np.nanmean(pdjs)), "oks": float(np.nanmean(okss)),
-            "iou": float(np.mean(ious)), "val_loss": float(np.mean(losses)),
-            "pdj05_per_keypoint": [round(float(h / n), 4) if n else None
-                                   for h, n in zip(hits, seen)]}
+    return {
+        "pdj05": float(np.nanmean(pdjs)),
+        "oks": float(np.nanmean(okss)),
+        "iou": float(np.mean(ious)),
+        "val_loss": float(np.mean(losses)),
+        "pdj05_per_keypoint": [round(float(h / n), 4) if n else None for h, n in zip(hits, seen)],
+    }
 
 
 def resolve_sigmas(cfg: TrainConfig) -> np.ndarray:
@@ -210,34 +216,51 @@ def _truncate_jsonl(path: Path, step: int) -> None:
     path.write_text("".join(r + "\n" for r in keep))
 
 
-def prepare_run(cfg: TrainConfig, out: Path, split: Split, command: str = "",
-                summary: Sequence[str] = ()) -> TrainConfig:
+def prepare_run(
+    cfg: TrainConfig, out: Path, split: Split, command: str = "", summary: Sequence[str] = ()
+) -> TrainConfig:
     """Write RUN/split.json and RUN/config.toml (the full config, loadable again); returns
     the config with ``data.split`` pointing at RUN/split.json."""
     out.mkdir(parents=True, exist_ok=True)
     write_split(split, out / "split.json")
     cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, split="split.json"))
-    head = ["Written by steptrack train: the full resolved config of this run.",
-            "Paths are relative to this file's folder; train it again with",
-            "`steptrack train RUN/config.toml --out NEW_RUN`."]
+    head = [
+        "Written by steptrack train: the full resolved config of this run.",
+        "Paths are relative to this file's folder; train it again with",
+        "`steptrack train RUN/config.toml --out NEW_RUN`.",
+    ]
     if command:
         head.append(f"command: {command}")
     head += list(summary)
     write_text(out / "config.toml", config_to_toml(cfg, "\n".join(head)))
-    return dataclasses.replace(cfg, data=dataclasses.replace(
-        cfg.data, split=str((out / "split.json").resolve())))
+    return dataclasses.replace(
+        cfg, data=dataclasses.replace(cfg.data, split=str((out / "split.json").resolve()))
+    )
 
 
 def _sizes(data: PoseData, split: Split, train_s, val_s) -> dict[str, Any]:
-    return {"labelled frames": len(data.frames), "train frames": len(split.train),
-            "test frames": len(split.test), "train targets": len(train_s),
-            "val targets": len(val_s)}
+    return {
+        "labelled frames": len(data.frames),
+        "train frames": len(split.train),
+        "test frames": len(split.test),
+        "train targets": len(train_s),
+        "val targets": len(val_s),
+    }
 
 
-def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: bool = False,
-          seed: int = 0, device: str = "auto", quiet: bool = False,
-          split: Split | None = None, command: str = "",
-          summary_notes: Sequence[str] = (), data: PoseData | None = None) -> dict[str, Any]:
+def train(
+    cfg: TrainConfig,
+    out: Path,
+    max_steps: int | None = None,
+    resume: bool = False,
+    seed: int = 0,
+    device: str = "auto",
+    quiet: bool = False,
+    split: Split | None = None,
+    command: str = "",
+    summary_notes: Sequence[str] = (),
+    data: PoseData | None = None,
+) -> dict[str, Any]:
     """Run (or continue) training; returns the last validation row.
 
     Writes RUN/split.json, RUN/config.toml, metrics.jsonl, checkpoint.pt, best.pt and, at
@@ -273,9 +296,15 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
     opt = make_optimizer(net, cfg)
     step, best = 0, -1.0
     metrics = out / "metrics.jsonl"
-    run_info = {"command": command, "split": str(out / "split.json"), "init_from": init_src,
-                "split_rule": split.rule, "train_frames": len(split.train),
-                "test_frames": len(split.test), "seed": seed}
+    run_info = {
+        "command": command,
+        "split": str(out / "split.json"),
+        "init_from": init_src,
+        "split_rule": split.rule,
+        "train_frames": len(split.train),
+        "test_frames": len(split.test),
+        "seed": seed,
+    }
     if resume and ck.exists():
         state = load_checkpoint(ck)
         net.load_state_dict(state["model"])
@@ -284,7 +313,9 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
         seed = int(state.get("seed", seed))  # the batches of a step depend on the run's seed
         rng.bit_generator.state = json.loads(state["rng"])
         torch.set_rng_state(state["torch_rng"])
-        run_info = {**state.get("run", {}), "resumed_with": command} if state.get("run") else run_info
+        run_info = (
+            {**state.get("run", {}), "resumed_with": command} if state.get("run") else run_info
+        )
         _truncate_jsonl(metrics, step)
         log.info("resumed from %s at step %d", ck, step)
     elif not resume and metrics.exists():
@@ -294,8 +325,9 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
     scale = cfg.model.crop_size / cfg.model.stride
     net.train()
     pre = Prefetcher(train_s, seed, step + 1, cfg.optim.batch_size, cfg.optim.photometric)
-    prog = Progress(step, max_steps, _sizes(data, split, train_s, val_s),
-                    cfg.optim.time_budget_s, quiet, t0)
+    prog = Progress(
+        step, max_steps, _sizes(data, split, train_s, val_s), cfg.optim.time_budget_s, quiet, t0
+    )
     last_val: dict[str, Any] = {}
     best_row: dict[str, Any] = {}
     validated_at = -1
@@ -309,11 +341,17 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
         score = (last_val["pdj05"] + last_val["oks"] + last_val["iou"]) / 3
         if score > best:
             best, best_row = score, last_val
-            save_checkpoint(out / "best.pt", net, opt, step, cfg, best, rng, last_val,
-                            seed=seed, run=run_info)
-        log.info("step %d validation: PDJ@0.05 %.3f, OKS %.3f, IoU %.3f%s", step,
-                 last_val["pdj05"], last_val["oks"], last_val["iou"],
-                 " (best so far)" if best_row is last_val else "")
+            save_checkpoint(
+                out / "best.pt", net, opt, step, cfg, best, rng, last_val, seed=seed, run=run_info
+            )
+        log.info(
+            "step %d validation: PDJ@0.05 %.3f, OKS %.3f, IoU %.3f%s",
+            step,
+            last_val["pdj05"],
+            last_val["oks"],
+            last_val["iou"],
+            " (best so far)" if best_row is last_val else "",
+        )
         prog.validated(time.perf_counter() - tv)
         validated_at = step
         t_log = time.perf_counter()
@@ -338,9 +376,12 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
             prog.step_done(step, float(parts["loss"].detach()))
             if step % cfg.optim.log_every == 0 or step == max_steps:
                 dt = time.perf_counter() - t_log
-                row = {"step": step, **{k: float(v.detach()) for k, v in parts.items()},
-                       "samples_per_s": n_log * cfg.optim.batch_size / dt,
-                       "lr": opt.param_groups[0]["lr"]}
+                row = {
+                    "step": step,
+                    **{k: float(v.detach()) for k, v in parts.items()},
+                    "samples_per_s": n_log * cfg.optim.batch_size / dt,
+                    "lr": opt.param_groups[0]["lr"],
+                }
                 _append_jsonl(metrics, row)
                 t_log, n_log = time.perf_counter(), 0
             if step % cfg.optim.val_every == 0 or step == max_steps:
@@ -353,12 +394,18 @@ def train(cfg: TrainConfig, out: Path, max_steps: int | None = None, resume: boo
     finally:
         prog.close()
         pre.close()
-    summary = {"steps": step, "wall_s": time.perf_counter() - t0,
-               "s_per_step": prog.step_s if np.isfinite(prog.step_s) else None,
-               "stopped_by_budget": prog.stopped_by_budget, "probe": prog.probe,
-               "best": best_row or _best_from(out / "best.pt"), "last": last_val,
-               "best_checkpoint": str(out / "best.pt"), "keypoints": list(data.keypoint_names),
-               "split": run_info}
+    summary = {
+        "steps": step,
+        "wall_s": time.perf_counter() - t0,
+        "s_per_step": prog.step_s if np.isfinite(prog.step_s) else None,
+        "stopped_by_budget": prog.stopped_by_budget,
+        "probe": prog.probe,
+        "best": best_row or _best_from(out / "best.pt"),
+        "last": last_val,
+        "best_checkpoint": str(out / "best.pt"),
+        "keypoints": list(data.keypoint_names),
+        "split": run_info,
+    }
     write_text(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
     for line in summary_lines(summary, data.keypoint_names):
         log.info(line)
@@ -377,8 +424,9 @@ def stage_dirs(names: Sequence[str], out: Path) -> list[Path]:
     return [out / "stages" / n for n in names[:-1]] + [out]
 
 
-def train_stages(stages: Sequence[Any], out: Path, resume: bool = False,
-                 **kw: Any) -> dict[str, Any]:
+def train_stages(
+    stages: Sequence[Any], out: Path, resume: bool = False, **kw: Any
+) -> dict[str, Any]:
     """Train a recipe's stages (:func:`steptrack.export.config.load_stages`) in order; each
     stage after the first starts from the previous stage's last weights (its
     checkpoint.pt). ``--resume`` skips the stages that finished (their summary.json) and
@@ -389,8 +437,10 @@ def train_stages(stages: Sequence[Any], out: Path, resume: bool = False,
     for i, (stage, where) in enumerate(zip(stages, dirs)):
         cfg = stage.config
         if i:
-            cfg = dataclasses.replace(cfg, optim=dataclasses.replace(
-                cfg.optim, init_from=str(dirs[i - 1] / "checkpoint.pt")))
+            cfg = dataclasses.replace(
+                cfg,
+                optim=dataclasses.replace(cfg.optim, init_from=str(dirs[i - 1] / "checkpoint.pt")),
+            )
         if resume and (where / "summary.json").is_file():
             log.info("stage %d/%d (%s) finished before: skipped", i + 1, len(stages), stage.name)
             continue

@@ -26,8 +26,18 @@ from .job import RunSummary, TrackJob, run, track  # noqa: E402
 from .model.bundle import DEFAULT_MODEL, Bundle, list_bundles, load  # noqa: E402
 from .tracking.tracker import Tracker, TrackerConfig  # noqa: E402
 
-__all__ += ["DEFAULT_MODEL", "Bundle", "list_bundles", "load", "Tracker", "TrackerConfig",
-            "RunSummary", "TrackJob", "run", "track"]
+__all__ += [
+    "DEFAULT_MODEL",
+    "Bundle",
+    "list_bundles",
+    "load",
+    "Tracker",
+    "TrackerConfig",
+    "RunSummary",
+    "TrackJob",
+    "run",
+    "track",
+]
 
 
 def __getattr__(name: str) -> object:

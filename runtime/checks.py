@@ -24,8 +24,10 @@ def check_target_count(n: int, what: str = "targets") -> None:
     exhausting the machine's memory part way through a run.
     """
     if n > MAX_TARGETS:
-        raise InputError(f"{what}: {n} targets; steptrack tracks at most {MAX_TARGETS} at "
-                         "once (each holds about 14.5 MB of memory): split them over runs")
+        raise InputError(
+            f"{what}: {n} targets; steptrack tracks at most {MAX_TARGETS} at "
+            "once (each holds about 14.5 MB of memory): split them over runs"
+        )
 
 
 def max_threads() -> int:
@@ -40,8 +42,7 @@ def check_threads(value: Any, name: str = "threads") -> int | None:
     if value is None:
         return None
     if not is_int(value) or not 1 <= int(value) <= max_threads():
-        raise ParameterError(name, f"{{name}} must be between 1 and {max_threads()}, got "
-                             f"{value!r}")
+        raise ParameterError(name, f"{{name}} must be between 1 and {max_threads()}, got {value!r}")
     return int(value)
 
 
@@ -79,12 +80,15 @@ def validate_boxes(boxes_xywh: Any, width: int, height: int) -> np.ndarray:
         if not np.all(np.isfinite([x, y, w, h])) or w <= 0 or h <= 0:
             raise InputError(f"box {x:g},{y:g},{w:g},{h:g} must have a positive width and height")
         if min(w, h) < min_box_side(width, height):
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} is too small: its sides must be at "
-                             f"least {min_box_side(width, height):g} px on a {width}x{height} "
-                             "frame")
+            raise InputError(
+                f"box {x:g},{y:g},{w:g},{h:g} is too small: its sides must be at "
+                f"least {min_box_side(width, height):g} px on a {width}x{height} "
+                "frame"
+            )
         if x >= width or y >= height or x + w <= 0 or y + h <= 0:
             raise InputError(f"box {x:g},{y:g},{w:g},{h:g} lies outside the {width}x{height} frame")
         if w > 2 * width or h > 2 * height:
-            raise InputError(f"box {x:g},{y:g},{w:g},{h:g} is larger than twice the "
-                             f"{width}x{height} frame")
+            raise InputError(
+                f"box {x:g},{y:g},{w:g},{h:g} is larger than twice the {width}x{height} frame"
+            )
     return b

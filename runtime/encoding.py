@@ -135,8 +135,9 @@ def refine_peak(m: np.ndarray, iy: int, ix: int) -> tuple[float, float]:
 KP_DECODERS = ("offset", "vote")
 
 
-def vote_keypoints(kgm: np.ndarray, off: np.ndarray, ky: np.ndarray, kx: np.ndarray,
-                   stride: int, crop_size: int) -> np.ndarray:
+def vote_keypoints(
+    kgm: np.ndarray, off: np.ndarray, ky: np.ndarray, kx: np.ndarray, stride: int, crop_size: int
+) -> np.ndarray:
     """(K, 2) ``vote`` positions of all keypoints at once (one vectorised pass per frame).
 
     Keypoint j: the positions predicted by the 3 x 3 cells around its maximum (ky[j], kx[j])

@@ -149,6 +149,10 @@ def warp_crop(
     patch = image[y0:y1, x0:x1].astype(np.float32)
     m = np.array([[s, 0.0, s * (x0 - ox)], [0.0, s, s * (y0 - oy)]], dtype=np.float64)
     return cv2.warpAffine(
-        patch, m, (n, n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+        patch,
+        m,
+        (n, n),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
         borderValue=border,
     )

@@ -83,7 +83,8 @@ class Setting:
             ends = {(True, True): " (exclusive)", (False, False): ""}.get(
                 (self.low_open, self.high_open),
                 f" ({'above' if self.low_open else 'from'} {lo}, "
-                f"{'below' if self.high_open else 'up to'} {hi})")
+                f"{'below' if self.high_open else 'up to'} {hi})",
+            )
             return f"between {lo} and {hi}{ends}"
         if lo is not None:
             return f"{'>' if self.low_open else '>='} {lo}"
@@ -100,15 +101,34 @@ class TrackerConfig:
     """Tracking-loop settings (all have the paper's or a measured default); checked on
     construction, so a TrackerConfig is always a usable one."""
 
-    tau: float = setting(0.6, low=0.0, high=1.0, low_open=True, high_open=True, cli=True,
-                         metavar="T", help="memory-update threshold (default: the bundle's)")
+    tau: float = setting(
+        0.6,
+        low=0.0,
+        high=1.0,
+        low_open=True,
+        high_open=True,
+        cli=True,
+        metavar="T",
+        help="memory-update threshold (default: the bundle's)",
+    )
     min_update_interval: int = setting(
-        1, kind=int, low=1, cli=True, metavar="N",
-        help="at most one memory update every N frames (default: the bundle's)")
+        1,
+        kind=int,
+        low=1,
+        cli=True,
+        metavar="N",
+        help="at most one memory update every N frames (default: the bundle's)",
+    )
     pcutoff: float | None = setting(
-        None, low=0.0, high=1.0, optional=True, cli=True, metavar="P",
+        None,
+        low=0.0,
+        high=1.0,
+        optional=True,
+        cli=True,
+        metavar="P",
         help="write keypoints scoring below P as NaN (scores kept); default: the bundle's, "
-        "e.g. the pcutoff recorded from its training labels (a DeepLabCut config.yaml)")
+        "e.g. the pcutoff recorded from its training labels (a DeepLabCut config.yaml)",
+    )
     lost_threshold: float = setting(0.25, low=0.0, high=1.0)
     lost_search_scale: float = setting(1.25, low=1.0)
     size_smoothing: float = setting(0.5, low=0.0, high=1.0)  # weight of the new box size
@@ -165,8 +185,9 @@ def _known(overrides: Mapping[str, Any]) -> dict[str, Any]:
         if k in MOVED_SETTINGS:
             raise ParameterError(k, f"{{name}} is {MOVED_SETTINGS[k]}")
         if k not in known:
-            raise ParameterError(k, f"unknown tracker setting {{name}} (settings: "
-                                 f"{', '.join(known)})")
+            raise ParameterError(
+                k, f"unknown tracker setting {{name}} (settings: {', '.join(known)})"
+            )
     return {k: v for k, v in overrides.items() if v is not None}
 
 
@@ -185,8 +206,9 @@ def check_block(block: Any, prefix: str = "model.json: tracker.") -> dict[str, A
             raise BundleError(f"{prefix}{k} is {MOVED_SETTINGS[k]}; delete it from the block")
         if s is None or not s.bundle:
             allowed = ", ".join(n for n, s in known.items() if s.bundle)
-            raise BundleError(f"{prefix}{k} is not a tracker setting a bundle sets "
-                              f"(settings: {allowed})")
+            raise BundleError(
+                f"{prefix}{k} is not a tracker setting a bundle sets (settings: {allowed})"
+            )
         try:
             out[k] = s.check(k, v)
         except ParameterError as e:
@@ -204,8 +226,11 @@ def bundle_values(spec: Any, given: Collection[str] = ()) -> dict[str, Any]:
     pcutoff = recorded_pcutoff(spec) if "pcutoff" not in given else None
     if pcutoff is not None:
         values["pcutoff"] = pcutoff
-    values.update(check_block(getattr(spec, "tracker", None) or {},
-                              f"model {spec.name!r}: model.json: tracker."))
+    values.update(
+        check_block(
+            getattr(spec, "tracker", None) or {}, f"model {spec.name!r}: model.json: tracker."
+        )
+    )
     return values
 
 
@@ -227,6 +252,7 @@ def recorded_pcutoff(spec: Any) -> float | None:
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
-        raise BundleError(f"model {spec.name!r}: recorded pcutoff {value!r} is not a number "
-                          "between 0 and 1")
+        raise BundleError(
+            f"model {spec.name!r}: recorded pcutoff {value!r} is not a number between 0 and 1"
+        )
     return float(value)

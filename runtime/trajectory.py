@@ -40,6 +40,7 @@ class Motion:
 
 DEFAULT_MOTION = Motion()  # the training sampler's default motion
 
+
 def affine_points(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply a 2x3 or 3x3 affine to (..., 2) points (NaN stays NaN)."""
     return pts @ m[:2, :2].T + m[:2, 2]

@@ -73,10 +73,17 @@ class FakeCam:
     """``n`` frames (``image(number)``), each one ``period`` s of ``clock`` after the last,
     then a failed read. With ``gate``: a frame only when let through (module doc)."""
 
-    def __init__(self, clock: FakeClock, n: int, fps: float = 64.0, start: int = 0,
-                 period: float | None = None, gate: Gate | None = None,
-                 image: Callable[[int], np.ndarray] | None = None,
-                 stopped: Callable[[], bool] = lambda: False) -> None:
+    def __init__(
+        self,
+        clock: FakeClock,
+        n: int,
+        fps: float = 64.0,
+        start: int = 0,
+        period: float | None = None,
+        gate: Gate | None = None,
+        image: Callable[[int], np.ndarray] | None = None,
+        stopped: Callable[[], bool] = lambda: False,
+    ) -> None:
         self.clock, self.n, self.fps, self.start, self.gate = clock, n, fps, start, gate
         self.period = 1.0 / fps if period is None else period
         self.image = image or (lambda k: np.full((4, 4, 3), k % 256, np.uint8))

@@ -39,14 +39,22 @@ def box_center(values: Iterable[float]) -> np.ndarray:
     return (b[:2] + b[2:]) / 2
 
 
-def assert_identities(rows: list[dict[str, str]], which: Mapping[int, int],
-                      source: list[np.ndarray], after: int, n: int = 3) -> None:
+def assert_identities(
+    rows: list[dict[str, str]],
+    which: Mapping[int, int],
+    source: list[np.ndarray],
+    after: int,
+    n: int = 3,
+) -> None:
     """On the last ``n`` frames after frame ``after`` on which neither fly is lost, each
     fly's live box lies on its own animal (an offline run of every clip frame from the
     first-frame boxes is the truth), not on the other fly."""
     live = {(int(r["frame"]), r["target"]): r for r in rows}
-    held = [f for f in sorted(which) if f > after
-            and all(live[(f, t)]["lost"] == "0" for t in ("fly0", "fly1"))]
+    held = [
+        f
+        for f in sorted(which)
+        if f > after and all(live[(f, t)]["lost"] == "0" for t in ("fly0", "fly1"))
+    ]
     assert len(held) >= n, f"both flies held on only {len(held)} frame(s) after {after}"
     frames = held[-n:]
     specs = load_boxes_file(BOXES)

@@ -242,9 +242,14 @@ def install_fakes(setattr_, bundle_root: Path) -> list[FakeTracker]:
     return made
 
 
-def child_command(*track_args: object, kill_at: int | None = None, sleep: float = 0.0,
-                  flush: int | None = None, bundles: Path | None = None,
-                  gate: Path | None = None) -> list[str]:
+def child_command(
+    *track_args: object,
+    kill_at: int | None = None,
+    sleep: float = 0.0,
+    flush: int | None = None,
+    bundles: Path | None = None,
+    gate: Path | None = None,
+) -> list[str]:
     """The argv of a child ``steptrack track`` run with the fake tracker."""
     cmd = [sys.executable, "-m", "tests.reliability_support"]
     if kill_at is not None:
@@ -267,10 +272,18 @@ def child_env() -> dict[str, str]:
     return env
 
 
-def run_child(*track_args: object, cwd: Path, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
+def run_child(
+    *track_args: object, cwd: Path, timeout: float = 120, **kw
+) -> subprocess.CompletedProcess:
     """Run a child to completion (see :func:`child_command`)."""
-    return subprocess.run(child_command(*track_args, **kw), cwd=cwd, env=child_env(),
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        child_command(*track_args, **kw),
+        cwd=cwd,
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def _child_main(argv: list[str]) -> int:
@@ -357,8 +370,12 @@ def mount_tmpfs(folder: Path, size: str) -> str | None:
     """Mount a tmpfs of ``size`` on ``folder``; the reason when that is not permitted."""
     folder.mkdir(parents=True, exist_ok=True)
     try:
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
-                           capture_output=True, text=True, timeout=30)
+        r = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     except (OSError, subprocess.SubprocessError) as e:
         return f"mounting a tmpfs is not permitted here ({e})"
     if r.returncode:

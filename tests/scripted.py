@@ -17,8 +17,14 @@ from steptrack.model.spec import CropGeometry, ModelSpec
 
 K = 4
 GEOMETRY = CropGeometry(crop_size=80, stride=16, search_area_factor=2.0, sigma_cells=0.7)
-SPEC = ModelSpec(name="scripted", keypoints=tuple(f"kp{i}" for i in range(K)),
-                 geometry=GEOMETRY, tau=0.6, min_update_interval=1, num_memory=2)
+SPEC = ModelSpec(
+    name="scripted",
+    keypoints=tuple(f"kp{i}" for i in range(K)),
+    geometry=GEOMETRY,
+    tau=0.6,
+    min_update_interval=1,
+    num_memory=2,
+)
 CENTER_CELL = (2, 2)  # (ix, iy): the 5x5 grid's centre cell, at the crop centre (40, 40)
 
 
@@ -71,8 +77,11 @@ class ScriptedRunner:
         tag = float(len(self.memory_inputs))
         # Row r of this call: (call number, the tag of every memory slot's features).
         slots = mem_feat[:, :, 0, 0, 0]
-        return {"weights": np.concatenate(
-            [np.full((len(mem_feat), 1), tag, np.float32), slots.astype(np.float32)], axis=1)}
+        return {
+            "weights": np.concatenate(
+                [np.full((len(mem_feat), 1), tag, np.float32), slots.astype(np.float32)], axis=1
+            )
+        }
 
     def zero_cache(self, n: int) -> dict[str, np.ndarray]:
         return {"weights": np.zeros((n, 1 + self.spec.num_memory), np.float32)}
@@ -86,7 +95,8 @@ class ScriptedRunner:
         out = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
         # Features tagged with the frame-call number (and the row, in tenths).
         out["feat"] = (self.frame_calls + 0.1 * np.arange(n, dtype=np.float32))[
-            :, None, None, None] * np.ones((1, self.channels, *out["bgm"].shape[1:]), np.float32)
+            :, None, None, None
+        ] * np.ones((1, self.channels, *out["bgm"].shape[1:]), np.float32)
         return out
 
     def _maps(self, look: Look) -> dict[str, np.ndarray]:

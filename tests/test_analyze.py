@@ -147,16 +147,23 @@ def test_cli_bad_inputs(tracks_csv: Path, tmp_path: Path, capsys):
     header_only.write_text(HEAD + "\n")
     cases = [
         (["analyze", str(tracks_csv), "--fps", "0", "--out", out], "--fps must be"),
-        (["analyze", str(tracks_csv), "--fps", "2", "--px-per-unit", "-1", "--out", out],
-         "--px-per-unit must be"),
-        (["analyze", str(tracks_csv), "--fps", "2", "--moving-threshold", "-1", "--out", out],
-         "--moving-threshold must be"),
+        (
+            ["analyze", str(tracks_csv), "--fps", "2", "--px-per-unit", "-1", "--out", out],
+            "--px-per-unit must be",
+        ),
+        (
+            ["analyze", str(tracks_csv), "--fps", "2", "--moving-threshold", "-1", "--out", out],
+            "--moving-threshold must be",
+        ),
         (["analyze", str(tracks_csv), "--fps", "2", "--keypoint", "x", "--out", out], "keypoint"),
         (["analyze", str(tmp_path / "nope.csv"), "--fps", "2", "--out", out], "no such file"),
         (["analyze", str(empty), "--fps", "2", "--out", out], "empty"),
         (["analyze", str(header_only), "--fps", "2", "--out", out], "no rows"),
         (["analyze", str(tracks_csv), "--fps", "2", "--unit", "mm", "--out", out], "--unit"),
-        (["analyze", str(tracks_csv), "--fps", "2", "--smooth", "0", "--out", out], "--smooth must"),
+        (
+            ["analyze", str(tracks_csv), "--fps", "2", "--smooth", "0", "--out", out],
+            "--smooth must",
+        ),
     ]
     for argv, msg in cases:
         assert main(argv) == 2, argv

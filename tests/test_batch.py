@@ -113,7 +113,11 @@ def test_batch_outputs_equal_single_track_runs_and_the_missing_one_fails(batch, 
     for name in NAMES:
         r = rows[name]
         assert (r["status"], r["frames"], r["targets"], r["attempts"], r["error"]) == (
-            "done", str(FRAMES), "2", "1", ""
+            "done",
+            str(FRAMES),
+            "2",
+            "1",
+            "",
         )
         assert float(r["seconds"]) > 0 and float(r["fps"]) > 0
     miss = rows["missing"]
@@ -121,7 +125,8 @@ def test_batch_outputs_equal_single_track_runs_and_the_missing_one_fails(batch, 
     assert "missing.avi" in miss["error"] and "no such file" in miss["error"], miss["error"]
     left = {n for n in files if not n.startswith(".batch/")}
     assert left == {f"{n}.tracks.csv{s}" for n in NAMES for s in ("", ".run.json")} | {
-        "summary.csv"}  # no .partial, no lock; each CSV keeps its run record (issue 23)
+        "summary.csv"
+    }  # no .partial, no lock; each CSV keeps its run record (issue 23)
 
 
 def test_resume_redoes_nothing(batch, clips):
@@ -189,8 +194,9 @@ def test_resume_tracks_again_when_a_graph_file_changed(clips, tmp_path):
     row = read_summary(out)["clip600"]
     assert (row["status"], row["frames"], row["attempts"]) == ("done", "3", "1"), row
     run_record = json.loads((out / "clip600.tracks.csv.run.json").read_text())
-    fingerprint = json.loads(json.loads((out / ".batch" / "clip600.json").read_text())[
-        "fingerprint"])
+    fingerprint = json.loads(
+        json.loads((out / ".batch" / "clip600.json").read_text())["fingerprint"]
+    )
     assert fingerprint["model"] == run_record["model"]  # one identity of the model
 
 
@@ -236,8 +242,12 @@ def test_a_killed_worker_is_retried_and_the_outputs_are_identical(clips, referen
                 log = out / ".batch" / f"{name}.attempts"
                 lines = log.read_text().split() if log.is_file() else []
                 part = partial_path(out / f"{name}.tracks.csv")
-                if (lines and int(lines[0]) in pids and part.exists()
-                        and not (out / ".batch" / f"{name}.json").exists()):  # rows streaming
+                if (
+                    lines
+                    and int(lines[0]) in pids
+                    and part.exists()
+                    and not (out / ".batch" / f"{name}.json").exists()
+                ):  # rows streaming
                     killed = (name, int(lines[0]))
                     os.kill(killed[1], signal.SIGKILL)
                     break
@@ -258,7 +268,8 @@ def test_a_killed_worker_is_retried_and_the_outputs_are_identical(clips, referen
     assert all(rows[n]["attempts"] == "1" for n in NAMES if n != name)
     left = {p.name for p in out.iterdir() if p.is_file()}
     assert left == {f"{n}.tracks.csv{s}" for n in NAMES for s in ("", ".run.json")} | {
-        "summary.csv"}  # no .partial, no lock; each CSV keeps its run record (issue 23)
+        "summary.csv"
+    }  # no .partial, no lock; each CSV keeps its run record (issue 23)
 
 
 # -- without the extra; import cost ------------------------------------------------------------
@@ -332,7 +343,10 @@ def test_manifest_paths_defaults_and_errors(tmp_path):
     assert a.video == tmp_path / "v" / "a.mp4" and a.boxes == tmp_path / "v" / "a.json"
     assert (a.init, a.targets, a.max_frames) == (None, None, 9)
     assert b.video == tmp_path / "v" / "sub" / "b.avi" and (b.init, b.targets, b.max_frames) == (
-        "auto", 3, 50)
+        "auto",
+        3,
+        50,
+    )
     assert (c.init, c.targets, c.boxes) == ("auto", 2, None)
     folder = load_entries(tmp_path / "v", Entry(Path(), init="auto", targets=1))
     assert [e.video.name for e in folder] == ["a.mp4", "b.avi"]

@@ -11,9 +11,25 @@ from .support import ROOT
 
 def _fps(tmp_path, *extra: str, frames: str = "6"):
     out = tmp_path / "fps.json"
-    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "fps.py"), "--frames", frames,
-                        "--repeats", "1", "--precision", "fp32", "--json", str(out), *extra],
-                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "fps.py"),
+            "--frames",
+            frames,
+            "--repeats",
+            "1",
+            "--precision",
+            "fp32",
+            "--json",
+            str(out),
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(out.read_text()), r.stdout.splitlines()
 
@@ -25,9 +41,13 @@ def test_fps_default_run_tracks_the_demo_clip(tmp_path):
     assert lines[0].startswith("machine: ") and "cores, load average" in lines[0]
     assert "demo_flies.mp4 with runtime/data/demo_flies_boxes.json" in lines[0]
     assert [ln.split(":")[0] for ln in lines[2:5]] == [
-        "[fp32] 1 target", "[fp32] 2 targets", "[fp32] 4 targets (1568x800, side by side)"]
-    assert all("cached/full" in ln and "lost" in ln and "memory updates on" in ln
-               for ln in lines[2:5])
+        "[fp32] 1 target",
+        "[fp32] 2 targets",
+        "[fp32] 4 targets (1568x800, side by side)",
+    ]
+    assert all(
+        "cached/full" in ln and "lost" in ln and "memory updates on" in ln for ln in lines[2:5]
+    )
     assert "GFLOP/call" in lines[5] and lines[-1].startswith("cpu:")
     assert d["synthetic"] is False and d["video"].endswith("demo_flies.mp4")
     assert d["frames"] == 20 and d["targets"] == [1, 2, 4] and d["frame_size"] == [784, 800]
@@ -97,9 +117,13 @@ def test_flops_counts_a_known_conv(tmp_path):
 
     w = numpy_helper.from_array(np.zeros((16, 8, 3, 3), np.float32), "w")
     node = helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1])
-    g = helper.make_graph([node], "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT,
-                                                                      ["n", 8, 10, 10])],
-                          [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], [w])
+    g = helper.make_graph(
+        [node],
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 8, 10, 10])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)],
+        [w],
+    )
     m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
     m.ir_version = 8
     p = tmp_path / "conv.onnx"

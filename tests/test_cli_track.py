@@ -357,7 +357,10 @@ def test_fake_image_folder_run_records_each_frames_file(fake, tmp_path, monkeypa
     monkeypatch.setattr(FakeTracker, "step", orig)
     assert _track(*common, "--out", "r.csv", "--resume") == 0
     assert (tmp_path / "r.csv").read_bytes() == (tmp_path / "full.csv").read_bytes()
-    assert record_path(tmp_path / "r.csv").read_bytes() == record_path(tmp_path / "full.csv").read_bytes()
+    assert (
+        record_path(tmp_path / "r.csv").read_bytes()
+        == record_path(tmp_path / "full.csv").read_bytes()
+    )
     assert not list(tmp_path.glob(".*"))  # no temp file left
 
 
@@ -400,8 +403,9 @@ def test_fake_pcutoff_defaults_to_the_bundles(where, fake, video, tmp_path, monk
     assert np.isfinite(read_tracks(tmp_path / "e.csv").keypoints[..., :2]).sum() > (~low).sum() * 2
 
 
-def test_fake_pcutoff_without_a_recorded_one_and_a_bad_one(fake, video, tmp_path, monkeypatch,
-                                                           capsys):
+def test_fake_pcutoff_without_a_recorded_one_and_a_bad_one(
+    fake, video, tmp_path, monkeypatch, capsys
+):
     args = [video, "--model", "fake", "--box", "10,10,30,20", "--max-frames", "3", "--quiet"]
     assert _track(*args, "--out", "n.csv") == 0
     assert fake[-1].job.config.pcutoff is None
@@ -500,8 +504,18 @@ def test_bad_input_fails_cleanly(case, tmp_path, fly_boxes):
 def fly_run(tmp_path_factory, fly_boxes) -> tuple[Path, str]:
     d = tmp_path_factory.mktemp("fly")
     r = _cli(
-        FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "30", "--threads", "2", "--quiet",
-        "--dlc", d / "dlc.h5", "--slp", d / "out.slp", cwd=d
+        FLY_VIDEO,
+        *_box_args(fly_boxes),
+        "--max-frames",
+        "30",
+        "--threads",
+        "2",
+        "--quiet",
+        "--dlc",
+        d / "dlc.h5",
+        "--slp",
+        d / "out.slp",
+        cwd=d,
     )
     assert r.returncode == 0, r.stderr
     out = d / "20190128_113421.120s.tracks.csv"
@@ -562,8 +576,9 @@ def test_real_run_dlc_and_slp_read_back(fly_run):
     for ti, tid in enumerate(t.target_ids):
         for ki, kp in enumerate(t.keypoint_names):
             for ci, coord in enumerate(("x", "y", "likelihood")):
-                np.testing.assert_allclose(df[(scorer, tid, kp, coord)].to_numpy(),
-                                           t.keypoints[:, ti, ki, ci], atol=1e-3)
+                np.testing.assert_allclose(
+                    df[(scorer, tid, kp, coord)].to_numpy(), t.keypoints[:, ti, ki, ci], atol=1e-3
+                )
     labels = sio.load_slp(str(out.parent / "out.slp"))
     assert [n.name for n in labels.skeleton.nodes] == list(t.keypoint_names)
     pts = labels.numpy()[t.frames]  # (video frames, tracks, nodes, 2) -> the tracked frames
@@ -578,8 +593,7 @@ def test_resume_after_a_real_kill(fly_boxes, tmp_path):
     import signal
     import time
 
-    args = [FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "80", "--threads", "1",
-            "--quiet"]
+    args = [FLY_VIDEO, *_box_args(fly_boxes), "--max-frames", "80", "--threads", "1", "--quiet"]
     ref_dir = tmp_path / "ref"
     ref_dir.mkdir()
     assert _cli(*args, cwd=ref_dir).returncode == 0
@@ -587,8 +601,12 @@ def test_resume_after_a_real_kill(fly_boxes, tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     out = run_dir / "20190128_113421.120s.tracks.csv"
-    proc = subprocess.Popen([sys.executable, "-m", "steptrack.cli", "track", *map(str, args)],
-                            cwd=run_dir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "steptrack.cli", "track", *map(str, args)],
+        cwd=run_dir,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 300
     while time.time() < deadline:  # stop, look, then kill or go on: the run cannot finish
         proc.send_signal(signal.SIGSTOP)  # between the look and the kill, whatever the load

@@ -338,8 +338,9 @@ def test_held_out_openfield_sequences_start_from_the_whole_mouse(tmp_path: Path)
     data = read_labels(M4S1_CSV)
     val = [lf for i, lf in enumerate(data.frames) if i % 10 == 0]
     sub = PoseData(data.keypoint_names, data.skeleton, val, data.is_video)
-    seqs = write_synthetic_sequences(sub, FrameStore(tmp_path / "c"), tmp_path / "o",
-                                     n_frames=15, seed=0)
+    seqs = write_synthetic_sequences(
+        sub, FrameStore(tmp_path / "c"), tmp_path / "o", n_frames=15, seed=0
+    )
     assert len(seqs) == len(val) == 12
     for seq, lf in zip(seqs, val):
         meta = json.loads((seq / "box.json").read_text())

@@ -31,7 +31,10 @@ def test_demo_writes_tracks_and_overlay(tmp_path, capsys):
     out = tmp_path / "demo"
     assert cli.main(["demo", "--out", str(out), "--quiet"]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
-        "demo.overlay.mp4", "demo.tracks.csv", "demo.tracks.csv.run.json"]  # its run record
+        "demo.overlay.mp4",
+        "demo.tracks.csv",
+        "demo.tracks.csv.run.json",
+    ]  # its run record
     assert capsys.readouterr().err == ""  # --quiet: no bar, no summary
     t = read_tracks(out / "demo.tracks.csv")
     assert t.frames.tolist() == list(range(FRAMES)) and t.target_ids == ["fly0", "fly1"]

@@ -21,8 +21,11 @@ TEST_COMMAND = 'pip install torch==2.13.0 && pip install -e ".[dev]" && python -
 
 
 def test_every_generated_figure_is_current():
-    stale = [p.relative_to(ROOT).as_posix() for p in render_tables.pages()
-             if render_tables.render(p.read_text(encoding="utf-8")) != p.read_text(encoding="utf-8")]
+    stale = [
+        p.relative_to(ROOT).as_posix()
+        for p in render_tables.pages()
+        if render_tables.render(p.read_text(encoding="utf-8")) != p.read_text(encoding="utf-8")
+    ]
     assert not stale, f"out of date (run python benchmarks/render_tables.py): {stale}"
 
 
@@ -78,8 +81,9 @@ def _python_blocks(text: str) -> list[str]:
 
 
 def test_readme_frame_by_frame_example_runs(tmp_path, monkeypatch, capsys):
-    blocks = [b for b in _python_blocks(README.read_text(encoding="utf-8"))
-              if "steptrack.Tracker(" in b]
+    blocks = [
+        b for b in _python_blocks(README.read_text(encoding="utf-8")) if "steptrack.Tracker(" in b
+    ]
     assert len(blocks) == 1
     monkeypatch.chdir(tmp_path)
     exec(compile(blocks[0], "README.md", "exec"), {})  # the README's own code, verbatim

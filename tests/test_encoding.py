@@ -85,8 +85,9 @@ def test_keypoint_gaussian_maps_max_over_objects_and_invisible():
     assert np.all(m[1] == 0)  # keypoint 1 invisible on every object
     assert m[2, 0, 0] == pytest.approx(1.0)
     # one target (K, 2) equals the N=1 case
-    np.testing.assert_array_equal(keypoint_gaussian_maps(kps[0], 4, 16, sigma),
-                                  keypoint_gaussian_maps(kps[:1], 4, 16, sigma))
+    np.testing.assert_array_equal(
+        keypoint_gaussian_maps(kps[0], 4, 16, sigma), keypoint_gaussian_maps(kps[:1], 4, 16, sigma)
+    )
 
 
 def _nearest_cell(p, stride, n):

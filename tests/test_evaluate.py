@@ -149,7 +149,9 @@ def test_files_model_sigmas_and_box_rule(tmp_path: Path):
     bundle = tmp_path / "bundle"
     bundle.mkdir()
     spec = ModelSpec(
-        name="m", keypoints=("tail", "nose"), oks_sigmas=(0.2, 0.1),
+        name="m",
+        keypoints=("tail", "nose"),
+        oks_sigmas=(0.2, 0.1),
         geometry=CropGeometry(pad_frac=0.0, min_pad_px=1.0),
     )
     (bundle / "model.json").write_text(spec.to_json())
@@ -217,8 +219,10 @@ def test_cli_on_sleap_labels(tmp_path: Path, capsys):
     wrong = "track_0=track_0,track_1=track_1"
     assert main(["eval", str(tr), str(SLP), "--targets", wrong, "--json", str(out)]) == 2
     assert "pass --overwrite" in capsys.readouterr().err  # an existing output (issue 23)
-    assert main(["eval", str(tr), str(SLP), "--targets", wrong, "--json", str(out),
-                 "--overwrite"]) == 0
+    assert (
+        main(["eval", str(tr), str(SLP), "--targets", wrong, "--json", str(out), "--overwrite"])
+        == 0
+    )
     res = json.loads(out.read_text())
     assert res["overall"]["swap_frames"] == 20 and res["overall"]["mean_iou"] < 0.1
     assert main(["eval", str(tr), str(SLP), "--targets", "track_0=nope"]) == 2

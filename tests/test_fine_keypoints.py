@@ -38,8 +38,10 @@ def test_refine_peak_keeps_whole_cell_at_the_border_and_on_flat_maps():
 
 
 def _maps(kps, size, stride):
-    return (keypoint_gaussian_maps(kps, size, stride, 1.4),
-            keypoint_offset_map(kps, size, stride, CROP))
+    return (
+        keypoint_gaussian_maps(kps, size, stride, 1.4),
+        keypoint_offset_map(kps, size, stride, CROP),
+    )
 
 
 @pytest.mark.parametrize("kp_decoder", ["offset", "vote"])
@@ -78,20 +80,42 @@ def test_vote_decoder_averages_out_offset_noise():
 
 def test_unknown_decoder_is_refused():
     with pytest.raises(ValueError):
-        decode(np.zeros((2, 2)), np.zeros((4, 2, 2)), np.zeros((1, 2, 2)), np.zeros((2, 2, 2)),
-               16, 32, kp_decoder="magic")
+        decode(
+            np.zeros((2, 2)),
+            np.zeros((4, 2, 2)),
+            np.zeros((1, 2, 2)),
+            np.zeros((2, 2, 2)),
+            16,
+            32,
+            kp_decoder="magic",
+        )
 
 
 # --------------------------------------------------------------- flips and label spikes
 def test_flip_pairs_inferred_from_names():
     from steptrack.export.augment import flip_permutation, infer_flip_pairs
 
-    fly = ("head", "thorax", "abdomen", "wingL", "wingR", "forelegL4", "forelegR4",
-           "midlegL4", "midlegR4", "hindlegL4", "hindlegR4", "eyeL", "eyeR")
+    fly = (
+        "head",
+        "thorax",
+        "abdomen",
+        "wingL",
+        "wingR",
+        "forelegL4",
+        "forelegR4",
+        "midlegL4",
+        "midlegR4",
+        "hindlegL4",
+        "hindlegR4",
+        "eyeL",
+        "eyeR",
+    )
     assert infer_flip_pairs(fly) == ((3, 4), (5, 6), (7, 8), (9, 10), (11, 12))
     assert infer_flip_pairs(("snout", "leftear", "rightear", "tailbase")) == ((1, 2),)
-    assert infer_flip_pairs(("left_ear", "right_ear", "LeftPaw", "RightPaw", "nose", "L")) \
-        == ((0, 1), (2, 3))
+    assert infer_flip_pairs(("left_ear", "right_ear", "LeftPaw", "RightPaw", "nose", "L")) == (
+        (0, 1),
+        (2, 3),
+    )
     # COCO style and names that only look like sides (TL is not a side pair)
     coco = ("nose", "left_eye", "right_eye", "left_hip", "right_hip", "neckTL")
     assert infer_flip_pairs(coco) == ((1, 2), (3, 4))
@@ -121,19 +145,20 @@ def test_flip_augmentation_moves_labels_with_the_pixels(shared_data):
     data = read_labels(shared_data / "flies" / "20190128_113421.120s.predictions.slp")
     store = FrameStore(frame_range=(0, 30))
     keep = lambda lf: lf.frame_index < 30  # noqa: E731
-    base = SamplerConfig(mem_center_jitter=0, mem_scale_jitter=0, test_center_jitter=0,
-                         test_scale_jitter=0)
+    base = SamplerConfig(
+        mem_center_jitter=0, mem_scale_jitter=0, test_center_jitter=0, test_scale_jitter=0
+    )
     plain = SequenceSampler(data, store, base, frame_filter=keep, mode="natural")
-    flipped = SequenceSampler(data, store, dataclasses.replace(base, flip_prob=1.0),
-                              frame_filter=keep, mode="natural")
+    flipped = SequenceSampler(
+        data, store, dataclasses.replace(base, flip_prob=1.0), frame_filter=keep, mode="natural"
+    )
     views = plain._natural_views(np.random.default_rng(5))
     fviews = flipped._augment(views, np.random.default_rng(0))
     v, fv = views[2], fviews[2]
     f, ii = v.frame, v.inst
     raw = store.get_raw(f.source, f.frame_index)
     img0, _, c0 = plain._render(raw, (0, 0, 0), v.m_img, v.box, 0, 0, np.random.default_rng(0))
-    img1, _, c1 = flipped._render(raw, (0, 0, 0), fv.m_img, fv.box, 0, 0,
-                                  np.random.default_rng(0))
+    img1, _, c1 = flipped._render(raw, (0, 0, 0), fv.m_img, fv.box, 0, 0, np.random.default_rng(0))
     mirrored = np.abs(img1.astype(float) - img0[:, ::-1]).mean()
     assert mirrored < 2.0 < 5 * mirrored < np.abs(img1.astype(float) - img0).mean()
     from steptrack.trajectory import affine_points
@@ -142,8 +167,7 @@ def test_flip_augmentation_moves_labels_with_the_pixels(shared_data):
     p1 = affine_points(c1, fv.kps[ii])
     perm = flipped._flip_perm
     ok = np.isfinite(p0[:, 0])
-    np.testing.assert_allclose(p1[ok[perm]][:, 0], (CROP - 1 - p0[perm][ok[perm]][:, 0]),
-                               atol=1.0)
+    np.testing.assert_allclose(p1[ok[perm]][:, 0], (CROP - 1 - p0[perm][ok[perm]][:, 0]), atol=1.0)
     np.testing.assert_allclose(p1[ok[perm]][:, 1], p0[perm][ok[perm]][:, 1], atol=1.0)
 
 
@@ -155,9 +179,20 @@ def test_fine_branch_keeps_the_cache_contract():
     from .test_network import _batch, _energize
 
     torch.set_num_threads(1)
-    cfg = NetConfig(num_keypoints=3, crop_size=64, stride=16, kp_stride=8, d_model=32,
-                    num_heads=4, num_layers=2, ffn_dim=64, tower_width=16, omra_map_width=8,
-                    gmsp_width=16, gmsp_upsample=2)
+    cfg = NetConfig(
+        num_keypoints=3,
+        crop_size=64,
+        stride=16,
+        kp_stride=8,
+        d_model=32,
+        num_heads=4,
+        num_layers=2,
+        ffn_dim=64,
+        tower_width=16,
+        omra_map_width=8,
+        gmsp_width=16,
+        gmsp_upsample=2,
+    )
     torch.manual_seed(0)
     net = _energize(StepNet(cfg, pretrained=False))
     with torch.no_grad():
@@ -172,8 +207,9 @@ def test_fine_branch_keeps_the_cache_contract():
         test_x, test_fine = net.features_multi(batch["test_crop"])
         cache = net.memory_forward(mem_feat, batch["mem_bom"], batch["mem_bgm"])
         cached = net.frame_forward(batch["test_crop"], **cache)
-        full = net.forward_full_masked(mem_feat, batch["mem_bom"], batch["mem_bgm"], test_x,
-                                       test_fine)
+        full = net.forward_full_masked(
+            mem_feat, batch["mem_bom"], batch["mem_bgm"], test_x, test_fine
+        )
         train = net(batch["mem_crops"], batch["mem_bom"], batch["mem_bgm"], batch["test_crop"])
     assert cached["kgm"].shape == (2, 3, 8, 8) and cached["kom"].shape == (2, 6, 8, 8)
     assert cached["bgm"].shape == (2, 4, 4)
@@ -194,8 +230,9 @@ def test_geometry_table_is_declared_once_and_old_configs_load():
     from steptrack.errors import ConfigError
     from steptrack.export.config import config_from_dict
 
-    cfg = config_from_dict({"geometry": {"crop_size": 192, "stride": 16, "kp_stride": 8,
-                                         "search_area_factor": 2.5}})
+    cfg = config_from_dict(
+        {"geometry": {"crop_size": 192, "stride": 16, "kp_stride": 8, "search_area_factor": 2.5}}
+    )
     assert (cfg.model.crop_size, cfg.sampler.crop_size) == (192, 192)
     assert (cfg.model.kp_stride, cfg.sampler.kp_stride, cfg.sampler.kp_size) == (8, 8, 24)
     assert cfg.sampler.search_area_factor == 2.5
@@ -227,6 +264,12 @@ def test_geometry_probe_hand_case():
     assert g.search_area_factor == 2.0  # 1 + 3 x 10 / 96 < 2
     assert g.kp_stride == 8  # 5 px at crop 224 over 192 px is 5.8 crop px < 32
     assert g.crop_size == 288  # one 8-px cell would need 8 x 2 x 96 / 5 = 307 px: capped
-    fast = [LabeledFrame("v.mp4", t, (Instance(f.instances[0].keypoints * [4.0, 1.0] + [t * 60.0, 0],
-                                                 track="a"),)) for t, f in enumerate(frames)]
+    fast = [
+        LabeledFrame(
+            "v.mp4",
+            t,
+            (Instance(f.instances[0].keypoints * [4.0, 1.0] + [t * 60.0, 0], track="a"),),
+        )
+        for t, f in enumerate(frames)
+    ]
     assert probe_geometry(PoseData(("a", "b", "c", "d"), (), fast, True)).search_area_factor > 2.0

@@ -81,8 +81,25 @@ def test_auto_init_boxes_the_frame_tracking_starts_on(gappy, monkeypatch, tmp_pa
 
     made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
     monkeypatch.chdir(tmp_path)
-    rc = cli.main(["track", str(gappy), "--model", "fake", "--init", "auto", "--targets", "1",
-                   "--init-frame", "40", "--max-frames", "5", "--out", "a.csv", "--quiet"])
+    rc = cli.main(
+        [
+            "track",
+            str(gappy),
+            "--model",
+            "fake",
+            "--init",
+            "auto",
+            "--targets",
+            "1",
+            "--init-frame",
+            "40",
+            "--max-frames",
+            "5",
+            "--out",
+            "a.csv",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     t = read_tracks(tmp_path / "a.csv")
     assert t.frames.tolist() == [40, 41, 42, 43, 44]

@@ -113,8 +113,14 @@ def test_warp_crop_matches_full_image_warp_and_is_continuous():
     img = cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3), dtype=np.uint8), (7, 7), 2)
     for origin, scale in (((10.3, 20.7), 1.37), ((-15.2, 80.1), 0.61), ((140.5, -9.9), 2.2)):
         crop = Crop(origin=origin, scale=scale, size=48)
-        ref = cv2.warpAffine(img, crop.matrix, (48, 48), flags=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=(9, 9, 9))
+        ref = cv2.warpAffine(
+            img,
+            crop.matrix,
+            (48, 48),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(9, 9, 9),
+        )
         out = warp_crop(img, crop, 9.0)
         assert np.abs(out - ref.astype(np.float32)).max() <= 1.0
         nudged = warp_crop(img, Crop((origin[0] + 1e-4, origin[1]), scale, 48), 9.0)

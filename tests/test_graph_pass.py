@@ -42,14 +42,24 @@ def test_other_transpose_convs_are_left_alone():
 
 
 def test_graph_equivalent_net_keeps_every_output():
-    cfg = NetConfig(num_keypoints=3, crop_size=64, stride=16, kp_stride=8, d_model=32,
-                    num_heads=4, num_layers=1, ffn_dim=64, tower_width=16, omra_map_width=8,
-                    gmsp_width=16, gmsp_upsample=2)
+    cfg = NetConfig(
+        num_keypoints=3,
+        crop_size=64,
+        stride=16,
+        kp_stride=8,
+        d_model=32,
+        num_heads=4,
+        num_layers=1,
+        ffn_dim=64,
+        tower_width=16,
+        omra_map_width=8,
+        gmsp_width=16,
+        gmsp_upsample=2,
+    )
     torch.manual_seed(0)
     net = _energize(StepNet(cfg, pretrained=False)).eval()
     fast = graph_equivalent(net)
-    assert not any(isinstance(m, nn.ConvTranspose2d) and m.stride == (1, 1)
-                   for m in fast.modules())
+    assert not any(isinstance(m, nn.ConvTranspose2d) and m.stride == (1, 1) for m in fast.modules())
     assert any(isinstance(m, nn.ConvTranspose2d) for m in net.modules())  # the original kept
     crop = torch.randint(0, 255, (2, 64, 64, 3)).float()
     bom, bgm = torch.rand(2, 2, 4, 4, 4), torch.rand(2, 2, 4, 4)
@@ -93,11 +103,20 @@ def _legacy_heads() -> onnx.ModelProto:
         helper.make_node("Reshape", ["gram", "shape2"], ["maps"], name="reshape2"),
         helper.make_node("ReduceSum", ["maps", "last"], ["out"], keepdims=0),
     ]
-    inits = [helper.make_tensor("zero", TensorProto.INT64, [], [0]), const("axes0", [0]),
-             const("c_hw", [3, 20]), const("h_w_hw", [4, 5, 20]), const("last", [-1])]
+    inits = [
+        helper.make_tensor("zero", TensorProto.INT64, [], [0]),
+        const("axes0", [0]),
+        const("c_hw", [3, 20]),
+        const("h_w_hw", [4, 5, 20]),
+        const("last", [-1]),
+    ]
     graph = helper.make_graph(
-        nodes, "heads", [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 3, 4, 5])],
-        [helper.make_tensor_value_info("out", TensorProto.FLOAT, ["n", 4, 5])], inits)
+        nodes,
+        "heads",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 3, 4, 5])],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, ["n", 4, 5])],
+        inits,
+    )
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
 
 
@@ -115,17 +134,24 @@ def test_static_reshapes_keep_outputs_at_every_batch_size():
         x = np.random.default_rng(batch).normal(size=(batch, 3, 4, 5)).astype(np.float32)
         got = b.run(None, {"x": x})[0]
         np.testing.assert_array_equal(got, a.run(None, {"x": x})[0])
-        np.testing.assert_allclose(got, _Heads()(torch.from_numpy(x)).numpy(),
-                                   rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got, _Heads()(torch.from_numpy(x)).numpy(), rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.filterwarnings("ignore:.*LeafSpec.*:FutureWarning")  # torch.export's own pytree
 def test_torch_export_writes_constant_reshapes():
     """The torch.export-based exporter already gives batch-only-dynamic Reshapes constant
     shapes: static_reshapes has nothing left to rewrite in its graphs."""
-    program = torch.onnx.export(_Heads().eval(), (torch.randn(2, 3, 4, 5),), None, input_names=["x"],
-                                output_names=["y"], dynamic_shapes=({0: torch.export.Dim("n")},),
-                                opset_version=18, dynamo=True, verbose=False)
+    program = torch.onnx.export(
+        _Heads().eval(),
+        (torch.randn(2, 3, 4, 5),),
+        None,
+        input_names=["x"],
+        output_names=["y"],
+        dynamic_shapes=({0: torch.export.Dim("n")},),
+        opset_version=18,
+        dynamo=True,
+        verbose=False,
+    )
     model = program.model_proto
     assert "Shape" not in [node.op_type for node in model.graph.node]
     after, n = static_reshapes(model)
@@ -133,9 +159,20 @@ def test_torch_export_writes_constant_reshapes():
 
 
 def _small_net() -> StepNet:
-    cfg = NetConfig(num_keypoints=3, crop_size=64, stride=16, kp_stride=8, d_model=32,
-                    num_heads=4, num_layers=1, ffn_dim=64, tower_width=16, omra_map_width=8,
-                    gmsp_width=16, gmsp_upsample=2)
+    cfg = NetConfig(
+        num_keypoints=3,
+        crop_size=64,
+        stride=16,
+        kp_stride=8,
+        d_model=32,
+        num_heads=4,
+        num_layers=1,
+        ffn_dim=64,
+        tower_width=16,
+        omra_map_width=8,
+        gmsp_width=16,
+        gmsp_upsample=2,
+    )
     torch.manual_seed(0)
     return _energize(StepNet(cfg, pretrained=False)).eval()
 
@@ -166,13 +203,14 @@ def test_both_exporters_write_the_bundle_graphs(tmp_path, legacy):
         with torch.no_grad():
             cache = net.memory_forward(feat, bom, bgm)
             ref = net.frame_forward(crop, **cache)
-        got_c = mem.run(None, {"mem_feat": feat.numpy(), "mem_bom": bom.numpy(),
-                               "mem_bgm": bgm.numpy()})
+        got_c = mem.run(
+            None, {"mem_feat": feat.numpy(), "mem_bom": bom.numpy(), "mem_bgm": bgm.numpy()}
+        )
         for name, got in zip(cache_names, got_c):
-            np.testing.assert_allclose(got, cache[name].numpy(), atol=1e-4, rtol=1e-4,
-                                       err_msg=name)
+            np.testing.assert_allclose(got, cache[name].numpy(), atol=1e-4, rtol=1e-4, err_msg=name)
         got_f = frame.run(None, {"crop": crop.numpy(), **{k: v.numpy() for k, v in cache.items()}})
         for name, got in zip(FRAME_OUTPUTS, got_f):
             r = ref[name].numpy()
-            np.testing.assert_allclose(got, r, atol=1e-4 * max(1.0, np.abs(r).max()), rtol=0,
-                                       err_msg=name)
+            np.testing.assert_allclose(
+                got, r, atol=1e-4 * max(1.0, np.abs(r).max()), rtol=0, err_msg=name
+            )

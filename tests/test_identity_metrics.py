@@ -123,10 +123,7 @@ def test_linear_assignment_is_optimal():
         c = np.round(rng.random((n, m)) * 4)
         pairs = I.linear_assignment(c)
         assert len(pairs) == min(n, m)
-        best = min(
-            sum(c[i, j] for i, j in zip(rows, cols))
-            for rows, cols in _all_matchings(n, m)
-        )
+        best = min(sum(c[i, j] for i, j in zip(rows, cols)) for rows, cols in _all_matchings(n, m))
         assert sum(c[i, j] for i, j in pairs) == pytest.approx(best)
 
 

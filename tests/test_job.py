@@ -125,28 +125,45 @@ def test_a_bundles_tracker_block_reaches_config_cli_and_record(tmp_path, monkeyp
 
     from .reliability_support import fake_bundle, install_fakes, write_clip
 
-    spec = ModelSpec(name="b", keypoints=("a",), tau=0.7, min_update_interval=3,
-                     tracker={"tau": 0.55, "pcutoff": 0.4, "search_budget": 4})
+    spec = ModelSpec(
+        name="b",
+        keypoints=("a",),
+        tau=0.7,
+        min_update_interval=3,
+        tracker={"tau": 0.55, "pcutoff": 0.4, "search_budget": 4},
+    )
     cfg = TrackerConfig.from_spec(spec)
     assert (cfg.tau, cfg.min_update_interval, cfg.pcutoff, cfg.search_budget) == (0.55, 3, 0.4, 4)
     assert TrackerConfig.from_spec(spec, tau=0.3, pcutoff=None).tau == 0.3  # the caller wins
     again = ModelSpec.from_dict(json.loads(spec.to_json()))
     assert again.tracker == spec.tracker
-    for block, words in [({"tau": 2}, "model.json: tracker.tau must be between 0 and 1"),
-                         ({"threads": 2}, "tracker.threads is an option of the runner"),
-                         ({"reacquire": "yes"}, "tracker.reacquire must be true or false")]:
+    for block, words in [
+        ({"tau": 2}, "model.json: tracker.tau must be between 0 and 1"),
+        ({"threads": 2}, "tracker.threads is an option of the runner"),
+        ({"reacquire": "yes"}, "tracker.reacquire must be true or false"),
+    ]:
         with pytest.raises(BundleError, match=words):
             ModelSpec.from_dict({**json.loads(spec.to_json()), "tracker": block})
     # the command line and the run record read the block
     made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
     base = fake_bundle(tmp_path / ".bundles" / "blk", "blk")
-    bundle = dataclasses.replace(base, spec=dataclasses.replace(
-        base.spec, tracker={"pcutoff": 0.4, "tau": 0.55}))
+    bundle = dataclasses.replace(
+        base, spec=dataclasses.replace(base.spec, tracker={"pcutoff": 0.4, "tau": 0.55})
+    )
     monkeypatch.setattr(steptrack.model.bundle, "load", lambda name: bundle)
     monkeypatch.chdir(tmp_path)
     clip = write_clip(tmp_path / "c.avi", 6)
-    common = ["track", str(clip), "--model", "blk", "--box", "10,10,30,20", "--max-frames", "4",
-              "--quiet"]
+    common = [
+        "track",
+        str(clip),
+        "--model",
+        "blk",
+        "--box",
+        "10,10,30,20",
+        "--max-frames",
+        "4",
+        "--quiet",
+    ]
     assert cli.main([*common, "--out", "t.csv"]) == 0
     plan = made[-1].job
     assert (plan.config.tau, plan.config.pcutoff) == (0.55, 0.4)
@@ -167,14 +184,16 @@ def test_every_cli_setting_is_an_option_with_its_help():
         assert (name in opts) == s.cli, name
         if s.cli:
             assert opts[name].help == s.help and opts[name].option_strings == [
-                "--" + name.replace("_", "-")]
+                "--" + name.replace("_", "-")
+            ]
     args = parser.parse_args(["v.mp4", "--box", "1,1,5,5", "--tau", "0.4"])
     assert args.tau == 0.4 and args.pcutoff is None
 
 
 def test_argparse_only_in_the_command_layer():
-    hits = [p for p in (ROOT / "runtime").rglob("*.py")
-            if "argparse" in p.read_text(encoding="utf-8")]
+    hits = [
+        p for p in (ROOT / "runtime").rglob("*.py") if "argparse" in p.read_text(encoding="utf-8")
+    ]
     assert hits and all(p.parent.name == "cli" for p in hits), hits
 
 
@@ -201,9 +220,12 @@ def test_threads_is_the_runners_option_not_a_tracker_setting(monkeypatch):
 
     assert "threads" not in (ROOT / "runtime" / "tracker_config.py").read_text("utf-8")
     assert "threads" not in settings()
-    for make in (lambda: TrackerConfig(threads=2), lambda: TrackerConfig().replace(threads=2),
-                 lambda: steptrack.Tracker(steptrack.load("flies"), threads=0),
-                 lambda: steptrack.Tracker(ScriptedRunner(), threads=2)):
+    for make in (
+        lambda: TrackerConfig(threads=2),
+        lambda: TrackerConfig().replace(threads=2),
+        lambda: steptrack.Tracker(steptrack.load("flies"), threads=0),
+        lambda: steptrack.Tracker(ScriptedRunner(), threads=2),
+    ):
         with pytest.raises(ParameterError, match="threads") as e:
             make()
         assert "\n" not in str(e.value)
@@ -213,9 +235,13 @@ def test_threads_is_the_runners_option_not_a_tracker_setting(monkeypatch):
         job = TrackJob("v.mp4", [[1, 1, 5, 5]], settings={"threads": 2, "tau": 0.5})
     assert (job.threads, job.settings) == (2, {"tau": 0.5})
     seen = []
-    monkeypatch.setattr(session, "load_runner",
-                        lambda bundle, threads=None, precision=None: seen.append(
-                            (threads, precision)) or ScriptedRunner())
+    monkeypatch.setattr(
+        session,
+        "load_runner",
+        lambda bundle, threads=None, precision=None: (
+            seen.append((threads, precision)) or ScriptedRunner()
+        ),
+    )
     bundle = steptrack.load("flies")
     steptrack.Tracker(bundle, threads=3, precision="fp32")
     assert seen == [(3, "fp32")]

@@ -21,8 +21,13 @@ OTHER = ["img0001.png", "img0055.png"]
 
 
 def _cli(*argv, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "steptrack.cli", *map(str, argv)],
-                          capture_output=True, text=True, cwd=cwd or ROOT, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "steptrack.cli", *map(str, argv)],
+        capture_output=True,
+        text=True,
+        cwd=cwd or ROOT,
+        timeout=600,
+    )
 
 
 def _copy_labels(tmp_path: Path, names: list[str], seed: int = 0) -> Path:
@@ -43,9 +48,16 @@ def _copy_labels(tmp_path: Path, names: list[str], seed: int = 0) -> Path:
 
 def _split_file(tmp_path: Path) -> Path:
     p = tmp_path / "split.json"
-    p.write_text(json.dumps({"rule": "by_image", "seed": 0,
-                             "train": [{"source": n, "frame": 0} for n in OTHER],
-                             "test": [{"source": n, "frame": 0} for n in TEST]}))
+    p.write_text(
+        json.dumps(
+            {
+                "rule": "by_image",
+                "seed": 0,
+                "train": [{"source": n, "frame": 0} for n in OTHER],
+                "test": [{"source": n, "frame": 0} for n in TEST],
+            }
+        )
+    )
     return p
 
 
@@ -55,10 +67,17 @@ def test_eval_matches_by_source_name(tmp_path):
     from steptrack.analysis.label_eval import evaluate_labels
 
     split = _split_file(tmp_path)
-    a = evaluate_labels(OPENFIELD, "openfield", split="all", split_file=split,
-                        sequence_frames=3, threads=1)
-    b = evaluate_labels(_copy_labels(tmp_path, OTHER + TEST), "openfield", split="all",
-                        split_file=split, sequence_frames=3, threads=1)
+    a = evaluate_labels(
+        OPENFIELD, "openfield", split="all", split_file=split, sequence_frames=3, threads=1
+    )
+    b = evaluate_labels(
+        _copy_labels(tmp_path, OTHER + TEST),
+        "openfield",
+        split="all",
+        split_file=split,
+        sequence_frames=3,
+        threads=1,
+    )
     assert set(a["results"]) == {"train", "test"}
     assert a["results"]["test"]["frames"] == 3 and a["results"]["train"]["frames"] == 2
     for side in ("train", "test"):
@@ -76,12 +95,26 @@ def test_eval_matches_by_source_name(tmp_path):
 @pytest.mark.usefixtures("shared_data")
 def test_eval_cli_images_json_and_errors(tmp_path):
     out = tmp_path / "drawn"
-    r = _cli("eval", OPENFIELD, "--model", "openfield", "--split-file", _split_file(tmp_path),
-             "--images", out, "--json", tmp_path / "e.json", "--no-sequences", "--threads", "1")
+    r = _cli(
+        "eval",
+        OPENFIELD,
+        "--model",
+        "openfield",
+        "--split-file",
+        _split_file(tmp_path),
+        "--images",
+        out,
+        "--json",
+        tmp_path / "e.json",
+        "--no-sequences",
+        "--threads",
+        "1",
+    )
     assert r.returncode == 0, r.stderr
     assert "per-keypoint error, test, top-down" in r.stdout and "RMSE" in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == sorted(n.replace(".png", "") + ".png"
-                                                          for n in TEST)
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        n.replace(".png", "") + ".png" for n in TEST
+    )
     d = json.loads((tmp_path / "e.json").read_text())
     assert d["results"]["test"]["images"][0]["source"] in TEST
     r = _cli("eval", OPENFIELD, "--model", "openfield")  # the shipped bundle records no split
@@ -95,8 +128,21 @@ def test_boxes_round_trip_into_track(tmp_path):
     assert r.returncode == 0, r.stderr
     (entry,) = json.loads((tmp_path / "b.json").read_text())
     assert entry["frame"] == 5 and entry["source"] == "img0005.png"
-    r = _cli("track", M4S1, "--boxes", tmp_path / "b.json", "--model", "openfield",
-             "--max-frames", "1", "--out", tmp_path / "t.csv", "--quiet", "--threads", "1")
+    r = _cli(
+        "track",
+        M4S1,
+        "--boxes",
+        tmp_path / "b.json",
+        "--model",
+        "openfield",
+        "--max-frames",
+        "1",
+        "--out",
+        tmp_path / "t.csv",
+        "--quiet",
+        "--threads",
+        "1",
+    )
     assert r.returncode == 0, r.stderr
     row = (tmp_path / "t.csv").read_text().splitlines()[1].split(",")
     x, y, w, h = entry["box"]
@@ -110,8 +156,12 @@ def test_boxes_clipped_to_the_image_with_a_warning(tmp_path, caplog):
     from steptrack.labels.readers import Instance, LabeledFrame, PoseData
 
     kp = np.array([[1.0, 2.0], [40.0, 30.0], [20.0, 10.0], [30.0, 5.0]])
-    pose = PoseData(("a", "b", "c", "d"), (), [LabeledFrame(str(M4S1 / "img0003.png"), 0,
-                                                            (Instance(kp),))], False)
+    pose = PoseData(
+        ("a", "b", "c", "d"),
+        (),
+        [LabeledFrame(str(M4S1 / "img0003.png"), 0, (Instance(kp),))],
+        False,
+    )
     (b,) = label_boxes(pose)
     np.testing.assert_allclose(b.box_xywh, [0, 0, 48, 38])  # (-7, -6, 55, 44) clipped
     assert b.frame == 3 and "clipped to the 640x480 image" in caplog.text
@@ -131,8 +181,19 @@ def test_tracks_csv_from_other_images_is_refused(tmp_path):
     r = _cli("boxes", labels, "--frame", "0", "--out", tmp_path / "b.json")
     assert r.returncode == 0, r.stderr
     csv = tmp_path / "t.csv"
-    r = _cli("track", folder, "--boxes", tmp_path / "b.json", "--model", "openfield",
-             "--out", csv, "--quiet", "--threads", "1")
+    r = _cli(
+        "track",
+        folder,
+        "--boxes",
+        tmp_path / "b.json",
+        "--model",
+        "openfield",
+        "--out",
+        csv,
+        "--quiet",
+        "--threads",
+        "1",
+    )
     assert r.returncode == 0, r.stderr
     write_frame_record(csv, M4S1, [M4S1 / f"img{i:04d}.png" for i in range(90, 95)])
     with pytest.raises(InputError, match="different sources"):
@@ -215,8 +276,9 @@ def test_evaluation_trajectory_resamples_then_falls_back_to_the_identity():
         assert np.all(points_inside(affine_points(mats[0], kps[:, :2]), shape))
         first = similarity_trajectory(np.random.default_rng([seed, 1]), 9, c, s, wide)[0]
         redrawn += not np.array_equal(mats, first)
-        np.testing.assert_array_equal(mats, evaluation_trajectory((seed, 1), 9, c, s, kps, shape,
-                                                                  wide))
+        np.testing.assert_array_equal(
+            mats, evaluation_trajectory((seed, 1), 9, c, s, kps, shape, wide)
+        )
     assert redrawn > 0
     # growing >= 1.5x about the centre always pushes points near the corners out: frame 0 is
     # the identity and the path moves on from it
@@ -240,8 +302,7 @@ def test_label_view_sequences_start_from_the_labelled_image():
             continue
         img = read_image(lf.source)
         kps = np.stack([inst.keypoints for inst in lf.instances])
-        frames, skp, sbx = synthetic_sequence(img, kps, [None], Path(lf.source).name, 15,
-                                              BoxRule())
+        frames, skp, sbx = synthetic_sequence(img, kps, [None], Path(lf.source).name, 15, BoxRule())
         assert len(frames) == 15 and frames[0] is img
         np.testing.assert_array_equal(skp[0], kps)
         assert np.all(np.isfinite(sbx[0]))

@@ -11,9 +11,11 @@ import pytest
 from .support import ROOT
 
 
-@pytest.mark.parametrize("args", [["check", "."], ["format", "--check", "."]],
-                         ids=["check", "format"])
+@pytest.mark.parametrize(
+    "args", [["check", "."], ["format", "--check", "."]], ids=["check", "format"]
+)
 def test_ruff(args):
-    r = subprocess.run([sys.executable, "-m", "ruff", *args], cwd=ROOT, capture_output=True,
-                       text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "ruff", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]

@@ -36,7 +36,9 @@ def test_auto_init_boxes_both_flies(tmp_path):
     truth = [tr.init(source[0], np.stack([s.box for s in load_boxes_file(BOXES)]))]
     truth += [tr.step(f) for f in source[1 : which[first] + 1]]
     flies = np.stack([t.box_xyxy for t in truth[which[first]].targets])
-    got = [[float(r[k]) for k in ("x1", "y1", "x2", "y2")] for r in rows if int(r["frame"]) == first]
+    got = [
+        [float(r[k]) for k in ("x1", "y1", "x2", "y2")] for r in rows if int(r["frame"]) == first
+    ]
     iou = np.array([[box_iou(np.array(g), f) for f in flies] for g in got])
     assert iou.max(axis=1).min() > 0.3, iou  # each target on a fly
     assert iou.argmax(axis=1).tolist() in ([0, 1], [1, 0]), iou  # not both on one

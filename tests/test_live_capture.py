@@ -27,8 +27,12 @@ def gated(cfg: CaptureConfig, n: int, source: str = "x.mp4"):
     """A capture of ``n`` gated fake frames (100 per fake second would not be exact: 64)."""
     clock, gate = FakeClock(), Gate()
     holder: list[Capture] = []
-    cap = Capture(source, cfg, clock=clock, opener=lambda s, t: FakeCam(
-        clock, n, gate=gate, stopped=lambda: holder[0]._stop.is_set()))
+    cap = Capture(
+        source,
+        cfg,
+        clock=clock,
+        opener=lambda s, t: FakeCam(clock, n, gate=gate, stopped=lambda: holder[0]._stop.is_set()),
+    )
     holder.append(cap)
     return cap, gate, clock
 
@@ -58,8 +62,9 @@ def test_source_kinds():
 
 def test_every_frame_in_order_with_stamps_when_the_consumer_keeps_up():
     clock = FakeClock()
-    cap = Capture("x.mp4", CaptureConfig(queue_size=64), clock=clock,
-                  opener=lambda s, t: FakeCam(clock, 20))
+    cap = Capture(
+        "x.mp4", CaptureConfig(queue_size=64), clock=clock, opener=lambda s, t: FakeCam(clock, 20)
+    )
     got = drain(LiveSource(cap))
     assert [i for i, _, _ in got] == list(range(20))
     assert all(f is not None and int(f[0, 0, 0]) == i for i, f, _ in got)
@@ -117,8 +122,9 @@ def test_a_lost_stream_is_reopened_and_the_gap_is_numbered_by_time():
 
 def test_a_file_ends_the_run_and_duration_stops_a_looping_one():
     clock = FakeClock()
-    cap = Capture("x.mp4", CaptureConfig(queue_size=64), clock=clock,
-                  opener=lambda s, t: FakeCam(clock, 5))
+    cap = Capture(
+        "x.mp4", CaptureConfig(queue_size=64), clock=clock, opener=lambda s, t: FakeCam(clock, 5)
+    )
     assert len(drain(LiveSource(cap))) == 5
     cfg = CaptureConfig(queue_size=64, loop=True, duration_s=0.5)
     cap = Capture("x.mp4", cfg, clock=clock, opener=lambda s, t: FakeCam(clock, 5, fps=32))
@@ -130,8 +136,12 @@ def test_a_file_ends_the_run_and_duration_stops_a_looping_one():
 
 def test_realtime_paces_a_file_at_its_frame_rate():
     clock = FakeClock()
-    cap = Capture("x.mp4", CaptureConfig(queue_size=64, realtime=True), clock=clock,
-                  opener=lambda s, t: FakeCam(clock, 21, period=0.0))  # a file reads at once
+    cap = Capture(
+        "x.mp4",
+        CaptureConfig(queue_size=64, realtime=True),
+        clock=clock,
+        opener=lambda s, t: FakeCam(clock, 21, period=0.0),
+    )  # a file reads at once
     got = drain(LiveSource(cap))
     monos = [st.mono for _, _, st in got]
     assert monos == pytest.approx([monos[0] + i / 64 for i in range(21)], abs=1e-9)
@@ -171,8 +181,9 @@ def test_drop_none_makes_the_reader_wait():
 def test_the_first_frame_waits_for_the_consumer():
     """However late the consumer starts, frame 0 (the tracker's init) is delivered first."""
     clock = FakeClock()
-    cap = Capture("x.mp4", CaptureConfig(queue_size=2), clock=clock,
-                  opener=lambda s, t: FakeCam(clock, 30))
+    cap = Capture(
+        "x.mp4", CaptureConfig(queue_size=2), clock=clock, opener=lambda s, t: FakeCam(clock, 30)
+    )
     cap.start()
     wait_done(cap)  # the reader is done before the consumer takes anything
     got = drain(LiveSource(cap))

@@ -125,8 +125,11 @@ def test_tracker_options_are_track_s_and_reach_the_tracker(tmp_path):
         assert built.segments.pcutoff == 0.2
     finally:
         _discard(built)
-    plain = build(options_from(parser.parse_args(["live", str(CLIP), "--boxes", str(BOXES),
-                                                  "--out", str(out)])))
+    plain = build(
+        options_from(
+            parser.parse_args(["live", str(CLIP), "--boxes", str(BOXES), "--out", str(out)])
+        )
+    )
     try:  # none given: the bundle's
         assert plain.tracker.config == TrackerConfig.from_spec(plain.bundle.spec)
     finally:

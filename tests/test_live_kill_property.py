@@ -136,7 +136,6 @@ def test_kill_anywhere_then_resume_keeps_every_flushed_row(tmp_path):
     assert sorted(record["segments"]) == [p.name for p in segments]
 
 
-
 def test_sighup_mid_run_is_an_orderly_stop(tmp_path):
     """SIGHUP (a closed terminal) ends the run as SIGTERM does: segment finished, exit 0."""
     boxes = tmp_path / "one_box.json"

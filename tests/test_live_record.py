@@ -52,7 +52,7 @@ class ClipMatcher:
 
     def __call__(self, img: np.ndarray, f: int) -> int:
         lo = max(0, f - 4)
-        near = self.clip[lo:f + 5][:, self.moving]
+        near = self.clip[lo : f + 5][:, self.moving]
         d = np.abs(near - img[self.moving].astype(np.int16)).mean(axis=(1, 2))
         return lo + int(np.argmin(d))
 
@@ -92,8 +92,9 @@ class Loop:
     tracked frame ``per_frame`` more frames arrive (a tracker that slow makes the capture
     drop frames), until ``n`` have come."""
 
-    def __init__(self, tmp_path, cap: Capture, gate: Gate, n: int, segment_s: float,
-                 per_frame: int) -> None:
+    def __init__(
+        self, tmp_path, cap: Capture, gate: Gate, n: int, segment_s: float, per_frame: int
+    ) -> None:
         self.source = LiveSource(cap)
         self.clock = FrameClock(self.source, clock=cap.clock)
         self.segments = SegmentedTracks(tmp_path, ("head",), ["a"], self.clock, segment_s)

@@ -23,9 +23,24 @@ from .support import read_frames
 
 
 def live(out, *extra, env=None):
-    cmd = [sys.executable, "-m", "steptrack.cli", "live", str(CLIP), "--realtime", "--loop",
-           "--out", str(out), "--quiet", "--drop", "none", "--record-video",
-           "--processor", "tests.live_processors:HashLog", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "steptrack.cli",
+        "live",
+        str(CLIP),
+        "--realtime",
+        "--loop",
+        "--out",
+        str(out),
+        "--quiet",
+        "--drop",
+        "none",
+        "--record-video",
+        "--processor",
+        "tests.live_processors:HashLog",
+        *extra,
+    ]
     return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
 
@@ -79,8 +94,10 @@ def test_kill_9_then_resume(tmp_path):
     r = live(out, "--resume", "--duration", "120s", env=env)
     try:  # 25 frames after the restart, then SIGTERM: the run finishes cleanly
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and r.poll() is None and (
-            len(hashes_file.read_text().splitlines()) < resumed_from + 25
+        while (
+            time.monotonic() < deadline
+            and r.poll() is None
+            and (len(hashes_file.read_text().splitlines()) < resumed_from + 25)
         ):
             time.sleep(0.1)
         r.send_signal(signal.SIGTERM)
@@ -104,7 +121,7 @@ def test_kill_9_then_resume(tmp_path):
     listed = json.loads((out / "live.json").read_text())["videos"]
     assert {"video": unfinished.name, "segment": kept.name, "unfinished": True,
             "recovered": True} in listed  # fmt: skip
-    for q in segs[len(before) + 1:]:  # the resumed run's segments have their videos
+    for q in segs[len(before) + 1 :]:  # the resumed run's segments have their videos
         assert mp4(q).exists()
     rows = read_rows(segs)
     frames = [int(x["frame"]) for x in rows]

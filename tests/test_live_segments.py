@@ -16,8 +16,11 @@ NAMES = ("head", "tail")
 
 
 def clock_at(mono: float, index: int, dropped: bool = False) -> SimpleNamespace:
-    return SimpleNamespace(stamp=Stamp(index, mono, 1.8e9 + mono, dropped=dropped),
-                           pose_ms=math.nan if dropped else 12.5, publish_ms=math.nan)
+    return SimpleNamespace(
+        stamp=Stamp(index, mono, 1.8e9 + mono, dropped=dropped),
+        pose_ms=math.nan if dropped else 12.5,
+        publish_ms=math.nan,
+    )
 
 
 def test_rows_are_on_disk_within_a_second_and_segments_rotate(tmp_path):

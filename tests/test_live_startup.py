@@ -101,8 +101,14 @@ def test_sighup_stops_a_run_after_the_frame_in_hand_as_sigterm_does():
     guard = signal.signal(signal.SIGHUP, lambda *a: pytest.fail("SIGHUP not handled"))
     try:
         clock = FakeClock()
-        src = LiveSource(Capture("x.mp4", CaptureConfig(queue_size=64, drop="none"),
-                                 clock=clock, opener=lambda s, t: FakeCam(clock, 10**6)))
+        src = LiveSource(
+            Capture(
+                "x.mp4",
+                CaptureConfig(queue_size=64, drop="none"),
+                clock=clock,
+                opener=lambda s, t: FakeCam(clock, 10**6),
+            )
+        )
         got = []
         for index, _ in src:
             got.append(index)

@@ -18,8 +18,9 @@ import pytest
 
 from .live_support import BOXES, CLIP, ROOT
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which(
-    "google-chrome")
+CHROMIUM = (
+    shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+)
 
 
 def free_port() -> int:
@@ -30,8 +31,15 @@ def free_port() -> int:
 
 def browser(*args: str) -> subprocess.CompletedProcess:
     assert CHROMIUM
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-           "--virtual-time-budget=4000", *args]
+    cmd = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--hide-scrollbars",
+        "--virtual-time-budget=4000",
+        *args,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=90)
 
 
@@ -40,8 +48,10 @@ def get(url: str) -> bytes:
         return r.read()
 
 
-@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"),  # CI installs it: fail there
-                    reason="no chromium (.ci/install-system-deps)")
+@pytest.mark.skipif(
+    CHROMIUM is None and not os.environ.get("CI"),  # CI installs it: fail there
+    reason="no chromium (.ci/install-system-deps)",
+)
 def test_status_page_in_headless_chromium(tmp_path):
     port = free_port()
     cmd = [sys.executable, "-m", "steptrack.cli", "live", str(CLIP), "--realtime", "--loop",
@@ -60,8 +70,16 @@ def test_status_page_in_headless_chromium(tmp_path):
             except OSError:
                 pass
             time.sleep(0.3)
-        for key in ("fps", "pose_p50_ms", "pose_p95_ms", "pose_p99_ms", "dropped",
-                    "disk_free_gb", "uptime_s", "segment"):
+        for key in (
+            "fps",
+            "pose_p50_ms",
+            "pose_p95_ms",
+            "pose_p99_ms",
+            "dropped",
+            "disk_free_gb",
+            "uptime_s",
+            "segment",
+        ):
             assert key in status, key
         assert [t["id"] for t in status["targets"]] == ["fly0", "fly1"]
         assert status["segment"].endswith(".tracks.csv")

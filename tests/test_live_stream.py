@@ -54,11 +54,15 @@ def serve(port: int, start: int = 0) -> subprocess.Popen:
 
 def has_rtsp_server() -> bool:
     """Debian's python3 with gst-rtsp-server's bindings (see tests/rtsp_server.py)."""
-    code = ("import gi; gi.require_version('GstRtspServer', '1.0'); "
-            "from gi.repository import GstRtspServer")
+    code = (
+        "import gi; gi.require_version('GstRtspServer', '1.0'); "
+        "from gi.repository import GstRtspServer"
+    )
     try:
-        return subprocess.run([SYSTEM_PYTHON, "-c", code], capture_output=True,
-                              timeout=30).returncode == 0
+        return (
+            subprocess.run([SYSTEM_PYTHON, "-c", code], capture_output=True, timeout=30).returncode
+            == 0
+        )
     except (OSError, subprocess.TimeoutExpired):
         return False
 
@@ -94,9 +98,14 @@ SYSTEM_PYTHON = "/usr/bin/python3"
 HERE = Path(__file__).parent
 PROTOCOLS = [
     pytest.param("tcp", id="mpegts-over-tcp"),
-    pytest.param("rtsp", id="rtsp", marks=pytest.mark.skipif(
-        not has_rtsp_server() and not os.environ.get("CI"),  # CI installs it: fail there
-        reason="no gst-rtsp-server (.ci/install-system-deps)")),
+    pytest.param(
+        "rtsp",
+        id="rtsp",
+        marks=pytest.mark.skipif(
+            not has_rtsp_server() and not os.environ.get("CI"),  # CI installs it: fail there
+            reason="no gst-rtsp-server (.ci/install-system-deps)",
+        ),
+    ),
 ]
 
 
@@ -119,8 +128,9 @@ def test_a_stream_with_a_server_restart(tmp_path, protocol):
 
     def wait_for(done, timeout: float = 90.0) -> None:
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not (Hasher.instances and done(
-                [n for n, _ in Hasher.instances[0].calls])):
+        while time.monotonic() < deadline and not (
+            Hasher.instances and done([n for n, _ in Hasher.instances[0].calls])
+        ):
             time.sleep(0.05)
 
     def after_gap(frames: list[int]) -> int:

@@ -130,11 +130,13 @@ def test_step_loss_returns_all_parts_and_weighted_sum():
     assert set(parts) == {"bgm", "giou", "kgm", "kom", "gmsp", "loss"}
     for v in parts.values():
         assert v.ndim == 0 and torch.isfinite(v) and float(v) > 0
-    expected = (parts["bgm"] + 2 * parts["giou"] + 3 * parts["kgm"] + 4 * parts["kom"]
-                + 5 * parts["gmsp"])
+    expected = (
+        parts["bgm"] + 2 * parts["giou"] + 3 * parts["kgm"] + 4 * parts["kom"] + 5 * parts["gmsp"]
+    )
     assert float(parts["loss"]) == pytest.approx(float(expected), rel=1e-6)
     assert float(parts["bgm"]) == pytest.approx(
-        float(target_classification_loss(out["bgm"], batch["test_bgm"], w.cls_threshold)))
+        float(target_classification_loss(out["bgm"], batch["test_bgm"], w.cls_threshold))
+    )
     # invisible keypoints' maps are zeroed before the kgm loss: changing them changes nothing
     batch2 = dict(batch)
     batch2["test_kgm"] = batch["test_kgm"].clone()

@@ -189,8 +189,7 @@ def test_graph_shapes_against_the_manifest(change, words, flies_sessions):
         spec = dataclasses.replace(spec, keypoints=spec.keypoints[: change["keypoints"]],
                                    oks_sigmas=(), skeleton=())  # fmt: skip
     elif "crop_size" in change:
-        spec = dataclasses.replace(spec, geometry=dataclasses.replace(spec.geometry,
-                                                                      crop_size=256))
+        spec = dataclasses.replace(spec, geometry=dataclasses.replace(spec.geometry, crop_size=256))
     else:
         spec = dataclasses.replace(spec, **change)
     with pytest.raises(BundleError) as e:
@@ -204,8 +203,14 @@ def test_frame_cache_inputs_must_come_from_the_memory_graph():
     spec = load("flies").spec
     c = spec.geometry.crop_size
     h, f = c // spec.geometry.stride, c // spec.geometry.kp_stride  # box and keypoint grids
-    mem = _Graph([("mem_feat", ["n", 2, 128, h, h]), ("mem_bom", ["n", 2, 4, h, h]),
-                  ("mem_bgm", ["n", 2, h, h])], [("weights", ["n", 16, 128])])
+    mem = _Graph(
+        [
+            ("mem_feat", ["n", 2, 128, h, h]),
+            ("mem_bom", ["n", 2, 4, h, h]),
+            ("mem_bgm", ["n", 2, h, h]),
+        ],
+        [("weights", ["n", 16, 128])],
+    )
     frame = _Graph([("crop", ["n", c, c, 3]), ("weights", ["n", 7, 128])],
                    [("feat", ["n", 128, h, h]), ("bgm", ["n", h, h]),
                     ("ltrb", ["n", 4, h, h]), ("kgm", ["n", 13, f, f]),

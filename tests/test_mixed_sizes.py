@@ -38,8 +38,9 @@ def test_size_ratio_and_points_by_hand():
     # Pixel centres: (x + 0.5) * 1.25 - 0.5; the image's edges -0.5 and 639.5 map to its edges.
     np.testing.assert_allclose(rescale_points([[0.0, 0.0], [-0.5, 479.5], [99.5, 49.5]], r),
                                [[0.125, 0.125], [-0.5, 599.5], [124.5, 62.0]])  # fmt: skip
-    np.testing.assert_allclose(rescale_box([-0.5, 9.5, 39.5, 19.5], size_ratio((4, 2), (2, 4))),
-                               [-0.5, 19.5, 19.5, 39.5])  # per axis: x halves, y doubles
+    np.testing.assert_allclose(
+        rescale_box([-0.5, 9.5, 39.5, 19.5], size_ratio((4, 2), (2, 4))), [-0.5, 19.5, 19.5, 39.5]
+    )  # per axis: x halves, y doubles
     with pytest.raises(ValueError, match="positive"):
         size_ratio((640, 0), (800, 600))
 

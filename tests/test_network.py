@@ -18,9 +18,19 @@ from steptrack.export.network import NetConfig, StepNet
 
 K = 3
 CFG = NetConfig(
-    num_keypoints=K, crop_size=64, stride=16, d_model=32, num_heads=4, num_layers=2,
-    num_decoder_layers=1, ffn_dim=64, tower_width=16, omra_map_width=8, gmsp_width=16,
-    gmsp_upsample=2, num_memory=2,
+    num_keypoints=K,
+    crop_size=64,
+    stride=16,
+    d_model=32,
+    num_heads=4,
+    num_layers=2,
+    num_decoder_layers=1,
+    ffn_dim=64,
+    tower_width=16,
+    omra_map_width=8,
+    gmsp_width=16,
+    gmsp_upsample=2,
+    num_memory=2,
 )
 HEAD_KEYS = ("bgm", "kgm", "ltrb", "kom")
 SIGMA = 0.9
@@ -43,8 +53,7 @@ def _net(cfg: NetConfig = CFG, seed: int = 0) -> StepNet:
 def _energize(net: StepNet) -> StepNet:
     """Variance-preserving head weights, so every output varies at O(0.1..1) and a 1e-5
     parity check means something (the default init leaves e.g. the offsets near 1e-5)."""
-    heads = (net.gmsp, net.box_loc, net.kp_loc, net.box_reg, net.omra_t1, net.omra_t2,
-             net.omra_out)
+    heads = (net.gmsp, net.box_loc, net.kp_loc, net.box_reg, net.omra_t1, net.omra_t2, net.omra_out)
     with torch.no_grad():
         for mod in heads:
             for m in mod.modules():
@@ -61,13 +70,15 @@ def _maps(rng, cfg: NetConfig):
     box = np.concatenate([c - wh / 2, c + wh / 2])
     kps = c + (rng.uniform(-0.5, 0.5, (cfg.num_keypoints, 2)) * wh)
     return {
-        "box": box, "kps": kps,
+        "box": box,
+        "kps": kps,
         "bom": box_ltrb_map(box, h, st, s),
         "bgm": gaussian_map(c[None], h, st, SIGMA),
         "kgm": keypoint_gaussian_maps(kps, cfg.kp_size, cfg.kp_stride, SIGMA),  # keypoint grid
         "kom": keypoint_offset_map(kps, cfg.kp_size, cfg.kp_stride, s),
-        "kgmsp": keypoint_gaussian_maps(kps, h * cfg.gmsp_upsample, st // cfg.gmsp_upsample,
-                                        SIGMA * cfg.gmsp_upsample),
+        "kgmsp": keypoint_gaussian_maps(
+            kps, h * cfg.gmsp_upsample, st // cfg.gmsp_upsample, SIGMA * cfg.gmsp_upsample
+        ),
     }
 
 
@@ -181,8 +192,11 @@ def _grad_check(net: StepNet, batch) -> dict[str, float]:
         if k != "loss":
             assert float(v.detach()) > 0, k  # non-degenerate targets
     parts["loss"].backward()
-    return {n: (0.0 if p.grad is None else float(p.grad.abs().max()))
-            for n, p in net.named_parameters() if p.requires_grad}
+    return {
+        n: (0.0 if p.grad is None else float(p.grad.abs().max()))
+        for n, p in net.named_parameters()
+        if p.requires_grad
+    }
 
 
 @pytest.mark.parametrize("encoder", ["masked", "joint"])

@@ -18,9 +18,21 @@ from steptrack.export.network import NetConfig, StepNet  # noqa: E402
 
 from .test_network import _batch, _energize  # noqa: E402
 
-CFG = NetConfig(num_keypoints=3, crop_size=64, stride=16, kp_stride=8, d_model=32,
-                num_heads=4, num_layers=2, ffn_dim=64, tower_width=16, omra_map_width=8,
-                gmsp_width=16, gmsp_upsample=2, kp_trunk="own")
+CFG = NetConfig(
+    num_keypoints=3,
+    crop_size=64,
+    stride=16,
+    kp_stride=8,
+    d_model=32,
+    num_heads=4,
+    num_layers=2,
+    ffn_dim=64,
+    tower_width=16,
+    omra_map_width=8,
+    gmsp_width=16,
+    gmsp_upsample=2,
+    kp_trunk="own",
+)
 BOX_KEYS = ("bgm", "ltrb")
 #: the modules only the keypoint outputs depend on (written out here, not imported)
 TRAINED = ("fine_blocks", "lateral", "w_kp", "w_kloc", "kp_loc", "omra_t1", "omra_t2", "omra_out")
@@ -50,21 +62,24 @@ def test_own_blocks_start_as_the_trunks_and_keep_the_cache_contract():
     torch.set_num_threads(1)
     net = _net()
     shared = StepNet(dataclasses.replace(CFG, kp_trunk="shared"), pretrained=False)
-    shared.load_state_dict({k: v for k, v in net.state_dict().items()
-                            if not k.startswith("fine_blocks.")})
+    shared.load_state_dict(
+        {k: v for k, v in net.state_dict().items() if not k.startswith("fine_blocks.")}
+    )
     batch = _batch(CFG, 2, seed=3)
     shared.eval()
     net.eval()
     with torch.no_grad():
-        for a, b in zip(net.features_multi(batch["test_crop"]),
-                        shared.features_multi(batch["test_crop"])):
+        for a, b in zip(
+            net.features_multi(batch["test_crop"]), shared.features_multi(batch["test_crop"])
+        ):
             torch.testing.assert_close(a, b, atol=0, rtol=0)
         test_x, test_fine = net.features_multi(batch["test_crop"])
         cache, cached = _outputs(net, batch)
         b, m = batch["mem_crops"].shape[:2]
         mem_feat = net.features(batch["mem_crops"].flatten(0, 1)).reshape(b, m, -1, 4, 4)
-        full = net.forward_full_masked(mem_feat, batch["mem_bom"], batch["mem_bgm"], test_x,
-                                       test_fine)
+        full = net.forward_full_masked(
+            mem_feat, batch["mem_bom"], batch["mem_bgm"], test_x, test_fine
+        )
         train = net(batch["mem_crops"], batch["mem_bom"], batch["mem_bgm"], batch["test_crop"])
     for key in BOX_KEYS + KP_KEYS:
         torch.testing.assert_close(cached[key], full[key], atol=1e-5, rtol=1e-5, msg=key)
@@ -104,8 +119,7 @@ def test_training_the_keypoints_only_leaves_the_box_and_memory_path_bit_identica
     assert changed and all(k.split(".")[0] in TRAINED for k in changed)
     if trunk == "own":  # the own blocks train too (copied from a frozen trunk, flags and all)
         assert any(k.startswith("fine_blocks.") and k.endswith("_conv.weight") for k in changed)
-        assert not any(".bn" in k or "running" in k for k in changed
-                       if k.startswith("fine_blocks"))
+        assert not any(".bn" in k or "running" in k for k in changed if k.startswith("fine_blocks"))
     else:  # the shared trunk stays frozen; the lateral path reading it trains
         assert not any(k.startswith("backbone.") for k in changed)
         assert any(k.startswith("lateral.") for k in changed)
@@ -114,8 +128,9 @@ def test_training_the_keypoints_only_leaves_the_box_and_memory_path_bit_identica
     for key in ("mem_k", "mem_v"):
         torch.testing.assert_close(cache1[key], cache0[key], atol=1e-6, rtol=1e-6, msg=key)
     # predicted weights: w_loc, w_br (box path) unchanged; w_kp, w_kloc are keypoint-only
-    torch.testing.assert_close(cache1["weights"][:, :2], cache0["weights"][:, :2],
-                               atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(
+        cache1["weights"][:, :2], cache0["weights"][:, :2], atol=1e-6, rtol=1e-6
+    )
     assert not torch.equal(cache1["weights"][:, 2:], cache0["weights"][:, 2:])
     for key in BOX_KEYS:
         torch.testing.assert_close(out1[key], out0[key], atol=1e-6, rtol=1e-6, msg=key)
@@ -139,11 +154,14 @@ def test_init_from_a_shared_branch_checkpoint_copies_its_stride8_blocks(tmp_path
         torch.testing.assert_close(net.backbone.blocks[3].state_dict()[k], v, atol=0, rtol=0)
 
 
-@pytest.mark.parametrize("model, optim, message", [
-    ({"kp_trunk": "both"}, {}, "kp_trunk must be"),
-    ({"kp_trunk": "own"}, {}, "needs kp_stride"),
-    ({"kp_tower_width": -1}, {}, "kp_tower_width >= 0"),
-])
+@pytest.mark.parametrize(
+    "model, optim, message",
+    [
+        ({"kp_trunk": "both"}, {}, "kp_trunk must be"),
+        ({"kp_trunk": "own"}, {}, "needs kp_stride"),
+        ({"kp_tower_width": -1}, {}, "kp_tower_width >= 0"),
+    ],
+)
 def test_bad_branch_settings_are_refused(model, optim, message):
     with pytest.raises(ConfigError, match=None) as err:
         config_from_dict({"model": model, "optim": optim})
@@ -151,8 +169,13 @@ def test_bad_branch_settings_are_refused(model, optim, message):
 
 
 def test_own_branch_config_loads():
-    cfg = config_from_dict({"geometry": {"kp_stride": 8}, "model": {"kp_trunk": "own"},
-                            "optim": {"train_keypoints_only": True}})
+    cfg = config_from_dict(
+        {
+            "geometry": {"kp_stride": 8},
+            "model": {"kp_trunk": "own"},
+            "optim": {"train_keypoints_only": True},
+        }
+    )
     assert cfg.model.kp_trunk == "own" and cfg.optim.train_keypoints_only
     assert np.isclose(cfg.optim.lr, 2e-4)
 
@@ -170,8 +193,7 @@ def test_own_branch_exports_to_onnx_and_matches_pytorch(tmp_path):
     batch = _batch(CFG, 2, seed=6)
     cache, ref = _outputs(net, batch)
     sess = ort.InferenceSession(str(tmp_path / "frame.onnx"), providers=["CPUExecutionProvider"])
-    feeds = {"crop": batch["test_crop"].float().numpy(),
-             **{k: v.numpy() for k, v in cache.items()}}
+    feeds = {"crop": batch["test_crop"].float().numpy(), **{k: v.numpy() for k, v in cache.items()}}
     got = dict(zip(FRAME_OUTPUTS, sess.run(FRAME_OUTPUTS, feeds)))
     for key in BOX_KEYS + KP_KEYS:
         r = ref[key].numpy()  # random weights make maps of O(100): compare to their scale

@@ -37,8 +37,9 @@ def script():
 @pytest.fixture(scope="module")
 def reference(script):
     arrays, meta = script.load_reference()
-    assert meta["checkpoint_sha256_16"] == script.sha256_16(script.CHECKPOINT), \
+    assert meta["checkpoint_sha256_16"] == script.sha256_16(script.CHECKPOINT), (
         "the stored outputs come from another checkpoint: rerun make_reference_outputs.py"
+    )
     return arrays, meta
 
 
@@ -85,8 +86,9 @@ def test_reference_script_still_matches_pytorch(script, reference, sequence):
         else:
             np.testing.assert_allclose(now[key], want, rtol=0, atol=0.01, err_msg=key)
     np.testing.assert_allclose(now["box_scores"], ref["box_scores"][:FAST_FRAMES], atol=1e-4)
-    np.testing.assert_allclose(now["keypoints"][..., 2], ref["keypoints"][:FAST_FRAMES, ..., 2],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        now["keypoints"][..., 2], ref["keypoints"][:FAST_FRAMES, ..., 2], atol=1e-4
+    )
 
 
 def test_cached_equals_full_recompute(script, sequence, ort_results):

@@ -60,9 +60,27 @@ def test_track_static_camera_on_the_demo_clip(tmp_path):
     boxes = ROOT / "runtime" / "data" / "demo_flies_boxes.json"
     out = tmp_path / "t.csv"
     r = subprocess.run(
-        [sys.executable, "-m", "steptrack.cli", "track", str(video), "--boxes", str(boxes),
-         "--static-camera", "--max-frames", "8", "--threads", "2", "--out", str(out)],
-        capture_output=True, text=True, cwd=tmp_path, timeout=300)
+        [
+            sys.executable,
+            "-m",
+            "steptrack.cli",
+            "track",
+            str(video),
+            "--boxes",
+            str(boxes),
+            "--static-camera",
+            "--max-frames",
+            "8",
+            "--threads",
+            "2",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "static camera" in r.stderr and "re-acquired 0 time(s)" in r.stderr
     head = out.read_text().splitlines()[0].split(",")

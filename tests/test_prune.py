@@ -20,9 +20,20 @@ from steptrack.export.network import NetConfig, StepNet  # noqa: E402
 from .test_network import _batch, _energize  # noqa: E402
 from .test_own_fine_branch import _outputs  # noqa: E402
 
-WIDE = NetConfig(num_keypoints=3, crop_size=64, stride=16, kp_stride=8, d_model=32,
-                 num_heads=4, num_layers=1, ffn_dim=64, tower_width=16, omra_map_width=8,
-                 gmsp_width=16, gmsp_upsample=2)
+WIDE = NetConfig(
+    num_keypoints=3,
+    crop_size=64,
+    stride=16,
+    kp_stride=8,
+    d_model=32,
+    num_heads=4,
+    num_layers=1,
+    ffn_dim=64,
+    tower_width=16,
+    omra_map_width=8,
+    gmsp_width=16,
+    gmsp_upsample=2,
+)
 NARROW = dataclasses.replace(WIDE, kp_tower_width=10)
 TOWERS = ("kp_loc", "omra_t1", "omra_out")
 

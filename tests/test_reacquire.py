@@ -42,8 +42,7 @@ BOXES = np.array([[40.0, 40.0, 20.0, 20.0], [200.0, 150.0, 20.0, 20.0]])  # xywh
 
 def _lost(center=(50.0, 50.0), size=(20.0, 20.0), search=None) -> TargetState:
     c, s = np.array(center), np.array(size)
-    return TargetState("a", c, s, c.copy(), s.copy(), (), lost=True,
-                       search=search or Search())
+    return TargetState("a", c, s, c.copy(), s.copy(), (), lost=True, search=search or Search())
 
 
 def _center(crop: Crop) -> np.ndarray:
@@ -63,18 +62,20 @@ def test_sweep_covers_the_frame_nearest_first_at_the_last_confident_scale():
     assert np.all(np.diff(d) >= 0)  # widening: nearest first
     np.testing.assert_array_equal(c[0], [60, 60])  # the four at 14.1 px: grid order
     # the default spacing (0.6 crop sides: 24 px) gives a finer grid; a small frame one tile
-    assert len(sweep_centers(np.zeros(2), np.array([20.0, 20.0]), WH, GEOMETRY,
-                             TrackerConfig())) == 14 * 10
+    assert (
+        len(sweep_centers(np.zeros(2), np.array([20.0, 20.0]), WH, GEOMETRY, TrackerConfig()))
+        == 14 * 10
+    )
     np.testing.assert_array_equal(
-        sweep_centers(np.zeros(2), np.array([20.0, 20.0]), (30, 30), GEOMETRY, CFG), [[15, 15]])
+        sweep_centers(np.zeros(2), np.array([20.0, 20.0]), (30, 30), GEOMETRY, CFG), [[15, 15]]
+    )
     assert sweep_frames(np.array([20.0, 20.0]), WH, GEOMETRY, CFG) == 6  # 48 tiles / 8
     assert sweep_frames(np.array([20.0, 20.0]), WH, GEOMETRY, CFG, lost_targets=2) == 12
 
 
 def test_plan_search_spreads_the_budget_and_wraps_the_sweep():
     a = _lost()
-    b = dataclasses.replace(_lost((250.0, 180.0)), target_id="b",
-                            search=Search(cursor=46))
+    b = dataclasses.replace(_lost((250.0, 180.0)), target_id="b", search=Search(cursor=46))
     plan = plan_search([a, b], [0, 1], WH, GEOMETRY, CFG)
     assert len(plan.crops) == 8 and plan.owners == (0, 0, 0, 0, 1, 1, 1, 1)
     tiles_a = sweep_centers(a.last_good_center, a.last_good_size, WH, GEOMETRY, CFG)
@@ -94,9 +95,13 @@ def test_plan_search_checks_others_candidates_then_free_blobs_first():
     cand = Candidate(np.array([150.0, 100.0, 170.0, 120.0]), 0.9, 1)
     a = _lost()
     b = dataclasses.replace(_lost((250.0, 180.0)), search=Search(candidate=cand))
-    blobs = np.array([[90.0, 90.0, 110.0, 110.0],  # free, 57 px from a
-                      [280.0, 20.0, 300.0, 40.0],  # free, far
-                      [10.0, 200.0, 30.0, 220.0]])  # held by another target
+    blobs = np.array(
+        [
+            [90.0, 90.0, 110.0, 110.0],  # free, 57 px from a
+            [280.0, 20.0, 300.0, 40.0],  # free, far
+            [10.0, 200.0, 30.0, 220.0],
+        ]
+    )  # held by another target
     held = np.array([[0.0, 190.0, 40.0, 230.0]])
     plan = plan_search([a, b], [0, 1], WH, GEOMETRY, CFG, blobs, held)
     assert plan.owners == (0, 1, 0, 0, 0, 1, 1, 1)  # 2 checks, then 3 crops each
@@ -161,8 +166,9 @@ def test_settle_assigns_an_animal_by_the_targets_own_scores():
 
 
 def test_contact_claims_split_touching_holders_and_deny_held_boxes_to_the_lost():
-    boxes = np.array([[0.0, 0, 20, 20], [10.0, 0, 30, 20], [100.0, 100, 120, 120],
-                      [1.0, 0, 21, 20]])
+    boxes = np.array(
+        [[0.0, 0, 20, 20], [10.0, 0, 30, 20], [100.0, 100, 120, 120], [1.0, 0, 21, 20]]
+    )
     cl = contact_claims(boxes[:3], [True, True, True], [False, False, False], CFG)
     assert [len(c) for c in cl] == [1, 1, 0]  # only the touching pair (IoU 1/3)
     np.testing.assert_allclose(cl[0][0].center, [20, 10])
@@ -174,8 +180,9 @@ def test_contact_claims_split_touching_holders_and_deny_held_boxes_to_the_lost()
     assert cl[0] == [] and cl[2] == []
     cl = contact_claims(boxes[[0, 3]], [True, True], [False, False], CFG)
     assert cl == [[], []]  # IoU 0.9: a collapse, settled by resolve_collisions instead
-    assert contact_claims(boxes[:2], [True, True], [False, False],
-                          dataclasses.replace(CFG, claims=False)) == [[], []]
+    assert contact_claims(
+        boxes[:2], [True, True], [False, False], dataclasses.replace(CFG, claims=False)
+    ) == [[], []]
 
 
 def test_resolve_claims_moves_a_keypoint_off_the_neighbour():
@@ -240,8 +247,9 @@ def test_a_lost_target_is_reacquired_after_two_confident_frames():
     r.show(*looks)
     res = tr.step(FRAME)
     assert _batch(r) == 2 + 8  # target 1's row repeated for its 8 sweep crops
-    np.testing.assert_array_equal(r.frame_caches[-1]["weights"][2:], np.repeat(
-        tr.cache["weights"][1:2], 8, axis=0))
+    np.testing.assert_array_equal(
+        r.frame_caches[-1]["weights"][2:], np.repeat(tr.cache["weights"][1:2], 8, axis=0)
+    )
     assert res[1].lost and not res[1].reacquired and not res[1].memory_updated
     np.testing.assert_allclose(xyxy_center_size(res[1].box_xyxy)[0], [210, 160], atol=0.5)
     cand = tr.states[1].search.candidate
@@ -297,16 +305,14 @@ def test_the_other_targets_animal_is_never_taken():
     st0 = tr.states[0]
     tiles = sweep_centers(st.last_good_center, st.last_good_size, WH, GEOMETRY, tr.config)
     near0 = np.linalg.norm(tiles - st0.center, axis=1).argmin()
-    tr.states[1] = dataclasses.replace(st, search=dataclasses.replace(st.search,
-                                                                      cursor=int(near0)))
+    tr.states[1] = dataclasses.replace(st, search=dataclasses.replace(st.search, cursor=int(near0)))
     np.testing.assert_array_equal(tiles[near0], [60, 60])
     r.show(CONFIDENT, LOST, Look(cell=(1, 1)), *[LOST] * 7)
     res = tr.step(FRAME)
     assert res[1].lost and tr.states[1].search.candidate is None
     assert res[1].box_score < 0.25
     # the same look on an animal nobody holds is a candidate
-    tr.states[1] = dataclasses.replace(st, search=dataclasses.replace(st.search,
-                                                                      cursor=int(near0)))
+    tr.states[1] = dataclasses.replace(st, search=dataclasses.replace(st.search, cursor=int(near0)))
     r.show(CONFIDENT, LOST, Look(cell=(3, 3)), *[LOST] * 7)
     res = tr.step(FRAME)
     assert tr.states[1].search.candidate is not None
@@ -375,5 +381,6 @@ def test_a_target_found_again_beside_its_neighbour_claims_at_once():
     r.show(CONFIDENT, LOST)
     tr.step(FRAME)
     r.show(Look(cell=(2, 2), kp_cell=(4, 2), second=(1, 2, 0.5)), UNSURE_BOX, *[LOST] * 8)
-    np.testing.assert_allclose(tr.step(FRAME)[0].keypoints[:, :2], np.tile([66, 50], (4, 1)),
-                               atol=0.1)
+    np.testing.assert_allclose(
+        tr.step(FRAME)[0].keypoints[:, :2], np.tile([66, 50], (4, 1)), atol=0.1
+    )

@@ -20,8 +20,9 @@ def test_every_python_example_runs_as_written(tmp_path):
     for i, code in enumerate(BLOCKS):
         work = tmp_path / f"example{i}"
         work.mkdir()
-        r = subprocess.run([sys.executable, "-c", code], cwd=work, capture_output=True,
-                           text=True, timeout=300)
+        r = subprocess.run(
+            [sys.executable, "-c", code], cwd=work, capture_output=True, text=True, timeout=300
+        )
         assert r.returncode == 0, (i, r.stderr[-2000:])
         assert r.stdout.strip(), (i, "an example prints what it did")
     assert (tmp_path / "example0" / "demo.tracks.csv").is_file()

@@ -35,8 +35,13 @@ def fresh_clone(shared_data, tmp_path_factory) -> Path:
     paths resolve inside the clone), with the shared data beside it as ``../shared``."""
     top = tmp_path_factory.mktemp("clone")
     clone = top / "steptrack"
-    listed = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True,
-                            check=True, timeout=60).stdout.decode().split("\0")
+    listed = (
+        subprocess.run(
+            ["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True, check=True, timeout=60
+        )
+        .stdout.decode()
+        .split("\0")
+    )
     for name in filter(None, listed):
         src, dst = ROOT / name, clone / name
         if not src.is_file():  # deleted in the working tree
@@ -65,8 +70,19 @@ def test_recipe_trains_from_a_fresh_clone(fresh_clone, tmp_path, name):
     run = tmp_path / "run"
     threads = torch.get_num_threads()
     try:
-        rc = main(["train", str(config), "--out", str(run), "--max-steps", "5",
-                   "--config", str(over), "--quiet"])
+        rc = main(
+            [
+                "train",
+                str(config),
+                "--out",
+                str(run),
+                "--max-steps",
+                "5",
+                "--config",
+                str(over),
+                "--quiet",
+            ]
+        )
     finally:
         torch.set_num_threads(threads)
     assert rc == 0
@@ -108,7 +124,10 @@ init_from = "weights.pt"
 def test_stages_merge_over_the_shared_tables(tmp_path):
     from steptrack.export.config import load_config, load_stages
 
-    p = _write(tmp_path, BASE + """
+    p = _write(
+        tmp_path,
+        BASE
+        + """
 [[stage]]
 name = "one"
 [stage.optim]
@@ -118,7 +137,8 @@ max_steps = 7
 rotate_deg = 90.0
 [stage.optim]
 lr = 5e-4
-""")
+""",
+    )
     one, two = load_stages(p, {"optim": {"batch_size": 3}})
     assert (one.name, two.name) == ("one", "stage2")
     assert (one.config.optim.max_steps, one.config.optim.lr) == (7, 1e-3)
@@ -136,13 +156,16 @@ lr = 5e-4
     assert only.name == "r" and only.config == load_config(plain)
 
 
-@pytest.mark.parametrize("stages, match", [
-    ('[[stage]]\n[[stage]]\n[stage.optim]\ninit_from = "x.pt"\n', "previous stage"),
-    ('[[stage]]\nname = "a"\n[[stage]]\nname = "a"\n', "share a name"),
-    ('[[stage]]\nname = "a b"\n', "must be a word"),
-    ('[[stage]]\n[stage.optim]\nlrr = 1.0\n', "lrr"),
-    ("stage = 3\n", "one or more"),
-])
+@pytest.mark.parametrize(
+    "stages, match",
+    [
+        ('[[stage]]\n[[stage]]\n[stage.optim]\ninit_from = "x.pt"\n', "previous stage"),
+        ('[[stage]]\nname = "a"\n[[stage]]\nname = "a"\n', "share a name"),
+        ('[[stage]]\nname = "a b"\n', "must be a word"),
+        ("[[stage]]\n[stage.optim]\nlrr = 1.0\n", "lrr"),
+        ("stage = 3\n", "one or more"),
+    ],
+)
 def test_bad_stages_are_config_errors(tmp_path, stages, match):
     from steptrack.errors import ConfigError
     from steptrack.export.config import load_stages
@@ -156,8 +179,9 @@ def test_stages_chain_and_resume_skips_finished_ones(tmp_path, monkeypatch):
     from steptrack.export import train as train_mod
     from steptrack.export.config import load_stages
 
-    p = _write(tmp_path, BASE + '[[stage]]\nname = "a"\n[[stage]]\nname = "b"\n'
-                                '[[stage]]\nname = "c"\n')
+    p = _write(
+        tmp_path, BASE + '[[stage]]\nname = "a"\n[[stage]]\nname = "b"\n[[stage]]\nname = "c"\n'
+    )
     stages = load_stages(p)
     calls = []
 
@@ -172,8 +196,11 @@ def test_stages_chain_and_resume_skips_finished_ones(tmp_path, monkeypatch):
     train_mod.train_stages(stages, run, max_steps=5, command="steptrack train x")
     a, b = run / "stages" / "a", run / "stages" / "b"
     assert [c[0] for c in calls] == [a, b, run]
-    assert [c[1] for c in calls] == [str(tmp_path / "weights.pt"), str(a / "checkpoint.pt"),
-                                     str(b / "checkpoint.pt")]
+    assert [c[1] for c in calls] == [
+        str(tmp_path / "weights.pt"),
+        str(a / "checkpoint.pt"),
+        str(b / "checkpoint.pt"),
+    ]
     assert calls[1][3] == "stage 2 of 3 (b) of a [[stage]] recipe"
     assert all(c[4] == {"max_steps": 5, "command": "steptrack train x"} for c in calls)
     (b / "summary.json").unlink()  # b was interrupted

@@ -227,8 +227,9 @@ def test_d4_resume_refuses_a_changed_option(name, fake, clip, tmp_path, monkeypa
 
 
 @pytest.mark.parametrize("first", [False, True])
-def test_d4_resume_refuses_a_changed_static_camera(first, fake, clip, tmp_path, monkeypatch,
-                                                   capsys):
+def test_d4_resume_refuses_a_changed_static_camera(
+    first, fake, clip, tmp_path, monkeypatch, capsys
+):
     """--static-camera changes which boxes a lost target is looked for in, so it is part of
     the run record: turning it on or off for the resumed run is refused."""
     flag = ["--static-camera"]
@@ -256,7 +257,11 @@ def test_d4_resume_with_the_same_options_equals_an_uninterrupted_run(
     assert track(clip, *RESUME_BASE, "--resume", "--quiet") == 0
     assert (tmp_path / "r.csv").read_bytes() == (tmp_path / "full.csv").read_bytes()
     assert not part.exists() and files_in(tmp_path) == [
-        "full.csv", "full.csv.run.json", "r.csv", "r.csv.run.json"]
+        "full.csv",
+        "full.csv.run.json",
+        "r.csv",
+        "r.csv.run.json",
+    ]
 
 
 def test_d4_resume_without_a_run_record_is_refused(fake, clip, tmp_path, capsys):
@@ -358,8 +363,10 @@ def test_d7_image_of_another_size_rescales_the_tracker(fake, tmp_path, caplog):
     t = read_tracks(tmp_path / "i.csv")
     assert t.frames.tolist() == list(range(6)) and not t.decode_failed.any()
     assert [c for c in frame_numbers_seen(t)] == [0, 1, 2, -1, 4, 5]  # -1: too small to read
-    assert [c for c in fake[0].calls if c[0] == "rescale"] == [("rescale", (64, 48)),
-                                                               ("rescale", (128, 96))]
+    assert [c for c in fake[0].calls if c[0] == "rescale"] == [
+        ("rescale", (64, 48)),
+        ("rescale", (128, 96)),
+    ]
     assert "img3.png: 64x48 after 128x96: targets rescaled" in caplog.text
     assert "img4.png: 128x96 after 64x48: targets rescaled" in caplog.text
 

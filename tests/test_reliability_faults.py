@@ -178,5 +178,6 @@ def test_d6_a_full_disk_is_a_one_line_error_and_no_final_file(kind, clip, small_
     tracks = final_path if kind == "tracks_csv" else tmp_path / "t.csv"
     assert read_tracks(tracks).frames.tolist() == list(range(N))
     assert [p.name for p in final_path.parent.glob("t.csv.*")] == (  # only its run record
-        ["t.csv.run.json"] if kind == "tracks_csv" else [])
+        ["t.csv.run.json"] if kind == "tracks_csv" else []
+    )
     assert not list(tmp_path.glob("t.csv.partial*")) and not list(small_disk.glob(".*"))

@@ -59,8 +59,17 @@ def run_dir(tiny, tmp_path_factory) -> Path:
     """A finished tiny train run (2 steps); tests that change it copy it first."""
     pytest.importorskip("torch")
     run = tmp_path_factory.mktemp("run") / "run"
-    argv = ["train", str(OPENFIELD), "--out", str(run), "--config", str(tiny), "--max-steps",
-            "2", "--quiet"]
+    argv = [
+        "train",
+        str(OPENFIELD),
+        "--out",
+        str(run),
+        "--config",
+        str(tiny),
+        "--max-steps",
+        "2",
+        "--quiet",
+    ]
     assert cli.main(argv) == 0
     return run
 
@@ -68,8 +77,7 @@ def run_dir(tiny, tmp_path_factory) -> Path:
 # -- 1. export deletes the target folder ---------------------------------------------------
 
 
-def test_d1_export_never_deletes_a_folder_it_did_not_make(run_dir, tmp_path, capsys,
-                                                          monkeypatch):
+def test_d1_export_never_deletes_a_folder_it_did_not_make(run_dir, tmp_path, capsys, monkeypatch):
     user = tmp_path / "mine"
     user.mkdir()
     (user / "thesis.tex").write_text("years of work")
@@ -116,8 +124,23 @@ def test_d2_train_overwrite_starts_a_run_again(run_dir, tiny, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(run_dir, run)
     (run / "notes.md").write_text("mine")
-    assert cli.main(["train", str(OPENFIELD), "--out", str(run), "--config", str(tiny),
-                     "--max-steps", "1", "--overwrite", "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                str(OPENFIELD),
+                "--out",
+                str(run),
+                "--config",
+                str(tiny),
+                "--max-steps",
+                "1",
+                "--overwrite",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert json.loads((run / "summary.json").read_text())["steps"] == 1
     assert (run / "notes.md").read_text() == "mine"  # only the run's own files go
 
@@ -129,13 +152,27 @@ def test_d10_train_resume_refuses_other_labels_or_config(run_dir, tmp_path, caps
     run = tmp_path / "run"
     shutil.copytree(run_dir, run)
     before = {p.name: p.read_bytes() for p in run.iterdir()}
-    line = one_line(capsys, cli.main(["train", str(FLY_SLP), "--out", str(run), "--resume",
-                                      "--quiet"]))
+    line = one_line(
+        capsys, cli.main(["train", str(FLY_SLP), "--out", str(run), "--resume", "--quiet"])
+    )
     assert "not" in line and str(FLY_SLP) in line
     over = tmp_path / "lr.toml"
     over.write_text("[optim]\nlr = 0.5\nbatch_size = 2\n")
-    line = one_line(capsys, cli.main(["train", str(OPENFIELD), "--out", str(run), "--config",
-                                      str(over), "--resume", "--quiet"]))
+    line = one_line(
+        capsys,
+        cli.main(
+            [
+                "train",
+                str(OPENFIELD),
+                "--out",
+                str(run),
+                "--config",
+                str(over),
+                "--resume",
+                "--quiet",
+            ]
+        ),
+    )
     assert "optim.lr" in line and "0.5" in line
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before
 
@@ -148,13 +185,13 @@ def test_d14_garbage_checkpoints_and_existing_files_are_one_line(run_dir, tmp_pa
     garbage.write_bytes(b"\x80\x02not a pickle at all" * 10)
     f = tmp_path / "existing_file"
     f.write_text("mine")
-    for argv in (["export", str(garbage), str(tmp_path / "B")],
-                 ["export", str(run_dir), str(f)],
-                 ["train", str(OPENFIELD), "--out", str(tmp_path / "r"), "--init-from",
-                  "/etc/passwd"],
-                 ["train", str(OPENFIELD), "--out", str(tmp_path / "r"), "--init-from",
-                  str(garbage)],
-                 ["train", str(OPENFIELD), "--out", str(f)]):
+    for argv in (
+        ["export", str(garbage), str(tmp_path / "B")],
+        ["export", str(run_dir), str(f)],
+        ["train", str(OPENFIELD), "--out", str(tmp_path / "r"), "--init-from", "/etc/passwd"],
+        ["train", str(OPENFIELD), "--out", str(tmp_path / "r"), "--init-from", str(garbage)],
+        ["train", str(OPENFIELD), "--out", str(f)],
+    ):
         one_line(capsys, cli.main([*argv, "--quiet"]))
     assert f.read_text() == "mine" and not (tmp_path / "r").exists()
 
@@ -171,8 +208,9 @@ def test_d3_batch_never_writes_over_an_input_video(tmp_path, capsys):
     before = tree(vx)
     boxes = tmp_path / "b.json"
     boxes.write_text(json.dumps([{"id": "0", "box": [10, 20, 30, 24]}]))
-    rc = cli.main(["batch", str(vx), "--boxes", str(boxes), "--out", str(vx), "--video-out",
-                   "--quiet"])
+    rc = cli.main(
+        ["batch", str(vx), "--boxes", str(boxes), "--out", str(vx), "--video-out", "--quiet"]
+    )
     assert "would overwrite the input video" in one_line(capsys, rc)
     assert tree(vx) == before
 
@@ -189,10 +227,44 @@ def test_d4_files_named_like_dead_temps_are_never_swept(fake, clip, tmp_path):
     other = tmp_path / f".t.{pid}-12345678.tmp.txt"
     other.write_text("unrelated")
     kept = {p: p.read_bytes() for p in (video, boxes, other)}
-    assert cli.main(["track", str(video), "--model", "fake", "--box", BOX, "--max-frames", "5",
-                     "--video-out", "rec.mp4", "--out", "rec.csv", "--quiet"]) == 0
-    assert cli.main(["track", str(clip), "--model", "fake", "--boxes", str(boxes),
-                     "--max-frames", "5", "--out", "t.csv", "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "track",
+                str(video),
+                "--model",
+                "fake",
+                "--box",
+                BOX,
+                "--max-frames",
+                "5",
+                "--video-out",
+                "rec.mp4",
+                "--out",
+                "rec.csv",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert (
+        cli.main(
+            [
+                "track",
+                str(clip),
+                "--model",
+                "fake",
+                "--boxes",
+                str(boxes),
+                "--max-frames",
+                "5",
+                "--out",
+                "t.csv",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert {p: p.read_bytes() for p in kept} == kept
 
 
@@ -222,8 +294,9 @@ def test_d6_tiny_boxes_are_refused_before_any_allocation(fake, clip, tmp_path, c
         assert "too small" in one_line(capsys, rc)
     reinit = tmp_path / "r.json"
     reinit.write_text(json.dumps([{"id": "0", "frame": 3, "box": [1, 1, 0.001, 0.001]}]))
-    rc = cli.main(["track", str(clip), "--model", "fake", "--box", BOX, "--reinit", str(reinit),
-                   "--quiet"])
+    rc = cli.main(
+        ["track", str(clip), "--model", "fake", "--box", BOX, "--reinit", str(reinit), "--quiet"]
+    )
     assert "too small" in one_line(capsys, rc)
 
 
@@ -250,9 +323,26 @@ def test_d7_a_missing_labelled_image_fails_train_in_one_line(run_dir, tiny, tmp_
     for img in (project / "labeled-data").rglob("img*.png"):
         if img.name not in test_side:  # validation still reads; the batch thread does not
             img.unlink()
-    r = subprocess.run([sys.executable, "-m", "steptrack.cli", "train", str(project), "--out",
-                        str(tmp_path / "run"), "--config", str(tiny), "--max-steps", "3",
-                        "--quiet"], capture_output=True, text=True, timeout=240, env=child_env())
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "steptrack.cli",
+            "train",
+            str(project),
+            "--out",
+            str(tmp_path / "run"),
+            "--config",
+            str(tiny),
+            "--max-steps",
+            "3",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=child_env(),
+    )
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("steptrack")]
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr
@@ -308,8 +398,19 @@ def test_d8_a_non_dask_scheduler_is_refused_in_one_line(reply, tmp_path, capsys,
     boxes = tmp_path / "b.json"
     boxes.write_text(json.dumps([{"id": "0", "box": [10, 20, 30, 24]}]))
     try:
-        rc = cli.main(["batch", str(vx), "--boxes", str(boxes), "--out", str(tmp_path / "o"),
-                       "--scheduler", address, "--quiet"])
+        rc = cli.main(
+            [
+                "batch",
+                str(vx),
+                "--boxes",
+                str(boxes),
+                "--out",
+                str(tmp_path / "o"),
+                "--scheduler",
+                address,
+                "--quiet",
+            ]
+        )
     finally:
         srv.close()
     assert "not a Dask scheduler" in one_line(capsys, rc)

@@ -54,8 +54,9 @@ def batch_argv(manifest: Path, out: Path, boxes: Path, *extra: str) -> list[str]
             "--threads-per-worker", "1", "--quiet", *extra]  # fmt: skip
 
 
-def run_child(argv: list[str], *, slow_heartbeats: float = 0.0,
-              timeout: float = 180) -> subprocess.CompletedProcess:
+def run_child(
+    argv: list[str], *, slow_heartbeats: float = 0.0, timeout: float = 180
+) -> subprocess.CompletedProcess:
     """``steptrack ARGV`` in a child process (optionally with late heartbeat answers)."""
     code = "import sys\n"
     if slow_heartbeats:
@@ -175,8 +176,9 @@ def _signal_tree(pid: int, sig: int) -> list[int]:
     return kids
 
 
-def _wait_for_summary(out: Path, name: str, status: str, proc: subprocess.Popen,
-                      timeout: float = 120) -> None:
+def _wait_for_summary(
+    out: Path, name: str, status: str, proc: subprocess.Popen, timeout: float = 120
+) -> None:
     deadline = time.monotonic() + timeout
     while True:
         path = out / "summary.csv"

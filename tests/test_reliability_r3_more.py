@@ -26,14 +26,25 @@ pytestmark = pytest.mark.usefixtures("alarm")
 
 
 def test_d9_resume_on_a_finished_output_checks_its_record(fake, clip, tmp_path, capsys):
-    base = ["track", str(clip), "--model", "fake", "--out", "t.csv", "--max-frames", "10",
-            "--quiet"]
+    base = [
+        "track",
+        str(clip),
+        "--model",
+        "fake",
+        "--out",
+        "t.csv",
+        "--max-frames",
+        "10",
+        "--quiet",
+    ]
     assert cli.main([*base, "--box", BOX]) == 0
     done = (tmp_path / "t.csv").read_bytes()
-    for change, words in ((["--box", "12,20,30,24"], "other boxes"),
-                          (["--box", BOX, "--tau", "0.5"], "--tau"),
-                          (["--box", BOX, "--pcutoff", "0.4"], "--pcutoff"),
-                          (["--box", BOX, "--max-frames", "1000"], "--max-frames")):
+    for change, words in (
+        (["--box", "12,20,30,24"], "other boxes"),
+        (["--box", BOX, "--tau", "0.5"], "--tau"),
+        (["--box", BOX, "--pcutoff", "0.4"], "--pcutoff"),
+        (["--box", BOX, "--max-frames", "1000"], "--max-frames"),
+    ):
         line = one_line(capsys, cli.main([*base, *change, "--resume"]))
         assert words in line and "drop --resume" in line, line
     other = write_clip(tmp_path / "other.avi", 30)
@@ -82,13 +93,28 @@ def test_d12_a_second_batch_on_one_out_is_refused(tmp_path, capsys):
 
 def _tracks(tmp_path: Path, video: Path) -> Path:
     out = tmp_path / "t.csv"
-    assert cli.main(["track", str(video), "--model", "fake", "--box", BOX, "--max-frames", "8",
-                     "--out", str(out), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "track",
+                str(video),
+                "--model",
+                "fake",
+                "--box",
+                BOX,
+                "--max-frames",
+                "8",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     return out
 
 
-def test_d13_analyze_refuses_duplicate_rows_negative_frames_and_nan(fake, clip, tmp_path,
-                                                                    capsys):
+def test_d13_analyze_refuses_duplicate_rows_negative_frames_and_nan(fake, clip, tmp_path, capsys):
     t = _tracks(tmp_path, clip)
     lines = t.read_text().splitlines(keepends=True)
     dup = tmp_path / "dup.csv"
@@ -96,13 +122,28 @@ def test_d13_analyze_refuses_duplicate_rows_negative_frames_and_nan(fake, clip, 
     moved[2] = str(float(moved[2]) + 500)  # the same (frame, target), another position
     dup.write_text("".join(lines) + ",".join(moved))
     neg = tmp_path / "neg.csv"
-    neg.write_text(lines[0] + "-5" + lines[1][lines[1].index(","):] + "".join(lines[2:]))
+    neg.write_text(lines[0] + "-5" + lines[1][lines[1].index(",") :] + "".join(lines[2:]))
     for bad, words in ((dup, "has more than one row"), (neg, "frame -5 is negative")):
-        for argv in (["analyze", str(bad), "--fps", "25", "--out", str(tmp_path / "a")],
-                     ["eval", str(bad), str(t)]):
+        for argv in (
+            ["analyze", str(bad), "--fps", "25", "--out", str(tmp_path / "a")],
+            ["eval", str(bad), str(t)],
+        ):
             assert words in one_line(capsys, cli.main(argv))
-    line = one_line(capsys, cli.main(["analyze", str(t), "--fps", "25", "--moving-threshold",
-                                      "nan", "--out", str(tmp_path / "a")]))
+    line = one_line(
+        capsys,
+        cli.main(
+            [
+                "analyze",
+                str(t),
+                "--fps",
+                "25",
+                "--moving-threshold",
+                "nan",
+                "--out",
+                str(tmp_path / "a"),
+            ]
+        ),
+    )
     assert "--moving-threshold" in line
     assert not (tmp_path / "a").exists()
 
@@ -138,8 +179,12 @@ def test_d14_deeply_nested_json_is_a_one_line_error(fake, clip, tmp_path, capsys
 
 def test_d15_time_budget_zero_is_refused(tmp_path, capsys):
     pytest.importorskip("torch")
-    line = one_line(capsys, cli.main(["train", str(OPENFIELD), "--out", str(tmp_path / "r"),
-                                      "--time-budget", "0", "--quiet"]))
+    line = one_line(
+        capsys,
+        cli.main(
+            ["train", str(OPENFIELD), "--out", str(tmp_path / "r"), "--time-budget", "0", "--quiet"]
+        ),
+    )
     assert "--time-budget" in line and not (tmp_path / "r").exists()
 
 

@@ -78,19 +78,53 @@ def refused(capsys, rc: int, path: Path) -> str:
 
 def _tracks_csv(tmp_path: Path, clip: Path) -> Path:
     out = tmp_path / "in.tracks.csv"
-    assert cli.main(["track", str(clip), "--model", "fake", "--box", "10,20,30,24", "--out",
-                     str(out), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "track",
+                str(clip),
+                "--model",
+                "fake",
+                "--box",
+                "10,20,30,24",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     return out
 
 
 # command -> (is the output a folder, the inner file name, argv for an output path)
 def _argv(command: str, out: Path, tmp_path: Path, clip: Path) -> list[str]:
     if command == "track":
-        return ["track", str(clip), "--model", "fake", "--box", "10,20,30,24", "--out",
-                str(out), "--quiet"]
+        return [
+            "track",
+            str(clip),
+            "--model",
+            "fake",
+            "--box",
+            "10,20,30,24",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
     if command == "track-video-out":
-        return ["track", str(clip), "--model", "fake", "--box", "10,20,30,24", "--out",
-                str(tmp_path / "t.csv"), "--video-out", str(out), "--quiet"]
+        return [
+            "track",
+            str(clip),
+            "--model",
+            "fake",
+            "--box",
+            "10,20,30,24",
+            "--out",
+            str(tmp_path / "t.csv"),
+            "--video-out",
+            str(out),
+            "--quiet",
+        ]
     if command == "eval":
         return ["eval", str(tmp_path / "no.csv"), str(tmp_path / "no.slp"), "--json", str(out)]
     if command == "boxes":
@@ -113,16 +147,21 @@ def _argv(command: str, out: Path, tmp_path: Path, clip: Path) -> list[str]:
     raise AssertionError(command)
 
 
-FILE_COMMANDS = {"track": "x.csv", "track-video-out": "x.mp4", "eval": "x.json",
-                 "boxes": "x.json"}
-FOLDER_COMMANDS = {"analyze": "speed.csv", "train": "config.toml", "export": "model.txt",
-                   "demo": "demo.tracks.csv", "batch": "v.tracks.csv"}
+FILE_COMMANDS = {"track": "x.csv", "track-video-out": "x.mp4", "eval": "x.json", "boxes": "x.json"}
+FOLDER_COMMANDS = {
+    "analyze": "speed.csv",
+    "train": "config.toml",
+    "export": "model.txt",
+    "demo": "demo.tracks.csv",
+    "batch": "v.tracks.csv",
+}
 
 
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("command", [*FILE_COMMANDS, *FOLDER_COMMANDS])
-def test_an_existing_output_is_refused_and_untouched(command, case, fake, clip, tmp_path,
-                                                     capsys, monkeypatch):
+def test_an_existing_output_is_refused_and_untouched(
+    command, case, fake, clip, tmp_path, capsys, monkeypatch
+):
     if command == "batch":
         pytest.importorskip("distributed")
     if command == "demo":
@@ -146,8 +185,17 @@ def test_an_existing_output_is_refused_and_untouched(command, case, fake, clip, 
 
 def test_track_overwrite_replaces_only_its_own_output(fake, clip, tmp_path, capsys):
     out = tmp_path / "t.csv"
-    base = ["track", str(clip), "--model", "fake", "--box", "10,20,30,24", "--out", str(out),
-            "--quiet"]
+    base = [
+        "track",
+        str(clip),
+        "--model",
+        "fake",
+        "--box",
+        "10,20,30,24",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert cli.main([*base, "--max-frames", "5"]) == 0
     first = out.read_bytes()
     capsys.readouterr()

@@ -109,8 +109,24 @@ def unchanged(path: Path, before: object) -> bool:
 
 def _tracks_csv(tmp_path: Path, clip: Path) -> Path:
     out = tmp_path / "in.tracks.csv"
-    assert cli.main(["track", str(clip), "--model", "fake", "--box", BOX, "--max-frames", "4",
-                     "--out", str(out), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "track",
+                str(clip),
+                "--model",
+                "fake",
+                "--box",
+                BOX,
+                "--max-frames",
+                "4",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -122,8 +138,13 @@ def _fly_tracks(path: Path) -> Path:
     keypoints = REAL_LOAD("flies").spec.keypoints
     with TracksWriter(path, keypoints) as w:
         for f in range(3):
-            kp = np.column_stack([np.arange(len(keypoints)) + 600.0,
-                                  np.full(len(keypoints), 200.0), np.full(len(keypoints), 0.9)])
+            kp = np.column_stack(
+                [
+                    np.arange(len(keypoints)) + 600.0,
+                    np.full(len(keypoints), 200.0),
+                    np.full(len(keypoints), 0.9),
+                ]
+            )
             box = np.array([600, 180, 700, 260.0])
             w.write(f, FrameResult(f, (TargetResult("0", box, 0.9, kp, False, False),)), ["0"])
     return path
@@ -134,35 +155,68 @@ def _case(command: str, tmp_path: Path, clip: Path) -> tuple[list[str], list[Pat
     o = tmp_path / "o"
     if command == "track":
         t = o / "t.csv"
-        argv = ["track", str(clip), "--model", "fake", "--box", BOX, "--max-frames", "3",
-                "--out", str(t), "--video-out", str(o / "ov.mp4"), "--quiet"]
-        return argv, [o / "t.csv.lock", o / "ov.mp4.lock", o / "t.csv.partial",
-                      o / "t.csv.partial.json", o / "t.csv.run.json"]
+        argv = [
+            "track",
+            str(clip),
+            "--model",
+            "fake",
+            "--box",
+            BOX,
+            "--max-frames",
+            "3",
+            "--out",
+            str(t),
+            "--video-out",
+            str(o / "ov.mp4"),
+            "--quiet",
+        ]
+        return argv, [
+            o / "t.csv.lock",
+            o / "ov.mp4.lock",
+            o / "t.csv.partial",
+            o / "t.csv.partial.json",
+            o / "t.csv.run.json",
+        ]
     if command == "batch":
         videos = tmp_path / "videos"
         videos.mkdir()
         write_clip(videos / "v.avi", 3)
         boxes = tmp_path / "b.json"
         boxes.write_text('[{"id": "0", "box": [10, 20, 30, 24]}]')
-        return (["batch", str(videos), "--boxes", str(boxes), "--out", str(o), "--quiet"],
-                [o / "summary.csv.lock"])
+        return (
+            ["batch", str(videos), "--boxes", str(boxes), "--out", str(o), "--quiet"],
+            [o / "summary.csv.lock"],
+        )
     if command == "demo":
-        return (["demo", "--out", str(o), "--quiet"],
-                [o / "demo.tracks.csv.lock", o / "demo.overlay.mp4.lock",
-                 o / "demo.tracks.csv.partial"])
+        return (
+            ["demo", "--out", str(o), "--quiet"],
+            [
+                o / "demo.tracks.csv.lock",
+                o / "demo.overlay.mp4.lock",
+                o / "demo.tracks.csv.partial",
+            ],
+        )
     if command == "live":
-        return (live_argv(clip, o, "--box", BOX),
-                [o / "live.lock", o / "live.json", o / "state.npz"])
+        return (
+            live_argv(clip, o, "--box", BOX),
+            [o / "live.lock", o / "live.json", o / "state.npz"],
+        )
     if command == "boxes":
-        return (["boxes", str(FLY_SLP), "--frame", "2400", "--out", str(o / "b.json")],
-                [o / "b.json.lock"])
+        return (
+            ["boxes", str(FLY_SLP), "--frame", "2400", "--out", str(o / "b.json")],
+            [o / "b.json.lock"],
+        )
     if command == "eval":
         t = _fly_tracks(tmp_path / "fly.tracks.csv")
-        return (["eval", str(t), str(FLY_SLP), "--frames", "0:3", "--json", str(o / "e.json")],
-                [o / "e.json.lock"])
+        return (
+            ["eval", str(t), str(FLY_SLP), "--frames", "0:3", "--json", str(o / "e.json")],
+            [o / "e.json.lock"],
+        )
     if command == "analyze":
-        return (["analyze", str(_tracks_csv(tmp_path, clip)), "--fps", "25", "--out", str(o)],
-                [o / "speed.csv.lock", o / "summary.csv.lock"])
+        return (
+            ["analyze", str(_tracks_csv(tmp_path, clip)), "--fps", "25", "--out", str(o)],
+            [o / "speed.csv.lock", o / "summary.csv.lock"],
+        )
     raise AssertionError(command)
 
 
@@ -171,8 +225,9 @@ COMMANDS = ["track", "batch", "demo", "live", "boxes", "eval", "analyze"]
 
 @pytest.mark.parametrize("kind", ["symlink", "user_file"])
 @pytest.mark.parametrize("command", COMMANDS)
-def test_planted_links_and_files_at_lock_and_temp_names_survive(command, kind, fake, clip,
-                                                                 tmp_path, capsys, monkeypatch):
+def test_planted_links_and_files_at_lock_and_temp_names_survive(
+    command, kind, fake, clip, tmp_path, capsys, monkeypatch
+):
     if command == "batch":
         pytest.importorskip("distributed")
     if command == "demo":
@@ -211,8 +266,21 @@ def test_1_a_symlinked_lock_is_refused_and_its_target_kept(fake, clip, tmp_path,
     precious = tmp_path / "p.txt"
     precious.write_text("precious\n")
     (tmp_path / "t1.csv.lock").symlink_to(precious)
-    rc = cli.main(["track", str(clip), "--model", "fake", "--box", BOX, "--max-frames", "3",
-                   "--out", str(tmp_path / "t1.csv"), "--quiet"])
+    rc = cli.main(
+        [
+            "track",
+            str(clip),
+            "--model",
+            "fake",
+            "--box",
+            BOX,
+            "--max-frames",
+            "3",
+            "--out",
+            str(tmp_path / "t1.csv"),
+            "--quiet",
+        ]
+    )
     line = one_line(capsys, rc)
     assert "t1.csv.lock" in line and "symbolic link" in line, line
     assert precious.read_text() == "precious\n" and (tmp_path / "t1.csv.lock").is_symlink()
@@ -233,8 +301,24 @@ def test_1_a_stale_steptrack_lock_is_taken_over(fake, clip, tmp_path):
     dead = subprocess.Popen(["true"])
     dead.wait()
     (tmp_path / "t.csv.lock").write_text(f"{dead.pid}\n")
-    assert cli.main(["track", str(clip), "--model", "fake", "--box", BOX, "--max-frames", "3",
-                     "--out", str(tmp_path / "t.csv"), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "track",
+                str(clip),
+                "--model",
+                "fake",
+                "--box",
+                BOX,
+                "--max-frames",
+                "3",
+                "--out",
+                str(tmp_path / "t.csv"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "t.csv").is_file() and not (tmp_path / "t.csv.lock").exists()
 
 
@@ -248,7 +332,10 @@ def test_1_the_lock_api_refuses_links_and_foreign_content(tmp_path):
     os.mkfifo(tmp_path / "f.lock")
     with pytest.raises(OutputError, match="FIFO"):
         OutputLock(tmp_path / "f").acquire()
-    assert parse_lock("123\n.o.123-0123abcd.tmp.mp4\n", "o.mp4") == (123, [".o.123-0123abcd.tmp.mp4"])
+    assert parse_lock("123\n.o.123-0123abcd.tmp.mp4\n", "o.mp4") == (
+        123,
+        [".o.123-0123abcd.tmp.mp4"],
+    )
     for text in ("", "123", "precious\n", "123\n../etc/passwd\n", "0\n"):
         assert parse_lock(text, "o.mp4") is None, text
 
@@ -256,13 +343,25 @@ def test_1_the_lock_api_refuses_links_and_foreign_content(tmp_path):
 # -- 2. a command recovers only what its own record lists --------------------------------------
 
 
-def test_2_live_resume_leaves_a_track_runs_partial_alone(short_clip, one_box, clip, tmp_path,
-                                                         capsys):
+def test_2_live_resume_leaves_a_track_runs_partial_alone(
+    short_clip, one_box, clip, tmp_path, capsys
+):
     out = tmp_path / "rp"
     assert cli.main(live_argv(short_clip, out, boxes=one_box)) == 0
     # A track run into the live folder, killed (-9) at frame 10 of 30 (fake tracker).
-    r = run_child(clip, "--model", "fake", "--box", BOX, "--out", str(out / "exp.tracks.csv"),
-                  "--quiet", kill_at=10, flush=1, cwd=tmp_path)
+    r = run_child(
+        clip,
+        "--model",
+        "fake",
+        "--box",
+        BOX,
+        "--out",
+        str(out / "exp.tracks.csv"),
+        "--quiet",
+        kill_at=10,
+        flush=1,
+        cwd=tmp_path,
+    )
     assert r.returncode == -signal.SIGKILL, r.stderr
     part = out / "exp.tracks.csv.partial"
     kept = part.read_bytes()
@@ -288,13 +387,34 @@ def test_2_live_resume_recovers_its_own_open_segment(short_clip, one_box, tmp_pa
 
 def test_2_track_resume_refuses_a_csv_its_record_did_not_finish(clip, tmp_path, capsys):
     out = tmp_path / "exp.tracks.csv"
-    r = run_child(clip, "--model", "fake", "--box", BOX, "--out", str(out), "--quiet",
-                  kill_at=10, flush=1, cwd=tmp_path)
+    r = run_child(
+        clip,
+        "--model",
+        "fake",
+        "--box",
+        BOX,
+        "--out",
+        str(out),
+        "--quiet",
+        kill_at=10,
+        flush=1,
+        cwd=tmp_path,
+    )
     assert r.returncode == -signal.SIGKILL, r.stderr
     os.replace(tmp_path / "exp.tracks.csv.partial", out)  # what the old live --resume did
     truncated = out.read_bytes()
-    r = run_child(clip, "--model", "fake", "--box", BOX, "--out", str(out), "--resume",
-                  "--quiet", cwd=tmp_path)
+    r = run_child(
+        clip,
+        "--model",
+        "fake",
+        "--box",
+        BOX,
+        "--out",
+        str(out),
+        "--resume",
+        "--quiet",
+        cwd=tmp_path,
+    )
     assert r.returncode == 2 and "not the CSV its run record" in r.stderr, r.stderr
     assert not (tmp_path / "exp.tracks.csv.run.json").exists() and out.read_bytes() == truncated
 
@@ -327,14 +447,16 @@ def busy_port():
     s.close()
 
 
-def test_4_a_serve_that_cannot_bind_leaves_nothing(short_clip, one_box, tmp_path, capsys,
-                                                   busy_port):
+def test_4_a_serve_that_cannot_bind_leaves_nothing(
+    short_clip, one_box, tmp_path, capsys, busy_port
+):
     new, empty = tmp_path / "new", tmp_path / "empty"
     empty.mkdir()
     for out in (new, empty):
         for serve in (str(busy_port), "1.2.3.4:1"):
-            line = one_line(capsys, cli.main(live_argv(short_clip, out, "--serve", serve,
-                                                       boxes=one_box)))
+            line = one_line(
+                capsys, cli.main(live_argv(short_clip, out, "--serve", serve, boxes=one_box))
+            )
             assert "--serve" in line, line
     assert not new.exists() and list(empty.iterdir()) == []
     assert cli.main(live_argv(short_clip, empty, boxes=one_box)) == 0  # the next start works
@@ -354,7 +476,8 @@ def test_4_a_live_json_without_a_snapshot_is_taken_over(short_clip, one_box, tmp
 
 
 def test_4_resume_of_a_live_json_without_a_snapshot_starts_from_its_boxes(
-        short_clip, one_box, tmp_path, capsys):
+    short_clip, one_box, tmp_path, capsys
+):
     out = tmp_path / "run"
     assert cli.main(live_argv(short_clip, out, boxes=one_box)) == 0
     rec = json.loads((out / "live.json").read_text())
@@ -395,8 +518,14 @@ def test_4_sigterm_during_the_start_leaves_the_folder_as_it_was(short_clip, one_
     gate = tmp_path / "gate"
     env = {**child_env(), "R4_GATE": str(gate)}
     argv = live_argv(short_clip, out, "--processor", f"{__name__}:Gate", boxes=one_box)
-    p = subprocess.Popen([sys.executable, "-m", "steptrack.cli", *argv], cwd=ROOT, env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "steptrack.cli", *argv],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         while not gate.with_suffix(".started").exists():  # held in the start, lock taken
@@ -413,8 +542,10 @@ def test_4_sigterm_during_the_start_leaves_the_folder_as_it_was(short_clip, one_
 # -- 7. live --out is claimed like other outputs --------------------------------------------
 
 
-@pytest.mark.parametrize("case", ["file", "fifo", "devnull", "dangling", "dir_link",
-                                  "user_state", "user_record", "proc", "sys"])
+@pytest.mark.parametrize(
+    "case",
+    ["file", "fifo", "devnull", "dangling", "dir_link", "user_state", "user_record", "proc", "sys"],
+)
 def test_7_live_out_is_claimed(case, tmp_path, capsys):
     out: Path | str = tmp_path / "out"
     real = tmp_path / "real"
@@ -453,13 +584,25 @@ def test_13_too_many_targets_are_refused_before_loading(fake, clip, tmp_path, ca
     boxes = tmp_path / "many.json"
     boxes.write_text(json.dumps([{"id": str(i), "box": [1, 1, 10, 10]} for i in range(100)]))
     out = tmp_path / "t.csv"
-    rc = cli.main(["track", str(clip), "--model", "fake", "--boxes", str(boxes), "--out",
-                   str(out), "--max-frames", "2", "--quiet"])
+    rc = cli.main(
+        [
+            "track",
+            str(clip),
+            "--model",
+            "fake",
+            "--boxes",
+            str(boxes),
+            "--out",
+            str(out),
+            "--max-frames",
+            "2",
+            "--quiet",
+        ]
+    )
     assert "at most 64" in one_line(capsys, rc) and not out.exists()
     rc = cli.main(live_argv("/no/such.mp4", tmp_path / "l", boxes=boxes))
     assert "at most 64" in one_line(capsys, rc) and not (tmp_path / "l").exists()
-    rc = cli.main(live_argv("/no/such.mp4", tmp_path / "l", "--init", "auto", "--targets",
-                            "100"))
+    rc = cli.main(live_argv("/no/such.mp4", tmp_path / "l", "--init", "auto", "--targets", "100"))
     assert "at most 64" in one_line(capsys, rc)
     with pytest.raises(InputError, match="at most 64"):
         steptrack.track(str(clip), np.tile([1.0, 1, 10, 10], (100, 1)), out=str(out))
@@ -541,8 +684,9 @@ def test_a_url_password_is_never_printed(tmp_path, capfd):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    rc = cli.main(live_argv(f"rtsp://admin:hunter2@127.0.0.1:{port}/x", tmp_path / "l",
-                            "--box", BOX))
+    rc = cli.main(
+        live_argv(f"rtsp://admin:hunter2@127.0.0.1:{port}/x", tmp_path / "l", "--box", BOX)
+    )
     err = capfd.readouterr().err
     assert rc == 2 and "cannot open" in err and "hunter2" not in err, err
     assert "rtsp://***:***@127.0.0.1" in err

@@ -21,8 +21,9 @@ from .live_support import BOXES, CLIP, ROOT
 
 def clock() -> SimpleNamespace:
     """The parts of a FrameClock the publisher reads."""
-    return SimpleNamespace(stamp=Stamp(0, time.monotonic(), time.time()), pose_ms=1.0,
-                           published=lambda: None)
+    return SimpleNamespace(
+        stamp=Stamp(0, time.monotonic(), time.time()), pose_ms=1.0, published=lambda: None
+    )
 
 
 def receive(sock: socket.socket) -> dict:

@@ -39,8 +39,9 @@ def listening(port: int) -> bool:
     return any(r[1] == f"0100007F:{port:04X}" and r[3] == "0A" for r in rows)
 
 
-def http(port: int, path: str = "/status", host: str | None = None,
-         extra: bytes = b"") -> tuple[int, bytes]:
+def http(
+    port: int, path: str = "/status", host: str | None = None, extra: bytes = b""
+) -> tuple[int, bytes]:
     """(status code, body) of one GET with the given Host header."""
     with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
         h = host if host is not None else f"127.0.0.1:{port}"
@@ -188,13 +189,20 @@ def test_target_ids_are_text_not_markup():
     evil = '<img src=x onerror="document.title=1">'
     srv = StatusServer(Board(["fly0", evil]), "127.0.0.1", 0)  # type: ignore[arg-type]
     try:
-        cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
-               "--virtual-time-budget=4000", "--dump-dom", f"http://127.0.0.1:{srv.address[1]}/"]
+        cmd = [
+            CHROMIUM,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--virtual-time-budget=4000",
+            "--dump-dom",
+            f"http://127.0.0.1:{srv.address[1]}/",
+        ]
         dom = subprocess.run(cmd, capture_output=True, text=True, timeout=90).stdout
     finally:
         srv.stop()
     assert ">fly0<" in dom, dom[:500]
-    assert "&lt;img src=x" in dom and "<img src=\"x\"" not in dom and "<img src=x" not in dom
+    assert "&lt;img src=x" in dom and '<img src="x"' not in dom and "<img src=x" not in dom
 
 
 def test_source_state_and_last_frame_age(tmp_path):

@@ -77,7 +77,7 @@ def test_writer_child_ends_with_its_parent(tmp_path, sig):
         import functools
         from steptrack.io.atomic import isolated
         from tests.r4_writers import block
-        isolated(functools.partial(block, {str(pid_file)!r}), {str(tmp_path / 'x.h5')!r})
+        isolated(functools.partial(block, {str(pid_file)!r}), {str(tmp_path / "x.h5")!r})
     """)
     parent = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stderr=subprocess.PIPE,
                               start_new_session=True)  # fmt: skip

@@ -44,8 +44,9 @@ def test_contrast_noise_and_jpeg():
     noisy = render_rig(c, RigRendering(noise_sigma=6.0), rng).astype(np.float64)
     assert 4.5 < (noisy - c).std() < 7.0
     ok, buf = cv2.imencode(".jpg", c, [cv2.IMWRITE_JPEG_QUALITY, 20])
-    assert ok and np.array_equal(render_rig(c, RigRendering(jpeg_quality=20), rng),
-                                 cv2.imdecode(buf, cv2.IMREAD_COLOR))
+    assert ok and np.array_equal(
+        render_rig(c, RigRendering(jpeg_quality=20), rng), cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    )
 
 
 def test_draw_rig_off_draws_nothing_and_on_stays_in_range():
@@ -75,12 +76,14 @@ def test_combined_rigs_draw_several_degradations_together_over_the_users_range()
 
 def test_grey_noise_and_uneven_light():
     c = np.full((64, 64, 3), 128, np.uint8)
-    grey = render_rig(c, RigRendering(noise_sigma=6.0, grey_noise=True),
-                      np.random.default_rng(0)).astype(np.int16)
+    grey = render_rig(
+        c, RigRendering(noise_sigma=6.0, grey_noise=True), np.random.default_rng(0)
+    ).astype(np.int16)
     assert np.array_equal(grey[..., 0], grey[..., 1]) and np.array_equal(grey[..., 0], grey[..., 2])
     assert 4.5 < grey.std() < 7.0
-    lit = render_rig(c, RigRendering(light_ramp=0.4, light_angle=0.0),
-                     np.random.default_rng(0)).astype(np.float64)
+    lit = render_rig(
+        c, RigRendering(light_ramp=0.4, light_angle=0.0), np.random.default_rng(0)
+    ).astype(np.float64)
     # gain 1 - 0.4/sqrt2 at the left edge, 1 + 0.4/sqrt2 at the right, even down a column
     assert abs(lit[:, 0].mean() - 128 * (1 - 0.4 / np.sqrt(2))) < 1.0
     assert abs(lit[:, -1].mean() - 128 * (1 + 0.4 / np.sqrt(2))) < 1.0
@@ -93,12 +96,14 @@ def test_sampler_without_rigs_is_unchanged_and_with_rigs_degrades_all_views(tmp_
     base = SamplerConfig(min_visible=4)
     a = SequenceSampler(data, store, base).sample(np.random.default_rng(5))
     b = SequenceSampler(data, store, SamplerConfig(min_visible=4, rig_prob=0.0)).sample(
-        np.random.default_rng(5))
+        np.random.default_rng(5)
+    )
     assert all(np.array_equal(a[k], b[k]) for k in a)
     lowres = SamplerConfig(min_visible=4, rig_prob=1.0, rig_min_scale=0.3)
     x = SequenceSampler(data, store, lowres).sample(np.random.default_rng(5))
     lap = lambda im: np.abs(cv2.Laplacian(im.astype(np.float32), cv2.CV_32F)).mean()  # noqa: E731
     crops = [*x["mem_crops"], x["test_crop"]]
     assert x["test_kps"].shape == a["test_kps"].shape
-    assert np.mean([lap(c) for c in crops]) < np.mean([lap(c) for c in [*a["mem_crops"],
-                                                                        a["test_crop"]]])
+    assert np.mean([lap(c) for c in crops]) < np.mean(
+        [lap(c) for c in [*a["mem_crops"], a["test_crop"]]]
+    )

@@ -55,10 +55,13 @@ def test_degradations_are_deterministic_and_do_what_they_say():
     assert low.std() == pytest.approx(0.5 * f.astype(float).std(), rel=0.02)
     assert low.mean() == pytest.approx(f.astype(float).mean(), abs=1.0)
     blurred = degrade(f, Rendering("b", blur=1.5), 0)
+
     def edge(img):
         return np.abs(np.diff(img[..., 0].astype(float), axis=1)).max()
 
-    assert edge(blurred) < 0.6 * edge(f) and float(blurred.sum()) == pytest.approx(float(f.sum()), rel=0.01)
+    assert edge(blurred) < 0.6 * edge(f) and float(blurred.sum()) == pytest.approx(
+        float(f.sum()), rel=0.01
+    )
 
 
 def test_rendering_names_and_checks():
@@ -83,9 +86,14 @@ def video(tmp_path):
     return path
 
 
-@pytest.mark.parametrize("r", [Rendering("j", scale=0.5, jpeg=25),
-                               Rendering("h", scale=0.5, h264_crf=35),
-                               Rendering("p", noise=4.0)])
+@pytest.mark.parametrize(
+    "r",
+    [
+        Rendering("j", scale=0.5, jpeg=25),
+        Rendering("h", scale=0.5, h264_crf=35),
+        Rendering("p", noise=4.0),
+    ],
+)
 def test_render_caches_the_encoded_frames_and_reads_them_back(tmp_path, video, r):
     frames = range(2, 7)
     folder = render(r, video, frames, tmp_path / "cache")
@@ -112,16 +120,33 @@ def test_one_animal_frames_counts_both_targets_nearest_one_fly():
 
 def test_rigs_benchmark_runs_and_writes_its_table(tmp_path):
     out = tmp_path / "rigs.json"
-    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "rigs.py"), "--renderings",
-                        "clean", "x0.5_jpeg50", "--frames", "4", "--quiet", "--cache",
-                        str(tmp_path / "cache"), "--json", str(out)],
-                       capture_output=True, text=True, cwd=ROOT, timeout=900)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "rigs.py"),
+            "--renderings",
+            "clean",
+            "x0.5_jpeg50",
+            "--frames",
+            "4",
+            "--quiet",
+            "--cache",
+            str(tmp_path / "cache"),
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=900,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     d = json.loads(out.read_text())
     rows = {row["rendering"]: row for row in d["results"]}
     assert rows["x0.5_jpeg50"]["size"] == [512, 512] and d["frames"] == [2400, 2404]
     assert rows["x0.5_jpeg50"]["fly_length_px"] == pytest.approx(
-        rows["clean"]["fly_length_px"] / 2, rel=0.02)
+        rows["clean"]["fly_length_px"] / 2, rel=0.02
+    )
     assert 0 <= rows["clean"]["pdj@0.05"] <= 1 and "| x0.5_jpeg50" in r.stdout
     assert 0 <= rows["clean"]["idf1"] <= 1 and rows["clean"]["id_switches"] >= 0
     assert "| idf1 |" in r.stdout.splitlines()[0]
@@ -130,9 +155,18 @@ def test_rigs_benchmark_runs_and_writes_its_table(tmp_path):
 def test_a_table_of_results_without_idf1_has_no_idf1_column():
     from rigs import table
 
-    old = {"rendering": "clean", "description": "source frames", "size": [4, 4],
-           "fly_length_px": 7.0, "pdj@0.05": 0.5, "oks": 0.5, "swap_frames": 0,
-           "one_animal": 0, "lost_frames": 0, "contested_frames": 0}
+    old = {
+        "rendering": "clean",
+        "description": "source frames",
+        "size": [4, 4],
+        "fly_length_px": 7.0,
+        "pdj@0.05": 0.5,
+        "oks": 0.5,
+        "swap_frames": 0,
+        "one_animal": 0,
+        "lost_frames": 0,
+        "contested_frames": 0,
+    }
     assert "idf1" not in table([old])
     new = {**old, "rendering": "blur", "idf1": 0.75}
     lines = table([old, new]).splitlines()
@@ -143,8 +177,14 @@ def test_merge_joins_single_rendering_runs_in_table_order(tmp_path):
     from rigs import merge
 
     def run(name, **kw):
-        d = {"model": "m", "split": "validation", "frames": [2400, 3000], "drift_rule": True,
-             "results": [{"rendering": name}], **kw}
+        d = {
+            "model": "m",
+            "split": "validation",
+            "frames": [2400, 3000],
+            "drift_rule": True,
+            "results": [{"rendering": name}],
+            **kw,
+        }
         path = tmp_path / f"{name}.json"
         path.write_text(json.dumps(d))
         return str(path)
@@ -160,4 +200,4 @@ def test_the_docs_table_is_the_results_files():
 
     rows = json.loads(DEFAULT_JSON.read_text())["results"]
     page = (ROOT / "docs" / "rigs.md").read_text()
-    assert page[page.index(DOC_BEGIN) + len(DOC_BEGIN):page.index(DOC_END)].strip() == table(rows)
+    assert page[page.index(DOC_BEGIN) + len(DOC_BEGIN) : page.index(DOC_END)].strip() == table(rows)

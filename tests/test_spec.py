@@ -23,7 +23,11 @@ def test_old_flat_manifest_loads_into_geometry():
     spec = ModelSpec.load(OLD_FLIES)
     g = spec.geometry
     assert (g.crop_size, g.stride, g.search_area_factor, g.sigma_cells) == (
-        d["crop_size"], d["stride"], d["search_area_factor"], d["sigma_cells"])
+        d["crop_size"],
+        d["stride"],
+        d["search_area_factor"],
+        d["sigma_cells"],
+    )
     assert (g.pad_frac, g.min_pad_px) == (d["box_rule"]["pad_frac"], d["box_rule"]["min_pad_px"])
     assert g.kp_stride == g.stride and g.gmsp_upsample == 2  # defaults for old manifests
     # the flat names still read through
@@ -50,8 +54,15 @@ def test_constructor_takes_the_geometry_and_the_v1_manifest_keys_still_read():
         ModelSpec(name="m", keypoints=("a",), crop_size=192)  # the flat path is gone
     # a format-1 manifest carries the geometry as flat keys and a box_rule object
     d = {k: v for k, v in json.loads(spec.to_json()).items() if k != "geometry"}
-    flat = {"crop_size": 192, "stride": 16, "search_area_factor": 2.5, "sigma_cells": 0.8,
-            "gmsp_upsample": 2, "kp_stride": 16, "box_rule": {"pad_frac": 0.2, "min_pad_px": 4.0}}
+    flat = {
+        "crop_size": 192,
+        "stride": 16,
+        "search_area_factor": 2.5,
+        "sigma_cells": 0.8,
+        "gmsp_upsample": 2,
+        "kp_stride": 16,
+        "box_rule": {"pad_frac": 0.2, "min_pad_px": 4.0},
+    }
     again = ModelSpec.from_dict({**d, **flat, "format_version": 1})
     assert again.geometry == geo and again.box_rule == BoxRule(0.2, 4.0)
     assert dataclasses.replace(spec, min_update_interval=3).geometry == spec.geometry
@@ -66,14 +77,17 @@ def test_geometry_and_flat_keys_must_agree():
         ModelSpec.from_dict({**d, "box_rule": {"pad_frac": 0.3, "min_pad_px": 8.0}})
 
 
-@pytest.mark.parametrize("geometry,words", [
-    ({"crop": 224}, "unknown keys"),
-    ({"crop_size": 224, "stride": 15}, "multiple of stride"),
-    ({"kp_stride": 32}, "kp_stride 32 must divide stride 16"),
-    ({"kp_stride": 6}, "kp_stride 6"),
-    ({"stride": 0}, "positive integer"),
-    ({"search_area_factor": -1.0}, "positive"),
-])
+@pytest.mark.parametrize(
+    "geometry,words",
+    [
+        ({"crop": 224}, "unknown keys"),
+        ({"crop_size": 224, "stride": 15}, "multiple of stride"),
+        ({"kp_stride": 32}, "kp_stride 32 must divide stride 16"),
+        ({"kp_stride": 6}, "kp_stride 6"),
+        ({"stride": 0}, "positive integer"),
+        ({"search_area_factor": -1.0}, "positive"),
+    ],
+)
 def test_bad_geometry_is_a_bundle_error(geometry, words):
     d = json.loads(ModelSpec.load(FLIES).to_json())
     with pytest.raises(BundleError, match=words):

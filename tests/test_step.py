@@ -119,8 +119,9 @@ def test_advance_hold_and_anchor():
     # a degenerate anchor counts as a tenth of the search size (min_size_ratio), at any scale
     flat = advance(_state(), _est([0, 0, 1, 1], anchor=[40, 50, 40, 70]), None, CFG)
     np.testing.assert_array_equal(flat.size, [0.5 * 0.1 * 20 + 0.5 * 20, 20])
-    tiny = advance(_state(size=(0.2, 0.2)), _est([0, 0, 1, 1], anchor=[40, 50, 40, 50.2]),
-                   None, CFG)
+    tiny = advance(
+        _state(size=(0.2, 0.2)), _est([0, 0, 1, 1], anchor=[40, 50, 40, 50.2]), None, CFG
+    )
     np.testing.assert_allclose(tiny.size, flat.size / 100)
 
 
@@ -135,8 +136,9 @@ def test_update_due_counts_this_frame_and_honours_blocking():
     good = _est([90, 90, 110, 110])
     assert not update_due(_state(frames_since_update=0), good, cfg)  # this frame is the 1st
     assert update_due(_state(frames_since_update=1), good, cfg)  # ... the 2nd
-    assert not update_due(_state(frames_since_update=1), _est([90, 90, 110, 110], blocked=True),
-                          cfg)
+    assert not update_due(
+        _state(frames_since_update=1), _est([90, 90, 110, 110], blocked=True), cfg
+    )
     assert not update_due(_state(frames_since_update=5), _est([90, 90, 110, 110], score=0.6), cfg)
 
 
@@ -153,8 +155,12 @@ def test_plan_crop_tracked_lost_and_given():
     c, side = _crop_center_side(plan_crop(st, None, GEOMETRY, CFG))
     np.testing.assert_allclose(c, [100, 100])  # snapped to whole pixels
     assert side == pytest.approx(2.0 * 20, rel=0.005)
-    lost = dataclasses.replace(st, lost=True, last_good_center=np.array([50.0, 60.0]),
-                               last_good_size=np.array([10.0, 10.0]))
+    lost = dataclasses.replace(
+        st,
+        lost=True,
+        last_good_center=np.array([50.0, 60.0]),
+        last_good_size=np.array([10.0, 10.0]),
+    )
     c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, CFG))
     np.testing.assert_allclose(c, [50, 60])
     assert side == pytest.approx(1.25 * 2.0 * 10, rel=0.005)  # the wider lost search
@@ -164,8 +170,9 @@ def test_plan_crop_tracked_lost_and_given():
     off = dataclasses.replace(CFG, reacquire=False)
     c, side = _crop_center_side(plan_crop(lost, None, GEOMETRY, off, crowded=True))
     assert side == pytest.approx(1.25 * 2.0 * 10, rel=0.005)  # as it was without the search
-    cand = dataclasses.replace(lost, search=Search(candidate=Candidate(
-        np.array([100.0, 100.0, 130.0, 120.0]), 0.9, 1)))
+    cand = dataclasses.replace(
+        lost, search=Search(candidate=Candidate(np.array([100.0, 100.0, 130.0, 120.0]), 0.9, 1))
+    )
     c, side = _crop_center_side(plan_crop(cand, None, GEOMETRY, CFG))
     np.testing.assert_allclose(c, [50, 60])  # a candidate is checked by a search crop
     c, side = _crop_center_side(plan_crop(lost, np.array([10.0, 20.0, 30.0, 60.0]), GEOMETRY, CFG))
@@ -290,8 +297,9 @@ def test_confident_frames_update_memory_with_the_recent_frame():
         call = 2 + step  # frame-graph call of this step
         feat = r.memory_inputs[-1][0][:, :, 0, 0, 0]
         np.testing.assert_allclose(feat, [[1.0, call], [1.1, call + 0.1]])  # {s0, recent}
-        np.testing.assert_allclose(tr.cache["weights"], [[1 + step, 1.0, call],
-                                                         [1 + step, 1.1, call + 0.1]], rtol=1e-6)
+        np.testing.assert_allclose(
+            tr.cache["weights"], [[1 + step, 1.0, call], [1 + step, 1.1, call + 0.1]], rtol=1e-6
+        )
     np.testing.assert_allclose(res[0].box_xyxy, xywh_to_xyxy(FAR[0]), atol=0.05)
     assert res[0].box_score == pytest.approx(0.9)
     st = tr.stats
@@ -321,8 +329,17 @@ def test_unconfident_frames_do_not_update():
 
 def test_update_flags_follow_the_rule_on_the_reported_scores():
     tr, r = _tracker(min_update_interval=2)
-    looks = [CONFIDENT, UNSURE_BOX, CONFIDENT, CONFIDENT, UNSURE_KPS, CONFIDENT, CONFIDENT,
-             LOST, Look(box_score=0.61, kp_scores=(0.7, 0.7, 0.1, 0.1))]
+    looks = [
+        CONFIDENT,
+        UNSURE_BOX,
+        CONFIDENT,
+        CONFIDENT,
+        UNSURE_KPS,
+        CONFIDENT,
+        CONFIDENT,
+        LOST,
+        Look(box_score=0.61, kp_scores=(0.7, 0.7, 0.1, 0.1)),
+    ]
     since, flags, expected = 0, [], []
     for look in looks:
         r.show(look, look)
@@ -355,8 +372,7 @@ def test_a_target_jumping_onto_another_holds_and_looks_elsewhere():
     r.show(CONFIDENT, Look(cell=(0, 2), second=(3, 2, 0.7)))
     res = tr.step(FRAME)
     assert [t.memory_updated for t in res] == [False, False]
-    np.testing.assert_allclose((res[1].box_xyxy[:2] + res[1].box_xyxy[2:]) / 2, [80, 50],
-                               atol=0.1)
+    np.testing.assert_allclose((res[1].box_xyxy[:2] + res[1].box_xyxy[2:]) / 2, [80, 50], atol=0.1)
     assert res[1].box_score == pytest.approx(0.7)
     np.testing.assert_allclose(tr.states[1].center, [72, 50])  # held where it was
     np.testing.assert_allclose(tr.states[0].center, [50, 50], atol=1e-9)
@@ -403,12 +419,17 @@ def test_reinit_resets_memory_and_is_timed():
     np.testing.assert_allclose(tr.cache["weights"][1], [runs + 1, call, call], rtol=1e-6)
     s = tr.stats
     assert (s.memory_runs, s.memory_target_runs, s.reinit_targets, s.frames) == (
-        runs + 1, rows + 1, 1, frames)
+        runs + 1,
+        rows + 1,
+        1,
+        frames,
+    )
     for key in ("crop", "frame_graph", "memory_graph"):
         assert s.times[key] > before[key], key
     res = tr.step(FRAME)
-    np.testing.assert_allclose((res[1].box_xyxy[:2] + res[1].box_xyxy[2:]) / 2, [165, 112],
-                               atol=0.1)
+    np.testing.assert_allclose(
+        (res[1].box_xyxy[:2] + res[1].box_xyxy[2:]) / 2, [165, 112], atol=0.1
+    )
 
 
 def test_config_from_spec_and_overrides():

@@ -33,7 +33,6 @@ def every_frame(**settings) -> TrackerConfig:
     return cfg
 
 
-
 @pytest.mark.parametrize(
     "box_score,kps,since,interval,blocked,expected",
     [
@@ -122,14 +121,27 @@ def runner():
     from steptrack.export.reference import TorchRunner
 
     cfg = NetConfig(
-        num_keypoints=K, crop_size=64, stride=16, d_model=32, num_heads=4, num_layers=2,
-        num_decoder_layers=1, ffn_dim=64, tower_width=16, omra_map_width=8, gmsp_width=16,
-        gmsp_upsample=2, num_memory=2,
+        num_keypoints=K,
+        crop_size=64,
+        stride=16,
+        d_model=32,
+        num_heads=4,
+        num_layers=2,
+        num_decoder_layers=1,
+        ffn_dim=64,
+        tower_width=16,
+        omra_map_width=8,
+        gmsp_width=16,
+        gmsp_upsample=2,
+        num_memory=2,
     )
     torch.manual_seed(0)
     net = StepNet(cfg, pretrained=False)
     spec = ModelSpec(
-        name="tiny", keypoints=tuple(f"kp{i}" for i in range(K)), num_memory=2, d_model=32,
+        name="tiny",
+        keypoints=tuple(f"kp{i}" for i in range(K)),
+        num_memory=2,
+        d_model=32,
         geometry=CropGeometry(crop_size=64, stride=16, search_area_factor=2.0, sigma_cells=0.9),
         tau=0.6,
     )
@@ -236,8 +248,11 @@ def test_full_recompute_matches_cached(runner):
                 assert ta.lost == tb.lost
 
 
-@pytest.mark.parametrize("make", [lambda: every_frame(min_update_interval=3, reacquire=False),
-                                  TrackerConfig], ids=["updating", "lost-searching"])
+@pytest.mark.parametrize(
+    "make",
+    [lambda: every_frame(min_update_interval=3, reacquire=False), TrackerConfig],
+    ids=["updating", "lost-searching"],
+)
 def test_snapshot_restored_on_a_fresh_tracker_steps_exactly_like_the_original(runner, make):
     frames = _frames()
     tr, _ = _run(runner, make(), frames[:6])
@@ -252,7 +267,11 @@ def test_snapshot_restored_on_a_fresh_tracker_steps_exactly_like_the_original(ru
         assert a.frame_index == b.frame_index
         for ta, tb in zip(a, b):
             assert (ta.target_id, ta.lost, ta.memory_updated, ta.reacquired) == (
-                tb.target_id, tb.lost, tb.memory_updated, tb.reacquired)
+                tb.target_id,
+                tb.lost,
+                tb.memory_updated,
+                tb.reacquired,
+            )
             np.testing.assert_array_equal(ta.box_xyxy, tb.box_xyxy)
             np.testing.assert_array_equal(ta.keypoints, tb.keypoints)
             assert ta.box_score == tb.box_score
@@ -308,8 +327,9 @@ def test_top_down_crops_from_given_boxes(runner):
         crop = search_crop(c, s, spec.search_area_factor, spec.crop_size)
         cb = crop.box_to_crop(b)
         bom = box_ltrb_map(cb, spec.feature_size, spec.stride, spec.crop_size)
-        bgm = gaussian_map(((cb[:2] + cb[2:]) / 2)[None], spec.feature_size, spec.stride,
-                           spec.sigma_cells)
+        bgm = gaussian_map(
+            ((cb[:2] + cb[2:]) / 2)[None], spec.feature_size, spec.stride, spec.sigma_cells
+        )
         np.testing.assert_allclose(st.memory[-1].bom, bom, atol=1e-6)
         np.testing.assert_allclose(st.memory[-1].bgm, bgm, atol=1e-6)
     assert tr.step(frames[2]).frame_index == 2  # back to tracking

@@ -24,19 +24,23 @@ def _small_config(tmp_path: Path, steps: int) -> Path:
     text = FLIES_TOML.read_text()
     text = text.replace("train_frames = [0, 2400]", "train_frames = [0, 240]")
     text = text.replace("val_frames = [2400, 3000]", "val_frames = [240, 300]")
-    text = text.replace("[optim]", "[optim]\nwarmup_steps = 1\nlog_every = 1\n"
-                                   "checkpoint_every = 2\n")
+    text = text.replace(
+        "[optim]", "[optim]\nwarmup_steps = 1\nlog_every = 1\ncheckpoint_every = 2\n"
+    )
     text = text.replace("val_samples = 64", "val_samples = 8")
-    text = "\n".join(x for x in text.splitlines()
-                     if not x.startswith(("init_from", "warmup_steps")))
+    text = "\n".join(
+        x for x in text.splitlines() if not x.startswith(("init_from", "warmup_steps"))
+    )
     # a tiny network: the tests exercise training, not the shipped size
     text = text.replace("d_model = 128", "d_model = 32").replace("ffn_dim = 256", "ffn_dim = 64")
     text = text.replace("lr = 2e-4", "lr = 2e-3")  # a tiny net from scratch learns fast
     text = text.replace("tower_width = 64", "tower_width = 16\nomra_map_width = 8\ngmsp_width = 16")
     text = text.replace(f"max_steps = {_steps(text)}", f"max_steps = {steps}")
     labels = (ROOT.parent / "shared/data/flies/20190128_113421.120s.predictions.slp").as_posix()
-    text = text.replace('labels = "../../../shared/data/flies/20190128_113421.120s.predictions.slp"',
-                        f'labels = "{labels}"\ncache_dir = "{(tmp_path / "cache").as_posix()}"')
+    text = text.replace(
+        'labels = "../../../shared/data/flies/20190128_113421.120s.predictions.slp"',
+        f'labels = "{labels}"\ncache_dir = "{(tmp_path / "cache").as_posix()}"',
+    )
     p = tmp_path / "flies_small.toml"
     p.write_text(text)
     return p
@@ -56,9 +60,24 @@ def _rows(run: Path) -> list[dict]:
 def test_cli_train_five_steps(shared_data, tmp_path):
     cfg = _small_config(tmp_path, 5)
     run = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "steptrack.cli", "train", str(cfg), "--out",
-                        str(run), "--max-steps", "5", "--quiet"], capture_output=True, text=True,
-                       cwd=ROOT, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "steptrack.cli",
+            "train",
+            str(cfg),
+            "--out",
+            str(run),
+            "--max-steps",
+            "5",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     rows = _rows(run)
     assert [x["step"] for x in rows if "loss" in x] == [1, 2, 3, 4, 5]
@@ -107,8 +126,15 @@ def test_init_from_copies_matching_weights(tmp_path):
     from steptrack.export.network import NetConfig, StepNet
 
     torch.manual_seed(0)
-    small = dict(d_model=32, num_heads=4, ffn_dim=64, tower_width=16, omra_map_width=8,
-                 gmsp_width=16, crop_size=64)
+    small = dict(
+        d_model=32,
+        num_heads=4,
+        ffn_dim=64,
+        tower_width=16,
+        omra_map_width=8,
+        gmsp_width=16,
+        crop_size=64,
+    )
     src = StepNet(NetConfig(num_keypoints=3, **small), pretrained=False)
     torch.save({"model": src.state_dict()}, tmp_path / "src.pt")
     dst = StepNet(NetConfig(num_keypoints=5, kp_stride=8, **small), pretrained=False)
@@ -123,8 +149,12 @@ def test_init_from_copies_matching_weights(tmp_path):
 def test_bad_config_is_one_line_error(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[model]\nnot_a_field = 3\n")
-    r = subprocess.run([sys.executable, "-m", "steptrack.cli", "train", str(bad), "--out",
-                        str(tmp_path / "r")], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "steptrack.cli", "train", str(bad), "--out", str(tmp_path / "r")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "not_a_field" in lines[0] and "Traceback" not in r.stderr

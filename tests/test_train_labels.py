@@ -57,8 +57,7 @@ def test_dlc_project_end_to_end_without_toml(shared_data, tmp_path, monkeypatch)
 
     from steptrack.export.onnx_export import export_bundle
 
-    spec = export_bundle(run, tmp_path / "bundle", quiet=True, verify_samples=1,
-                         with_weights=True)
+    spec = export_bundle(run, tmp_path / "bundle", quiet=True, verify_samples=1, with_weights=True)
     prov = spec.provenance
     assert prov["pcutoff"] == 0.4 and "steptrack train" in prov["command"]
     assert prov["split"]["sizes"] == {"train": 110, "test": 6}
@@ -96,8 +95,20 @@ def test_labels_train_five_steps(shared_data, tmp_path, labels):
 
 def test_time_budget_stops_training(shared_data, tmp_path):
     run = tmp_path / "run"
-    assert _train(OPENFIELD, "--out", run, "--config", _tiny(tmp_path), "--max-steps", 100000,
-                  "--time-budget", "6s") == 0
+    assert (
+        _train(
+            OPENFIELD,
+            "--out",
+            run,
+            "--config",
+            _tiny(tmp_path),
+            "--max-steps",
+            100000,
+            "--time-budget",
+            "6s",
+        )
+        == 0
+    )
     s = json.loads((run / "summary.json").read_text())
     assert s["stopped_by_budget"] and 0 < s["steps"] < 100000
     assert s["wall_s"] < 60 and (run / "best.pt").is_file()

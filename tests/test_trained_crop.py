@@ -16,17 +16,29 @@ from steptrack.export.config import config_from_dict
 from steptrack.export.network import NetConfig, StepNet
 from steptrack.export.transformer import sine_position_encoding
 
-SMALL = NetConfig(num_keypoints=3, crop_size=48, stride=16, d_model=32, num_heads=4,
-                  num_layers=1, ffn_dim=64, tower_width=16, omra_map_width=8, gmsp_width=16,
-                  kp_stride=8, backbone="lite0")
+SMALL = NetConfig(
+    num_keypoints=3,
+    crop_size=48,
+    stride=16,
+    d_model=32,
+    num_heads=4,
+    num_layers=1,
+    ffn_dim=64,
+    tower_width=16,
+    omra_map_width=8,
+    gmsp_width=16,
+    kp_stride=8,
+    backbone="lite0",
+)
 
 
 def test_positions_are_the_centre_cells_of_the_trained_grid():
     big = sine_position_encoding(32, 5, 5).reshape(5, 5, 32)
     centre = sine_position_encoding(32, 3, 3, grid=5).reshape(3, 3, 32)
     torch.testing.assert_close(centre, big[1:4, 1:4], rtol=0, atol=1e-6)
-    torch.testing.assert_close(sine_position_encoding(32, 3, 3, grid=3),
-                               sine_position_encoding(32, 3, 3))
+    torch.testing.assert_close(
+        sine_position_encoding(32, 3, 3, grid=3), sine_position_encoding(32, 3, 3)
+    )
 
 
 def test_ltrb_and_offsets_rescaled_and_memory_boxes_read_back():
@@ -53,5 +65,6 @@ def test_ltrb_and_offsets_rescaled_and_memory_boxes_read_back():
 @pytest.mark.parametrize("bad", [32, 200])
 def test_trained_crop_checked(bad):
     with pytest.raises(ConfigError, match="trained_crop"):
-        config_from_dict({"model": {"crop_size": 192, "trained_crop": bad},
-                          "sampler": {"crop_size": 192}})
+        config_from_dict(
+            {"model": {"crop_size": 192, "trained_crop": bad}, "sampler": {"crop_size": 192}}
+        )

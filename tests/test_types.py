@@ -52,9 +52,14 @@ def test_mypy_runtime_and_export_are_clean() -> None:
     if "No module named mypy" in output:
         pytest.fail("mypy is not installed: pip install -e '.[dev]' (it is a dev dependency)")
     assert proc.returncode == 0, f"mypy runtime + export failed (exit {proc.returncode}):\n{output}"
-    sources = [f for d in ("runtime", "export") for f in (ROOT / d).rglob("*.py")
-               if "__pycache__" not in f.parts]
+    sources = [
+        f
+        for d in ("runtime", "export")
+        for f in (ROOT / d).rglob("*.py")
+        if "__pycache__" not in f.parts
+    ]
     assert f"in {len(sources)} source files" in output, output  # export/ was checked too
+
 
 if __name__ == "__main__":
     done = run_mypy()

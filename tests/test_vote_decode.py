@@ -35,8 +35,9 @@ def test_vote_keypoints_equals_per_keypoint_definition():
     for _ in range(300):
         kgm, off, ky, kx = _case(rng)
         got = vote_keypoints(kgm, off, ky, kx, 8, 192)
-        want = np.array([_vote_one(kgm[j], off[j], int(ky[j]), int(kx[j]), 8, 192)
-                         for j in range(len(ky))])
+        want = np.array(
+            [_vote_one(kgm[j], off[j], int(ky[j]), int(kx[j]), 8, 192) for j in range(len(ky))]
+        )
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
 
 
@@ -48,6 +49,5 @@ def test_decode_vote_reads_the_map_maxima():
     ltrb = np.full((4, 12, 12), 0.1, np.float32)
     d = decode(bgm, ltrb, kgm, off.reshape(-1, 24, 24), 16, 192, "vote")
     am = kgm.reshape(13, -1).argmax(1)
-    want = [_vote_one(kgm[j], off[j], int(am[j] // 24), int(am[j] % 24), 8, 192)
-            for j in range(13)]
+    want = [_vote_one(kgm[j], off[j], int(am[j] // 24), int(am[j] % 24), 8, 192) for j in range(13)]
     np.testing.assert_allclose(d.keypoints[:, :2], want, atol=1e-9)

@@ -116,8 +116,13 @@ def test_reacquired_and_contested_flags_round_trip_and_older_files_read_as_zero(
         for f in range(3):
             res = _result(f, np.random.default_rng(f))
             a, b = res.targets
-            res = FrameResult(f, (dataclasses.replace(a, reacquired=f == 1),
-                                  dataclasses.replace(b, contested=f == 2)))
+            res = FrameResult(
+                f,
+                (
+                    dataclasses.replace(a, reacquired=f == 1),
+                    dataclasses.replace(b, contested=f == 2),
+                ),
+            )
             w.write(f, res, IDS)
     t = read_tracks(out)
     assert t.reacquired.tolist() == [[False, False], [True, False], [False, False]]
@@ -126,8 +131,10 @@ def test_reacquired_and_contested_flags_round_trip_and_older_files_read_as_zero(
     lines = out.read_text().splitlines()
     cut = lines[0].split(",").index("contested")
     old = tmp_path / "old.csv"
-    old.write_text("\n".join(",".join(v for i, v in enumerate(line.split(",")) if i != cut)
-                             for line in lines) + "\n")
+    old.write_text(
+        "\n".join(",".join(v for i, v in enumerate(line.split(",")) if i != cut) for line in lines)
+        + "\n"
+    )
     t_old = read_tracks(old)
     assert not t_old.contested.any() and t_old.reacquired.tolist() == t.reacquired.tolist()
     np.testing.assert_array_equal(t_old.keypoints, t.keypoints)

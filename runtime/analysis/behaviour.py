@@ -193,9 +193,7 @@ def check_settings(
     if moving_threshold is not None and not (
         moving_threshold >= 0 and math.isfinite(moving_threshold)
     ):  # NaN compares False with everything: it would mean "never moving"
-        raise ParameterError(
-            "moving_threshold", f"{{name}} must be >= 0, got {moving_threshold}"
-        )
+        raise ParameterError("moving_threshold", f"{{name}} must be >= 0, got {moving_threshold}")
 
 
 def analyze_tracks(

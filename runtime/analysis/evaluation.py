@@ -84,8 +84,12 @@ def _pair_metrics(
     out["visible_keypoints"] = int(M.visible(gt_kp).sum())
     out["missing_keypoints"] = M.missing_predictions(pred_kp, gt_kp)
     pk = M.per_keypoint_errors(pred_kp, gt_kp)
-    pdj_k = {t: M.per_keypoint_pdj(pred_kp, gt_kp, gt_boxes, t) if n
-             else np.full(len(pk["mean"]), np.nan) for t in PDJ_THRESHOLDS}
+    pdj_k = {
+        t: M.per_keypoint_pdj(pred_kp, gt_kp, gt_boxes, t)
+        if n
+        else np.full(len(pk["mean"]), np.nan)
+        for t in PDJ_THRESHOLDS
+    }
     out["per_keypoint"] = {
         name: {
             "mean_px": float(pk["mean"][k]),
@@ -222,8 +226,11 @@ def evaluate_arrays(
         cat = [np.zeros((0, 4)), np.zeros((0, K, 2)), np.zeros((0, 4)), np.zeros((0, K, 2))]
         cat += [np.zeros(0, bool), np.zeros(0, bool)]
     c_pb, c_pk, c_gb, c_gk, c_lost, c_sw = cat
-    overall = {"target": "all", "gt": "all",
-               **_pair_metrics(c_pb, c_pk, c_gb, c_gk, c_lost, c_sw, sig, names)}
+    overall = {
+        "target": "all",
+        "gt": "all",
+        **_pair_metrics(c_pb, c_pk, c_gb, c_gk, c_lost, c_sw, sig, names),
+    }
     thr = M.DEFAULT_OP_THRESHOLDS
     for d in [*per, overall]:
         d["op_curve"] = d.pop("_op_curve").tolist()
@@ -257,13 +264,23 @@ def identity_summary(
     res: Mapping[str, Any], target_ids: Sequence[str], gt_ids: Sequence[str], fps: float | None
 ) -> dict[str, Any]:
     """:func:`steptrack.analysis.identity.identity_metrics` keyed by track and animal names."""
-    keys = ("idf1", "idp", "idr", "idtp", "idfp", "idfn", "id_switches", "switches_per_hour",
-            "hours", "iou_threshold", "min_longest_run")
+    keys = (
+        "idf1",
+        "idp",
+        "idr",
+        "idtp",
+        "idfp",
+        "idfn",
+        "id_switches",
+        "switches_per_hour",
+        "hours",
+        "iou_threshold",
+        "min_longest_run",
+    )
     out: dict[str, Any] = {k: res[k] for k in keys}
     out["fps"] = fps
     out["matching"] = {
-        gt_ids[g]: (target_ids[t] if t >= 0 else None)
-        for g, t in enumerate(res["id_assignment"])
+        gt_ids[g]: (target_ids[t] if t >= 0 else None) for g, t in enumerate(res["id_assignment"])
     }
     out["per_gt"] = {gt_ids[g]: dict(d) for g, d in enumerate(res["per_gt"])}
     out["per_target"] = {target_ids[t]: dict(d) for t, d in enumerate(res["per_target"])}
@@ -334,8 +351,10 @@ def check_sources(
         return None, source
     if rec.kind == "images":
         if not images:
-            raise InputError(f"{tracks_path} tracked the images of {rec.video}, but the labels "
-                             "are on video frames")
+            raise InputError(
+                f"{tracks_path} tracked the images of {rec.video}, but the labels "
+                "are on video frames"
+            )
         frames = rec.frame_of()
         hit = sum(p.name in frames for p in images)
         if not hit:
@@ -344,12 +363,12 @@ def check_sources(
                 f"labelled images is among the {len(frames)} files tracked from {rec.video}"
             )
         if hit < len(images):
-            log.warning("%d of %d labelled images were not tracked", len(images) - hit,
-                        len(images))
+            log.warning("%d of %d labelled images were not tracked", len(images) - hit, len(images))
         return frames, source
     if not videos:
-        raise InputError(f"{tracks_path} tracked the video {rec.video}, but the labels are on "
-                         "images")
+        raise InputError(
+            f"{tracks_path} tracked the video {rec.video}, but the labels are on images"
+        )
     name = Path(rec.video).name
     same = [v for v in videos if v.name == name]
     if not same:
@@ -411,8 +430,13 @@ def evaluate_files(
     if fps is None:
         rec = read_frame_record(tracks_path)
         videos = [rec.video] if rec is not None and rec.kind == "video" else []
-        videos += sorted({lf.source for lf in pose.frames if not is_image(lf.source)
-                          and (source is None or source in str(lf.source))})
+        videos += sorted(
+            {
+                lf.source
+                for lf in pose.frames
+                if not is_image(lf.source) and (source is None or source in str(lf.source))
+            }
+        )
         fps = video_fps(videos)
     # keypoints by name
     common = [n for n in pose.keypoint_names if n in tr.keypoint_names]

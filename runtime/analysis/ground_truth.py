@@ -43,7 +43,6 @@ def _image_position(source: Path, cache: dict[Path, dict[str, int]]) -> int | No
     return cache[folder].get(source.name)
 
 
-
 def ground_truth_arrays(
     pose: PoseData,
     source: str | None = None,
@@ -121,8 +120,11 @@ def ground_truth_arrays(
         else:
             by_frame[pos] = lf
     if skipped:
-        log.warning("%d labelled images of %s were not tracked (not in the run's frame record)",
-                    skipped, seq)
+        log.warning(
+            "%d labelled images of %s were not tracked (not in the run's frame record)",
+            skipped,
+            seq,
+        )
     if not by_frame and not unplaced:
         raise InputError(f"none of the labelled images of {seq} was tracked")
     if unplaced:  # images not found on disk: fall back to their order among the labels

@@ -151,8 +151,9 @@ def clear_matches(ious: np.ndarray, threshold: float = MATCH_IOU) -> np.ndarray:
             t = last[g]
             if t >= 0 and not taken[t] and okf[g][t]:
                 row[g], taken[t] = t, True
-        gs = [g for g in range(G) if row[g] < 0 and any(
-            okf[g][t] and not taken[t] for t in range(T))]
+        gs = [
+            g for g in range(G) if row[g] < 0 and any(okf[g][t] and not taken[t] for t in range(T))
+        ]
         if gs:
             ts = [t for t in range(T) if not taken[t]]
             sub = ok[f][np.ix_(gs, ts)]
@@ -267,8 +268,6 @@ def identity_metrics(
         "iou_threshold": float(threshold),
         "id_assignment": assign,
         "per_gt": per_gt,
-        "per_target": [
-            {"predictions": int(n_pred[t]), "longest_run": runs[t]} for t in range(T)
-        ],
+        "per_target": [{"predictions": int(n_pred[t]), "longest_run": runs[t]} for t in range(T)],
         "min_longest_run": min(held) if held else 0,
     }

@@ -70,7 +70,6 @@ class _Pool:
         return len(self.gb)
 
 
-
 def bundle_split(spec) -> Split | None:
     """The split a bundle recorded at export (``provenance.split``), or None."""
     d = (spec.provenance or {}).get("split")
@@ -85,8 +84,11 @@ def select_frames(pose: PoseData, split: Split | None, which: str) -> dict[str, 
     frames = [lf for lf in pose.frames if lf.instances]
     if split is None:
         if which != "all":
-            raise ParameterError("split", "the model records no train/test split: use {name} all "
-                                 "or give the run's split.json")
+            raise ParameterError(
+                "split",
+                "the model records no train/test split: use {name} all "
+                "or give the run's split.json",
+            )
         names = source_names(lf.source for lf in pose.frames)
         return {"all": sorted(frames, key=lambda lf: (names[lf.source], lf.frame_index))}
     idx = SplitIndex(split)
@@ -106,8 +108,10 @@ def select_frames(pose: PoseData, split: Split | None, which: str) -> dict[str, 
     for v in sides.values():  # one order whatever the labels' row order
         v.sort(key=lambda lf: (names[lf.source], lf.frame_index))
     if not any(sides.values()):
-        raise InputError("no labelled frame matches the split by source name: are these the "
-                         "labels the model was trained on?")
+        raise InputError(
+            "no labelled frame matches the split by source name: are these the "
+            "labels the model was trained on?"
+        )
     return {k: v for k, v in sides.items() if v}
 
 
@@ -137,9 +141,14 @@ class LabelEvaluator:
             top-down frame (``--images``).
     """
 
-    def __init__(self, bundle, pose: PoseData, threads: int | None = None,
-                 sequence_frames: int = SEQUENCE_FRAMES,
-                 draw: Callable[..., None] | None = None) -> None:
+    def __init__(
+        self,
+        bundle,
+        pose: PoseData,
+        threads: int | None = None,
+        sequence_frames: int = SEQUENCE_FRAMES,
+        draw: Callable[..., None] | None = None,
+    ) -> None:
         from ..tracking.tracker import Tracker
 
         self.bundle, self.spec, self.pose = bundle, bundle.spec, pose
@@ -149,12 +158,15 @@ class LabelEvaluator:
         self.draw = draw
         common = [n for n in self.spec.keypoints if n in pose.keypoint_names]
         if not common:
-            raise InputError(f"no keypoint names in common: model {list(self.spec.keypoints)[:6]}, "
-                             f"labels {list(pose.keypoint_names)[:6]}")
+            raise InputError(
+                f"no keypoint names in common: model {list(self.spec.keypoints)[:6]}, "
+                f"labels {list(pose.keypoint_names)[:6]}"
+            )
         missing = [n for n in self.spec.keypoints if n not in common]
         if missing:
-            log.warning("keypoints of the model not in the labels, not scored: %s",
-                        ", ".join(missing))
+            log.warning(
+                "keypoints of the model not in the labels, not scored: %s", ", ".join(missing)
+            )
         self.names = common
         self._pi = [self.spec.keypoints.index(n) for n in common]
         self._gi = [pose.keypoint_names.index(n) for n in common]
@@ -169,10 +181,16 @@ class LabelEvaluator:
         tracked = any(i.track is not None for i in lf.instances)
         for n, inst in enumerate(lf.instances):
             kp = np.asarray(inst.keypoints, np.float64)[:, :2]
-            b = inst.box_xyxy if inst.box_xyxy is not None and np.all(
-                np.isfinite(inst.box_xyxy)) else None
-            box = b if b is not None else box_from_keypoints(kp, self.rule.pad_frac,
-                                                             self.rule.min_pad_px)
+            b = (
+                inst.box_xyxy
+                if inst.box_xyxy is not None and np.all(np.isfinite(inst.box_xyxy))
+                else None
+            )
+            box = (
+                b
+                if b is not None
+                else box_from_keypoints(kp, self.rule.pad_frac, self.rule.min_pad_px)
+            )
             if not np.all(np.isfinite(box)):
                 continue
             c = np.clip(box, [0, 0, 0, 0], [width, height, width, height])
@@ -184,8 +202,7 @@ class LabelEvaluator:
             kps.append(kp[self._gi])
         if len(set(ids)) != len(ids):
             ids = [str(i) for i in range(len(ids))]
-        return ids, np.array(boxes).reshape(-1, 4), own, np.array(kps).reshape(
-            -1, len(self._gi), 2)
+        return ids, np.array(boxes).reshape(-1, 4), own, np.array(kps).reshape(-1, len(self._gi), 2)
 
     @staticmethod
     def _init_boxes(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -196,8 +213,9 @@ class LabelEvaluator:
         return np.asarray(t.box_xyxy, np.float64), np.asarray(t.keypoints, np.float64)[self._pi]
 
     # -- the two settings
-    def top_down(self, side: str, frames: Sequence[LabeledFrame], pool: _Pool,
-                 per_image: list[dict]) -> None:
+    def top_down(
+        self, side: str, frames: Sequence[LabeledFrame], pool: _Pool, per_image: list[dict]
+    ) -> None:
         for lf in frames:
             img = self.reader.get(lf)
             h, w = img.shape[:2]
@@ -215,10 +233,15 @@ class LabelEvaluator:
             d = np.concatenate(rows)
             name = self.src_names[lf.source]
             pred = np.stack([self._pred(t)[1][:, :2] for t in res.targets])
-            per_image.append({"source": name, "frame": int(lf.frame_index),
-                              "instances": len(ids),
-                              "mean_px": float(np.nanmean(d)) if np.isfinite(d).any() else None,
-                              "pdj@0.05": M.pdj(pred, kps, boxes, 0.05)})
+            per_image.append(
+                {
+                    "source": name,
+                    "frame": int(lf.frame_index),
+                    "instances": len(ids),
+                    "mean_px": float(np.nanmean(d)) if np.isfinite(d).any() else None,
+                    "pdj@0.05": M.pdj(pred, kps, boxes, 0.05),
+                }
+            )
             if self.draw is not None:
                 full = np.full((len(kps), self.spec.num_keypoints, 2), np.nan)
                 full[:, self._pi] = kps
@@ -233,8 +256,9 @@ class LabelEvaluator:
             ids, _, own, kps = self._targets(lf, w, h)
             if not ids:
                 continue
-            seq, skp, sbx = synthetic_sequence(img, kps, own, self.src_names[lf.source],
-                                               self.n_seq, self.rule, seed)
+            seq, skp, sbx = synthetic_sequence(
+                img, kps, own, self.src_names[lf.source], self.n_seq, self.rule, seed
+            )
             ok0 = np.all(np.isfinite(sbx[0]), axis=1)
             if not ok0.all():
                 continue
@@ -292,17 +316,37 @@ def _score(pool: _Pool, names: Sequence[str], sigmas: np.ndarray) -> dict[str, A
     k = len(names)
     if not len(pool):
         empty = np.zeros((0, 1, 4))
-        res = evaluate_arrays(empty, np.zeros((0, 1, k, 2)), empty, np.zeros((0, 1, k, 2)),
-                              assignment=[0], sigmas=sigmas, keypoint_names=names)
+        res = evaluate_arrays(
+            empty,
+            np.zeros((0, 1, k, 2)),
+            empty,
+            np.zeros((0, 1, k, 2)),
+            assignment=[0],
+            sigmas=sigmas,
+            keypoint_names=names,
+        )
     else:
-        res = evaluate_arrays(np.stack(pool.pb)[:, None], np.stack(pool.pk)[:, None],
-                              np.stack(pool.gb)[:, None], np.stack(pool.gk)[:, None],
-                              assignment=[0], lost=np.array(pool.lost)[:, None],
-                              sigmas=sigmas, keypoint_names=names)
+        res = evaluate_arrays(
+            np.stack(pool.pb)[:, None],
+            np.stack(pool.pk)[:, None],
+            np.stack(pool.gb)[:, None],
+            np.stack(pool.gk)[:, None],
+            assignment=[0],
+            lost=np.array(pool.lost)[:, None],
+            sigmas=sigmas,
+            keypoint_names=names,
+        )
     o = dict(res["overall"])
     # pooled instances are no sequence: no swap or identity numbers
-    for key in ("target", "gt", "swap_frames", "op_curve", "idf1", "id_switches",
-                "switches_per_hour"):
+    for key in (
+        "target",
+        "gt",
+        "swap_frames",
+        "op_curve",
+        "idf1",
+        "id_switches",
+        "switches_per_hour",
+    ):
         o.pop(key, None)
     o["instances"] = o.pop("frames")
     return o
@@ -354,8 +398,7 @@ def evaluate_labels(
     draw = None
     if images_dir is not None:
         draw = _image_writer(Path(images_dir), bundle.spec, set(sides) & {"test", "all"})
-    ev = LabelEvaluator(bundle, pose, threads=threads, sequence_frames=sequence_frames,
-                        draw=draw)
+    ev = LabelEvaluator(bundle, pose, threads=threads, sequence_frames=sequence_frames, draw=draw)
     spec = bundle.spec
     sig = np.full(len(ev.names), M.DEFAULT_OKS_SIGMA)
     if spec.oks_sigmas:
@@ -378,10 +421,22 @@ def evaluate_labels(
         out["images"] = per_image
         results[side] = out
     return {
-        "model": spec.name, "model_path": str(bundle.path), "labels": str(labels),
-        "split": ({"rule": sp.rule, "seed": sp.seed, "fraction": sp.fraction,
-                   "from": str(split_file) if split_file else "model.json"} if sp else None),
-        "requested": split, "keypoints": list(ev.names), "sigmas": sig.tolist(),
+        "model": spec.name,
+        "model_path": str(bundle.path),
+        "labels": str(labels),
+        "split": (
+            {
+                "rule": sp.rule,
+                "seed": sp.seed,
+                "fraction": sp.fraction,
+                "from": str(split_file) if split_file else "model.json",
+            }
+            if sp
+            else None
+        ),
+        "requested": split,
+        "keypoints": list(ev.names),
+        "sigmas": sig.tolist(),
         "results": results,
     }
 
@@ -397,13 +452,16 @@ def _image_writer(folder: Path, spec, sides: set[str]) -> Callable[..., None]:
         if side not in sides:
             return
         p = Path(name)
-        stem = p.with_suffix("").as_posix() if is_image(name) else f"{p.as_posix()}_f{int(frame):06d}"
+        stem = (
+            p.with_suffix("").as_posix() if is_image(name) else f"{p.as_posix()}_f{int(frame):06d}"
+        )
         stem = stem.replace("/", "__").replace(".", "_")
         pred = np.stack([np.asarray(t.keypoints)[:, :2] for t in result.targets])
         d = M.keypoint_distances(pred, gt_full)
         err = f"  mean error {np.nanmean(d):.1f} px" if np.isfinite(d).any() else ""
-        img = draw_labels_and_predictions(image, result, gt_full, spec.skeleton,
-                                          f"{name} [{side}]{err}")
+        img = draw_labels_and_predictions(
+            image, result, gt_full, spec.skeleton, f"{name} [{side}]{err}"
+        )
         if not cv2.imwrite(str(folder / f"{stem}.png"), img):
             raise InputError(f"cannot write {folder / stem}.png")
 

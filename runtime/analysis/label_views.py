@@ -59,25 +59,44 @@ def synthetic_sequence(
         the image are NaN (on frame 0 none that were inside the image).
     """
     h, w = image.shape[:2]
-    kb = [b if b is not None else box_from_keypoints(k, rule.pad_frac, rule.min_pad_px)
-          for k, b in zip(keypoints, boxes)]
+    kb = [
+        b if b is not None else box_from_keypoints(k, rule.pad_frac, rule.min_pad_px)
+        for k, b in zip(keypoints, boxes)
+    ]
     allb = np.stack(kb)
     union = np.concatenate([np.nanmin(allb[:, :2], axis=0), np.nanmax(allb[:, 2:], axis=0)])
     center, size = (union[:2] + union[2:]) / 2, union[2:] - union[:2]
-    mats = evaluation_trajectory(name_key(name, seed), n_frames, center, size, keypoints,
-                                 image.shape, from_identity=True)
+    mats = evaluation_trajectory(
+        name_key(name, seed), n_frames, center, size, keypoints, image.shape, from_identity=True
+    )
     border = tuple(float(v) for v in cv2.mean(image)[:3])
     frames, kps, bxs = [], [], []
     for m in mats:
-        frames.append(image if np.allclose(m, np.eye(3)) else cv2.warpAffine(
-            image, m[:2], (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-            borderValue=border))
+        frames.append(
+            image
+            if np.allclose(m, np.eye(3))
+            else cv2.warpAffine(
+                image,
+                m[:2],
+                (w, h),
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=border,
+            )
+        )
         k = affine_points(m, keypoints)
         k = np.where(points_inside(k, image.shape)[..., None], k, np.nan)
         kps.append(k)
-        bxs.append(np.stack([_moved_box(m, b) if b is not None else
-                             box_from_keypoints(kk, rule.pad_frac, rule.min_pad_px)
-                             for kk, b in zip(k, boxes)]))
+        bxs.append(
+            np.stack(
+                [
+                    _moved_box(m, b)
+                    if b is not None
+                    else box_from_keypoints(kk, rule.pad_frac, rule.min_pad_px)
+                    for kk, b in zip(k, boxes)
+                ]
+            )
+        )
     return frames, np.stack(kps), np.stack(bxs)
 
 
@@ -103,8 +122,17 @@ def draw_labels_and_predictions(
             if np.isfinite(px) and np.isfinite(py):
                 cv2.line(img, p, (int(round(px)), int(round(py))), ERROR_COLOR, 1, cv2.LINE_AA)
             cv2.circle(img, p, r, LABEL_COLOR, 1, cv2.LINE_AA)
-    cv2.rectangle(img, (0, img.shape[0] - int(22 * unit) - 6), (img.shape[1], img.shape[0]),
-                  (0, 0, 0), -1)
-    cv2.putText(img, title, (6, img.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * unit,
-                LABEL_COLOR, 1, cv2.LINE_AA)
+    cv2.rectangle(
+        img, (0, img.shape[0] - int(22 * unit) - 6), (img.shape[1], img.shape[0]), (0, 0, 0), -1
+    )
+    cv2.putText(
+        img,
+        title,
+        (6, img.shape[0] - 6),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45 * unit,
+        LABEL_COLOR,
+        1,
+        cv2.LINE_AA,
+    )
     return img

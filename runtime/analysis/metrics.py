@@ -232,8 +232,7 @@ def per_keypoint_errors(pred: np.ndarray, gt: np.ndarray) -> dict[str, np.ndarra
             median[k] = float(np.median(v))
             rmse[k] = float(np.sqrt(np.mean(v * v)))
     miss = (visible(gt) & ~visible(pred)).reshape(-1, K).sum(axis=0)
-    return {"mean": mean, "median": median, "rmse": rmse, "count": ok.sum(axis=0),
-            "missing": miss}
+    return {"mean": mean, "median": median, "rmse": rmse, "count": ok.sum(axis=0), "missing": miss}
 
 
 def per_keypoint_pdj(
@@ -243,8 +242,9 @@ def per_keypoint_pdj(
     K = _xy(gt).shape[-2]
     out = np.full(K, np.nan)
     for k in range(K):
-        hits, n = pdj_hits(_xy(pred)[..., k : k + 1, :], _xy(gt)[..., k : k + 1, :],
-                           gt_box_xyxy, thr)
+        hits, n = pdj_hits(
+            _xy(pred)[..., k : k + 1, :], _xy(gt)[..., k : k + 1, :], gt_box_xyxy, thr
+        )
         if n:
             out[k] = hits / n
     return out

@@ -46,8 +46,10 @@ def _fmt(v: Any, pct: bool = False) -> str:
 def keypoint_table(pk: Mapping[str, Mapping[str, Any]]) -> list[str]:
     """Lines of a per-keypoint table: mean / median / RMSE px, PDJ@0.05 %, counts."""
     nw = max([len(n) for n in pk] + [8])
-    out = [f"{'keypoint'.ljust(nw)}  {'mean':>7}  {'median':>7}  {'RMSE':>7}  {'PDJ.05%':>7}  "
-           f"{'scored':>6}  {'missed':>6}"]
+    out = [
+        f"{'keypoint'.ljust(nw)}  {'mean':>7}  {'median':>7}  {'RMSE':>7}  {'PDJ.05%':>7}  "
+        f"{'scored':>6}  {'missed':>6}"
+    ]
     for name, d in pk.items():
         out.append(
             f"{name.ljust(nw)}  {_fmt(d['mean_px']):>7}  {_fmt(d['median_px']):>7}  "
@@ -107,6 +109,7 @@ def format_table(result: Mapping[str, Any]) -> str:
 
 def identity_lines(ident: Mapping[str, Any]) -> list[str]:
     """Lines on IDF1, identity switches per hour and the longest runs (see ``identity``)."""
+
     def num(v: Any) -> float:
         return float("nan") if v is None else float(v)
 
@@ -115,10 +118,16 @@ def identity_lines(ident: Mapping[str, Any]) -> list[str]:
         return t if t == "-" else t + "%"
 
     fps = ident.get("fps")
-    rate = (f"{_fmt(num(ident['switches_per_hour']))} per hour at {fps:g} fps" if fps
-            else "per hour: no frame rate known")
-    runs = ", ".join(f"{t}: {d['longest_run']}" for t, d in ident["per_target"].items()
-                     if ident["matching"] and t in ident["matching"].values())
+    rate = (
+        f"{_fmt(num(ident['switches_per_hour']))} per hour at {fps:g} fps"
+        if fps
+        else "per hour: no frame rate known"
+    )
+    runs = ", ".join(
+        f"{t}: {d['longest_run']}"
+        for t, d in ident["per_target"].items()
+        if ident["matching"] and t in ident["matching"].values()
+    )
     thr = ident.get("iou_threshold", 0.5)
     return [
         f"identity (one track per animal for the whole clip, box IoU >= {thr:g}): "
@@ -136,12 +145,23 @@ def format_label_table(result: Mapping[str, Any]) -> str:
     sp = result.get("split")
     head = f"model {result['model']} ({result['model_path']}) on {result['labels']}"
     if sp:
-        head += (f"\nsplit: {sp['rule']}" + (f", fraction {sp['fraction']:g}" if sp.get("fraction")
-                                              else "") + f", seed {sp['seed']} (from {sp['from']})")
-    cols = [("split", None, False), ("setting", None, False), ("frames", None, False),
-            ("inst", "instances", False), ("MSE px2", "mse", False), ("OKS", "oks", False),
-            ("PDJ.05%", "pdj@0.05", True), ("PDJ.08%", "pdj@0.08", True),
-            ("mIoU", "mean_iou", False), ("lost", "lost_frames", False)]
+        head += (
+            f"\nsplit: {sp['rule']}"
+            + (f", fraction {sp['fraction']:g}" if sp.get("fraction") else "")
+            + f", seed {sp['seed']} (from {sp['from']})"
+        )
+    cols = [
+        ("split", None, False),
+        ("setting", None, False),
+        ("frames", None, False),
+        ("inst", "instances", False),
+        ("MSE px2", "mse", False),
+        ("OKS", "oks", False),
+        ("PDJ.05%", "pdj@0.05", True),
+        ("PDJ.08%", "pdj@0.08", True),
+        ("mIoU", "mean_iou", False),
+        ("lost", "lost_frames", False),
+    ]
     rows = [[c for c, _, _ in cols]]
     for side, r in result["results"].items():
         for setting, label in (("top_down", "top-down"), ("step", "STEP seq")):
@@ -153,13 +173,18 @@ def format_label_table(result: Mapping[str, Any]) -> str:
                 frames = f"{r['frames']}x{d['sequence_frames'] - 1}"
             rows.append([side, label, frames] + [_fmt(d[k], pct) for _, k, pct in cols[3:]])
     widths = [max(len(r[i]) for r in rows) for i in range(len(cols))]
-    lines = ["  ".join(c.rjust(w) if i > 2 else c.ljust(w) for i, (c, w) in
-                       enumerate(zip(r, widths))) for r in rows]
+    lines = [
+        "  ".join(c.rjust(w) if i > 2 else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
+        for r in rows
+    ]
     lines.insert(1, "-" * len(lines[0]))
     out = [head, *lines]
     for side, r in result["results"].items():
         for setting, label in (("top_down", "top-down"), ("step", "STEP sequences")):
             if setting in r and r[setting].get("per_keypoint"):
-                out += ["", f"per-keypoint error, {side}, {label} (px):",
-                        *keypoint_table(r[setting]["per_keypoint"])]
+                out += [
+                    "",
+                    f"per-keypoint error, {side}, {label} (px):",
+                    *keypoint_table(r[setting]["per_keypoint"]),
+                ]
     return "\n".join(out)

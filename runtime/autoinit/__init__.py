@@ -14,5 +14,11 @@ from .targets import (
     measure_blob_scale,
 )
 
-__all__ = ["Scene", "blobs_in_frame", "detect_blobs", "find_targets", "learn_scene",
-           "measure_blob_scale"]
+__all__ = [
+    "Scene",
+    "blobs_in_frame",
+    "detect_blobs",
+    "find_targets",
+    "learn_scene",
+    "measure_blob_scale",
+]

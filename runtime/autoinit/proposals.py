@@ -32,8 +32,11 @@ MAX_FOREGROUND_FRACTION: float = 0.1
 
 def foreground_fraction(scene: Scene) -> float:
     """Median over the scene's sampled frames of the fraction of foreground pixels."""
-    return float(np.median([foreground_mask(img, scene.background, scene.polarity).mean()
-                            for img in scene.stack]))
+    return float(
+        np.median(
+            [foreground_mask(img, scene.background, scene.polarity).mean() for img in scene.stack]
+        )
+    )
 
 
 class BlobProposer:
@@ -43,8 +46,9 @@ class BlobProposer:
         self.scene = scene
 
     @classmethod
-    def from_video(cls, video_path: str | Path, start_frame: int = 0,
-                   sample_frames: int = 60) -> BlobProposer:
+    def from_video(
+        cls, video_path: str | Path, start_frame: int = 0, sample_frames: int = 60
+    ) -> BlobProposer:
         """Learn the background of a video (frames sampled across it) and check it is static.
 
         Raises:
@@ -56,7 +60,8 @@ class BlobProposer:
             raise InputError(
                 f"{Path(video_path).name}: the camera does not look static ({100 * frac:.0f}% "
                 f"of a frame differs from the background, more than "
-                f"{100 * MAX_FOREGROUND_FRACTION:.0f}%)")
+                f"{100 * MAX_FOREGROUND_FRACTION:.0f}%)"
+            )
         log.info("static camera: %.2f%% of a frame is foreground", 100 * frac)
         return cls(scene)
 

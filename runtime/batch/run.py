@@ -120,8 +120,9 @@ def _log_level(name: str, level: int) -> Iterator[None]:
 
 
 @contextmanager
-def _client(distributed: ModuleType, dask: ModuleType, options: BatchOptions,
-            level: int) -> Iterator[Any]:
+def _client(
+    distributed: ModuleType, dask: ModuleType, options: BatchOptions, level: int
+) -> Iterator[Any]:
     """The client; closed in order (workers settled, client, then our cluster), quietly."""
     shutdown_level = logging.CRITICAL if options.quiet else level  # comm-closed noise off
     if options.scheduler:
@@ -249,22 +250,29 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
             sock.settimeout(timeout)
             head = read(sock, 8)
             if len(head) < 8:
-                raise InputError(f"--scheduler {address}: not a Dask scheduler (it closed the "
-                                 "connection without a handshake)")
+                raise InputError(
+                    f"--scheduler {address}: not a Dask scheduler (it closed the "
+                    "connection without a handshake)"
+                )
             (size,) = struct.unpack("<Q", head)
             if not 0 < size <= HANDSHAKE_MAX_BYTES:
                 shown = head.decode("ascii", "replace").strip()
-                raise InputError(f"--scheduler {address}: not a Dask scheduler (it sent "
-                                 f"{shown!r}..., not a Dask handshake)")
+                raise InputError(
+                    f"--scheduler {address}: not a Dask scheduler (it sent "
+                    f"{shown!r}..., not a Dask handshake)"
+                )
             if len(read(sock, size)) < size:
-                raise InputError(f"--scheduler {address}: not a Dask scheduler (its handshake "
-                                 "was cut short)")
+                raise InputError(
+                    f"--scheduler {address}: not a Dask scheduler (its handshake was cut short)"
+                )
     except TimeoutError:
-        raise InputError(f"--scheduler {address}: not a Dask scheduler (no handshake within "
-                         f"{timeout:g} s)") from None
+        raise InputError(
+            f"--scheduler {address}: not a Dask scheduler (no handshake within {timeout:g} s)"
+        ) from None
     except OSError as e:
-        raise InputError(f"cannot reach the Dask scheduler at {address} "
-                         f"({e.strerror or e})") from None
+        raise InputError(
+            f"cannot reach the Dask scheduler at {address} ({e.strerror or e})"
+        ) from None
 
 
 def _error_text(exc: BaseException) -> str:
@@ -310,36 +318,53 @@ def run_batch(entries: Sequence[Entry], options: BatchOptions) -> BatchResult:
         return _run_locked(entries, options, out, summary, run_task)
 
 
-def _claim(tasks: Sequence[Task], todo: Sequence[Task], entries: Sequence[Entry],
-           summary: Path, options: BatchOptions) -> None:
+def _claim(
+    tasks: Sequence[Task],
+    todo: Sequence[Task],
+    entries: Sequence[Entry],
+    summary: Path,
+    options: BatchOptions,
+) -> None:
     """No output is an input; existing outputs only as --resume / --overwrite allow."""
     inputs = {os.path.abspath(e.video): e.video for e in entries}
     for t in tasks:
         for p in t.outputs():
             if os.path.abspath(p) in inputs:
-                raise InputError(f"{p}: the output of {t.video} would overwrite the input "
-                                 f"video {p}; give another --out")
+                raise InputError(
+                    f"{p}: the output of {t.video} would overwrite the input "
+                    f"video {p}; give another --out"
+                )
     try:
         claim_output(summary, SUMMARY, options.overwrite or options.resume, "batch summary")
     except OutputError as e:
         if "pass --overwrite" not in str(e):
             raise
-        raise OutputError(f"{summary.parent} holds an earlier batch: pass --resume to continue "
-                          "it or --overwrite to track it again, or give another --out") from None
+        raise OutputError(
+            f"{summary.parent} holds an earlier batch: pass --resume to continue "
+            "it or --overwrite to track it again, or give another --out"
+        ) from None
     for t in todo:
         extras = [("output", p) for p in t.outputs()[1:]]
         if t.formats.overlay:
             extras.append(("overlay video (.avi fallback)", t.path(".overlay.avi")))
-        claim_tracks_outputs(t.tracks, extras, partial_path(t.tracks), run_record_path(t.tracks),
-                             options.overwrite, t.resume)
+        claim_tracks_outputs(
+            t.tracks,
+            extras,
+            partial_path(t.tracks),
+            run_record_path(t.tracks),
+            options.overwrite,
+            t.resume,
+        )
 
 
-def _run_locked(entries: Sequence[Entry], options: BatchOptions, out: Path, summary: Path,
-                run_task: Any) -> BatchResult:
+def _run_locked(
+    entries: Sequence[Entry], options: BatchOptions, out: Path, summary: Path, run_task: Any
+) -> BatchResult:
     from tqdm import tqdm
 
-    tasks = make_tasks(entries, out, options.formats, options.threads_per_worker,
-                       options.static_camera)
+    tasks = make_tasks(
+        entries, out, options.formats, options.threads_per_worker, options.static_camera
+    )
     rows, todo = plan(tasks, options.resume)
     _claim(tasks, todo, entries, summary, options)  # before anything is written
     try:
@@ -352,8 +377,9 @@ def _run_locked(entries: Sequence[Entry], options: BatchOptions, out: Path, summ
     # Every output was claimed above, under this batch's lock: each try of a task may
     # replace what this batch made (a killed worker's .partial), never anything else (the
     # track run's own claim still refuses a file that is not a steptrack output).
-    todo = [replace(t, job=replace(t.job, overwrite=True)) if t.job is not None else t
-            for t in todo]
+    todo = [
+        replace(t, job=replace(t.job, overwrite=True)) if t.job is not None else t for t in todo
+    ]
     t0 = time.perf_counter()
 
     def save() -> None:
@@ -371,8 +397,13 @@ def _run_locked(entries: Sequence[Entry], options: BatchOptions, out: Path, summ
         distributed = require_distributed()
         token = uuid.uuid4().hex[:8]
         futures = {
-            client.submit(run_task, t, retries=options.retries, pure=False,
-                          key=f"steptrack-track-{t.name}-{token}"): t  # fmt: skip
+            client.submit(
+                run_task,
+                t,
+                retries=options.retries,
+                pure=False,
+                key=f"steptrack-track-{t.name}-{token}",
+            ): t  # fmt: skip
             for t in todo
         }
         try:
@@ -397,8 +428,9 @@ def _run_locked(entries: Sequence[Entry], options: BatchOptions, out: Path, summ
                     continue
                 rec = complete(t)  # finished (its record written) before the interrupt
                 rows[t.index] = (
-                    summary_row(t, "done", rec.get("frames"), rec.get("targets"),
-                                rec.get("seconds"))
+                    summary_row(
+                        t, "done", rec.get("frames"), rec.get("targets"), rec.get("seconds")
+                    )
                     if rec is not None
                     else summary_row(t, "failed", error="the batch was interrupted")
                 )

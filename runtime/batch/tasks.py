@@ -156,8 +156,11 @@ def _model_stamp(model: str | None) -> dict[str, object]:
         return {"model": name}
 
 
-def fingerprint(entry: Entry, models: dict[str | None, dict[str, object]] | None = None,
-                static_camera: bool = False) -> str:
+def fingerprint(
+    entry: Entry,
+    models: dict[str | None, dict[str, object]] | None = None,
+    static_camera: bool = False,
+) -> str:
     """What a run's outputs depend on, as JSON text (thread counts and formats aside).
 
     Args:
@@ -180,8 +183,9 @@ def fingerprint(entry: Entry, models: dict[str | None, dict[str, object]] | None
     return json.dumps(d, sort_keys=True)
 
 
-def track_job(entry: Entry, task: Task, threads: int | None,
-              static_camera: bool = False) -> TrackJob:
+def track_job(
+    entry: Entry, task: Task, threads: int | None, static_camera: bool = False
+) -> TrackJob:
     """The tracking job of one video (every path absolute; progress bar off)."""
     f = task.formats
     return TrackJob(
@@ -197,7 +201,10 @@ def track_job(entry: Entry, task: Task, threads: int | None,
 
 
 def make_tasks(
-    entries: Sequence[Entry], out_dir: Path, formats: Formats, threads: int | None,
+    entries: Sequence[Entry],
+    out_dir: Path,
+    formats: Formats,
+    threads: int | None,
     static_camera: bool = False,
 ) -> list[Task]:
     """One task per entry, in order."""

@@ -133,9 +133,7 @@ def read_manifest(path: str | Path, defaults: Entry | None = None) -> list[Entry
         raise InputError(f"{p}: column {twice[0]!r} appears more than once in the header")
     unknown = [c for c in fields if c not in COLUMNS]
     if unknown:
-        raise InputError(
-            f"{p}: unknown column {unknown[0]!r} (columns: {', '.join(COLUMNS)})"
-        )
+        raise InputError(f"{p}: unknown column {unknown[0]!r} (columns: {', '.join(COLUMNS)})")
     entries = []
     for line, raw in rows:
         row = {(k or "").strip(): (v or "").strip() for k, v in raw.items() if k is not None}
@@ -184,9 +182,7 @@ def list_videos(source: str | Path) -> list[Path]:
         return found
     folder = Path(text).expanduser()
     found = sorted(
-        p.resolve()
-        for p in folder.iterdir()
-        if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES
+        p.resolve() for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES
     )
     if not found:
         raise InputError(

@@ -112,8 +112,11 @@ def run(args: argparse.Namespace) -> int:
         boxes=Path(args.boxes).resolve() if args.boxes else None,
         init=args.init,
         targets=args.targets,
-        model=(str(Path(args.model).resolve()) if args.model and Path(args.model).is_dir()
-               else args.model),  # fmt: skip
+        model=(
+            str(Path(args.model).resolve())
+            if args.model and Path(args.model).is_dir()
+            else args.model
+        ),  # fmt: skip
         start_frame=args.start_frame,
         max_frames=args.max_frames,
     )

@@ -58,8 +58,7 @@ def run(args: argparse.Namespace) -> int:
         rule = load_spec(args.model).box_rule
     pose = read_labels(args.labels)
     with option_names(OPTIONS):
-        boxes = label_boxes(pose, image=args.image, frame=args.frame, source=args.source,
-                            rule=rule)
+        boxes = label_boxes(pose, image=args.image, frame=args.frame, source=args.source, rule=rule)
     text = "[\n" + ",\n".join("  " + json.dumps(b.to_json()) for b in boxes) + "\n]\n"
     if args.out:
         write_text(args.out, text)

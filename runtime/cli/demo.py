@@ -21,8 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", metavar="DIR", default=".", help="output folder (created; default: here)"
     )
-    parser.add_argument("--resume", action="store_true",
-                        help="continue an interrupted demo (as `steptrack track --resume`)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted demo (as `steptrack track --resume`)",
+    )
     add_overwrite(parser, "demo.tracks.csv and demo.overlay.mp4 of an earlier demo")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
@@ -38,7 +41,15 @@ def run(args: argparse.Namespace) -> int:
         video = stack.enter_context(resources.as_file(data / DEMO_VIDEO))
         boxes = stack.enter_context(resources.as_file(data / DEMO_BOXES))
         log_level(bool(args.quiet))
-        run(TrackJob(video, boxes, out=out / "demo.tracks.csv",
-                     video_out=out / "demo.overlay.mp4", quiet=bool(args.quiet),
-                     resume=bool(args.resume), overwrite=bool(args.overwrite)))
+        run(
+            TrackJob(
+                video,
+                boxes,
+                out=out / "demo.tracks.csv",
+                video_out=out / "demo.overlay.mp4",
+                quiet=bool(args.quiet),
+                resume=bool(args.resume),
+                overwrite=bool(args.overwrite),
+            )
+        )
         return 0

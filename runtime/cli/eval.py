@@ -17,8 +17,13 @@ import sys
 from ..errors import InputError
 from .common import add_overwrite, option_names
 
-OPTIONS = {"targets": "--targets", "frames": "--frames", "source": "--source",
-           "split": "--split", "fps": "--fps"}
+OPTIONS = {
+    "targets": "--targets",
+    "frames": "--frames",
+    "source": "--source",
+    "split": "--split",
+    "fps": "--fps",
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,8 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="OUT", help="write every number to this JSON file")
     add_overwrite(parser, "--json / --images outputs")
     parser.add_argument(
-        "--model", metavar="NAME|DIR", help="the bundle to run (LABELS form); with a tracks "
-        "CSV: the bundle whose OKS sigmas and box rule to use"
+        "--model",
+        metavar="NAME|DIR",
+        help="the bundle to run (LABELS form); with a tracks "
+        "CSV: the bundle whose OKS sigmas and box rule to use",
     )
     labels = parser.add_argument_group("LABELS --model BUNDLE")
     labels.add_argument(
@@ -83,8 +90,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "contains TEXT",
     )
     tracks.add_argument(
-        "--fps", type=float, metavar="FPS", help="frame rate for identity switches per hour "
-        "(default: the video's; needed for image folders)"
+        "--fps",
+        type=float,
+        metavar="FPS",
+        help="frame rate for identity switches per hour "
+        "(default: the video's; needed for image folders)",
     )
 
 

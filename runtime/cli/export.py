@@ -25,7 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("bundle_dir", help="output bundle folder")
     parser.add_argument(
-        "--opset", type=int, default=None,
+        "--opset",
+        type=int,
+        default=None,
         help="ONNX opset (default: the exporter's, 18; 17 with --legacy-exporter)",
     )
     parser.add_argument(

@@ -29,52 +29,97 @@ def parse_duration(text: str, option: str) -> float:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``live`` arguments."""
-    parser.add_argument("source", metavar="SOURCE",
-                        help="camera index or device, stream URL, or video file (--realtime)")
+    parser.add_argument(
+        "source",
+        metavar="SOURCE",
+        help="camera index or device, stream URL, or video file (--realtime)",
+    )
     init = parser.add_argument_group("targets (one of)")
-    init.add_argument("--box", action="append", metavar="X,Y,W,H",
-                      help="a target's box on the first frame (repeat; ids 0, 1, ...)")
+    init.add_argument(
+        "--box",
+        action="append",
+        metavar="X,Y,W,H",
+        help="a target's box on the first frame (repeat; ids 0, 1, ...)",
+    )
     init.add_argument("--boxes", metavar="FILE", help="boxes JSON or CSV (as steptrack track)")
-    init.add_argument("--init", choices=["auto"],
-                      help="watch a static camera --init-seconds, then box the animals")
+    init.add_argument(
+        "--init",
+        choices=["auto"],
+        help="watch a static camera --init-seconds, then box the animals",
+    )
     init.add_argument("--targets", type=int, metavar="N", help="number of animals (--init auto)")
-    init.add_argument("--resume", action="store_true",
-                      help="continue the run in --out from its snapshot (same ids); with "
-                      "boxes or --init auto, start with those when there is none (one command "
-                      "line for a service that restarts)")
+    init.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its snapshot (same ids); with "
+        "boxes or --init auto, start with those when there is none (one command "
+        "line for a service that restarts)",
+    )
     parser.add_argument("--out", metavar="DIR", required=True, help="folder for the segments")
     parser.add_argument("--model", metavar="NAME|DIR", help="model bundle (default: flies)")
     parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
     parser.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads")
     add_settings(parser, skip=("threads",))  # the tracker's options, as steptrack track's
-    parser.add_argument("--segment", default="1h", metavar="T",
-                        help="segment length (1h; at least 1s)")
+    parser.add_argument(
+        "--segment", default="1h", metavar="T", help="segment length (1h; at least 1s)"
+    )
     parser.add_argument("--duration", metavar="T", help="stop after T of capture (e.g. 60s)")
     parser.add_argument("--realtime", action="store_true", help="pace a video file at its fps")
     parser.add_argument("--wait-for-source", action="store_true",
                         help="a camera or stream down at start is retried until it opens "
                              "(always with --resume)")  # fmt: skip
     parser.add_argument("--loop", action="store_true", help="start a video file again at its end")
-    parser.add_argument("--queue", type=int, default=2, metavar="N",
-                        help="frames waiting for the tracker at most (2; 1 to 64)")
-    parser.add_argument("--drop", choices=["oldest", "newest", "none"], default="oldest",
-                        help="which frame to drop when the queue is full (oldest); none: the "
-                        "reader waits (files, TCP streams: every frame tracked, late)")
-    parser.add_argument("--publish", action="append", metavar="udp://HOST:PORT", default=[],
-                        help="send one JSON datagram per frame there (repeatable)")
-    parser.add_argument("--processor", action="append", metavar="MODULE:CLASS", default=[],
-                        help="call CLASS().process(result, frame) on every frame (repeatable)")
-    parser.add_argument("--serve", metavar="[HOST:]PORT",
-                        help="status page (binds 127.0.0.1 unless HOST is given)")
+    parser.add_argument(
+        "--queue",
+        type=int,
+        default=2,
+        metavar="N",
+        help="frames waiting for the tracker at most (2; 1 to 64)",
+    )
+    parser.add_argument(
+        "--drop",
+        choices=["oldest", "newest", "none"],
+        default="oldest",
+        help="which frame to drop when the queue is full (oldest); none: the "
+        "reader waits (files, TCP streams: every frame tracked, late)",
+    )
+    parser.add_argument(
+        "--publish",
+        action="append",
+        metavar="udp://HOST:PORT",
+        default=[],
+        help="send one JSON datagram per frame there (repeatable)",
+    )
+    parser.add_argument(
+        "--processor",
+        action="append",
+        metavar="MODULE:CLASS",
+        default=[],
+        help="call CLASS().process(result, frame) on every frame (repeatable)",
+    )
+    parser.add_argument(
+        "--serve", metavar="[HOST:]PORT", help="status page (binds 127.0.0.1 unless HOST is given)"
+    )
     parser.add_argument("--dlc", choices=["h5", "csv"], help="a DeepLabCut file per segment")
     parser.add_argument("--slp", action="store_true", help="a SLEAP file per finished segment")
-    parser.add_argument("--record-video", action="store_true",
-                        help="an MP4 (mp4v) beside each segment: its frame k is the row frame "
-                        "k (dropped frames too; gap rows black)")
-    parser.add_argument("--init-seconds", default="10s", metavar="T",
-                        help="how long --init auto watches the scene (10s)")
-    parser.add_argument("--snapshot-every", default="5s", metavar="T",
-                        help="how often the targets are snapshotted for --resume (5s)")
+    parser.add_argument(
+        "--record-video",
+        action="store_true",
+        help="an MP4 (mp4v) beside each segment: its frame k is the row frame "
+        "k (dropped frames too; gap rows black)",
+    )
+    parser.add_argument(
+        "--init-seconds",
+        default="10s",
+        metavar="T",
+        help="how long --init auto watches the scene (10s)",
+    )
+    parser.add_argument(
+        "--snapshot-every",
+        default="5s",
+        metavar="T",
+        help="how often the targets are snapshotted for --resume (5s)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -93,8 +138,9 @@ def options_from(args: argparse.Namespace) -> object:
     if args.boxes:
         boxes = load_boxes_file(args.boxes)
     elif args.box:
-        boxes = [BoxSpec(str(i), parse_box(b.split(","), f"--box {b}"))
-                 for i, b in enumerate(args.box)]
+        boxes = [
+            BoxSpec(str(i), parse_box(b.split(","), f"--box {b}")) for i, b in enumerate(args.box)
+        ]
     from ..checks import check_target_count
     from ..live.run import MAX_QUEUE, MIN_SEGMENT_S
 
@@ -105,8 +151,10 @@ def options_from(args: argparse.Namespace) -> object:
         raise InputError(f"--queue must be between 1 and {MAX_QUEUE} frames, got {args.queue}")
     segment_s = parse_duration(args.segment, "--segment")
     if segment_s < MIN_SEGMENT_S:
-        raise InputError(f"--segment {args.segment}: segments are at least {MIN_SEGMENT_S:g} s "
-                         "long (each is a file, and finishing one rewrites live.json)")
+        raise InputError(
+            f"--segment {args.segment}: segments are at least {MIN_SEGMENT_S:g} s "
+            "long (each is a file, and finishing one rewrites live.json)"
+        )
     if args.threads is not None and args.threads < 1:
         raise InputError(f"--threads must be >= 1, got {args.threads}")
     if args.realtime and not Path(args.source).is_file():

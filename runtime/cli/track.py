@@ -27,8 +27,10 @@ def job_from_args(args: argparse.Namespace) -> TrackJob:
     given = [n for n, v in (("--box", args.box), ("--boxes", args.boxes), ("--init", args.init))
              if v]  # fmt: skip
     if len(given) != 1:
-        raise InputError("give the targets with exactly one of --box, --boxes or --init auto"
-                         + (f" (got {' and '.join(given)})" if given else ""))
+        raise InputError(
+            "give the targets with exactly one of --box, --boxes or --init auto"
+            + (f" (got {' and '.join(given)})" if given else "")
+        )
     if args.init and (args.targets is None or args.targets < 1):
         raise InputError("--init auto needs --targets N (N >= 1)")
     if not args.init and (args.targets is not None or args.init_frame is not None):

@@ -52,8 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"shipped model name or bundle folder (default: {DEFAULT_MODEL})",
     )
     parser.add_argument("--precision", metavar="P", help="graph precision, e.g. fp32 or int8")
-    parser.add_argument("--threads", type=int, metavar="N", help="onnxruntime threads, 1 to 4 x "
-                        "the CPU count (default: the CPU count, at most 8)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="onnxruntime threads, 1 to 4 x the CPU count (default: the CPU count, at most 8)",
+    )
     out = parser.add_argument_group("outputs")
     out.add_argument(
         "--out", metavar="CSV", help="tidy tracks CSV (default: ./<video stem>.tracks.csv)"

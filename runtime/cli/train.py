@@ -56,15 +56,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def command_line(args: argparse.Namespace) -> str:
     """The ``steptrack train`` command these arguments stand for (recorded in the bundle)."""
     words = ["steptrack", "train", args.labels, "--out", args.out]
-    for opt, value in (("--config", args.config), ("--max-steps", args.max_steps),
-                       ("--time-budget", args.time_budget), ("--init-from", args.init_from)):
+    for opt, value in (
+        ("--config", args.config),
+        ("--max-steps", args.max_steps),
+        ("--time-budget", args.time_budget),
+        ("--init-from", args.init_from),
+    ):
         if value is not None:
             words += [opt, str(value)]
     if args.seed:
         words += ["--seed", str(args.seed)]
     if args.device != "auto":
         words += ["--device", args.device]
-    words += [flag for flag, on in (("--resume", args.resume), ("--overwrite", args.overwrite), ("--quiet", args.quiet)) if on]
+    words += [
+        flag
+        for flag, on in (
+            ("--resume", args.resume),
+            ("--overwrite", args.overwrite),
+            ("--quiet", args.quiet),
+        )
+        if on
+    ]
     return " ".join(shlex.quote(str(w)) for w in words)
 
 
@@ -115,8 +127,14 @@ def run(args: argparse.Namespace) -> int:
         data = inferred.data
         for line in notes:
             logging.getLogger(__name__).info("%s", line)
-    kw = {"max_steps": args.max_steps, "resume": args.resume, "seed": args.seed,
-          "device": args.device, "quiet": args.quiet, "command": command_line(args)}
+    kw = {
+        "max_steps": args.max_steps,
+        "resume": args.resume,
+        "seed": args.seed,
+        "device": args.device,
+        "quiet": args.quiet,
+        "command": command_line(args),
+    }
     if stages is not None:
         train.train_stages(stages, out, **kw)
     else:

@@ -109,8 +109,9 @@ def open_nofollow(path: str | Path, append: bool = False) -> int:
     return os.open(path, flags | (os.O_APPEND if append else os.O_TRUNC), 0o644)
 
 
-def remove_stale_temps(path: str | Path, listed: Collection[str] = (),
-                       pid: int | None = None) -> list[Path]:
+def remove_stale_temps(
+    path: str | Path, listed: Collection[str] = (), pid: int | None = None
+) -> list[Path]:
     """Delete the temp files of ``path`` that a dead run's lock file listed (``listed``,
     made by process ``pid``, which is no longer alive). A name not listed there, or not of
     ``path``'s temp pattern with that PID, is never removed. Returns what was removed."""
@@ -231,8 +232,12 @@ def stop_children() -> None:
             proc.wait(10)
 
 
-def isolated(write: Callable[..., None], path: str | Path, args: tuple[Any, ...] = (),
-             timeout: float = 1800.0) -> None:
+def isolated(
+    write: Callable[..., None],
+    path: str | Path,
+    args: tuple[Any, ...] = (),
+    timeout: float = 1800.0,
+) -> None:
     """Run ``write(*args)`` in a new Python process, so a crash in it cannot take this one down.
 
     The child is a fresh ``sys.executable`` (never a fork: a fork of a process with other
@@ -448,8 +453,9 @@ class OutputLock:
         except BaseException as e:
             os.close(fd)
             if isinstance(e, OSError):
-                raise OutputError(f"{self.lock}: cannot write the lock file ({e.strerror})"
-                                  ) from None
+                raise OutputError(
+                    f"{self.lock}: cannot write the lock file ({e.strerror})"
+                ) from None
             raise
         remove_stale_temps(self.path, dead_temps, dead_pid)  # only what it listed
         return fd

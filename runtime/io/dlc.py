@@ -66,8 +66,11 @@ def _columns(
 
 
 def _levels(single: bool) -> tuple[str, ...]:
-    return ("scorer", "bodyparts", "coords") if single else (
-        "scorer", "individuals", "bodyparts", "coords")
+    return (
+        ("scorer", "bodyparts", "coords")
+        if single
+        else ("scorer", "individuals", "bodyparts", "coords")
+    )
 
 
 def _values(keypoints: np.ndarray) -> np.ndarray:
@@ -145,8 +148,9 @@ def _check_h5(tmp, frames, n_rows: int, n_cols: int) -> None:
     pd = _require_pandas()
     df = pd.read_hdf(tmp, key=H5_KEY)
     if df.shape != (n_rows, n_cols) or df.index.tolist() != [int(f) for f in frames]:
-        raise OSError(f"the written file reads back as {df.shape[0]} x {df.shape[1]}, "
-                      f"not {n_rows} x {n_cols}")
+        raise OSError(
+            f"the written file reads back as {df.shape[0]} x {df.shape[1]}, not {n_rows} x {n_cols}"
+        )
 
 
 def _fmt(v: float, fmt: str) -> str:

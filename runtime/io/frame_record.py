@@ -41,8 +41,9 @@ class FrameRecord:
         return {name: i for i, name in enumerate(self.files)}
 
 
-def write_frame_record(tracks_csv: str | os.PathLike, video: str | os.PathLike,
-                       files: Sequence[str | os.PathLike] = ()) -> Path:
+def write_frame_record(
+    tracks_csv: str | os.PathLike, video: str | os.PathLike, files: Sequence[str | os.PathLike] = ()
+) -> Path:
     """Record what a tracks CSV was made from (``files``: an image folder's listing)."""
     v = Path(video).resolve()
     names = [Path(f).name for f in files]
@@ -57,7 +58,10 @@ def read_frame_record(tracks_csv: str | os.PathLike) -> FrameRecord | None:
         return None
     try:
         d = jsonsafe.loads(p.read_text(encoding="utf-8"))
-        return FrameRecord(str(d["video"]), str(d.get("kind", "video")),
-                           tuple(str(f) for f in d.get("files") or ()))
+        return FrameRecord(
+            str(d["video"]),
+            str(d.get("kind", "video")),
+            tuple(str(f) for f in d.get("files") or ()),
+        )
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"{p}: not a frame record ({e})") from None

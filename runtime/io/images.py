@@ -15,8 +15,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["IMAGE_SUFFIXES", "is_image", "list_images", "natural_key",
-           "open_folder", "read_image"]
+__all__ = ["IMAGE_SUFFIXES", "is_image", "list_images", "natural_key", "open_folder", "read_image"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 

@@ -51,8 +51,7 @@ def check_special(path: str | Path, what: str = "output") -> None:
     kind = _special(mode)
     if kind is not None:
         raise OutputError(
-            f"{path}: the {what} is {kind}; outputs are regular files or folders: "
-            "give a new path"
+            f"{path}: the {what} is {kind}; outputs are regular files or folders: give a new path"
         )
 
 
@@ -156,8 +155,9 @@ TRACKS = OutputKind("tracks CSV (with its run record)", False, _tracks_proof)
 EVAL_JSON = OutputKind("eval JSON", False, _json_with("overall", "ground_truth"))
 BOXES_JSON = OutputKind("boxes JSON", False, _boxes_proof)
 CHECKPOINT = OutputKind("PyTorch checkpoint", False, _torch_file)
-SUMMARY = OutputKind("batch summary.csv", False,
-                     lambda p: _first_line(p).startswith("video,output,status,"))
+SUMMARY = OutputKind(
+    "batch summary.csv", False, lambda p: _first_line(p).startswith("video,output,status,")
+)
 
 
 def of_run(record_outputs: Callable[[], list[str]], name: str) -> OutputKind:
@@ -169,8 +169,9 @@ def of_run(record_outputs: Callable[[], list[str]], name: str) -> OutputKind:
     return OutputKind(name, False, proof)
 
 
-def claim_output(path: str | Path, kind: OutputKind, overwrite: bool = False,
-                 what: str | None = None) -> bool:
+def claim_output(
+    path: str | Path, kind: OutputKind, overwrite: bool = False, what: str | None = None
+) -> bool:
     """Check that this run may write ``path``; whether it exists (and will be replaced).
 
     A missing path (in an existing folder or not) may always be written; an empty folder may
@@ -198,8 +199,10 @@ def claim_output(path: str | Path, kind: OutputKind, overwrite: bool = False,
             "replaces what it did not make; give a new path"
         )
     if not overwrite:
-        raise OutputError(f"{p} already exists (a steptrack {label}): pass --overwrite to "
-                          "replace it, or give a new path")
+        raise OutputError(
+            f"{p} already exists (a steptrack {label}): pass --overwrite to "
+            "replace it, or give a new path"
+        )
     return True
 
 
@@ -220,8 +223,14 @@ def claim_container(path: str | Path, what: str = "output folder") -> Path:
     return p
 
 
-def claim_tracks_outputs(tracks: Path, extras: list[tuple[str, Path]], partial: Path,
-                         partial_record: Path, overwrite: bool, resume: bool) -> None:
+def claim_tracks_outputs(
+    tracks: Path,
+    extras: list[tuple[str, Path]],
+    partial: Path,
+    partial_record: Path,
+    overwrite: bool,
+    resume: bool,
+) -> None:
     """Claim a track run's outputs: the tracks CSV, the files made with it (``extras``:
     DLC, SLEAP, overlay, frame record) and its ``.partial``.
 
@@ -249,18 +258,24 @@ def claim_tracks_outputs(tracks: Path, extras: list[tuple[str, Path]], partial: 
                                                      "finished run record")):  # fmt: skip
         check_special(rp, f"tracks CSV's {what}")
         if os.path.lexists(rp) and not _is_run_record(rp):
-            raise OutputError(f"{rp} already exists and is not a steptrack run record: "
-                              "steptrack never replaces what it did not make; give another "
-                              "--out")
+            raise OutputError(
+                f"{rp} already exists and is not a steptrack run record: "
+                "steptrack never replaces what it did not make; give another "
+                "--out"
+            )
     if resume or not os.path.lexists(partial):
         return
     if not partial_record.is_file():
-        raise OutputError(f"{partial} already exists and has no run record "
-                          f"({partial_record.name}), so it is not a steptrack .partial: give "
-                          "another --out")
+        raise OutputError(
+            f"{partial} already exists and has no run record "
+            f"({partial_record.name}), so it is not a steptrack .partial: give "
+            "another --out"
+        )
     if not overwrite:
-        raise OutputError(f"{partial} holds the rows of an unfinished run: pass --resume to "
-                          "continue it or --overwrite to start again")
+        raise OutputError(
+            f"{partial} holds the rows of an unfinished run: pass --resume to "
+            "continue it or --overwrite to start again"
+        )
 
 
 def _analysis_proof(folder: Path) -> bool:
@@ -275,8 +290,9 @@ ANALYSIS = OutputKind("analysis folder (with its speed.csv)", True, _analysis_pr
 DRAWINGS = OutputKind("folder of drawn images (.png files only)", True, _drawings_proof)
 
 
-def claim_in_folder(folder: str | Path, names: list[str], kind: OutputKind,
-                    overwrite: bool = False) -> Path:
+def claim_in_folder(
+    folder: str | Path, names: list[str], kind: OutputKind, overwrite: bool = False
+) -> Path:
     """Claim the files ``names`` a command writes into ``folder`` (made later by
     :func:`claim_container`, once the inputs have been checked).
 
@@ -291,8 +307,9 @@ def claim_in_folder(folder: str | Path, names: list[str], kind: OutputKind,
     if f.exists() and not f.is_dir():
         raise OutputError(f"{f}: the output folder is a file, not a folder")
     for name in names:
-        claim_output(f / name, OutputKind(kind.name, False, lambda _p: kind.proof(f)),
-                     overwrite, name)
+        claim_output(
+            f / name, OutputKind(kind.name, False, lambda _p: kind.proof(f)), overwrite, name
+        )
     return f
 
 
@@ -327,8 +344,9 @@ def claim_live_folder(folder: str | Path) -> list[Path]:
     check_special(f, "live output folder")
     if os.path.lexists(f):
         if not f.is_dir():
-            raise OutputError(f"{f}: the live output folder is a file, not a folder: give a "
-                              "new path")
+            raise OutputError(
+                f"{f}: the live output folder is a file, not a folder: give a new path"
+            )
         check_live_files(f)
         return []
     made: list[Path] = []
@@ -340,8 +358,7 @@ def claim_live_folder(folder: str | Path) -> list[Path]:
             made.append(p)
     except OSError as e:
         remove_made(made)
-        raise OutputError(f"{f}: cannot make the live output folder "
-                          f"({e.strerror or e})") from None
+        raise OutputError(f"{f}: cannot make the live output folder ({e.strerror or e})") from None
     return made
 
 
@@ -351,15 +368,20 @@ def check_live_files(folder: Path) -> None:
     for name in (LIVE_RECORD, LIVE_STATE):
         check_special(folder / name, f"live run's {name}")
         if os.path.lexists(folder / name) and not os.path.isfile(folder / name):
-            raise OutputError(f"{folder / name}: a folder where the live run keeps a file: "
-                              "give another --out")
+            raise OutputError(
+                f"{folder / name}: a folder where the live run keeps a file: give another --out"
+            )
     if os.path.lexists(rec) and read_live_record(folder) is None:
-        raise OutputError(f"{rec} already exists and is not a steptrack live run record: "
-                          "steptrack never replaces what it did not make; give another --out")
+        raise OutputError(
+            f"{rec} already exists and is not a steptrack live run record: "
+            "steptrack never replaces what it did not make; give another --out"
+        )
     if os.path.lexists(state) and not os.path.lexists(rec):
-        raise OutputError(f"{state} already exists without a live run record ({rec.name}) "
-                          "beside it, so it is not a steptrack snapshot: steptrack never "
-                          "replaces what it did not make; give another --out")
+        raise OutputError(
+            f"{state} already exists without a live run record ({rec.name}) "
+            "beside it, so it is not a steptrack snapshot: steptrack never "
+            "replaces what it did not make; give another --out"
+        )
 
 
 def remove_made(made: list[Path]) -> None:

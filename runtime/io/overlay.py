@@ -141,7 +141,7 @@ def letterbox(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         frame = cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)
     out = np.zeros((h, w, 3), dtype=np.uint8)
     x0, y0 = (w - nw) // 2, (h - nh) // 2
-    out[y0:y0 + nh, x0:x0 + nw] = frame
+    out[y0 : y0 + nh, x0 : x0 + nw] = frame
     return out
 
 
@@ -219,8 +219,13 @@ class OverlayWriter:
         InputError: no codec could open the file.
     """
 
-    def __init__(self, path: str | Path, fps: float | None, size: tuple[int, int],
-                 reserved: Collection[Path] = ()) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        fps: float | None,
+        size: tuple[int, int],
+        reserved: Collection[Path] = (),
+    ) -> None:
         self.requested = Path(path)
         self.size = (int(size[0]), int(size[1]))
         self.fps = float(fps) if fps else 25.0

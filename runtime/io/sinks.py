@@ -73,9 +73,7 @@ class TracksSink(_WriterSink):
         """The final CSV path."""
         return self.writer.path
 
-    def write(
-        self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None
-    ) -> None:
+    def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
         """Add the frame's rows (``result`` None: ``decode_failed`` rows of NaN)."""
         if self.resume_after is None or frame_index > self.resume_after:
             self.writer.write(frame_index, result, self.ids)
@@ -114,9 +112,7 @@ class OverlaySink(_WriterSink):
         """Where the video is written (see :class:`OverlayWriter`)."""
         return self.writer.path
 
-    def write(
-        self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None
-    ) -> None:
+    def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
         """Draw and append the frame (a placeholder when it failed to decode)."""
         if frame is None:
             img = placeholder_frame(self.size[0], self.size[1], frame_index)

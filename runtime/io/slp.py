@@ -38,7 +38,6 @@ def check_slp_path(path: str | Path) -> None:
     _require_sleap_io()
 
 
-
 def _video(sio, video_path: str | Path):
     """A sleap-io Video for a file or an image folder; no decoding needed to save."""
     vp = Path(video_path).resolve()
@@ -55,9 +54,17 @@ def _video(sio, video_path: str | Path):
         return sio.Video(filename=filename, open_backend=False)
 
 
-def _save_slp(tmp: Path, frames: np.ndarray, kp: np.ndarray, scores: np.ndarray,
-              target_ids: list[str], keypoint_names: list[str], edges: list[tuple[int, int]],
-              video_path: str, skeleton_name: str | None) -> None:
+def _save_slp(
+    tmp: Path,
+    frames: np.ndarray,
+    kp: np.ndarray,
+    scores: np.ndarray,
+    target_ids: list[str],
+    keypoint_names: list[str],
+    edges: list[tuple[int, int]],
+    video_path: str,
+    skeleton_name: str | None,
+) -> None:
     """Build the labels, save them to ``tmp`` and read them back (the :func:`isolated` child:
     sleap-io's video backend, and its threads, live only there)."""
     sio = _require_sleap_io()
@@ -92,8 +99,9 @@ def _save_slp(tmp: Path, frames: np.ndarray, kp: np.ndarray, scores: np.ndarray,
     sio.save_slp(labels, str(tmp), verbose=False)
     back = sio.load_slp(str(tmp))
     if len(back.labeled_frames) != len(lfs):
-        raise OSError(f"the written file reads back {len(back.labeled_frames)} of "
-                      f"{len(lfs)} frames")
+        raise OSError(
+            f"the written file reads back {len(back.labeled_frames)} of {len(lfs)} frames"
+        )
 
 
 def write_slp(

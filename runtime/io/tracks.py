@@ -69,7 +69,9 @@ class Row:
     decode_failed: bool
     keypoints: np.ndarray  # (K, 3)
     reacquired: bool = False
-    contested: bool = False  # its decoding slid onto another target's animal (steptrack.tracking.drift)
+    contested: bool = (
+        False  # its decoding slid onto another target's animal (steptrack.tracking.drift)
+    )
 
 
 def rows_for(
@@ -202,11 +204,11 @@ class TracksWriter:
                         f"{self.partial}: columns differ from this run's (other model or "
                         "keypoints?); delete it or run without --resume"
                     )
-                self._file = open(open_nofollow(self.partial, append=True), "a",
-                                  encoding="utf-8", newline="")
+                self._file = open(
+                    open_nofollow(self.partial, append=True), "a", encoding="utf-8", newline=""
+                )
             else:
-                self._file = open(open_nofollow(self.partial), "w", encoding="utf-8",
-                                  newline="")
+                self._file = open(open_nofollow(self.partial), "w", encoding="utf-8", newline="")
                 self._file.write(head)
                 self._file.flush()
         except OSError as e:
@@ -268,8 +270,9 @@ class TracksWriter:
             try:
                 os.replace(self.partial, self.path)
             except OSError as e:
-                raise OutputError(f"{self.path}: cannot rename {self.partial} there "
-                                  f"({e.strerror})") from None
+                raise OutputError(
+                    f"{self.path}: cannot rename {self.partial} there ({e.strerror})"
+                ) from None
             self.committed = True
         return self.path
 

@@ -94,7 +94,7 @@ def _read_tracks(p: Path) -> Tracks:
         base = [c for c in BASE_COLUMNS if c in head or c not in OPTIONAL_COLUMNS]
         if head[: len(base)] != base:
             raise InputError(f"{p}: not a steptrack tracks CSV (columns {head[:4]}...)")
-        tail = len(LIVE_COLUMNS) if tuple(head[-len(LIVE_COLUMNS):]) == LIVE_COLUMNS else 0
+        tail = len(LIVE_COLUMNS) if tuple(head[-len(LIVE_COLUMNS) :]) == LIVE_COLUMNS else 0
         kp_cols = head[len(base) : len(head) - tail]
         if len(kp_cols) % 3:
             raise InputError(f"{p}: keypoint columns do not come in x, y, score triples")
@@ -121,8 +121,9 @@ def _read_tracks(p: Path) -> Tracks:
                 frame_list.append(int(fields[0]))
                 if frame_list[-1] < 0:
                     raise InputError(f"{p}:{lineno}: frame {frame_list[-1]} is negative")
-                buf_v.append([_num(v) for v in fields[2:7]]
-                             + [_num(v) for v in fields[nb : nb + 3 * k]])
+                buf_v.append(
+                    [_num(v) for v in fields[2:7]] + [_num(v) for v in fields[nb : nb + 3 * k]]
+                )
                 buf_f.append([int(v or 0) for v in fields[7:nb]])
             except ValueError as e:
                 raise InputError(f"{p}:{lineno}: bad value ({e})") from None

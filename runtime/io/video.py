@@ -201,8 +201,9 @@ class VideoReader:
             raise InputError(f"{self.path}: not a readable video (no frame decodes)")
         return self._forward(cap, frame, 0)
 
-    def _forward(self, cap: cv2.VideoCapture, frame: np.ndarray,
-                 index: int) -> tuple[cv2.VideoCapture, np.ndarray, int]:
+    def _forward(
+        self, cap: cv2.VideoCapture, frame: np.ndarray, index: int
+    ) -> tuple[cv2.VideoCapture, np.ndarray, int]:
         """Read on from frame ``index`` to the start frame."""
         start, failed = self.start_frame, 0
         while index < start:
@@ -216,8 +217,10 @@ class VideoReader:
             frame, index, failed = nxt, self._index_after(cap, index, failed), 0
         if index > start:
             cap.release()
-            raise InputError(f"{self.path}: start frame {start} is missing from the stream "
-                             f"(the next frame that decodes is {index})")
+            raise InputError(
+                f"{self.path}: start frame {start} is missing from the stream "
+                f"(the next frame that decodes is {index})"
+            )
         return cap, frame, index
 
     # -- decoding ------------------------------------------------------------------------
@@ -260,8 +263,9 @@ class VideoReader:
         """A video frame has the first frame's size (:attr:`width`, :attr:`height`)."""
         return frame.shape[:2] == (self.height, self.width)
 
-    def _generate_file(self, first: np.ndarray | None,
-                       end: int | None) -> Iterator[tuple[int, np.ndarray | None]]:
+    def _generate_file(
+        self, first: np.ndarray | None, end: int | None
+    ) -> Iterator[tuple[int, np.ndarray | None]]:
         """A video file's frames, numbered by timestamp (see :meth:`_index_after`)."""
         cap = self._cap
         assert cap is not None

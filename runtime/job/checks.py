@@ -41,8 +41,12 @@ class Outputs:
 
     def finals(self) -> list[tuple[str, Path]]:
         """(what, path) of every output under its final name, tracks first."""
-        named = [("tracks CSV", self.tracks), ("DeepLabCut output", self.dlc),
-                 ("SLEAP output", self.slp), ("overlay video", self.overlay)]
+        named = [
+            ("tracks CSV", self.tracks),
+            ("DeepLabCut output", self.dlc),
+            ("SLEAP output", self.slp),
+            ("overlay video", self.overlay),
+        ]
         return [(w, p) for w, p in named if p is not None]
 
     def extras(self) -> list[tuple[str, Path]]:
@@ -59,19 +63,29 @@ class Outputs:
         Raises:
             OutputError: an existing output this run may not replace.
         """
-        claim_tracks_outputs(self.tracks, self.extras(), partial_path(self.tracks),
-                             run_record_path(self.tracks), overwrite, resume)
+        claim_tracks_outputs(
+            self.tracks,
+            self.extras(),
+            partial_path(self.tracks),
+            run_record_path(self.tracks),
+            overwrite,
+            resume,
+        )
 
     def every_path(self) -> list[tuple[str, Path]]:
         """The final outputs, then every file a run writes beside them."""
         finals = self.finals()
         beside = [("tracks CSV's frame record", self.frames)] if self.frames is not None else []
-        return finals + [
-            ("tracks CSV's .partial", partial_path(self.tracks)),
-            ("tracks CSV's run record", run_record_path(self.tracks)),
-            ("finished tracks CSV's run record", done_record_path(self.tracks)),
-            *beside,
-        ] + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
+        return (
+            finals
+            + [
+                ("tracks CSV's .partial", partial_path(self.tracks)),
+                ("tracks CSV's run record", run_record_path(self.tracks)),
+                ("finished tracks CSV's run record", done_record_path(self.tracks)),
+                *beside,
+            ]
+            + [(f"{w}'s lock file", lock_path(p)) for w, p in finals]
+        )
 
 
 def given_boxes(job: TrackJob) -> list[BoxSpec] | None:
@@ -96,12 +110,14 @@ def resolve_start_frame(job: TrackJob, specs: list[BoxSpec] | None) -> int:
         if start is None:
             start = bf
         elif bf != start:
-            raise ParameterError("start_frame", f"{job.boxes}: boxes are for frame {bf} but "
-                                 f"{{name}} is {start}")
+            raise ParameterError(
+                "start_frame", f"{job.boxes}: boxes are for frame {bf} but {{name}} is {start}"
+            )
     if job.init_frame is not None:
         if start is not None and start != job.init_frame:
-            raise ParameterError("init_frame", f"{{name}} {job.init_frame} and the start frame "
-                                 f"{start} differ")
+            raise ParameterError(
+                "init_frame", f"{{name}} {job.init_frame} and the start frame {start} differ"
+            )
         start = job.init_frame
     return 0 if start is None else int(start)
 

@@ -84,8 +84,11 @@ def track(source: Any = None, boxes: Any = None, **options: Any) -> RunSummary:
             raise ParameterError("video", "give the video once, as source or as {name}")
         source = options.pop("video")
         if source is None or not isinstance(source, str | os.PathLike):
-            raise ParameterError("video", "{name} must be a video file or a folder of images "
-                                 f"(a str or Path), got {source!r}")
+            raise ParameterError(
+                "video",
+                "{name} must be a video file or a folder of images "
+                f"(a str or Path), got {source!r}",
+            )
     own = {f.name for f in fields(TrackJob)} - {"source", "boxes", "settings"}
     job_args = {"quiet": True, **{k: options.pop(k) for k in list(options) if k in own}}
     return run(TrackJob(source, boxes, settings=options, **job_args))
@@ -107,8 +110,7 @@ def run(job: TrackJob, runners: RunnerCache | None = None) -> RunSummary:
             plan.outputs.claim(job.overwrite, job.resume)  # the output rule, under the locks
             todo = resolve_resume(plan, reader)
             if todo is None:
-                return RunSummary(plan.outputs.tracks, status="complete",
-                                  targets=len(plan.targets))
+                return RunSummary(plan.outputs.tracks, status="complete", targets=len(plan.targets))
             return execute(todo, reader, make_tracker(todo, runners))
 
 
@@ -152,7 +154,9 @@ def execute(plan: Plan, reader: VideoReader, tracker: SteppingTracker) -> RunSum
         if plan.resume_after is not None and (
             stats.last_index is None or stats.last_index < plan.resume_after
         ):
-            raise InputError(f"{reader.path}: ended before frame {plan.resume_after} of the .partial")
+            raise InputError(
+                f"{reader.path}: ended before frame {plan.resume_after} of the .partial"
+            )
         # Check every streamed output before renaming any.
         if overlay is not None:
             overlay.finish()
@@ -171,8 +175,9 @@ def execute(plan: Plan, reader: VideoReader, tracker: SteppingTracker) -> RunSum
         raise
     except OutputError as e:
         _abort(overlay, tracks)
-        raise OutputError(f"{e}; {part} keeps the finished frames: rerun with --resume once "
-                          "it can be written") from None
+        raise OutputError(
+            f"{e}; {part} keeps the finished frames: rerun with --resume once it can be written"
+        ) from None
     except BaseException as e:
         _abort(overlay, tracks)
         if fresh and isinstance(e, StepError):  # the same input fails the same way again

@@ -60,6 +60,7 @@ def write_extras(
             )  # fmt: skip
             done.append(out.slp)
     except OutputError as e:
-        raise OutputError(f"{e}; {out.tracks} is complete: rerun with --resume to write the "
-                          "rest") from None
+        raise OutputError(
+            f"{e}; {out.tracks} is complete: rerun with --resume to write the rest"
+        ) from None
     return done

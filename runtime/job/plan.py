@@ -77,8 +77,7 @@ class Plan:
         return make_record(self)
 
 
-def build_plan(job: TrackJob, specs: list[BoxSpec] | None, start: int,
-               reader: VideoReader) -> Plan:
+def build_plan(job: TrackJob, specs: list[BoxSpec] | None, start: int, reader: VideoReader) -> Plan:
     """Check the rest of the job against the open video; creates no file."""
     from ..model import bundle as bundles
     from ..model.session import default_threads
@@ -90,15 +89,22 @@ def build_plan(job: TrackJob, specs: list[BoxSpec] | None, start: int,
     bundle.graph("frame", precision)  # BundleError when the bundle lacks that precision
     config = TrackerConfig.from_spec(bundle.spec, **job.settings)
     if "pcutoff" not in job.settings and config.pcutoff is not None:
-        log.info("keypoints scoring below %g are written as NaN: the pcutoff model %r "
-                 "recorded (--pcutoff changes it)", config.pcutoff, bundle.name)
+        log.info(
+            "keypoints scoring below %g are written as NaN: the pcutoff model %r "
+            "recorded (--pcutoff changes it)",
+            config.pcutoff,
+            bundle.name,
+        )
     inputs = input_paths(job, bundle, precision)
     outputs = check_outputs(job, reader.path, inputs)
     if specs is None:
         specs = _find_targets(job, reader, start, bundle)
     ids = [s.target_id for s in specs]
-    reinit = (load_reinit(job.reinit, ids, start, reader.width, reader.height)
-              if job.reinit is not None else {})
+    reinit = (
+        load_reinit(job.reinit, ids, start, reader.width, reader.height)
+        if job.reinit is not None
+        else {}
+    )
     reserved = {reader.path, *(p for _, p in inputs), *(p for _, p in outputs.every_path())}
     return Plan(
         job=job, video=reader.path, frame_count=reader.frame_count, bundle=bundle,
@@ -113,8 +119,9 @@ def _find_targets(job: TrackJob, reader: VideoReader, start: int, bundle: Bundle
     """Automatic initialisation: ``job.targets`` boxes on the start frame."""
     from ..autoinit.targets import find_targets
 
-    found = find_targets(str(reader.path), int(job.targets or 0), init_frame=start,
-                         box_rule=bundle.spec.box_rule)
+    found = find_targets(
+        str(reader.path), int(job.targets or 0), init_frame=start, box_rule=bundle.spec.box_rule
+    )
     specs = [BoxSpec(str(i), b) for i, b in enumerate(np.asarray(found, np.float64).reshape(-1, 4))]
     check_boxes(specs, reader.width, reader.height, start)
     return specs
@@ -155,12 +162,17 @@ def _check_finished(plan: Plan) -> None:
     out = plan.outputs
     check_done_record(out.tracks, plan.record, plan.job.max_frames, recorded(plan))
     t = read_tracks(out.tracks)
-    if t.keypoint_names != tuple(plan.bundle.spec.keypoints) or t.target_ids != list(
-        plan.targets
-    ) or (len(t.frames) and int(t.frames[0]) != plan.start):
-        raise InputError(f"{out.tracks}: a finished run with other keypoints, targets or start "
-                         "frame; drop --resume to track again")
+    if (
+        t.keypoint_names != tuple(plan.bundle.spec.keypoints)
+        or t.target_ids != list(plan.targets)
+        or (len(t.frames) and int(t.frames[0]) != plan.start)
+    ):
+        raise InputError(
+            f"{out.tracks}: a finished run with other keypoints, targets or start "
+            "frame; drop --resume to track again"
+        )
     for what, p in out.finals()[1:]:
         if not p.exists() and not (what == "overlay video" and p.with_suffix(".avi").exists()):
-            raise InputError(f"{out.tracks} is complete but {p} was never written; drop "
-                             "--resume to track again")
+            raise InputError(
+                f"{out.tracks} is complete but {p} was never written; drop --resume to track again"
+            )

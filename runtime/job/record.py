@@ -68,8 +68,12 @@ def video_identity(path: Path, frame_count: int) -> dict[str, Any]:
             lines.append(f"{f.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
         return {"path": str(p), "images": len(lines), "listing": _sha256(iter(lines))}
     st = p.stat()
-    return {"path": str(p), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
-            "frames": int(frame_count)}
+    return {
+        "path": str(p),
+        "size": st.st_size,
+        "mtime_ns": st.st_mtime_ns,
+        "frames": int(frame_count),
+    }
 
 
 def model_identity(bundle: Any, precision: str) -> dict[str, Any]:
@@ -112,8 +116,9 @@ def read_record(path: Path) -> dict[str, Any] | None:
     except FileNotFoundError:
         return None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: unreadable run record ({e}); delete it and the .partial, "
-                         "or drop --resume") from None
+        raise InputError(
+            f"{path}: unreadable run record ({e}); delete it and the .partial, or drop --resume"
+        ) from None
     if not isinstance(d, dict):
         raise InputError(f"{path}: not a run record; delete it and the .partial, or drop --resume")
     return d
@@ -125,8 +130,9 @@ def _show(v: Any) -> str:
     return "(not given)" if v is None else str(v)
 
 
-def record_difference(old: Mapping[str, Any], new: Mapping[str, Any],
-                      params: Mapping[str, str]) -> str | None:
+def record_difference(
+    old: Mapping[str, Any], new: Mapping[str, Any], params: Mapping[str, str]
+) -> str | None:
     """What differs between a run record and this run's, in words (None: nothing).
 
     ``params`` (:func:`recorded`) names each recorded field's job parameter; a difference
@@ -138,8 +144,10 @@ def record_difference(old: Mapping[str, Any], new: Mapping[str, Any],
     if ov != nv:
         if ov.get("path") != nv["path"]:
             return f"another video ({ov.get('path')}; this run {nv['path']})"
-        return (f"the video {nv['path']} as it was before it changed (size, modification "
-                "time or frame count differ)")
+        return (
+            f"the video {nv['path']} as it was before it changed (size, modification "
+            "time or frame count differ)"
+        )
     om, nm = old.get("model", {}), new["model"]
     if old.get("precision") != new["precision"]:  # before the model: it picks the graphs
         _differ("precision", old.get("precision"), new["precision"])
@@ -148,8 +156,10 @@ def record_difference(old: Mapping[str, Any], new: Mapping[str, Any],
             return f"model {om.get('name')!r} ({om.get('path')}); this run {nm['name']!r} ({nm['path']})"
         return f"model {nm['name']!r} as it was before its files changed"
     if old.get("targets") != new["targets"]:
-        return (f"targets {', '.join(map(str, old.get('targets') or []))}; "
-                f"this run {', '.join(new['targets'])}")
+        return (
+            f"targets {', '.join(map(str, old.get('targets') or []))}; "
+            f"this run {', '.join(new['targets'])}"
+        )
     if old.get("boxes") != new["boxes"]:
         return f"other boxes ({old.get('boxes')}; this run {new['boxes']})"
     for key, param in params.items():
@@ -165,12 +175,14 @@ def record_difference(old: Mapping[str, Any], new: Mapping[str, Any],
 
 
 def _differ(param: str, old: Any, new: Any) -> None:
-    raise ParameterError(param, f"was made with {{name}} {_show(old)}; this run {{name}} "
-                         f"{_show(new)}")
+    raise ParameterError(
+        param, f"was made with {{name}} {_show(old)}; this run {{name}} {_show(new)}"
+    )
 
 
-def check_record(tracks: Path, record: Mapping[str, Any], subject: Path,
-                 params: Mapping[str, str]) -> None:
+def check_record(
+    tracks: Path, record: Mapping[str, Any], subject: Path, params: Mapping[str, str]
+) -> None:
     """The run record of ``tracks`` matches this run's, else a one-line refusal.
 
     ``subject`` (the ``.partial``, or the finished CSV whose extras are still to write) is
@@ -179,16 +191,21 @@ def check_record(tracks: Path, record: Mapping[str, Any], subject: Path,
     rec = record_path(tracks)
     old = read_record(rec)
     if old is None:
-        raise InputError(f"{subject}: has no run record ({rec.name}), so it cannot be checked "
-                         "against this run; delete it or drop --resume")
+        raise InputError(
+            f"{subject}: has no run record ({rec.name}), so it cannot be checked "
+            "against this run; delete it or drop --resume"
+        )
     try:
         diff = record_difference(old, record, params)
     except ParameterError as e:
-        raise ParameterError(e.parameter, f"{subject}: {e.template}; use the same inputs and "
-                             "options or drop --resume") from None
+        raise ParameterError(
+            e.parameter,
+            f"{subject}: {e.template}; use the same inputs and options or drop --resume",
+        ) from None
     if diff is not None:
-        raise InputError(f"{subject}: was made with {diff}; use the same inputs and options "
-                         "or drop --resume")
+        raise InputError(
+            f"{subject}: was made with {diff}; use the same inputs and options or drop --resume"
+        )
 
 
 def finished_record(record: Mapping[str, Any], csv: Path) -> dict[str, Any]:
@@ -208,39 +225,49 @@ def check_finished_csv(tracks: Path) -> None:
     done = old.get("finished")
     size = os.path.getsize(tracks)
     if not isinstance(done, dict) or done.get("size") != size:
-        raise InputError(f"{tracks}: not the CSV its run record ({record_path(tracks).name}) "
-                         "finished (the record is of a run that was still tracking); "
-                         "steptrack resumes only what its own record lists: drop --resume "
-                         "and give another --out")
+        raise InputError(
+            f"{tracks}: not the CSV its run record ({record_path(tracks).name}) "
+            "finished (the record is of a run that was still tracking); "
+            "steptrack resumes only what its own record lists: drop --resume "
+            "and give another --out"
+        )
 
 
-def finish_record(tracks: Path, outputs: Sequence[Path], record: Mapping[str, Any],
-                  max_frames: int | None) -> None:
+def finish_record(
+    tracks: Path, outputs: Sequence[Path], record: Mapping[str, Any], max_frames: int | None
+) -> None:
     """Keep the run record of a finished CSV as ``<out>.run.json`` (with the outputs it
     made and ``--max-frames``): what ``--resume`` and ``--overwrite`` check later. Then
     the ``.partial`` record goes."""
     from ..io.atomic import write_text
 
-    done = {**record, "max_frames": max_frames,
-            "outputs": [os.path.abspath(p) for p in outputs if os.path.lexists(p)]}
+    done = {
+        **record,
+        "max_frames": max_frames,
+        "outputs": [os.path.abspath(p) for p in outputs if os.path.lexists(p)],
+    }
     write_text(done_record_path(tracks), json.dumps(done, indent=1) + "\n")
     record_path(tracks).unlink(missing_ok=True)
 
 
-def check_done_record(tracks: Path, record: Mapping[str, Any], max_frames: int | None,
-                      params: Mapping[str, str]) -> None:
+def check_done_record(
+    tracks: Path, record: Mapping[str, Any], max_frames: int | None, params: Mapping[str, str]
+) -> None:
     """``--resume`` on a finished CSV: its kept run record matches this run, else one line."""
     old = read_done_record(tracks)
     if old is None:
-        raise InputError(f"{tracks}: a finished CSV without its run record "
-                         f"({done_record_path(tracks).name}), so it cannot be checked against "
-                         "this run; drop --resume (and pass --overwrite) to track again")
+        raise InputError(
+            f"{tracks}: a finished CSV without its run record "
+            f"({done_record_path(tracks).name}), so it cannot be checked against "
+            "this run; drop --resume (and pass --overwrite) to track again"
+        )
     hint = "use the same inputs and options, or drop --resume and pass --overwrite to track again"
     try:
         diff = record_difference(old, record, params)
     except ParameterError as e:
-        raise ParameterError(e.parameter, f"{tracks}: is complete but {e.template}; {hint}"
-                             ) from None
+        raise ParameterError(
+            e.parameter, f"{tracks}: is complete but {e.template}; {hint}"
+        ) from None
     if diff is None and old.get("max_frames") != max_frames:
         diff = f"--max-frames {_show(old.get('max_frames'))}; this run --max-frames {_show(max_frames)}"
     if diff is not None:

@@ -77,21 +77,24 @@ class TrackJob:
 
     def __post_init__(self) -> None:
         if self.source is None:
-            raise ParameterError("source", "{name} is missing: give a video file or a folder "
-                                 "of images")
+            raise ParameterError(
+                "source", "{name} is missing: give a video file or a folder of images"
+            )
         for name in ("source", "out", "dlc", "slp", "video_out", "reinit"):
             v = getattr(self, name)
             if v is not None:
                 if not isinstance(v, str | os.PathLike) or isinstance(v, bytes):
-                    raise ParameterError(name, f"{{name}} must be a path (str or Path), got "
-                                         f"{v!r}")
+                    raise ParameterError(name, f"{{name}} must be a path (str or Path), got {v!r}")
                 object.__setattr__(self, name, Path(v))
         object.__setattr__(self, "model", str(self.model))
         settings = dict(self.settings)
         if "threads" in settings:  # before issue 31 a tracker setting; for one release
-            warnings.warn("TrackJob(settings={'threads': N}) is deprecated: threads is the "
-                          "runner's option, TrackJob(threads=N)", DeprecationWarning,
-                          stacklevel=3)
+            warnings.warn(
+                "TrackJob(settings={'threads': N}) is deprecated: threads is the "
+                "runner's option, TrackJob(threads=N)",
+                DeprecationWarning,
+                stacklevel=3,
+            )
             moved = settings.pop("threads")
             if self.threads is None:
                 object.__setattr__(self, "threads", moved)
@@ -101,15 +104,16 @@ class TrackJob:
             object.__setattr__(self, "boxes", Path(self.boxes))
         elif self.boxes is not None:
             object.__setattr__(self, "boxes", as_boxes(self.boxes))
-        for name, low in (("start_frame", 0), ("max_frames", 1), ("targets", 1),
-                          ("init_frame", 0)):
+        for name, low in (("start_frame", 0), ("max_frames", 1), ("targets", 1), ("init_frame", 0)):
             v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int | np.integer)
-                                  or v < low):
+            if v is not None and (
+                isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low
+            ):
                 raise ParameterError(name, f"{{name}} must be an integer >= {low}, got {v!r}")
         if self.boxes is None and self.targets is None:
-            raise ParameterError("targets", "give the targets' boxes, or {name} N to find N "
-                                 "animals automatically")
+            raise ParameterError(
+                "targets", "give the targets' boxes, or {name} N to find N animals automatically"
+            )
         from ..checks import check_target_count
 
         if isinstance(self.boxes, tuple):
@@ -138,8 +142,9 @@ def as_boxes(boxes: Any) -> tuple[BoxSpec, ...]:
     if isinstance(boxes, Mapping):
         items = [(str(k), v) for k, v in boxes.items()]
     else:
-        seq: list[Any] = (list(boxes) if not isinstance(boxes, np.ndarray) or boxes.ndim > 1
-                          else [boxes])
+        seq: list[Any] = (
+            list(boxes) if not isinstance(boxes, np.ndarray) or boxes.ndim > 1 else [boxes]
+        )
         if seq and all(isinstance(b, BoxSpec) for b in seq):
             return tuple(seq)
         items = [(str(i), b) for i, b in enumerate(seq)]
@@ -148,8 +153,7 @@ def as_boxes(boxes: Any) -> tuple[BoxSpec, ...]:
     try:
         return tuple(BoxSpec(t, parse_box(list(b), f"box of target {t!r}")) for t, b in items)
     except TypeError:
-        raise ParameterError("boxes", "{name} must be x, y, w, h boxes, got "
-                             f"{boxes!r}") from None
+        raise ParameterError("boxes", f"{{name}} must be x, y, w, h boxes, got {boxes!r}") from None
 
 
 @dataclass(frozen=True)

@@ -321,8 +321,11 @@ def _top_level(lines: list[str]) -> dict[str, Any]:
                 out[key] = _scalar(value) if value else None
             continue
         s = line.strip()
-        if key is not None and s.startswith("- ") and (out.get(key) is None
-                                                      or isinstance(out[key], list)):
+        if (
+            key is not None
+            and s.startswith("- ")
+            and (out.get(key) is None or isinstance(out[key], list))
+        ):
             if line.startswith("-") or line.startswith("  -") or line.startswith(" -"):
                 if out.get(key) is None:
                     out[key] = []

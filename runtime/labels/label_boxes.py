@@ -37,9 +37,12 @@ class LabelBox:
     source: str
 
     def to_json(self) -> dict:
-        return {"id": self.target_id, "box": [round(float(v), 2) for v in self.box_xywh],
-                "frame": int(self.frame), "source": self.source}
-
+        return {
+            "id": self.target_id,
+            "box": [round(float(v), 2) for v in self.box_xywh],
+            "frame": int(self.frame),
+            "source": self.source,
+        }
 
 
 def _frame_size(lf: LabeledFrame) -> tuple[int, int]:
@@ -74,8 +77,7 @@ def _track_frame(lf: LabeledFrame) -> int:
     return names.index(name)
 
 
-def _pick(pose: PoseData, image: str | None, frame: int | None,
-          source: str | None) -> LabeledFrame:
+def _pick(pose: PoseData, image: str | None, frame: int | None, source: str | None) -> LabeledFrame:
     frames = [lf for lf in pose.frames if lf.instances]
     if source is not None:
         frames = [lf for lf in frames if source in lf.source]
@@ -88,13 +90,18 @@ def _pick(pose: PoseData, image: str | None, frame: int | None,
         if not hits:
             raise ParameterError("image", f"no labelled image matches {{name}} {image!r}")
         if len({lf.source for lf in hits}) > 1:
-            raise ParameterError("image", f"{{name}} {image!r} matches several images: "
-                                 + ", ".join(sorted({lf.source for lf in hits})[:3]))
+            raise ParameterError(
+                "image",
+                f"{{name}} {image!r} matches several images: "
+                + ", ".join(sorted({lf.source for lf in hits})[:3]),
+            )
         return hits[0]
     seqs = {str(Path(lf.source).parent) if is_image(lf.source) else lf.source for lf in frames}
     if len(seqs) > 1:
-        raise ParameterError("source", f"the labels cover {len(seqs)} videos/folders: pick one "
-                             "with {name} (or an image)")
+        raise ParameterError(
+            "source",
+            f"the labels cover {len(seqs)} videos/folders: pick one with {{name}} (or an image)",
+        )
     if frame is None:
         return min(frames, key=_track_frame)
     hit = [lf for lf in frames if _track_frame(lf) == frame]
@@ -103,8 +110,14 @@ def _pick(pose: PoseData, image: str | None, frame: int | None,
     return hit[0]
 
 
-def label_boxes(pose: PoseData, *, image: str | None = None, frame: int | None = None,
-                source: str | None = None, rule: BoxRule | None = None) -> list[LabelBox]:
+def label_boxes(
+    pose: PoseData,
+    *,
+    image: str | None = None,
+    frame: int | None = None,
+    source: str | None = None,
+    rule: BoxRule | None = None,
+) -> list[LabelBox]:
     """The boxes of the instances on one labelled frame (default: the first one).
 
     Args:
@@ -134,16 +147,36 @@ def label_boxes(pose: PoseData, *, image: str | None = None, frame: int | None =
         if not np.all(np.isfinite(box)):
             log.warning("%s: instance %s has no visible keypoint: no box", lf.source, tid)
             continue
-        clipped = np.array([max(box[0], 0.0), max(box[1], 0.0),
-                            min(box[2], float(width)), min(box[3], float(height))])
+        clipped = np.array(
+            [
+                max(box[0], 0.0),
+                max(box[1], 0.0),
+                min(box[2], float(width)),
+                min(box[3], float(height)),
+            ]
+        )
         if clipped[2] <= clipped[0] or clipped[3] <= clipped[1]:
-            log.warning("%s: the box of %s lies outside the %dx%d image: left out",
-                        lf.source, tid, width, height)
+            log.warning(
+                "%s: the box of %s lies outside the %dx%d image: left out",
+                lf.source,
+                tid,
+                width,
+                height,
+            )
             continue
         if not np.allclose(clipped, box):
             x, y, w, h = xyxy_to_xywh(box)
-            log.warning("%s: the box of %s (%.1f,%.1f,%.1f,%.1f) was clipped to the %dx%d image",
-                        Path(lf.source).name, tid, x, y, w, h, width, height)
+            log.warning(
+                "%s: the box of %s (%.1f,%.1f,%.1f,%.1f) was clipped to the %dx%d image",
+                Path(lf.source).name,
+                tid,
+                x,
+                y,
+                w,
+                h,
+                width,
+                height,
+            )
         out.append(LabelBox(tid, xyxy_to_xywh(clipped), tf, Path(lf.source).name))
     if not out:
         raise InputError(f"{lf.source}: no labelled instance with a box inside the image")

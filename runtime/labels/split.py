@@ -76,8 +76,9 @@ class Split:
         d.update(self.extra)
         d["sizes"] = {"train": len(self.train), "test": len(self.test)}
         for side, keys in (("train", self.train), ("test", self.test)):
-            d[side] = _compact(keys) if compact else [{"source": s, "frame": int(f)}
-                                                       for s, f in keys]
+            d[side] = (
+                _compact(keys) if compact else [{"source": s, "frame": int(f)} for s, f in keys]
+            )
         return d
 
     @classmethod
@@ -90,8 +91,9 @@ class Split:
             out = []
             for n, e in enumerate(d[side]):
                 if isinstance(e, dict) and "source" in e and "frames" in e:
-                    out += [(str(e["source"]), f) for a, b in e["frames"]
-                            for f in range(int(a), int(b))]
+                    out += [
+                        (str(e["source"]), f) for a, b in e["frames"] for f in range(int(a), int(b))
+                    ]
                 elif isinstance(e, dict) and "source" in e:
                     out.append((str(e["source"]), int(e.get("frame", 0))))
                 elif isinstance(e, (list, tuple)) and len(e) == 2:
@@ -99,15 +101,25 @@ class Split:
                 elif isinstance(e, str):
                     out.append((e, 0))
                 else:
-                    raise InputError(f"{where}: {side} entry {n} is not "
-                                     '{"source": NAME, "frame": N}')
+                    raise InputError(
+                        f'{where}: {side} entry {n} is not {{"source": NAME, "frame": N}}'
+                    )
             return tuple(out)
 
-        extra = {k: v for k, v in d.items()
-                 if k not in ("train", "test", "rule", "seed", "fraction", "sizes")}
+        extra = {
+            k: v
+            for k, v in d.items()
+            if k not in ("train", "test", "rule", "seed", "fraction", "sizes")
+        }
         frac = d.get("fraction")
-        return cls(keys("train"), keys("test"), str(d.get("rule", "")), int(d.get("seed", 0)),
-                   None if frac is None else float(frac), extra)
+        return cls(
+            keys("train"),
+            keys("test"),
+            str(d.get("rule", "")),
+            int(d.get("seed", 0)),
+            None if frac is None else float(frac),
+            extra,
+        )
 
 
 def _compact(keys: Sequence[FrameKey]) -> list[dict[str, Any]]:
@@ -204,8 +216,10 @@ def make_split(
             train += [(s, f) for f in frames[:k]]
             test += [(s, f) for f in frames[k:]]
             if k < len(frames):
-                ranges[s] = {"train": [frames[0], frames[k - 1] + 1] if k else None,
-                             "test": [frames[k], frames[-1] + 1]}
+                ranges[s] = {
+                    "train": [frames[0], frames[k - 1] + 1] if k else None,
+                    "test": [frames[k], frames[-1] + 1],
+                }
         return Split(tuple(train), tuple(test), rule, seed, fraction, {"ranges": ranges})
     if rule not in ("dlc_training_fraction", "by_image"):
         raise InputError(f"unknown split rule {rule!r}")

@@ -13,5 +13,17 @@ from .publish import Processor, UdpPublisher, load_processor
 from .recorder import VideoRecorder
 from .run import LiveOptions, LiveSummary, build, run_live
 
-__all__ = ["Capture", "CaptureConfig", "LiveOptions", "LiveSource", "LiveSummary", "Processor",
-           "Stamp", "UdpPublisher", "VideoRecorder", "build", "load_processor", "run_live"]
+__all__ = [
+    "Capture",
+    "CaptureConfig",
+    "LiveOptions",
+    "LiveSource",
+    "LiveSummary",
+    "Processor",
+    "Stamp",
+    "UdpPublisher",
+    "VideoRecorder",
+    "build",
+    "load_processor",
+    "run_live",
+]

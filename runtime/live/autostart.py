@@ -44,8 +44,9 @@ def watch(capture: Capture, seconds: float, samples: int = 40) -> list[np.ndarra
     return frames
 
 
-def auto_boxes(capture: Capture, n_targets: int, box_rule: BoxRule | None,
-               seconds: float = 10.0) -> np.ndarray:
+def auto_boxes(
+    capture: Capture, n_targets: int, box_rule: BoxRule | None, seconds: float = 10.0
+) -> np.ndarray:
     """``(n, 4)`` xywh boxes of the animals on the newest frame after watching ``seconds``.
 
     Raises:

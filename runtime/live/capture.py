@@ -144,8 +144,13 @@ class SourceStopped(Exception):
         self.reason = reason
 
 
-def wait_open(source: str, config: CaptureConfig, opener: Opener = open_capture,
-              clock: Clock = REAL_CLOCK, stop: threading.Event | None = None) -> Any:
+def wait_open(
+    source: str,
+    config: CaptureConfig,
+    opener: Opener = open_capture,
+    clock: Clock = REAL_CLOCK,
+    stop: threading.Event | None = None,
+) -> Any:
     """Open ``source``; a camera or stream that does not open is tried again with the
     capture's backoff until it does (a line when it fails, one when it opens), as a
     mid-run outage is: a service restarted while the camera is down waits for it.
@@ -219,9 +224,15 @@ class Capture:
             only the numbers up to ``first_index`` are gaps), so numbers stay true to time.
     """
 
-    def __init__(self, source: str, config: CaptureConfig, opener: Opener = open_capture,
-                 first_index: int = 0, clock: Clock = REAL_CLOCK,
-                 resume_after: tuple[int, float] | None = None) -> None:
+    def __init__(
+        self,
+        source: str,
+        config: CaptureConfig,
+        opener: Opener = open_capture,
+        first_index: int = 0,
+        clock: Clock = REAL_CLOCK,
+        resume_after: tuple[int, float] | None = None,
+    ) -> None:
         self.source, self.config, self.opener, self.clock = str(source), config, opener, clock
         self.first_index = first_index  # the first frame's number (a resumed run goes on)
         self.resume_after = resume_after

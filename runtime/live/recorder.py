@@ -180,10 +180,16 @@ class VideoRecorder:
             come first: the snapshot's frame size); None: the first frame's.
     """
 
-    def __init__(self, segments: SegmentedTracks, source: Any, clock: FrameClock, fps: float,
-                 max_images: int = MAX_IMAGES,
-                 on_finished: Callable[[dict[str, Any]], None] | None = None,
-                 size: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self,
+        segments: SegmentedTracks,
+        source: Any,
+        clock: FrameClock,
+        fps: float,
+        max_images: int = MAX_IMAGES,
+        on_finished: Callable[[dict[str, Any]], None] | None = None,
+        size: tuple[int, int] | None = None,
+    ) -> None:
         self.segments, self.source, self.clock = segments, source, clock
         self.fps = float(fps) if fps and fps > 0 else 25.0
         self.on_finished = on_finished

@@ -100,8 +100,9 @@ class LiveOptions:
     def __post_init__(self) -> None:
         object.__setattr__(self, "settings", dict(self.settings))
         if "threads" in self.settings:
-            raise ParameterError("threads", "give {name} as LiveOptions.threads, not in its "
-                                 "settings")
+            raise ParameterError(
+                "threads", "give {name} as LiveOptions.threads, not in its settings"
+            )
         TrackerConfig().replace(**self.settings)  # unknown names and ranges, once
 
 
@@ -296,8 +297,9 @@ def _resumed(out: Path, old: dict[str, Any] | None, started: bool, tracker: Trac
     # a segment finished (renamed into place) but killed before the record listed it as
     # finished is still listed as open: its rows count, or their numbers come twice
     done_open = [n for n in opened if (out / n).is_file()]
-    record["segments"] = sorted({*record.get("segments", []),
-                                 *(p.name for p in recovered), *done_open})
+    record["segments"] = sorted(
+        {*record.get("segments", []), *(p.name for p in recovered), *done_open}
+    )
     record["open"] = []  # recovered, or gone
     # (no row at all: the numbers from 0 up to the snapshot's are gaps)
     after = last_row([out / n for n in record["segments"]]) or (-1, math.nan)
@@ -310,8 +312,14 @@ def _resumed(out: Path, old: dict[str, Any] | None, started: bool, tracker: Trac
     return _Start(record, ids, boxes, first, True, stepping, after, video_size)
 
 
-def _fresh(o: LiveOptions, out: Path, old: dict[str, Any] | None, started: bool,
-           bundle: Bundle, tracker: Tracker) -> _Start:
+def _fresh(
+    o: LiveOptions,
+    out: Path,
+    old: dict[str, Any] | None,
+    started: bool,
+    bundle: Bundle,
+    tracker: Tracker,
+) -> _Start:
     """A fresh run's record and targets; an unstarted run's record is taken over (its
     segments kept, the numbering going on after them).
 
@@ -328,9 +336,15 @@ def _fresh(o: LiveOptions, out: Path, old: dict[str, Any] | None, started: bool,
     boxes = np.stack([b.box for b in o.boxes]) if o.boxes else np.zeros((0, 4))
     kept: list[str] = []
     if old is not None:  # an unstarted run's record: taken over, its segments kept
-        kept = sorted({*old.get("segments", []),
-                       *(q.name for q in recover_partials(out, len(old.get("ids", [])),
-                                                          _open_segments(old)))})
+        kept = sorted(
+            {
+                *old.get("segments", []),
+                *(
+                    q.name
+                    for q in recover_partials(out, len(old.get("ids", [])), _open_segments(old))
+                ),
+            }
+        )
         first = _last_frame_of([out / n for n in kept if (out / n).is_file()]) + 1
         log.info("%s: taking over a live run that never tracked a frame", out)
     record = {"record": 1, "steptrack": __version__, "source": redact(o.source),
@@ -427,9 +441,16 @@ class _Sinks:
     recorder: VideoRecorder | None = None
 
 
-def _make_sinks(o: LiveOptions, out: Path, bundle: Bundle, tracker: Tracker,
-                source: LiveSource, clock: FrameClock, start: _Start,
-                hooks: _RecordHooks) -> _Sinks:
+def _make_sinks(
+    o: LiveOptions,
+    out: Path,
+    bundle: Bundle,
+    tracker: Tracker,
+    source: LiveSource,
+    clock: FrameClock,
+    start: _Start,
+    hooks: _RecordHooks,
+) -> _Sinks:
     """Every sink, in order: the clock, publishers, processors, the start check, the status
     board, the segments, the video recorder, the snapshots."""
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
@@ -529,11 +550,14 @@ def check_options(options: LiveOptions) -> None:
     check_target_count(o.auto_targets or len(o.boxes), "--targets" if o.auto_targets else
                        "--boxes")  # fmt: skip
     if not o.segment_s >= MIN_SEGMENT_S:
-        raise InputError(f"--segment {o.segment_s:g}s: segments are at least {MIN_SEGMENT_S:g} "
-                         "s long (each is a file, and finishing one rewrites live.json)")
+        raise InputError(
+            f"--segment {o.segment_s:g}s: segments are at least {MIN_SEGMENT_S:g} "
+            "s long (each is a file, and finishing one rewrites live.json)"
+        )
     if not 1 <= o.capture.queue_size <= MAX_QUEUE:
-        raise InputError(f"--queue must be between 1 and {MAX_QUEUE} frames, got "
-                         f"{o.capture.queue_size}")
+        raise InputError(
+            f"--queue must be between 1 and {MAX_QUEUE} frames, got {o.capture.queue_size}"
+        )
 
 
 class _StartInterrupted(KeyboardInterrupt):
@@ -686,8 +710,13 @@ def _run_live(options: LiveOptions) -> LiveSummary:
                     live.extras.stop()
                 else:
                     live.extras.close()
-            if (wrote and isinstance(e, StepError) and not live.resumed
-                    and live.segments.path is None and not live.record["segments"]):
+            if (
+                wrote
+                and isinstance(e, StepError)
+                and not live.resumed
+                and live.segments.path is None
+                and not live.record["segments"]
+            ):
                 (out / RECORD).unlink(missing_ok=True)  # nothing tracked: no run to resume
                 stack.close()
                 remove_made(made)

@@ -83,6 +83,7 @@ def siblings(path: Path) -> tuple[Path, ...]:
 
 def live_fields(stamp: Stamp, pose_ms: float, publish_ms: float) -> str:
     """The live columns of a frame's rows (without a leading comma)."""
+
     def f(v: float, fmt: str) -> str:
         return fmt % v if math.isfinite(v) else "nan"
 

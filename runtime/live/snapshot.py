@@ -52,9 +52,16 @@ def save_state(path: Path, tracker: Tracker, frame_index: int, utc: float) -> No
                         "frames_since_update": int(st.frames_since_update),
                         "updates": int(st.updates)})  # fmt: skip
     height, width = state.frame_size
-    meta = {"version": STATE_VERSION, "frame": int(frame_index), "utc": utc,
-            "height": int(height), "width": int(width), "model": state.model,
-            "border": list(state.border), "targets": targets}
+    meta = {
+        "version": STATE_VERSION,
+        "frame": int(frame_index),
+        "utc": utc,
+        "height": int(height),
+        "width": int(width),
+        "model": state.model,
+        "border": list(state.border),
+        "targets": targets,
+    }
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     with atomic_output(path) as tmp, open(tmp, "wb") as f:
         np.savez(f, **arrays)  # type: ignore[arg-type]
@@ -74,8 +81,10 @@ def load_state(path: Path) -> tuple[dict[str, Any], list[TargetState]]:
                                  f"expected {STATE_VERSION}")  # fmt: skip
             states = []
             for i, t in enumerate(meta["targets"]):
-                mem = tuple(MemorySlot(z[f"t{i}_m{j}_feat"], z[f"t{i}_m{j}_bom"],
-                                       z[f"t{i}_m{j}_bgm"]) for j in range(t["memory"]))
+                mem = tuple(
+                    MemorySlot(z[f"t{i}_m{j}_feat"], z[f"t{i}_m{j}_bom"], z[f"t{i}_m{j}_bgm"])
+                    for j in range(t["memory"])
+                )
                 vec = {n: z[f"t{i}_{n}"] for n in _VECTORS}
                 states.append(TargetState(str(t["id"]), memory=mem, lost=bool(t["lost"]),
                                           frames_since_update=int(t["frames_since_update"]),
@@ -102,17 +111,21 @@ class ResumedTracker:
         if meta.get("model") != tracker.spec.name:
             raise InputError(f"the snapshot is of model {meta.get('model')!r}, not "
                              f"{tracker.spec.name!r}; resume with the same --model")  # fmt: skip
-        self.state = TrackerState(str(meta["model"]), int(meta["frame"]),
-                                  (int(meta["height"]), int(meta["width"])),
-                                  tuple(float(v) for v in meta["border"]), tuple(self.states))
+        self.state = TrackerState(
+            str(meta["model"]),
+            int(meta["frame"]),
+            (int(meta["height"]), int(meta["width"])),
+            tuple(float(v) for v in meta["border"]),
+            tuple(self.states),
+        )
 
-    def init(self, frame: np.ndarray, boxes_xywh: Any, ids: Sequence[str] | None = None
-             ) -> FrameResult:
+    def init(
+        self, frame: np.ndarray, boxes_xywh: Any, ids: Sequence[str] | None = None
+    ) -> FrameResult:
         """Restore the snapshot on this frame (same size as before) and step on it."""
         (h, w), (sh, sw) = frame.shape[:2], self.state.frame_size
         if (h, w) != (sh, sw):
-            raise InputError(f"frames are {w}x{h}, the snapshot's were {sw}x{sh}: another "
-                             "camera?")
+            raise InputError(f"frames are {w}x{h}, the snapshot's were {sw}x{sh}: another camera?")
         self.tracker.restore(self.state)
         return self.tracker.step(frame)
 

@@ -79,9 +79,16 @@ def parse_serve(text: str) -> tuple[str, int]:
 class StatusBoard:
     """What the page shows, updated by :meth:`write` (a sink) and read by the server."""
 
-    def __init__(self, clock: FrameClock, source: Any, out_dir: Path,
-                 skeleton: Any = (), image_every_s: float = 0.5, label: str | None = None,
-                 start: Any = None) -> None:
+    def __init__(
+        self,
+        clock: FrameClock,
+        source: Any,
+        out_dir: Path,
+        skeleton: Any = (),
+        image_every_s: float = 0.5,
+        label: str | None = None,
+        start: Any = None,
+    ) -> None:
         self.clock, self.source, self.out_dir = clock, source, Path(out_dir)
         # what the page names the source: as given, credentials redacted
         self.label = redact(label if label is not None else getattr(source, "path", source))
@@ -103,9 +110,15 @@ class StatusBoard:
         if result is None:
             return
         flagged = getattr(self.start, "lost_at_start", {})
-        targets = [{"id": t.target_id, "state": state_of(t),
-                    "box_score": round(float(t.box_score), 3),
-                    "lost_at_start": t.target_id in flagged} for t in result.targets]
+        targets = [
+            {
+                "id": t.target_id,
+                "state": state_of(t),
+                "box_score": round(float(t.box_score), 3),
+                "lost_at_start": t.target_id in flagged,
+            }
+            for t in result.targets
+        ]
         jpeg = None
         if frame is not None and now - self._drawn >= self.image_every_s:
             import cv2
@@ -142,8 +155,7 @@ class StatusBoard:
                 state = "reconnecting"
             else:
                 state = "open"
-        return {"source_state": state,
-                "last_frame_age_s": None if age is None else round(age, 1)}
+        return {"source_state": state, "last_frame_age_s": None if age is None else round(age, 1)}
 
     def status(self) -> dict[str, Any]:
         """The ``/status`` JSON."""
@@ -262,8 +274,14 @@ class _Server(ThreadingHTTPServer):
 class StatusServer:
     """The HTTP server thread of a :class:`StatusBoard` (``stop`` shuts it down)."""
 
-    def __init__(self, board: StatusBoard, host: str, port: int, timeout: float = TIMEOUT_S,
-                 max_connections: int = MAX_CONNECTIONS) -> None:
+    def __init__(
+        self,
+        board: StatusBoard,
+        host: str,
+        port: int,
+        timeout: float = TIMEOUT_S,
+        max_connections: int = MAX_CONNECTIONS,
+    ) -> None:
         board_, names, idle_s = board, allowed_hosts(host), timeout
 
         class Handler(BaseHTTPRequestHandler):

@@ -83,8 +83,9 @@ class FrameClock:
         clock: the clock the capture stamps with (latencies are differences of its times).
     """
 
-    def __init__(self, source: StampSource, latencies: Latencies | None = None,
-                 clock: Clock = REAL_CLOCK) -> None:
+    def __init__(
+        self, source: StampSource, latencies: Latencies | None = None, clock: Clock = REAL_CLOCK
+    ) -> None:
         self.source, self.clock = source, clock
         self.latencies = latencies if latencies is not None else Latencies()
         self.stamp = Stamp(-1, math.nan, math.nan)

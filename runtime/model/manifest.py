@@ -44,8 +44,14 @@ def _check_int(v: Any, path: str, minimum: int = 1) -> None:
         raise BundleError(f"{_where(path)} must be an integer >= {minimum}, got {v!r}")
 
 
-def _check_number(v: Any, path: str, low: float | None = None, low_ok: bool = True,
-                  high: float | None = None, high_ok: bool = True) -> None:
+def _check_number(
+    v: Any,
+    path: str,
+    low: float | None = None,
+    low_ok: bool = True,
+    high: float | None = None,
+    high_ok: bool = True,
+) -> None:
     ok = is_number(v)
     if ok and low is not None:
         ok = v >= low if low_ok else v > low
@@ -67,13 +73,19 @@ def _check_str(v: Any, path: str) -> None:
 
 def _check_pairs(v: Any, path: str, k: int) -> None:
     if not isinstance(v, list):
-        raise BundleError(f"{_where(path)} must be a list of [a, b] keypoint index pairs, "
-                          f"got {v!r}")
+        raise BundleError(
+            f"{_where(path)} must be a list of [a, b] keypoint index pairs, got {v!r}"
+        )
     for n, e in enumerate(v):
-        if (not isinstance(e, list) or len(e) != 2 or not all(is_int(i) for i in e)
-                or not all(0 <= i < k for i in e)):
-            raise BundleError(f"{_where(path)}[{n}] must be two keypoint indices in 0..{k - 1}, "
-                              f"got {e!r}")
+        if (
+            not isinstance(e, list)
+            or len(e) != 2
+            or not all(is_int(i) for i in e)
+            or not all(0 <= i < k for i in e)
+        ):
+            raise BundleError(
+                f"{_where(path)}[{n}] must be two keypoint indices in 0..{k - 1}, got {e!r}"
+            )
 
 
 def _check_geometry(g: Mapping[str, Any], path: str) -> None:
@@ -89,8 +101,9 @@ def _check_geometry(g: Mapping[str, Any], path: str) -> None:
     crop: Any = g.get("crop_size")
     stride: Any = g.get("stride")
     if is_int(crop) and is_int(stride) and crop % stride:
-        raise BundleError(f"{_where(path + 'crop_size')} {crop} is not a multiple of "
-                          f"stride {stride}")
+        raise BundleError(
+            f"{_where(path + 'crop_size')} {crop} is not a multiple of stride {stride}"
+        )
 
 
 def check_bundle_file(name: Any, bundle_dir: Path, path: str) -> Path:
@@ -108,8 +121,7 @@ def check_bundle_file(name: Any, bundle_dir: Path, path: str) -> Path:
     root = bundle_dir.resolve()
     full = (root / p).resolve()
     if full != root and root not in full.parents:
-        raise BundleError(f"{_where(path)} {name!r} leads outside the bundle folder "
-                          f"(to {full})")
+        raise BundleError(f"{_where(path)} {name!r} leads outside the bundle folder (to {full})")
     if not full.is_file():
         raise BundleError(f"{bundle_dir} is not a complete bundle: {name} is missing")
     return full
@@ -146,8 +158,9 @@ def validate_manifest(d: Mapping[str, Any], bundle_dir: Path | None) -> None:
     if "oks_sigmas" in d:
         s = d["oks_sigmas"]
         if not isinstance(s, list) or (s and len(s) != n_kp):
-            raise BundleError(f"{_where('oks_sigmas')} must list one sigma per keypoint "
-                              f"({n_kp}), got {s!r}")
+            raise BundleError(
+                f"{_where('oks_sigmas')} must list one sigma per keypoint ({n_kp}), got {s!r}"
+            )
         for n, v in enumerate(s):
             _check_number(v, f"oks_sigmas[{n}]", 0, False)
     geo = d.get("geometry")
@@ -193,16 +206,20 @@ def _check_files(d: Mapping[str, Any], bundle_dir: Path) -> None:
     for prec, graphs in files.items():
         _check_str(prec, "files")
         if not isinstance(graphs, Mapping):
-            raise BundleError(f"{_where('files.' + prec)} must be an object "
-                              f'{{"memory": FILE, "frame": FILE}}, got {graphs!r}')
+            raise BundleError(
+                f"{_where('files.' + prec)} must be an object "
+                f'{{"memory": FILE, "frame": FILE}}, got {graphs!r}'
+            )
         for kind in GRAPH_KINDS:
             if kind not in graphs:
                 raise BundleError(f"{_where('files.' + prec)} lists no {kind} graph")
             check_bundle_file(graphs[kind], bundle_dir, f"files.{prec}.{kind}")
     default = d.get("default_precision", "fp32")
     if default not in files:
-        raise BundleError(f"{_where('default_precision')} {default!r} is not one of files' "
-                          f"precisions ({', '.join(map(str, files))})")
+        raise BundleError(
+            f"{_where('default_precision')} {default!r} is not one of files' "
+            f"precisions ({', '.join(map(str, files))})"
+        )
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
@@ -257,9 +274,11 @@ def check_graphs(spec: Any, memory: GraphIO, frame: GraphIO, where: str = "bundl
     """
     m_in, m_out = _shapes(memory.get_inputs()), _shapes(memory.get_outputs())
     f_in, f_out = _shapes(frame.get_inputs()), _shapes(frame.get_outputs())
-    need = (("memory graph input", m_in, ("mem_feat", "mem_bom", "mem_bgm")),
-            ("frame graph input", f_in, ("crop",)),
-            ("frame graph output", f_out, ("feat", "bgm", "ltrb", "kgm", "kom")))
+    need = (
+        ("memory graph input", m_in, ("mem_feat", "mem_bom", "mem_bgm")),
+        ("frame graph input", f_in, ("crop",)),
+        ("frame graph output", f_out, ("feat", "bgm", "ltrb", "kgm", "kom")),
+    )
     for what, have, names in need:
         for n in names:
             if n not in have:
@@ -269,18 +288,32 @@ def check_graphs(spec: Any, memory: GraphIO, frame: GraphIO, where: str = "bundl
     m = spec.num_memory
     expect: list[tuple[str, dict[str, list[int | None]], str, list[int | None], str]] = [
         ("frame graph input", f_in, "crop", [None, s, s, 3], f"crop_size {s}"),
-        ("memory graph input", m_in, "mem_feat", [None, m, None, h, h],
-         f"num_memory {m}, a {h}x{h} feature grid"),
+        (
+            "memory graph input",
+            m_in,
+            "mem_feat",
+            [None, m, None, h, h],
+            f"num_memory {m}, a {h}x{h} feature grid",
+        ),
         ("memory graph input", m_in, "mem_bom", [None, m, 4, h, h], f"num_memory {m}"),
         ("memory graph input", m_in, "mem_bgm", [None, m, h, h], f"num_memory {m}"),
         ("frame graph output", f_out, "bgm", [None, h, h], f"a {h}x{h} feature grid"),
         ("frame graph output", f_out, "ltrb", [None, 4, h, h], f"a {h}x{h} feature grid"),
-        ("frame graph output", f_out, "feat", [None, m_in["mem_feat"][2] if
-                                               len(m_in["mem_feat"]) > 2 else None, h, h],
-         "the memory graph's feature channels"),
+        (
+            "frame graph output",
+            f_out,
+            "feat",
+            [None, m_in["mem_feat"][2] if len(m_in["mem_feat"]) > 2 else None, h, h],
+            "the memory graph's feature channels",
+        ),
         ("frame graph output", f_out, "kgm", [None, k, h2, h2], f"{k} keypoints"),
-        ("frame graph output", f_out, "kom", [None, 2 * k, h2, h2], f"{k} keypoints (2 x {k} "
-                                                                    "offset maps)"),
+        (
+            "frame graph output",
+            f_out,
+            "kom",
+            [None, 2 * k, h2, h2],
+            f"{k} keypoints (2 x {k} offset maps)",
+        ),
     ]
     for what, have, name, want, because in expect:
         got = have[name]
@@ -295,14 +328,17 @@ def check_graphs(spec: Any, memory: GraphIO, frame: GraphIO, where: str = "bundl
         if name == "crop":
             continue
         if name not in m_out:
-            raise BundleError(f"{where}: the frame graph needs {name!r}, which the memory "
-                              "graph does not produce")
+            raise BundleError(
+                f"{where}: the frame graph needs {name!r}, which the memory graph does not produce"
+            )
         other = m_out[name]
         if len(other) != len(shape) or any(
             a is not None and b is not None and a != b for a, b in zip(other, shape)
         ):
-            raise BundleError(f"{where}: the memory graph's {name!r} has shape {_fmt(other)}, "
-                              f"the frame graph takes {_fmt(shape)}")
+            raise BundleError(
+                f"{where}: the memory graph's {name!r} has shape {_fmt(other)}, "
+                f"the frame graph takes {_fmt(shape)}"
+            )
 
 
 def _fmt(shape: Sequence[int | None]) -> str:

@@ -37,10 +37,16 @@ class Graph:
         # them from the other (and from decoding); measured faster on 2 cores without.
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
-            self.sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"],
-                                             disabled_optimizers=DISABLED_OPTIMIZERS)
+            self.sess = ort.InferenceSession(
+                str(path),
+                opts,
+                providers=["CPUExecutionProvider"],
+                disabled_optimizers=DISABLED_OPTIMIZERS,
+            )
         except Exception as e:  # onnxruntime raises its own untyped errors for bad files
-            raise BundleError(f"{path} is not a loadable ONNX graph: {str(e).splitlines()[0]}") from None
+            raise BundleError(
+                f"{path} is not a loadable ONNX graph: {str(e).splitlines()[0]}"
+            ) from None
         self.inputs = {i.name: i for i in self.sess.get_inputs()}
         self.outputs = [o.name for o in self.sess.get_outputs()]
 
@@ -55,8 +61,9 @@ class OrtRunner:
     front ends check it: :func:`steptrack.checks.check_threads`) and ``precision``
     (default: the bundle's)."""
 
-    def __init__(self, bundle: Bundle, threads: int | None = None,
-                 precision: str | None = None) -> None:
+    def __init__(
+        self, bundle: Bundle, threads: int | None = None, precision: str | None = None
+    ) -> None:
         self.spec = bundle.spec
         self.threads = threads or default_threads()
         self.precision = precision or bundle.spec.default_precision
@@ -67,8 +74,9 @@ class OrtRunner:
         if missing:
             raise BundleError(f"bundle graphs do not fit together: frame graph needs {missing}")
 
-    def memory(self, mem_feat: np.ndarray, mem_bom: np.ndarray,
-               mem_bgm: np.ndarray) -> dict[str, np.ndarray]:
+    def memory(
+        self, mem_feat: np.ndarray, mem_bom: np.ndarray, mem_bgm: np.ndarray
+    ) -> dict[str, np.ndarray]:
         out = self.memory_graph({"mem_feat": mem_feat, "mem_bom": mem_bom, "mem_bgm": mem_bgm})
         return {k: out[k] for k in self.cache_names}
 
@@ -83,8 +91,9 @@ class OrtRunner:
         return out
 
 
-def load_runner(bundle: Bundle, threads: int | None = None,
-                precision: str | None = None) -> OrtRunner:
+def load_runner(
+    bundle: Bundle, threads: int | None = None, precision: str | None = None
+) -> OrtRunner:
     """A bundle's graphs loaded once and checked against its manifest (shapes, names).
 
     The result can be handed to any number of :class:`steptrack.Tracker` (one after another:
@@ -96,8 +105,12 @@ def load_runner(bundle: Bundle, threads: int | None = None,
     from .manifest import check_graphs
 
     runner = OrtRunner(bundle, threads=threads, precision=precision)
-    check_graphs(bundle.spec, runner.memory_graph.sess, runner.frame_graph.sess,
-                 where=f"bundle {bundle.path}")
+    check_graphs(
+        bundle.spec,
+        runner.memory_graph.sess,
+        runner.frame_graph.sess,
+        where=f"bundle {bundle.path}",
+    )
     return runner
 
 
@@ -110,12 +123,15 @@ class RunnerCache:
         self.loads = 0  # models loaded (not found here)
         self._runners: dict[tuple[object, ...], OrtRunner] = {}
 
-    def get(self, bundle: Bundle, threads: int | None = None,
-            precision: str | None = None) -> OrtRunner:
+    def get(
+        self, bundle: Bundle, threads: int | None = None, precision: str | None = None
+    ) -> OrtRunner:
         """The bundle's runner: a kept one, else loaded (:func:`load_runner`) and kept."""
         prec = precision or bundle.spec.default_precision
-        stamps = [(st.st_size, st.st_mtime_ns)
-                  for st in (bundle.graph(k, prec).stat() for k in ("memory", "frame"))]
+        stamps = [
+            (st.st_size, st.st_mtime_ns)
+            for st in (bundle.graph(k, prec).stat() for k in ("memory", "frame"))
+        ]
         key = (str(bundle.path), prec, threads, tuple(stamps))
         runner = self._runners.get(key)
         if runner is not None and runner.spec == bundle.spec:

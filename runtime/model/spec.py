@@ -67,17 +67,23 @@ class CropGeometry:
             if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v <= 0:
                 raise ValueError(f"crop geometry: {name} must be a positive integer, got {v!r}")
         if self.crop_size % self.stride:
-            raise ValueError(f"crop geometry: crop_size {self.crop_size} is not a multiple "
-                             f"of stride {self.stride}")
+            raise ValueError(
+                f"crop geometry: crop_size {self.crop_size} is not a multiple "
+                f"of stride {self.stride}"
+            )
         if self.kp_stride > self.stride or self.stride % self.kp_stride:
-            raise ValueError(f"crop geometry: kp_stride {self.kp_stride} must divide "
-                             f"stride {self.stride}")
+            raise ValueError(
+                f"crop geometry: kp_stride {self.kp_stride} must divide stride {self.stride}"
+            )
         if self.kp_decoder not in KP_DECODERS:
-            raise ValueError(f"crop geometry: kp_decoder must be one of {KP_DECODERS}, "
-                             f"got {self.kp_decoder!r}")
+            raise ValueError(
+                f"crop geometry: kp_decoder must be one of {KP_DECODERS}, got {self.kp_decoder!r}"
+            )
         if self.search_area_factor <= 0 or self.sigma_cells <= 0:
-            raise ValueError("crop geometry: search_area_factor and sigma_cells must be positive, "
-                             f"got {self.search_area_factor!r} and {self.sigma_cells!r}")
+            raise ValueError(
+                "crop geometry: search_area_factor and sigma_cells must be positive, "
+                f"got {self.search_area_factor!r} and {self.sigma_cells!r}"
+            )
 
     @property
     def feature_size(self) -> int:
@@ -235,8 +241,10 @@ class ModelSpec:
         except (TypeError, ValueError) as e:
             raise BundleError(f"model.json: bad crop geometry: {e}") from None
         if geo is not None and geometry != geo:
-            raise BundleError("model.json: the flat geometry keys "
-                              f"{sorted(flat)} disagree with its \"geometry\" object")
+            raise BundleError(
+                "model.json: the flat geometry keys "
+                f'{sorted(flat)} disagree with its "geometry" object'
+            )
         if "tracker" in d:
             from ..tracker_config import check_block
 

@@ -34,8 +34,9 @@ from ..model.spec import CropGeometry
 from .step import Claim, Estimate, TrackerConfig, decode_target
 
 
-def slid_onto(new_centers: np.ndarray, prev_centers: np.ndarray,
-              holders: Sequence[bool]) -> list[int]:
+def slid_onto(
+    new_centers: np.ndarray, prev_centers: np.ndarray, holders: Sequence[bool]
+) -> list[int]:
     """Per target, the holder whose animal its decoding slid onto (module doc), else -1.
 
     Args:
@@ -58,8 +59,14 @@ def slid_onto(new_centers: np.ndarray, prev_centers: np.ndarray,
     for i in range(n):
         best = np.inf
         for j in range(n):
-            if (i != j and holders[i] and holders[j] and gap_new[i, j] < 0.5 * gap_prev[i, j]
-                    and moved[i] > moved[j] and gap_new[i, j] < best):
+            if (
+                i != j
+                and holders[i]
+                and holders[j]
+                and gap_new[i, j] < 0.5 * gap_prev[i, j]
+                and moved[i] > moved[j]
+                and gap_new[i, j] < best
+            ):
                 onto[i], best = j, gap_new[i, j]
     return onto
 
@@ -79,10 +86,15 @@ def held_still(est: Estimate, center: np.ndarray, decoded_xyxy: np.ndarray) -> E
     return dataclasses.replace(est, box_xyxy=box, keypoints=none, anchor_xyxy=box, hold=True)
 
 
-def refuse_drift(estimates: Sequence[Estimate], prev_centers: np.ndarray,
-                 holders: Sequence[bool], out: Mapping[str, np.ndarray],
-                 crops: Sequence[Crop], geometry: CropGeometry,
-                 cfg: TrackerConfig) -> list[Estimate]:
+def refuse_drift(
+    estimates: Sequence[Estimate],
+    prev_centers: np.ndarray,
+    holders: Sequence[bool],
+    out: Mapping[str, np.ndarray],
+    crops: Sequence[Crop],
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+) -> list[Estimate]:
     """The estimates with every target that slid onto a holder's animal decoded again on its
     own side, ``contested`` and blocked, holding still when nothing is sighted there."""
     if not cfg.refuse_drift or len(estimates) < 2:
@@ -92,9 +104,14 @@ def refuse_drift(estimates: Sequence[Estimate], prev_centers: np.ndarray,
     resolved = []
     for i, (est, j) in enumerate(zip(estimates, slid_onto(new, prev, holders))):
         if j >= 0:  # keep the cells nearer where it was than where the neighbour is now
-            again = decode_target(out, i, crops[i], geometry,
-                                  claims=[own_side_claim(crops[i], new[j])],
-                                  own_center=prev[i])
+            again = decode_target(
+                out,
+                i,
+                crops[i],
+                geometry,
+                claims=[own_side_claim(crops[i], new[j])],
+                own_center=prev[i],
+            )
             est = dataclasses.replace(again, contested=True, blocked=True)
             if again.box_score < cfg.lost_threshold:
                 est = held_still(est, prev[i], estimates[i].box_xyxy)

@@ -30,6 +30,7 @@ from ..results import FrameResult
 
 log = logging.getLogger(__name__)
 
+
 class FrameSource(Protocol):
     """Frames in order as ``(frame_index, frame or None)``; e.g. a ``VideoReader``.
 
@@ -59,9 +60,7 @@ class SteppingTracker(Protocol):
 class Sink(Protocol):
     """Where a run's frames go (tracks CSV, overlay video, ...)."""
 
-    def write(
-        self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None
-    ) -> None:
+    def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
         """Take one frame; ``frame`` and ``result`` are None when the frame failed to decode."""
 
     def close(self) -> None:

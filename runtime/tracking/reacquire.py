@@ -105,8 +105,13 @@ def tile_side(size: np.ndarray, geometry: CropGeometry) -> float:
 MAX_SWEEP_TILES = 4096
 
 
-def sweep_centers(center: np.ndarray, size: np.ndarray, frame_wh: tuple[int, int],
-                  geometry: CropGeometry, cfg: TrackerConfig) -> np.ndarray:
+def sweep_centers(
+    center: np.ndarray,
+    size: np.ndarray,
+    frame_wh: tuple[int, int],
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+) -> np.ndarray:
     """(T, 2) centres of the whole-frame sweep, nearest to ``center`` first.
 
     A grid ``cfg.search_stride`` crop sides apart, centred on the frame, with enough tiles
@@ -124,13 +129,17 @@ def sweep_centers(center: np.ndarray, size: np.ndarray, frame_wh: tuple[int, int
         axes.append((extent - (n - 1) * step) / 2 + step * np.arange(n))
     xs, ys = np.meshgrid(*axes)
     grid = np.stack([xs.ravel(), ys.ravel()], axis=1)
-    order = np.argsort(np.linalg.norm(grid - np.asarray(center, np.float64), axis=1),
-                       kind="stable")
+    order = np.argsort(np.linalg.norm(grid - np.asarray(center, np.float64), axis=1), kind="stable")
     return grid[order]
 
 
-def sweep_frames(size: np.ndarray, frame_wh: tuple[int, int], geometry: CropGeometry,
-                 cfg: TrackerConfig, lost_targets: int = 1) -> int:
+def sweep_frames(
+    size: np.ndarray,
+    frame_wh: tuple[int, int],
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+    lost_targets: int = 1,
+) -> int:
     """Frames one lost target needs to sweep the whole frame (no proposals, no checks)."""
     tiles = len(sweep_centers(np.zeros(2), size, frame_wh, geometry, cfg))
     per_frame = max(1, cfg.search_budget // max(1, lost_targets))
@@ -142,8 +151,12 @@ def _inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     if len(points) == 0 or len(boxes) == 0:
         return np.zeros(len(points), dtype=bool)
     p, b = points[:, None], boxes[None]
-    inside = ((p[..., 0] >= b[..., 0]) & (p[..., 0] <= b[..., 2])
-              & (p[..., 1] >= b[..., 1]) & (p[..., 1] <= b[..., 3]))
+    inside = (
+        (p[..., 0] >= b[..., 0])
+        & (p[..., 0] <= b[..., 2])
+        & (p[..., 1] >= b[..., 1])
+        & (p[..., 1] <= b[..., 3])
+    )
     return np.asarray(inside.any(axis=1), dtype=bool)
 
 
@@ -155,10 +168,16 @@ def free_blobs(blobs_xyxy: np.ndarray | None, held_xyxy: np.ndarray) -> np.ndarr
     return c[~_inside_any(c, np.asarray(held_xyxy).reshape(-1, 4))]
 
 
-def plan_search(states: Sequence[TargetState], searching: Sequence[int],
-                frame_wh: tuple[int, int], geometry: CropGeometry, cfg: TrackerConfig,
-                blobs_xyxy: np.ndarray | None = None, held_xyxy: np.ndarray | None = None,
-                turn: int = 0) -> SearchPlan:
+def plan_search(
+    states: Sequence[TargetState],
+    searching: Sequence[int],
+    frame_wh: tuple[int, int],
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+    blobs_xyxy: np.ndarray | None = None,
+    held_xyxy: np.ndarray | None = None,
+    turn: int = 0,
+) -> SearchPlan:
     """The search crops of one frame for the lost targets ``searching`` (module doc).
 
     Args:
@@ -175,8 +194,11 @@ def plan_search(states: Sequence[TargetState], searching: Sequence[int],
         other = states[j].search
         cand = other.candidate if other is not None else None
         if cand is not None and budget > 0:
-            crops.append(region_crop(xyxy_center_size(cand.box_xyxy)[0],
-                                     states[i].last_good_size, geometry, cfg))
+            crops.append(
+                region_crop(
+                    xyxy_center_size(cand.box_xyxy)[0], states[i].last_good_size, geometry, cfg
+                )
+            )
             owners.append(i)
             budget -= 1
     k = len(searching)
@@ -189,8 +211,9 @@ def plan_search(states: Sequence[TargetState], searching: Sequence[int],
     for i in searching:
         st, n = states[i], share[i]
         search = st.search or Search()
-        near = blobs[np.argsort(np.linalg.norm(blobs - st.last_good_center, axis=1),
-                                kind="stable")][:n]
+        near = blobs[
+            np.argsort(np.linalg.norm(blobs - st.last_good_center, axis=1), kind="stable")
+        ][:n]
         for c in near:
             crops.append(region_crop(c, st.last_good_size, geometry, cfg))
             owners.append(i)
@@ -201,8 +224,9 @@ def plan_search(states: Sequence[TargetState], searching: Sequence[int],
             crops.append(region_crop(tiles[t], st.last_good_size, geometry, cfg))
             owners.append(i)
         end = search.cursor % len(tiles) + take
-        searches[i] = dataclasses.replace(search, cursor=end % len(tiles),
-                                          sweeps=search.sweeps + end // len(tiles))
+        searches[i] = dataclasses.replace(
+            search, cursor=end % len(tiles), sweeps=search.sweeps + end // len(tiles)
+        )
     return SearchPlan(tuple(crops), tuple(owners), searches)
 
 
@@ -232,8 +256,9 @@ def assign(scores: np.ndarray) -> list[int]:
     top = -1.0
     for choice in itertools.product(range(-1, a), repeat=t):
         used = [j for j in choice if j >= 0]
-        if len(used) != len(set(used)) or any(scores[i, j] <= 0 for i, j in enumerate(choice)
-                                                if j >= 0):
+        if len(used) != len(set(used)) or any(
+            scores[i, j] <= 0 for i, j in enumerate(choice) if j >= 0
+        ):
             continue
         total = sum(scores[i, j] for i, j in enumerate(choice) if j >= 0)
         if total > top + 1e-12:
@@ -265,12 +290,17 @@ def _sighted(est: Estimate, held: np.ndarray, cfg: TrackerConfig) -> bool:
     """Scores at least the lost threshold, on no animal a holder holds (IoU above the
     collapse threshold with a held box)."""
     return est.box_score >= cfg.lost_threshold and not (
-        len(held) and np.max(box_iou(est.box_xyxy[None], held)) > cfg.overlap_block_iou)
+        len(held) and np.max(box_iou(est.box_xyxy[None], held)) > cfg.overlap_block_iou
+    )
 
 
-def found_where_lost(states: Sequence[TargetState], searching: Sequence[int],
-                     main: Sequence[Estimate], held_xyxy: np.ndarray,
-                     cfg: TrackerConfig) -> list[int]:
+def found_where_lost(
+    states: Sequence[TargetState],
+    searching: Sequence[int],
+    main: Sequence[Estimate],
+    held_xyxy: np.ndarray,
+    cfg: TrackerConfig,
+) -> list[int]:
     """The lost targets found again by their main crop at their last confident position
     (no candidate pending, sighted there): the local search, not a re-acquisition."""
     held = np.asarray(held_xyxy, dtype=np.float64).reshape(-1, 4)
@@ -283,10 +313,17 @@ def found_where_lost(states: Sequence[TargetState], searching: Sequence[int],
     return found
 
 
-def settle(states: Sequence[TargetState], searching: Sequence[int],
-           main: Sequence[Estimate], crops: Sequence[Crop], plan: SearchPlan,
-           out: Mapping[str, np.ndarray], held_xyxy: np.ndarray, geometry: CropGeometry,
-           cfg: TrackerConfig) -> dict[int, Outcome]:
+def settle(
+    states: Sequence[TargetState],
+    searching: Sequence[int],
+    main: Sequence[Estimate],
+    crops: Sequence[Crop],
+    plan: SearchPlan,
+    out: Mapping[str, np.ndarray],
+    held_xyxy: np.ndarray,
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+) -> dict[int, Outcome]:
     """Decide, for each lost target, whether it is found on this frame (module doc).
 
     Args:
@@ -304,15 +341,19 @@ def settle(states: Sequence[TargetState], searching: Sequence[int],
         outcomes[i] = Outcome(main[i], i, crops[i], found=True)
         held = np.vstack([held, main[i].box_xyxy[None]])
     looks: list[tuple[int, Estimate, int, Crop]] = [  # (target, estimate, row, crop)
-        (i, main[i], i, crops[i]) for i in searching if i not in outcomes]
+        (i, main[i], i, crops[i]) for i in searching if i not in outcomes
+    ]
     for k, (owner, crop) in enumerate(zip(plan.owners, plan.crops)):
         if owner not in outcomes:
-            looks.append((owner, decode_target(out, n + k, crop, geometry, claims=claims),
-                          n + k, crop))
+            looks.append(
+                (owner, decode_target(out, n + k, crop, geometry, claims=claims), n + k, crop)
+            )
     sightings = [lk for lk in looks if _sighted(lk[1], held, cfg)]
     rank = [s[1].box_score + float(confident(s[1], cfg)) for s in sightings]
-    animal = group_animals([s[1].box_xyxy for s in sightings],  # ties: main crop first
-                           np.argsort(-np.array(rank), kind="stable").tolist())
+    animal = group_animals(
+        [s[1].box_xyxy for s in sightings],  # ties: main crop first
+        np.argsort(-np.array(rank), kind="stable").tolist(),
+    )
     lost = [i for i in searching if i not in outcomes]
     scores = np.zeros((len(lost), max(animal, default=-1) + 1))
     pick: dict[tuple[int, int], int] = {}
@@ -326,8 +367,9 @@ def settle(states: Sequence[TargetState], searching: Sequence[int],
         base = plan.searches.get(i) or states[i].search or Search()
         search = dataclasses.replace(base, frames=base.frames + 1)
         if a < 0:
-            outcomes[i] = Outcome(main[i], i, crops[i],
-                                  search=dataclasses.replace(search, candidate=None))
+            outcomes[i] = Outcome(
+                main[i], i, crops[i], search=dataclasses.replace(search, candidate=None)
+            )
             continue
         _, est, r, crop = sightings[pick[(row, a)]]
         prev = search.candidate
@@ -338,19 +380,33 @@ def settle(states: Sequence[TargetState], searching: Sequence[int],
         if hits >= cfg.confirm_frames:
             outcomes[i] = Outcome(est, r, crop, found=True, reacquired=True)
         else:
-            outcomes[i] = Outcome(main[i], i, crops[i], search=dataclasses.replace(
-                search, candidate=Candidate(est.box_xyxy, est.box_score, hits)))
+            outcomes[i] = Outcome(
+                main[i],
+                i,
+                crops[i],
+                search=dataclasses.replace(
+                    search, candidate=Candidate(est.box_xyxy, est.box_score, hits)
+                ),
+            )
     return outcomes
 
 
 def stay_lost(state: TargetState, search: Search | None) -> TargetState:
     """A lost target after a frame it was not found on: only its search moves on."""
-    return dataclasses.replace(state, lost=True, search=search or Search(),
-                               frames_since_update=state.frames_since_update + 1)
+    return dataclasses.replace(
+        state,
+        lost=True,
+        search=search or Search(),
+        frames_since_update=state.frames_since_update + 1,
+    )
 
 
-def lost_report(box_xyxy: np.ndarray, keypoints: np.ndarray, last_good_xyxy: np.ndarray,
-                holders_xyxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def lost_report(
+    box_xyxy: np.ndarray,
+    keypoints: np.ndarray,
+    last_good_xyxy: np.ndarray,
+    holders_xyxy: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """What a lost target reports: its decoding, unless that lies on a tracked target.
 
     A lost target's box is its best guess at a low score. When that box overlaps a target

@@ -94,8 +94,12 @@ class Claim:
 
 
 def should_update_memory(
-    box_score: float, kp_scores: np.ndarray, tau: float, frames_since_update: int,
-    min_interval: int, blocked: bool = False,
+    box_score: float,
+    kp_scores: np.ndarray,
+    tau: float,
+    frames_since_update: int,
+    min_interval: int,
+    blocked: bool = False,
 ) -> bool:
     """Paper rule: box score > tau and at least half the keypoint scores > tau (and spacing)."""
     if blocked or frames_since_update < min_interval:
@@ -146,8 +150,13 @@ def snap_region(
     return c, sz * (q / g)
 
 
-def region_crop(center: np.ndarray, size: np.ndarray, geometry: CropGeometry,
-                cfg: TrackerConfig, scale: float = 1.0) -> Crop:
+def region_crop(
+    center: np.ndarray,
+    size: np.ndarray,
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+    scale: float = 1.0,
+) -> Crop:
     """The search crop around a target at ``center`` of ``size`` (search area x ``scale``)."""
     if cfg.snap_crops:
         # Snapping absorbs sub-pixel noise between runs (ONNX vs PyTorch, threads), so
@@ -156,8 +165,13 @@ def region_crop(center: np.ndarray, size: np.ndarray, geometry: CropGeometry,
     return search_crop(center, size, geometry.search_area_factor * scale, geometry.crop_size)
 
 
-def plan_crop(state: TargetState, given_xyxy: np.ndarray | None, geometry: CropGeometry,
-              cfg: TrackerConfig, crowded: bool = False) -> Crop:
+def plan_crop(
+    state: TargetState,
+    given_xyxy: np.ndarray | None,
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+    crowded: bool = False,
+) -> Crop:
     """Where to look for a target: the given box (top-down), else its last position.
 
     While lost: around its last confident position, in a region ``cfg.lost_search_scale``
@@ -183,9 +197,10 @@ def crowded(states: Sequence[TargetState]) -> list[bool]:
     good = np.array([center_size_to_xyxy(s.last_good_center, s.last_good_size) for s in states])
     now = np.array([center_size_to_xyxy(s.center, s.size) for s in states])
     ious = box_iou(good[:, None], now[None]).reshape(n, n)
-    return [bool(st.lost and any(ious[i, j] > 0 and not states[j].lost
-                                 for j in range(n) if j != i))
-            for i, st in enumerate(states)]
+    return [
+        bool(st.lost and any(ious[i, j] > 0 and not states[j].lost for j in range(n) if j != i))
+        for i, st in enumerate(states)
+    ]
 
 
 # ------------------------------------------------------------------ decoding
@@ -198,8 +213,9 @@ def cells_inside(crop: Crop, box_xyxy: np.ndarray, feature_size: int, stride: in
     return (c[..., 0] >= b[0]) & (c[..., 0] <= b[2]) & (c[..., 1] >= b[1]) & (c[..., 1] <= b[3])
 
 
-def mask_box_cells(maps: np.ndarray, crop: Crop, box_xyxy: np.ndarray,
-                   crop_size: int) -> np.ndarray:
+def mask_box_cells(
+    maps: np.ndarray, crop: Crop, box_xyxy: np.ndarray, crop_size: int
+) -> np.ndarray:
     """``maps`` (..., H, W) with the cells inside an image-space box set to -inf.
 
     The grid is the maps' own (stride = crop_size // W), so box maps and finer keypoint maps
@@ -212,8 +228,13 @@ def mask_box_cells(maps: np.ndarray, crop: Crop, box_xyxy: np.ndarray,
     return np.where(inside, -np.inf, maps)
 
 
-def claimed_cells(crop: Crop, claims: Sequence[Claim], own_center: np.ndarray | None,
-                  feature_size: int, stride: int) -> np.ndarray:
+def claimed_cells(
+    crop: Crop,
+    claims: Sequence[Claim],
+    own_center: np.ndarray | None,
+    feature_size: int,
+    stride: int,
+) -> np.ndarray:
     """(H, W) bool: cells of ``crop`` that ``claims`` hold (see :class:`Claim`)."""
     held = np.zeros((feature_size, feature_size), dtype=bool)
     if not claims:
@@ -222,14 +243,20 @@ def claimed_cells(crop: Crop, claims: Sequence[Claim], own_center: np.ndarray | 
     for cl in claims:
         inside = cells_inside(crop, cl.box_xyxy, feature_size, stride)
         if cl.center is not None and own_center is not None:
-            inside &= (np.linalg.norm(img - cl.center, axis=-1)
-                       < np.linalg.norm(img - own_center, axis=-1))
+            inside &= np.linalg.norm(img - cl.center, axis=-1) < np.linalg.norm(
+                img - own_center, axis=-1
+            )
         held |= inside
     return held
 
 
-def mask_claims(maps: np.ndarray, crop: Crop, claims: Sequence[Claim],
-                own_center: np.ndarray | None, crop_size: int) -> np.ndarray:
+def mask_claims(
+    maps: np.ndarray,
+    crop: Crop,
+    claims: Sequence[Claim],
+    own_center: np.ndarray | None,
+    crop_size: int,
+) -> np.ndarray:
     """``maps`` (..., H, W) with the cells ``claims`` hold set to -inf (each map's own grid).
 
     Unlike :func:`mask_box_cells`, a crop wholly claimed is masked whole (its scores become
@@ -240,10 +267,16 @@ def mask_claims(maps: np.ndarray, crop: Crop, claims: Sequence[Claim],
     return np.where(held, -np.inf, maps) if held.any() else maps
 
 
-def decode_target(out: Mapping[str, np.ndarray], i: int, crop: Crop, geometry: CropGeometry,
-                  exclude: np.ndarray | None = None,
-                  anchor: np.ndarray | None = None, claims: Sequence[Claim] = (),
-                  own_center: np.ndarray | None = None) -> Estimate:
+def decode_target(
+    out: Mapping[str, np.ndarray],
+    i: int,
+    crop: Crop,
+    geometry: CropGeometry,
+    exclude: np.ndarray | None = None,
+    anchor: np.ndarray | None = None,
+    claims: Sequence[Claim] = (),
+    own_center: np.ndarray | None = None,
+) -> Estimate:
     """Decode row i of the frame-graph outputs into image space.
 
     Args:
@@ -262,16 +295,24 @@ def decode_target(out: Mapping[str, np.ndarray], i: int, crop: Crop, geometry: C
     if claims:
         bgm = mask_claims(bgm, crop, claims, own_center, geometry.crop_size)
         kgm = mask_claims(kgm, crop, claims, own_center, geometry.crop_size)
-    d = decode(bgm, out["ltrb"][i], kgm, out["kom"][i], geometry.stride, geometry.crop_size,
-               geometry.kp_decoder)
+    d = decode(
+        bgm,
+        out["ltrb"][i],
+        kgm,
+        out["kom"][i],
+        geometry.stride,
+        geometry.crop_size,
+        geometry.kp_decoder,
+    )
     box = crop.box_to_image(d.box_xyxy)
     kps = d.keypoints.copy()
     kps[:, :2] = crop.to_image(kps[:, :2])
     return Estimate(box, d.box_score, kps, box if anchor is None else anchor)
 
 
-def contact_claims(boxes_xyxy: np.ndarray, holders: Sequence[bool], searching: Sequence[bool],
-                   cfg: TrackerConfig) -> list[list[Claim]]:
+def contact_claims(
+    boxes_xyxy: np.ndarray, holders: Sequence[bool], searching: Sequence[bool], cfg: TrackerConfig
+) -> list[list[Claim]]:
     """Per target, the claims of the others to mask from its score maps on this frame.
 
     Only holders (targets on an animal: not lost, not searching) claim. Two holders whose
@@ -300,10 +341,15 @@ def contact_claims(boxes_xyxy: np.ndarray, holders: Sequence[bool], searching: S
     return claims
 
 
-def resolve_claims(estimates: Sequence[Estimate], claims: Sequence[Sequence[Claim]],
-                   out: Mapping[str, np.ndarray], crops: Sequence[Crop],
-                   geometry: CropGeometry, top_down: bool = False,
-                   centers: np.ndarray | None = None) -> list[Estimate]:
+def resolve_claims(
+    estimates: Sequence[Estimate],
+    claims: Sequence[Sequence[Claim]],
+    out: Mapping[str, np.ndarray],
+    crops: Sequence[Crop],
+    geometry: CropGeometry,
+    top_down: bool = False,
+    centers: np.ndarray | None = None,
+) -> list[Estimate]:
     """Decode again every target that has claims (:func:`contact_claims`) with them masked.
 
     Its own centre (for split claims) is ``centers[i]``, by default that of its first
@@ -313,15 +359,27 @@ def resolve_claims(estimates: Sequence[Estimate], claims: Sequence[Sequence[Clai
     for i, (est, cl) in enumerate(zip(estimates, claims)):
         if cl:
             own = (est.anchor_xyxy[:2] + est.anchor_xyxy[2:]) / 2 if centers is None else centers[i]
-            est = decode_target(out, i, crops[i], geometry, claims=cl, own_center=own,
-                                anchor=est.anchor_xyxy if top_down else None)
+            est = decode_target(
+                out,
+                i,
+                crops[i],
+                geometry,
+                claims=cl,
+                own_center=own,
+                anchor=est.anchor_xyxy if top_down else None,
+            )
         resolved.append(est)
     return resolved
 
 
 def resolve_collisions(
-    estimates: Sequence[Estimate], prev_centers: np.ndarray, out: Mapping[str, np.ndarray],
-    crops: Sequence[Crop], geometry: CropGeometry, cfg: TrackerConfig, top_down: bool = False,
+    estimates: Sequence[Estimate],
+    prev_centers: np.ndarray,
+    out: Mapping[str, np.ndarray],
+    crops: Sequence[Crop],
+    geometry: CropGeometry,
+    cfg: TrackerConfig,
+    top_down: bool = False,
 ) -> list[Estimate]:
     """Settle targets that landed on the same animal.
 
@@ -342,16 +400,20 @@ def resolve_collisions(
             ious = box_iou(boxes[i][None], boxes)
             ious[i] = -1.0
             est = decode_target(out, i, crops[i], geometry, exclude=boxes[int(np.argmax(ious))])
-        resolved.append(dataclasses.replace(
-            est, hold=bool(hold[i]), blocked=overlap_blocked(boxes, i, cfg.overlap_block_iou)))
+        resolved.append(
+            dataclasses.replace(
+                est, hold=bool(hold[i]), blocked=overlap_blocked(boxes, i, cfg.overlap_block_iou)
+            )
+        )
     return resolved
 
 
 # ------------------------------------------------------------------ state
 
 
-def memory_slot(feat: np.ndarray, crop: Crop, box_xyxy: np.ndarray,
-                geometry: CropGeometry) -> MemorySlot:
+def memory_slot(
+    feat: np.ndarray, crop: Crop, box_xyxy: np.ndarray, geometry: CropGeometry
+) -> MemorySlot:
     """A memory frame: features ``feat`` with an image box encoded on the crop's feature grid."""
     g = geometry
     b = crop.box_to_crop(box_xyxy)
@@ -361,23 +423,29 @@ def memory_slot(feat: np.ndarray, crop: Crop, box_xyxy: np.ndarray,
     return MemorySlot(feat, bom, bgm)
 
 
-def start_state(target_id: str, box_xyxy: np.ndarray, slot: MemorySlot, num_memory: int,
-                updates: int = 0) -> TargetState:
+def start_state(
+    target_id: str, box_xyxy: np.ndarray, slot: MemorySlot, num_memory: int, updates: int = 0
+) -> TargetState:
     """A target (re)started from a box: every memory slot is that frame ({s0, s0})."""
     c, sz = xyxy_center_size(box_xyxy)
-    return TargetState(target_id, c, sz, c.copy(), sz.copy(), (slot,) * num_memory,
-                       updates=updates)
+    return TargetState(target_id, c, sz, c.copy(), sz.copy(), (slot,) * num_memory, updates=updates)
 
 
 def update_due(state: TargetState, est: Estimate, cfg: TrackerConfig) -> bool:
     """The memory-update rule for this frame (counting it toward the update interval)."""
-    return should_update_memory(est.box_score, est.keypoints[:, 2], cfg.tau,
-                                state.frames_since_update + 1, cfg.min_update_interval,
-                                est.blocked)
+    return should_update_memory(
+        est.box_score,
+        est.keypoints[:, 2],
+        cfg.tau,
+        state.frames_since_update + 1,
+        cfg.min_update_interval,
+        est.blocked,
+    )
 
 
-def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
-            cfg: TrackerConfig) -> TargetState:
+def advance(
+    state: TargetState, est: Estimate, update: MemorySlot | None, cfg: TrackerConfig
+) -> TargetState:
     """The state after one frame.
 
     A target is lost while its box score is below ``cfg.lost_threshold`` (a ``contested``
@@ -403,6 +471,14 @@ def advance(state: TargetState, est: Estimate, update: MemorySlot | None,
         since, updates = 0, updates + 1
     search = (state.search or Search()) if lost and cfg.reacquire else None
     return dataclasses.replace(
-        state, center=center, size=size, last_good_center=good_center,
-        last_good_size=good_size, memory=memory, lost=lost, frames_since_update=since,
-        updates=updates, search=search)
+        state,
+        center=center,
+        size=size,
+        last_good_center=good_center,
+        last_good_size=good_size,
+        memory=memory,
+        lost=lost,
+        frames_since_update=since,
+        updates=updates,
+        search=search,
+    )

@@ -58,9 +58,20 @@ from .step import (
 )
 
 __all__ = [
-    "MemorySlot", "Proposer", "Runner", "Stats", "TargetState", "Tracker", "TrackerConfig",
-    "TrackerState", "cells_inside", "overlap_blocked", "overlap_movers", "should_update_memory",
-    "snap_region", "validate_boxes",
+    "MemorySlot",
+    "Proposer",
+    "Runner",
+    "Stats",
+    "TargetState",
+    "Tracker",
+    "TrackerConfig",
+    "TrackerState",
+    "cells_inside",
+    "overlap_blocked",
+    "overlap_movers",
+    "should_update_memory",
+    "snap_region",
+    "validate_boxes",
 ]
 
 Arrays = dict[str, np.ndarray]
@@ -76,8 +87,7 @@ class Runner(Protocol):
 
     spec: ModelSpec
 
-    def memory(self, mem_feat: np.ndarray, mem_bom: np.ndarray,
-               mem_bgm: np.ndarray) -> Arrays: ...
+    def memory(self, mem_feat: np.ndarray, mem_bom: np.ndarray, mem_bgm: np.ndarray) -> Arrays: ...
     def frame(self, crops: np.ndarray, cache: Arrays) -> Arrays: ...
     def zero_cache(self, n: int) -> Arrays: ...
 
@@ -98,8 +108,14 @@ class Stats:
     ``target_frames`` count ``step`` calls only.
     """
 
-    times: dict[str, float] = field(default_factory=lambda: {
-        "crop": 0.0, "frame_graph": 0.0, "memory_graph": 0.0, "postprocess": 0.0})
+    times: dict[str, float] = field(
+        default_factory=lambda: {
+            "crop": 0.0,
+            "frame_graph": 0.0,
+            "memory_graph": 0.0,
+            "postprocess": 0.0,
+        }
+    )
     frames: int = 0
     target_frames: int = 0
     memory_runs: int = 0  # memory-graph calls
@@ -155,15 +171,18 @@ def target_ids(ids: Sequence[Any] | None, n: int) -> list[str]:
         elif isinstance(i, int | np.integer) and not isinstance(i, bool):
             out.append(str(int(i)))
         else:
-            raise ParameterError("ids", "{name} must be non-empty strings (or integers), got "
-                                 f"{i!r}")
+            raise ParameterError(
+                "ids", f"{{name}} must be non-empty strings (or integers), got {i!r}"
+            )
     return out
 
 
 def _validate_frame(frame: Any) -> np.ndarray:
     if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8:
-        raise InputError(f"frame must be a uint8 numpy array, got {type(frame).__name__} "
-                         f"{getattr(frame, 'dtype', '')}")
+        raise InputError(
+            f"frame must be a uint8 numpy array, got {type(frame).__name__} "
+            f"{getattr(frame, 'dtype', '')}"
+        )
     if frame.ndim == 2:
         frame = np.repeat(frame[:, :, None], 3, axis=2)
     if frame.ndim != 3 or frame.shape[2] != 3:
@@ -203,11 +222,16 @@ class Tracker:
         if runner is None:
             raise ParameterError("runner", "Tracker needs a bundle or a runner ({name})")
         if threads is not None and not isinstance(runner, Bundle):
-            raise ParameterError("threads", "{name} goes with a bundle: a loaded runner keeps "
-                                 "the threads it was loaded with")
+            raise ParameterError(
+                "threads",
+                "{name} goes with a bundle: a loaded runner keeps the threads it was loaded with",
+            )
         spec = runner.spec
-        config = (config.replace(**options) if config is not None
-                  else TrackerConfig.from_spec(spec, **options))
+        config = (
+            config.replace(**options)
+            if config is not None
+            else TrackerConfig.from_spec(spec, **options)
+        )
         if isinstance(runner, Bundle):
             from ..model.session import load_runner
 
@@ -239,8 +263,9 @@ class Tracker:
         self.stats.memory_target_runs += len(idx)
         self.stats.add("memory_graph", t0)
 
-    def _frame(self, frame: np.ndarray, crops: Sequence[Crop],
-               rows: Sequence[int] | None = None) -> Arrays:
+    def _frame(
+        self, frame: np.ndarray, crops: Sequence[Crop], rows: Sequence[int] | None = None
+    ) -> Arrays:
         """Run the frame graph on the crops, with the cache of all targets or of ``rows``."""
         t0 = time.perf_counter()
         batch = np.stack([warp_crop(frame, c, self._border) for c in crops])
@@ -250,8 +275,14 @@ class Tracker:
         self.stats.add("frame_graph", t0)
         return out
 
-    def _start(self, frame: np.ndarray, idx: Sequence[int], ids: Sequence[str],
-               xyxy: np.ndarray, updates: Sequence[int]) -> tuple[list[Crop], list[TargetState]]:
+    def _start(
+        self,
+        frame: np.ndarray,
+        idx: Sequence[int],
+        ids: Sequence[str],
+        xyxy: np.ndarray,
+        updates: Sequence[int],
+    ) -> tuple[list[Crop], list[TargetState]]:
         """(Re)start targets ``idx`` from image boxes: memory {s0, s0} and their cache rows.
 
         Returns the crops (for a second pass on the same frame) and the new states.
@@ -259,15 +290,19 @@ class Tracker:
         g, cfg = self.spec.geometry, self.config
         crops = [region_crop(*xyxy_center_size(b), g, cfg) for b in xyxy]
         out = self._frame(frame, crops, rows=idx)
-        states = [start_state(tid, b, memory_slot(out["feat"][j], crop, b, g),
-                              self.spec.num_memory, updates=u)
-                  for j, (tid, crop, b, u) in enumerate(zip(ids, crops, xyxy, updates))]
+        states = [
+            start_state(
+                tid, b, memory_slot(out["feat"][j], crop, b, g), self.spec.num_memory, updates=u
+            )
+            for j, (tid, crop, b, u) in enumerate(zip(ids, crops, xyxy, updates))
+        ]
         self._run_memory(idx, [st.memory for st in states])
         return crops, states
 
     # ---------------------------------------------------------------- API
-    def init(self, frame: np.ndarray, boxes_xywh: Any,
-             ids: Sequence[str] | None = None) -> FrameResult:
+    def init(
+        self, frame: np.ndarray, boxes_xywh: Any, ids: Sequence[str] | None = None
+    ) -> FrameResult:
         """Start tracking the given boxes (x, y, w, h) on this frame; memory = {s0, s0}.
 
         ``ids``: one per box, strings (integers are written as their decimal text); None
@@ -285,8 +320,7 @@ class Tracker:
         self.frame_index = 0
         xyxy = xywh_to_xyxy(boxes)
         self.cache = self.runner.zero_cache(len(boxes))
-        crops, self.states = self._start(frame, range(len(boxes)), names, xyxy,
-                                         [0] * len(boxes))
+        crops, self.states = self._start(frame, range(len(boxes)), names, xyxy, [0] * len(boxes))
         # Keypoints on the init frame come from a second pass with the real memory.
         out = self._frame(frame, crops)
         g = self.spec.geometry
@@ -306,8 +340,13 @@ class Tracker:
             raise InputError(f"reinit names unknown target(s): {', '.join(map(str, unknown))}")
         idx = [index[str(k)] for k in boxes]
         xyxy = xywh_to_xyxy(validate_boxes(np.array([boxes[k] for k in boxes]), w, h))
-        _, fresh = self._start(frame, idx, [self.states[i].target_id for i in idx], xyxy,
-                               [self.states[i].updates for i in idx])
+        _, fresh = self._start(
+            frame,
+            idx,
+            [self.states[i].target_id for i in idx],
+            xyxy,
+            [self.states[i].updates for i in idx],
+        )
         for i, st in zip(idx, fresh):
             self.states[i] = st
         self.stats.reinit_targets += len(idx)
@@ -331,24 +370,32 @@ class Tracker:
         top_down = boxes_xywh is not None
         cfg, g, n = self.config, self.spec.geometry, len(self.states)
         self.frame_index += 1
-        searching = [] if top_down or not cfg.reacquire else [
-            i for i, st in enumerate(self.states) if st.lost]
-        crops = [plan_crop(st, b, g, cfg, c)
-                 for st, b, c in zip(self.states, given, crowded(self.states))]
+        searching = (
+            []
+            if top_down or not cfg.reacquire
+            else [i for i, st in enumerate(self.states) if st.lost]
+        )
+        crops = [
+            plan_crop(st, b, g, cfg, c)
+            for st, b, c in zip(self.states, given, crowded(self.states))
+        ]
         plan = self._plan_search(frame, searching) if searching else SearchPlan()
         if cfg.full_recompute:
             self._run_memory(range(n), [st.memory for st in self.states])
         rows = [*range(n), *plan.owners] if plan.crops else None
         out = self._frame(frame, [*crops, *plan.crops], rows=rows)
         t0 = time.perf_counter()
-        estimates = [decode_target(out, i, c, g, anchor=b)
-                     for i, (c, b) in enumerate(zip(crops, given))]
+        estimates = [
+            decode_target(out, i, c, g, anchor=b) for i, (c, b) in enumerate(zip(crops, given))
+        ]
         estimates, held = self._claims(estimates, searching, out, crops, top_down)
         prev = np.stack([st.center for st in self.states])
         estimates = resolve_collisions(estimates, prev, out, crops, g, cfg, top_down=top_down)
         if not top_down:
-            holds = [not st.lost and not e.hold and e.box_score >= cfg.lost_threshold
-                     for st, e in zip(self.states, estimates)]
+            holds = [
+                not st.lost and not e.hold and e.box_score >= cfg.lost_threshold
+                for st, e in zip(self.states, estimates)
+            ]
             estimates = refuse_drift(estimates, prev, holds, out, crops, g, cfg)
         outcomes = {}
         if searching:
@@ -358,9 +405,16 @@ class Tracker:
             slot, row, oc = None, i, outcomes.get(i)
             if oc is not None and not oc.found:
                 self.states[i] = new = stay_lost(st, oc.search)
-                results.append(TargetResult(st.target_id, oc.estimate.box_xyxy,
-                                            float(oc.estimate.box_score),
-                                            oc.estimate.keypoints, False, True))
+                results.append(
+                    TargetResult(
+                        st.target_id,
+                        oc.estimate.box_xyxy,
+                        float(oc.estimate.box_score),
+                        oc.estimate.keypoints,
+                        False,
+                        True,
+                    )
+                )
                 continue
             if oc is not None:
                 est, row, crop = oc.estimate, oc.row, oc.crop
@@ -371,9 +425,18 @@ class Tracker:
             reacquired = oc is not None and oc.reacquired
             self.stats.reacquired += int(reacquired)
             self.stats.contested += int(est.contested)
-            results.append(TargetResult(st.target_id, est.box_xyxy, float(est.box_score),
-                                        est.keypoints, slot is not None, new.lost, reacquired,
-                                        est.contested))
+            results.append(
+                TargetResult(
+                    st.target_id,
+                    est.box_xyxy,
+                    float(est.box_score),
+                    est.keypoints,
+                    slot is not None,
+                    new.lost,
+                    reacquired,
+                    est.contested,
+                )
+            )
         results = self._report_lost(results)
         self.stats.add("postprocess", t0)
         self.stats.memory_target_updates += len(to_update)
@@ -401,8 +464,14 @@ class Tracker:
             out.append(r)
         return out
 
-    def _claims(self, estimates: list[Estimate], searching: list[int], out: Arrays,
-                crops: list[Crop], top_down: bool) -> tuple[list[Estimate], np.ndarray]:
+    def _claims(
+        self,
+        estimates: list[Estimate],
+        searching: list[int],
+        out: Arrays,
+        crops: list[Crop],
+        top_down: bool,
+    ) -> tuple[list[Estimate], np.ndarray]:
         """Close contact (:func:`~steptrack.tracking.step.contact_claims`), in two passes.
 
         First the lost targets are decoded again without the holders' cells (their own
@@ -412,31 +481,54 @@ class Tracker:
         """
         cfg, g, n = self.config, self.spec.geometry, len(estimates)
         lost = [i in searching for i in range(n)]
-        holders = [not lost[i] and e.box_score >= cfg.lost_threshold
-                   for i, e in enumerate(estimates)]
+        holders = [
+            not lost[i] and e.box_score >= cfg.lost_threshold for i, e in enumerate(estimates)
+        ]
         held = np.array([e.box_xyxy for e, h in zip(estimates, holders) if h]).reshape(-1, 4)
-        boxes = np.stack([center_size_to_xyxy(st.last_good_center, st.last_good_size)
-                          if lost[i] else e.anchor_xyxy
-                          for i, (st, e) in enumerate(zip(self.states, estimates))])
+        boxes = np.stack(
+            [
+                center_size_to_xyxy(st.last_good_center, st.last_good_size)
+                if lost[i]
+                else e.anchor_xyxy
+                for i, (st, e) in enumerate(zip(self.states, estimates))
+            ]
+        )
         if searching:
             claims = contact_claims(boxes, holders, lost, cfg)
-            estimates = resolve_claims(estimates, [c if s else [] for c, s in zip(claims, lost)],
-                                       out, crops, g, top_down, (boxes[:, :2] + boxes[:, 2:]) / 2)
+            estimates = resolve_claims(
+                estimates,
+                [c if s else [] for c, s in zip(claims, lost)],
+                out,
+                crops,
+                g,
+                top_down,
+                (boxes[:, :2] + boxes[:, 2:]) / 2,
+            )
             for i in found_where_lost(self.states, searching, estimates, held, cfg):
                 holders[i], boxes[i] = True, estimates[i].anchor_xyxy
         claims = contact_claims(boxes, holders, [False] * n, cfg)
-        estimates = resolve_claims(estimates, [[] if s else c for c, s in zip(claims, lost)],
-                                   out, crops, g, top_down)
+        estimates = resolve_claims(
+            estimates, [[] if s else c for c, s in zip(claims, lost)], out, crops, g, top_down
+        )
         kept = [e.box_xyxy for e, h, s in zip(estimates, holders, lost) if h and not s]
         return estimates, np.array(kept).reshape(-1, 4)
 
     def _plan_search(self, frame: np.ndarray, searching: list[int]) -> SearchPlan:
         """This frame's search crops for the lost targets (proposals first on a static camera)."""
         blobs = self.proposer(frame) if self.proposer is not None else None
-        held = np.array([center_size_to_xyxy(st.center, st.size) for st in self.states
-                         if not st.lost]).reshape(-1, 4)
-        plan = plan_search(self.states, searching, (frame.shape[1], frame.shape[0]),
-                           self.spec.geometry, self.config, blobs, held, self.frame_index)
+        held = np.array(
+            [center_size_to_xyxy(st.center, st.size) for st in self.states if not st.lost]
+        ).reshape(-1, 4)
+        plan = plan_search(
+            self.states,
+            searching,
+            (frame.shape[1], frame.shape[0]),
+            self.spec.geometry,
+            self.config,
+            blobs,
+            held,
+            self.frame_index,
+        )
         return plan
 
     def rescale(self, width: int, height: int) -> None:
@@ -460,8 +552,10 @@ class Tracker:
         """``frame``, when it has the current size (boxes live in its pixels)."""
         if self._size is not None and frame.shape[:2] != self._size:
             h, w = self._size
-            raise InputError(f"frame is {frame.shape[1]}x{frame.shape[0]}, but tracking started "
-                             f"on {w}x{h} frames; rescale() or init() again for another size")
+            raise InputError(
+                f"frame is {frame.shape[1]}x{frame.shape[0]}, but tracking started "
+                f"on {w}x{h} frames; rescale() or init() again for another size"
+            )
         return frame
 
     def snapshot(self) -> TrackerState:
@@ -473,8 +567,9 @@ class Tracker:
         if not self.states or self._size is None:
             raise InputError("Tracker.snapshot() called before init()")
         border = tuple(float(v) for v in np.atleast_1d(self._border))
-        return TrackerState(self.spec.name, self.frame_index, self._size, border,
-                            tuple(self.states))
+        return TrackerState(
+            self.spec.name, self.frame_index, self._size, border, tuple(self.states)
+        )
 
     def restore(self, state: TrackerState) -> None:
         """Put a :meth:`snapshot` back; the memory graph rebuilds the cache from its memory frames.
@@ -483,8 +578,9 @@ class Tracker:
             InputError: a state of another model, or without targets.
         """
         if state.model != self.spec.name:
-            raise InputError(f"the tracker state is of model {state.model!r}, not "
-                             f"{self.spec.name!r}")
+            raise InputError(
+                f"the tracker state is of model {state.model!r}, not {self.spec.name!r}"
+            )
         if not state.targets:
             raise InputError("the tracker state has no targets")
         h, w = state.frame_size
