@@ -321,7 +321,7 @@ def main() -> int:
     write_json(a.json, out)
     md = table(results)
     if a.md:
-        from steptrack.io.atomic import write_text
+        from steptrack.files.atomic import write_text
 
         write_text(a.md, md)
     print(md)

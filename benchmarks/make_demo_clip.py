@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 import steptrack
 from _common import FLY_SLP, FLY_VIDEO, ROOT, parser
+from steptrack.files.atomic import write_text
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
-from steptrack.io.atomic import write_text
 from steptrack.labels.readers import read_labels
 
 CLIP, BOXES = "demo_flies.mp4", "demo_flies_boxes.json"

@@ -24,8 +24,8 @@ import numpy as np
 import steptrack
 from steptrack.analysis.evaluation import evaluate_files
 from steptrack.analysis.report import format_table, write_json
+from steptrack.files.atomic import write_text
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
-from steptrack.io.atomic import write_text
 from steptrack.io.tracks import TracksWriter
 from steptrack.labels.readers import PoseData, read_labels
 from steptrack.tracking.tracker import Tracker

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import steptrack
 from steptrack.analysis.evaluation import evaluate_arrays
+from steptrack.files.atomic import write_text
 from steptrack.geometry import xyxy_to_xywh
-from steptrack.io.atomic import write_text
 from steptrack.tracking.rescale import rescale_box, rescale_points
 from steptrack.tracking.tracker import Tracker, TrackerConfig
 

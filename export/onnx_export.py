@@ -21,7 +21,7 @@ import numpy as np
 import onnx
 import torch
 from steptrack.errors import StepError
-from steptrack.io.outputs import BUNDLE, check_special, claim_output
+from steptrack.files.outputs import BUNDLE, check_special, claim_output
 from steptrack.model.spec import CropGeometry, ModelSpec
 from torch import nn
 from tqdm import tqdm

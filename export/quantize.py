@@ -16,8 +16,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from steptrack.files.atomic import write_text
 from steptrack.geometry import xyxy_to_xywh
-from steptrack.io.atomic import write_text
 from steptrack.labels.readers import read_labels
 from steptrack.model.bundle import load
 from steptrack.model.spec import ModelSpec

@@ -1,5 +1,5 @@
 """The checks ``steptrack train`` runs on ``--out``, ``--resume`` and ``--init-from`` before
-it writes anything (the output rule of :mod:`steptrack.io.outputs`).
+it writes anything (the output rule of :mod:`steptrack.files.outputs`).
 
 - ``--out`` is a new or empty folder; an existing run folder (its config.toml says it was
   written by steptrack train) is continued only with ``--resume`` and started again only
@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from steptrack.errors import ConfigError, OutputError
-from steptrack.io.outputs import TRAIN_RUN, check_special, claim_output
+from steptrack.files.outputs import TRAIN_RUN, check_special, claim_output
 
 from .config import TrainConfig, config_to_dict, load_config
 

@@ -25,8 +25,8 @@ import torch
 from steptrack.analysis.metrics import DEFAULT_OKS_SIGMA, oks, pdj
 from steptrack.encoding import decode
 from steptrack.errors import ConfigError, StepError
+from steptrack.files.atomic import write_text
 from steptrack.geometry import box_iou
-from steptrack.io.atomic import write_text
 from steptrack.labels.readers import PoseData, read_labels
 from steptrack.labels.split import Split, SplitIndex, read_split, write_split
 

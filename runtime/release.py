@@ -28,6 +28,8 @@ MOVED: dict[str, str] = {
     "steptrack.io.dlc_labels": "steptrack.labels.dlc_labels",
     "steptrack.io.label_boxes": "steptrack.labels.label_boxes",
     "steptrack.io.split": "steptrack.labels.split",
+    "steptrack.io.atomic": "steptrack.files.atomic",
+    "steptrack.io.outputs": "steptrack.files.outputs",
     "steptrack.bundle": "steptrack.model.bundle",
     "steptrack.spec": "steptrack.model.spec",
     "steptrack.manifest": "steptrack.model.manifest",

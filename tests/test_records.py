@@ -1,18 +1,19 @@
-"""The record files are named in one module (issue 31): steptrack.io.records."""
+"""The record files are named in one module (issue 31): steptrack.files.records."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-from steptrack.io import records
+from steptrack.files import records
 
 ROOT = Path(__file__).resolve().parents[1] / "runtime"
 
 
 def test_every_record_path_comes_from_records():
     from steptrack.batch.tasks import Formats, Task
-    from steptrack.io import frame_record, outputs, tracks
+    from steptrack.files import outputs
+    from steptrack.io import frame_record, tracks
     from steptrack.job import record
     from steptrack.live import snapshot
 
@@ -33,7 +34,7 @@ def test_every_record_path_comes_from_records():
 
 
 def test_no_other_module_spells_a_record_name():
-    """The literal names live in io/records.py alone (docs and messages may mention them)."""
+    """The literal names live in files/records.py alone (docs and messages may mention them)."""
     spelled = re.compile(
         r"""["'](\.partial\.json|\.run\.json|\.frames\.json|\.batch|live\.json|"""
         r"""state\.npz|\.partial)["']"""

@@ -552,7 +552,7 @@ def test_d13_api_tau_and_threads_out_of_range_are_refused(kwargs, words):
 
 
 def test_unique_temps_keep_the_suffix_and_skip_reserved_names(tmp_path):
-    from steptrack.io.atomic import unique_temp
+    from steptrack.files.atomic import unique_temp
 
     final = tmp_path / "out.h5"
     a, b = unique_temp(final), unique_temp(final)
@@ -576,7 +576,7 @@ def _write_one(path) -> None:
 
 def test_isolated_writer_failures_are_one_line_errors(tmp_path):
     from steptrack.errors import OutputError
-    from steptrack.io.atomic import isolated
+    from steptrack.files.atomic import isolated
 
     with pytest.raises(OutputError, match=r"x\.slp: cannot write \(the writer crashed \(signal"):
         isolated(_crash, tmp_path / "x.slp")
@@ -590,7 +590,7 @@ def test_isolated_writer_failures_are_one_line_errors(tmp_path):
 def test_temps_of_dead_runs_are_removed_under_the_lock(tmp_path):
     import subprocess
 
-    from steptrack.io.atomic import OutputLock
+    from steptrack.files.atomic import OutputLock
 
     dead = subprocess.Popen(["true"])
     dead.wait()

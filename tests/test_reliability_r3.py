@@ -272,7 +272,7 @@ def test_d4_files_named_like_dead_temps_are_never_swept(fake, clip, tmp_path):
 
 
 def test_d5_writers_refuse_links_fifos_and_devices(tmp_path):
-    from steptrack.io.atomic import write_text
+    from steptrack.files.atomic import write_text
 
     target = tmp_path / "target.json"
     target.write_text("old")

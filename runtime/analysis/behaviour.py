@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError, ParameterError
-from ..io.atomic import write_text
+from ..files.atomic import write_text
 
 if TYPE_CHECKING:
     from ..io.tracks_read import Tracks

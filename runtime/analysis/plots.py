@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MissingDependencyError
-from ..io.atomic import atomic_output
+from ..files.atomic import atomic_output
 from .behaviour import Event, TargetSeries, frame_step
 
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..io.atomic import write_text
+from ..files.atomic import write_text
 
 
 def _json_clean(v: Any) -> Any:

@@ -24,9 +24,9 @@ from types import ModuleType
 from typing import Any
 
 from ..errors import InputError, MissingDependencyError, OutputError
-from ..io.atomic import OutputLock
-from ..io.outputs import SUMMARY, claim_container, claim_output, claim_tracks_outputs
-from ..io.records import partial_path, run_record_path
+from ..files.atomic import OutputLock
+from ..files.outputs import SUMMARY, claim_container, claim_output, claim_tracks_outputs
+from ..files.records import partial_path, run_record_path
 from ..tracking.pipeline import sigterm_as_interrupt
 from .tasks import (
     STATE_DIR,
@@ -68,7 +68,7 @@ class BatchOptions:
         static_camera: every video's camera is still (lost targets on background blobs).
         quiet: no progress bar.
         overwrite: replace existing outputs that are steptrack outputs of the same kind
-            (:mod:`steptrack.io.outputs`); without it an existing output is refused.
+            (:mod:`steptrack.files.outputs`); without it an existing output is refused.
     """
 
     out_dir: Path

@@ -26,8 +26,8 @@ from pathlib import Path
 
 from .. import jsonsafe
 from ..errors import StepError
-from ..io.atomic import write_text
-from ..io.records import BATCH_DIR, batch_attempts_path, batch_record_path, partial_path
+from ..files.atomic import write_text
+from ..files.records import BATCH_DIR, batch_attempts_path, batch_record_path, partial_path
 from ..job import TrackJob
 from ..model.bundle import DEFAULT_MODEL
 from .videos import Entry

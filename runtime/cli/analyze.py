@@ -10,7 +10,7 @@ import argparse
 import sys
 
 from ..errors import InputError
-from ..io.outputs import ANALYSIS, claim_container, claim_in_folder
+from ..files.outputs import ANALYSIS, claim_container, claim_in_folder
 from .common import add_overwrite, option_names
 
 #: What analyze writes into --out (nothing else there is touched).

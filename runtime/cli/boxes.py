@@ -41,12 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print (or write) the boxes JSON; returns 0."""
-    from ..io.atomic import write_text
+    from ..files.atomic import write_text
     from ..labels.label_boxes import label_boxes
     from ..labels.readers import read_labels
 
     if args.out:
-        from ..io.outputs import BOXES_JSON, claim_output
+        from ..files.outputs import BOXES_JSON, claim_output
 
         claim_output(args.out, BOXES_JSON, args.overwrite, "--out file")
     if args.frame is not None and args.frame < 0:

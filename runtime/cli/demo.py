@@ -12,7 +12,7 @@ import argparse
 from contextlib import ExitStack
 from importlib import resources
 
-from ..io.outputs import claim_container
+from ..files.outputs import claim_container
 from .common import add_overwrite, log_level
 
 

@@ -154,7 +154,7 @@ def _run_labels(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     """Print the evaluation table (and write ``--json``); returns 0."""
     from ..analysis.report import format_label_table, format_table, write_json
-    from ..io.outputs import DRAWINGS, EVAL_JSON, claim_output
+    from ..files.outputs import DRAWINGS, EVAL_JSON, claim_output
 
     if args.json:  # before any work: an existing file is replaced only as --overwrite allows
         claim_output(args.json, EVAL_JSON, args.overwrite, "--json file")

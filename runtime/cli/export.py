@@ -13,8 +13,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..io.atomic import atomic_output
-from ..io.outputs import BUNDLE, CHECKPOINT, claim_output
+from ..files.atomic import atomic_output
+from ..files.outputs import BUNDLE, CHECKPOINT, claim_output
 from .common import add_overwrite, import_train_side
 
 

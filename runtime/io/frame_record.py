@@ -22,8 +22,10 @@ from pathlib import Path
 
 from .. import jsonsafe
 from ..errors import InputError
-from .atomic import write_text
-from .records import frame_record_path as record_path  # out.tracks.csv -> out.tracks.frames.json
+from ..files.atomic import write_text
+from ..files.records import (
+    frame_record_path as record_path,  # out.tracks.csv -> out.tracks.frames.json
+)
 
 __all__ = ["FrameRecord", "read_frame_record", "record_path", "write_frame_record"]
 

@@ -17,8 +17,8 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..errors import InputError  # noqa: E402
+from ..files.atomic import fsync_path, unique_temp, write_failed  # noqa: E402
 from ..results import FrameResult  # noqa: E402
-from .atomic import fsync_path, unique_temp, write_failed  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -205,7 +205,7 @@ class OverlayWriter:
 
     Tries 'mp4v', then 'avc1', then falls back to MJPG in an ``.avi`` (the final path's
     suffix changes; see :attr:`path`; a fallback path in ``reserved`` is never used). The
-    temp file has a name unique to this run (:func:`~steptrack.io.atomic.unique_temp`), and
+    temp file has a name unique to this run (:func:`~steptrack.files.atomic.unique_temp`), and
     closing checks that the video is readable and holds every frame written before it is
     renamed into place: OpenCV's writer reports no failed write (a full disk) itself.
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
-from .atomic import atomic_output, isolated
+from ..files.atomic import atomic_output, isolated
 
 log = logging.getLogger(__name__)
 

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, OutputError
+from ..files.atomic import open_nofollow, write_failed
+from ..files.records import PARTIAL_SUFFIX as PARTIAL_SUFFIX  # named with the record files
+from ..files.records import partial_path as partial_path
 from ..results import FrameResult
-from .atomic import open_nofollow, write_failed
-from .records import PARTIAL_SUFFIX as PARTIAL_SUFFIX  # named with the record files
-from .records import partial_path as partial_path
 
 log = logging.getLogger(__name__)
 

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, ParameterError
-from ..io.atomic import lock_path
+from ..files.atomic import lock_path
+from ..files.outputs import claim_tracks_outputs
+from ..files.records import done_record_path, frame_record_path, run_record_path
 from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file
-from ..io.outputs import claim_tracks_outputs
-from ..io.records import done_record_path, frame_record_path, run_record_path
 from ..io.tracks import partial_path
 from .request import TrackJob
 
@@ -57,7 +57,7 @@ class Outputs:
         return out + ([("tracks CSV's frame record", self.frames)] if self.frames else [])
 
     def claim(self, overwrite: bool, resume: bool) -> None:
-        """The output rule (:func:`steptrack.io.outputs.claim_tracks_outputs`), checked under
+        """The output rule (:func:`steptrack.files.outputs.claim_tracks_outputs`), checked under
         the run's locks (so a live run on them is named by its lock, not by its .partial).
 
         Raises:

@@ -20,8 +20,8 @@ from typing import Any
 
 from .. import jsonsafe
 from ..errors import InputError, ParameterError
-from ..io.outputs import read_done_record
-from ..io.records import done_record_path, run_record_path
+from ..files.outputs import read_done_record
+from ..files.records import done_record_path, run_record_path
 
 RECORD_VERSION = 4  # 2: records --static-camera; 3: every tracker setting under "tracker";
 # 4: threads beside precision (the runner's options), no longer under "tracker"
@@ -239,7 +239,7 @@ def finish_record(
     """Keep the run record of a finished CSV as ``<out>.run.json`` (with the outputs it
     made and ``--max-frames``): what ``--resume`` and ``--overwrite`` check later. Then
     the ``.partial`` record goes."""
-    from ..io.atomic import write_text
+    from ..files.atomic import write_text
 
     done = {
         **record,

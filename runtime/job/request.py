@@ -50,7 +50,7 @@ class TrackJob:
         static_camera: look for a lost target on a background model's foreground first.
         resume: continue the ``.partial`` of an interrupted run with the same record.
         overwrite: replace existing outputs that are steptrack outputs of the same kind
-            (:mod:`steptrack.io.outputs`); without it an existing output is refused.
+            (:mod:`steptrack.files.outputs`); without it an existing output is refused.
         quiet: no progress bar.
         settings: :class:`~steptrack.TrackerConfig` settings over the bundle's (``tau``...).
     """

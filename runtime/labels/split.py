@@ -35,7 +35,7 @@ import numpy as np
 
 from .. import jsonsafe
 from ..errors import InputError
-from ..io.atomic import write_text
+from ..files.atomic import write_text
 
 __all__ = [
     "Split",

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import OutputError
-from ..io.atomic import fsync_path, write_failed
-from ..io.outputs import check_special
+from ..files.atomic import fsync_path, write_failed
+from ..files.outputs import check_special
 from ..io.overlay import check_video, letterbox, open_writer
 from ..io.tracks import partial_path
 from ..results import FrameResult
@@ -317,7 +317,7 @@ def check_codec(folder: Path) -> None:
     Raises:
         OutputError: no mp4v writer opens (one line).
     """
-    from ..io.atomic import unique_temp
+    from ..files.atomic import unique_temp
 
     probe = unique_temp(Path(folder) / "codec-check.mp4")
     try:

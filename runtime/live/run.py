@@ -28,10 +28,10 @@ import numpy as np
 
 from ..checks import check_target_count
 from ..errors import InputError, ParameterError, ProcessorError, StepError
-from ..io.atomic import OutputLock, write_text
+from ..files.atomic import OutputLock, write_text
+from ..files.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
+from ..files.records import LIVE_RECORD
 from ..io.boxes import BoxSpec
-from ..io.outputs import check_live_files, claim_live_folder, read_live_record, remove_made
-from ..io.records import LIVE_RECORD
 from ..io.redact import install_filter, redact, remove_filter
 from ..model.bundle import Bundle
 from ..release import __version__
@@ -135,7 +135,7 @@ def _last_frame_of(paths: Sequence[Path]) -> int:
 
 class Extras:
     """DLC / SLEAP files of finished segments, written by one worker thread (each file in a
-    fresh child process: :func:`steptrack.io.atomic.isolated`)."""
+    fresh child process: :func:`steptrack.files.atomic.isolated`)."""
 
     def __init__(self, bundle: Bundle, options: LiveOptions, video: str) -> None:
         self.bundle, self.options, self.video = bundle, options, video
@@ -180,7 +180,7 @@ class Extras:
 
     def stop(self) -> None:
         """Drop what is queued, kill and reap the writer child, end the worker."""
-        from ..io.atomic import stop_children
+        from ..files.atomic import stop_children
 
         with self.jobs.mutex:
             self.jobs.queue.clear()

@@ -26,7 +26,7 @@ from typing import TextIO
 import numpy as np
 
 from ..errors import OutputError
-from ..io.atomic import write_failed
+from ..files.atomic import write_failed
 from ..io.tracks import format_row, header, last_complete_frame, partial_path, rows_for
 from ..io.tracks_read import LIVE_COLUMNS
 from ..results import FrameResult

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..io.atomic import atomic_output
-from ..io.records import LIVE_STATE
+from ..files.atomic import atomic_output
+from ..files.records import LIVE_STATE
 from ..results import FrameResult
 from ..tracking.step import MemorySlot, TargetState
 from ..tracking.tracker import Tracker, TrackerState

@@ -7,7 +7,7 @@ record...). Outputs are regular files or folders: a symbolic link, FIFO, socket 
 given as an output is refused whatever the options, so a write can never follow a link or
 replace a device node. :func:`claim_output` is the check every command runs on each of its
 outputs before any work; :func:`check_special` is what the low-level writers
-(:func:`steptrack.io.atomic.atomic_output`) check again just before a rename.
+(:func:`steptrack.files.atomic.atomic_output`) check again just before a rename.
 
 Every refusal is an :class:`~steptrack.errors.OutputError` with one line (exit status 2).
 """

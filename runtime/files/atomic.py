@@ -18,7 +18,7 @@
   a user's file at that name is refused, never removed or replaced.
 - Outputs are regular files: :func:`atomic_output` refuses (before writing and again before
   the rename) a path that is a symlink, FIFO or device
-  (:func:`steptrack.io.outputs.check_special`).
+  (:func:`steptrack.files.outputs.check_special`).
 
 Every failure here is an :class:`~steptrack.errors.OutputError` with one line.
 """
