@@ -13,12 +13,15 @@ from .support import FLY_SLP, FLY_VIDEO
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Children get SIGINT as a terminal gives it, however the suite was started: a shell
-    starts a background job (``cmd &``) with SIGINT ignored, every child inherits that, and
-    the tests that stop a child with Ctrl-C then wait for nothing (a handler here is reset
-    to the default at exec, which a Python child turns into KeyboardInterrupt)."""
+    """Children get SIGINT and SIGHUP as a terminal gives them, however the suite was
+    started: a shell starts a background job (``cmd &``) with SIGINT ignored and ``nohup``
+    ignores SIGHUP, every child inherits that (steptrack live then keeps ignoring it, on
+    purpose), and the tests that stop a child with them waited for nothing. A handler here
+    is reset to the default at exec."""
     if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    if signal.getsignal(signal.SIGHUP) == signal.SIG_IGN:  # nohup: children get it back,
+        signal.signal(signal.SIGHUP, lambda signum, frame: None)  # this process ignores it
 
 
 @pytest.fixture(scope="session")

@@ -118,3 +118,18 @@ def test_sighup_stops_a_run_after_the_frame_in_hand_as_sigterm_does():
         assert signal.getsignal(signal.SIGHUP) is not None
     finally:
         signal.signal(signal.SIGHUP, guard)
+
+
+def test_a_stop_signal_the_process_ignores_stays_ignored():
+    """``nohup steptrack live`` keeps ignoring SIGHUP (a closed terminal); SIGTERM still
+    ends the run in order."""
+    import signal
+
+    from steptrack.live.capture import stop_signals
+
+    old = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        assert signal.SIGHUP not in stop_signals() and signal.SIGTERM in stop_signals()
+    finally:
+        signal.signal(signal.SIGHUP, old)
+    assert signal.SIGHUP in stop_signals()

@@ -136,6 +136,13 @@ Opener = Callable[[str, float], Any]
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # each ends a run in order
 
 
+def stop_signals() -> tuple[signal.Signals, ...]:
+    """The :data:`STOP_SIGNALS` this process has not been told to ignore: a run started by
+    ``nohup`` (SIGHUP ignored) or as a shell's background job (SIGINT ignored) keeps
+    ignoring them, as its user asked."""
+    return tuple(s for s in STOP_SIGNALS if signal.getsignal(s) != signal.SIG_IGN)
+
+
 class SourceStopped(Exception):
     """The run was stopped (a signal) while it waited for its source to open."""
 
@@ -173,7 +180,7 @@ def wait_open(
         stop.set()
 
     main = threading.current_thread() is threading.main_thread()
-    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS} if main else {}
+    old = {s: signal.signal(s, handler) for s in stop_signals()} if main else {}
     wait, longest = config.backoff_s
     began, tries = clock.monotonic(), 1
     log.warning("%s: cannot open this %s; trying again (every %.2g s up to %.2g s) until it "
@@ -485,7 +492,7 @@ class LiveSource:
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
         main = threading.current_thread() is threading.main_thread()
-        old = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS} if main else {}
+        old = {s: signal.signal(s, self._handler) for s in stop_signals()} if main else {}
         try:
             if self.capture._thread is None:
                 self.capture.start()

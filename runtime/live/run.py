@@ -46,6 +46,7 @@ from .capture import (
     Reusing,
     SourceStopped,
     open_capture,
+    stop_signals,
     wait_open,
 )
 from .clock import REAL_CLOCK, Clock
@@ -566,8 +567,9 @@ class _StartInterrupted(KeyboardInterrupt):
 
 @contextmanager
 def _terminate_as_interrupt() -> Iterator[None]:
-    """While a run starts, SIGTERM raises (so the start's cleanup runs) instead of killing
-    the process with the lock and a half-made folder left behind."""
+    """While a run starts, SIGTERM and SIGHUP raise (so the start's cleanup runs) instead of
+    killing the process with the lock and a half-made folder left behind (an ignored SIGHUP,
+    under ``nohup``, stays ignored)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -575,11 +577,13 @@ def _terminate_as_interrupt() -> Iterator[None]:
     def stop(signum: int, frame: object) -> None:
         raise _StartInterrupted(f"stopped by {signal.Signals(signum).name} while starting")
 
-    old = signal.signal(signal.SIGTERM, stop)
+    sigs = [s for s in stop_signals() if s != signal.SIGINT]  # (SIGINT: KeyboardInterrupt)
+    old = {s: signal.signal(s, stop) for s in sigs}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 @contextmanager
