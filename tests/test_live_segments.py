@@ -20,6 +20,7 @@ def clock_at(mono: float, index: int, dropped: bool = False) -> SimpleNamespace:
         stamp=Stamp(index, mono, 1.8e9 + mono, dropped=dropped),
         pose_ms=math.nan if dropped else 12.5,
         publish_ms=math.nan,
+        trigger="",
     )
 
 

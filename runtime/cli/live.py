@@ -98,6 +98,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="call CLASS().process(result, frame) on every frame (repeatable)",
     )
     parser.add_argument(
+        "--triggers",
+        metavar="RULES.toml",
+        help="rules on the pose that fire serial / ZeroMQ / LSL outputs (docs/closed-loop.md)",
+    )
+    predict = parser.add_mutually_exclusive_group()
+    predict.add_argument(
+        "--predict-ms",
+        type=float,
+        metavar="N",
+        help="triggers, publishers and processors see the pose predicted N ms past capture",
+    )
+    predict.add_argument(
+        "--predict",
+        choices=["auto"],
+        help="auto: predicted to the moment of sending (each frame's capture -> pose time)",
+    )
+    parser.add_argument(
+        "--predict-model",
+        choices=["velocity", "kalman"],
+        default="velocity",
+        help="constant velocity of the last two poses, or a Kalman filter (velocity)",
+    )
+    parser.add_argument(
         "--serve", metavar="[HOST:]PORT", help="status page (binds 127.0.0.1 unless HOST is given)"
     )
     parser.add_argument("--dlc", choices=["h5", "csv"], help="a DeepLabCut file per segment")
@@ -179,6 +202,18 @@ def options_from(args: argparse.Namespace) -> object:
 
         for url in args.publish:
             parse_udp(url)
+    triggers = None
+    if args.triggers:  # a bad rule or a missing extra fails now, before the model loads
+        from ..live.outputs import check_outputs
+        from ..live.rules import load_rules
+
+        check_outputs(load_rules(args.triggers))
+        triggers = Path(args.triggers)
+    predict = None
+    if args.predict_ms is not None or args.predict:
+        from ..live.predict import PredictConfig
+
+        predict = PredictConfig(args.predict_ms, args.predict_model)
     auto_seconds = parse_duration(args.init_seconds, "--init-seconds")
     snapshot_s = parse_duration(args.snapshot_every, "--snapshot-every")
     with option_names(option_of_setting()):  # a bad tracker setting is named as its option
@@ -190,7 +225,7 @@ def options_from(args: argparse.Namespace) -> object:
             resume=args.resume, auto_targets=args.targets if args.init else None,
             auto_seconds=auto_seconds, snapshot_s=snapshot_s, quiet=args.quiet,
             record_video=args.record_video, wait_for_source=args.wait_for_source,
-            settings=settings_of(args),
+            settings=settings_of(args), triggers=triggers, predict=predict,
         )  # fmt: skip
 
 

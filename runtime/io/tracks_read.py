@@ -20,7 +20,9 @@ from .tracks import BASE_COLUMNS, OPTIONAL_COLUMNS
 
 _NAN_TOKENS = {"", "nan", "NaN", "NAN", "-nan"}
 # columns `steptrack live` adds after the keypoints (steptrack.live.segments); skipped here
-LIVE_COLUMNS = ("utc", "capture_s", "pts_s", "dropped", "gap", "pose_ms", "publish_ms")
+LIVE_COLUMNS = ("utc", "capture_s", "pts_s", "dropped", "gap", "pose_ms", "publish_ms", "trigger")
+#: The last live columns, absent from the segments of older versions.
+LIVE_OPTIONAL = ("trigger",)
 _CHUNK_ROWS = 10_000  # rows parsed as text before they are packed into arrays
 
 
@@ -44,6 +46,14 @@ class Tracks:
     def targets(self) -> list[str]:
         """Alias of ``target_ids``."""
         return self.target_ids
+
+
+def _live_tail(head: list[str]) -> int:
+    """How many of the last columns are live columns (0: not a live segment)."""
+    for n in (len(LIVE_COLUMNS), len(LIVE_COLUMNS) - len(LIVE_OPTIONAL)):
+        if tuple(head[-n:]) == LIVE_COLUMNS[:n]:
+            return n
+    return 0
 
 
 def _num(text: str) -> float:
@@ -94,7 +104,7 @@ def _read_tracks(p: Path) -> Tracks:
         base = [c for c in BASE_COLUMNS if c in head or c not in OPTIONAL_COLUMNS]
         if head[: len(base)] != base:
             raise InputError(f"{p}: not a steptrack tracks CSV (columns {head[:4]}...)")
-        tail = len(LIVE_COLUMNS) if tuple(head[-len(LIVE_COLUMNS) :]) == LIVE_COLUMNS else 0
+        tail = _live_tail(head)
         kp_cols = head[len(base) : len(head) - tail]
         if len(kp_cols) % 3:
             raise InputError(f"{p}: keypoint columns do not come in x, y, score triples")

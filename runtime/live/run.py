@@ -50,6 +50,7 @@ from .capture import (
     wait_open,
 )
 from .clock import REAL_CLOCK, Clock
+from .predict import PredictConfig, PredictingSinks, Predictor
 from .publish import ProcessorSink, UdpPublisher, load_processor
 from .recorder import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
 from .segments import SegmentedTracks, last_row, recover_partials
@@ -57,6 +58,7 @@ from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
 from .startcheck import StartCheck
 from .status import StatusBoard, StatusServer, parse_serve
 from .timing import FrameClock
+from .triggers import TriggerSink, make_trigger_sink
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +99,8 @@ class LiveOptions:
     clock: Clock = field(default=REAL_CLOCK, compare=False, repr=False)  # tests: a fake one
     opener: Opener = field(default=open_capture, compare=False, repr=False)  # tests: fakes
     settings: Mapping[str, Any] = field(default_factory=dict)  # TrackerConfig settings
+    triggers: Path | None = None  # --triggers rules.toml (steptrack.live.triggers)
+    predict: PredictConfig | None = None  # --predict-ms / --predict auto
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "settings", dict(self.settings))
@@ -126,6 +130,7 @@ class Live:
     resumed: bool = False  # continues an earlier run of the folder
     recorder: VideoRecorder | None = None
     start: StartCheck | None = None  # targets lost at start
+    triggers: TriggerSink | None = None  # --triggers: its counters go to live.json
 
 
 def _last_frame_of(paths: Sequence[Path]) -> int:
@@ -220,7 +225,7 @@ def build(options: LiveOptions) -> Live:
     # leaves the folder as it found it.
     return Live(o, bundle, source, start.tracker, made.sinks, start.boxes, start.ids, clock,
                 made.segments, made.board, start.record, extras, start.resuming,
-                made.recorder, start=made.start)  # fmt: skip
+                made.recorder, start=made.start, triggers=made.triggers)  # fmt: skip
 
 
 def _load_tracker(o: LiveOptions, out: Path) -> tuple[Bundle, Tracker]:
@@ -440,6 +445,7 @@ class _Sinks:
     start: StartCheck
     board: StatusBoard | None = None
     recorder: VideoRecorder | None = None
+    triggers: TriggerSink | None = None
 
 
 def _make_sinks(
@@ -452,15 +458,24 @@ def _make_sinks(
     start: _Start,
     hooks: _RecordHooks,
 ) -> _Sinks:
-    """Every sink, in order: the clock, publishers, processors, the start check, the status
-    board, the segments, the video recorder, the snapshots."""
+    """Every sink, in order: the clock, the triggers, publishers, processors (these three
+    under the predictor with ``--predict``), the start check, the status board, the
+    segments, the video recorder, the snapshots."""
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
     segments = SegmentedTracks(out, bundle.spec.keypoints, start.ids, clock, o.segment_s,
                                tracker.config.pcutoff, on_finished=hooks.finished,
                                on_started=hooks.started_segment)  # fmt: skip
     sinks: list[Sink] = [clock]
-    sinks += [UdpPublisher(url, clock) for url in o.publish]
-    sinks += [ProcessorSink(load_processor(p), p) for p in o.processors]
+    pcutoff = tracker.config.pcutoff
+    told: list[Sink] = [UdpPublisher(url, clock) for url in o.publish]
+    told += [ProcessorSink(load_processor(p), p) for p in o.processors]
+    triggers = None
+    if o.triggers is not None:  # opened last (ports, sockets), told first (the least late)
+        triggers = make_trigger_sink(o.triggers, clock, start.ids, bundle.spec.keypoints, pcutoff)
+        told.insert(0, triggers)
+    if o.predict is not None and told:
+        told = [PredictingSinks(told, Predictor(o.predict, pcutoff), clock)]
+    sinks += told
     check = StartCheck()
     sinks.append(check)
     board = None
@@ -479,7 +494,7 @@ def _make_sinks(
         if board is not None:
             board.recorder = recorder
     sinks.append(SnapshotSink(out / STATE_FILE, tracker, clock, o.snapshot_s))
-    return _Sinks(sinks, segments, check, board, recorder)
+    return _Sinks(sinks, segments, check, board, recorder, triggers)
 
 
 @dataclass(frozen=True)
@@ -519,6 +534,8 @@ def _end_record(live: Live, error: StepError | None = None) -> None:
     run["ended_utc"] = time.time()
     if live.start is not None and live.start.lost_at_start:
         run["lost_at_start"] = dict(live.start.lost_at_start)
+    if live.triggers is not None:
+        run["triggers"] = live.triggers.status()
     if error is not None:
         run["error"] = str(error)
 

@@ -2,7 +2,8 @@
 
 Each segment is the tidy tracks CSV (:mod:`steptrack.io.tracks`) plus the live columns
 (``LIVE_COLUMNS``: the capture time in UTC, the monotonic capture time, the source's
-timestamp, ``dropped``, ``gap`` and the capture -> pose / publish latencies in ms). Rows go
+timestamp, ``dropped``, ``gap``, the capture -> pose / publish latencies in ms and the
+rules that fired, ``trigger``). Rows go
 to ``<segment>.partial``; a flusher thread writes and fsyncs them every ``flush_s`` (0.5 s),
 so a power cut loses at most the last second. At rotation (by capture time) and at the end
 the segment is synced and renamed into place; DLC / SLEAP files are then made from the
@@ -81,15 +82,16 @@ def siblings(path: Path) -> tuple[Path, ...]:
     return path, partial_path(path), video_path(path), partial_video(path)
 
 
-def live_fields(stamp: Stamp, pose_ms: float, publish_ms: float) -> str:
-    """The live columns of a frame's rows (without a leading comma)."""
+def live_fields(stamp: Stamp, pose_ms: float, publish_ms: float, trigger: str = "") -> str:
+    """The live columns of a frame's rows (without a leading comma); ``trigger``: the names
+    of the rules that fired on the frame (``--triggers``), ``;`` between them."""
 
     def f(v: float, fmt: str) -> str:
         return fmt % v if math.isfinite(v) else "nan"
 
     return ",".join([utc_text(stamp.utc), f(stamp.mono, "%.6f"), f(stamp.pts, "%.4f"),
                      "1" if stamp.dropped else "0", "1" if stamp.gap else "0",
-                     f(pose_ms, "%.2f"), f(publish_ms, "%.2f")])  # fmt: skip
+                     f(pose_ms, "%.2f"), f(publish_ms, "%.2f"), trigger])  # fmt: skip
 
 
 def parse_utc(text: str) -> float:
@@ -201,7 +203,7 @@ class SegmentedTracks:
         rows = rows_for(frame_index, result, self.ids, len(self.names), self.pcutoff)
         if result is None and (st.dropped or st.gap):
             rows = [dataclasses.replace(r, decode_failed=False) for r in rows]
-        tail = "," + live_fields(st, c.pose_ms, c.publish_ms) + "\n"
+        tail = "," + live_fields(st, c.pose_ms, c.publish_ms, c.trigger) + "\n"
         text = "".join(format_row(r)[:-1] + tail for r in rows)
         with self._lock:
             try:

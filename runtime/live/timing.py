@@ -90,6 +90,7 @@ class FrameClock:
         self.latencies = latencies if latencies is not None else Latencies()
         self.stamp = Stamp(-1, math.nan, math.nan)
         self.pose_ms = self.publish_ms = math.nan
+        self.trigger = ""  # the rules that fired on the frame (steptrack.live.triggers)
         self._pending = False
 
     def write(self, frame_index: int, frame: np.ndarray | None, result: FrameResult | None) -> None:
@@ -100,6 +101,7 @@ class FrameClock:
         self.stamp = st if st.index == frame_index else Stamp(frame_index, now, self.clock.time())
         self.pose_ms = (now - self.stamp.mono) * 1000.0 if result is not None else math.nan
         self.publish_ms = math.nan
+        self.trigger = ""
         self._pending = True
 
     def published(self) -> None:
