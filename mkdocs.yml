@@ -32,6 +32,7 @@ nav:
       - Training: training.md
       - Many videos: batch.md
       - Live tracking: live.md
+      - Closed loop: closed-loop.md
       - Shipped models: models.md
       - Benchmarks: benchmarks.md
       - Rigs: rigs.md

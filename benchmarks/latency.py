@@ -8,7 +8,12 @@ flies; 1 target = fly0 only) and, for 4, the clip side by side with itself 75 fr
 the flies jump, as a camera would not; ``--loop restart`` plays it forward only, and every
 6 s both flies jump back to their first positions and are re-acquired (the worst case of a
 re-acquisition every 150 frames). ``lost %``: tracked frames with a target lost.
-Each run publishes every frame over UDP to a local socket. The first ``--warmup`` seconds
+Each run publishes every frame over UDP to a local socket. With ``--serial``, each run also
+has a ``--triggers`` rule that holds on every tracked frame (any target's box inside the
+image, ``fire = "hold"``) writing 2 bytes to a serial port: one end of a pseudo-terminal
+pair, whose other end a reader thread here stamps as the bytes arrive; ``serial ms`` is
+that arrival minus the frame's capture time (the same monotonic clock), matched in order
+to the rows whose ``trigger`` column names the rule. The first ``--warmup`` seconds
 (model start, first frames) are left out of the numbers. CPU is this process's user +
 system time over the wall time, in cores. The load average before and after each run is
 recorded: the machine is shared.
@@ -21,11 +26,14 @@ warm-up (the first 10% of the run).
     python benchmarks/latency.py --json benchmarks/results/latency.json \
         --md benchmarks/results/latency.md
     python benchmarks/latency.py --soak --frames 100000 --json benchmarks/results/latency_soak.json
+    python benchmarks/latency.py --fps 25 --targets 1 2 --serial \
+        --json benchmarks/results/latency_serial.json --md benchmarks/results/latency_serial.md
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import os
 import resource
 import socket
@@ -129,6 +137,52 @@ class Listener:
         self.sock.close()
 
 
+SERIAL_RULES = """
+[outputs.port]
+serial = "{tty}"
+
+[[rules]]
+name = "every"
+point = "box"
+inside = {{ rect = [-100000, -100000, 100000, 100000] }}
+fire = "hold"
+outputs = ["port"]
+payload = "T\\n"
+"""
+
+
+class PtyReader:
+    """The far end of a pseudo-terminal pair: stamps each payload (a line) as it arrives."""
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        self.arrived: list[float] = []
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    @property
+    def tty(self) -> str:
+        return os.ttyname(self.slave)
+
+    def _run(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.master], [], [], 0.2)
+            if not ready:
+                continue
+            data = os.read(self.master, 4096)
+            now = time.monotonic()
+            self.arrived += [now] * data.count(b"\n")
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(2)
+        os.close(self.master)
+        os.close(self.slave)
+
+
 def pct(values: list[float]) -> dict[str, float | None]:
     if not values:
         return {"p50": None, "p95": None, "p99": None}
@@ -141,15 +195,21 @@ def measure(
     fps: float,
     seconds: float,
     warmup: float,
+    serial: bool = False,
 ) -> dict[str, Any]:
     """One paced run; latencies and drops from its rows after the warm-up."""
     with tempfile.TemporaryDirectory() as tmp:
         udp = Listener()
+        pty = rules = None
+        if serial:
+            pty = PtyReader()
+            rules = Path(tmp) / "rules.toml"
+            rules.write_text(SERIAL_RULES.format(tty=pty.tty))
         opts = LiveOptions(
             source=str(clip), out_dir=Path(tmp) / "run", boxes=tuple(boxes), quiet=True,
             capture=CaptureConfig(realtime=True, loop=True, pace_fps=fps, queue_size=2,
                                   duration_s=seconds + warmup),
-            publish=(udp.url,), segment_s=3600.0,
+            publish=(udp.url,), segment_s=3600.0, triggers=rules,
         )  # fmt: skip
         load0 = os.getloadavg()[0]
         r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
@@ -161,6 +221,7 @@ def measure(
             with open(p, newline="") as f:
                 all_rows += list(csv.DictReader(f))
         rows = all_rows[:: len(boxes)]  # one row per frame
+        record = json.loads((Path(tmp) / "run" / "live.json").read_text())
     start = float(rows[0]["capture_s"]) + warmup
     kept = [r for r in rows if float(r["capture_s"]) >= start]
     tracked = [r for r in kept if r["dropped"] == "0" and r["gap"] == "0"]
@@ -170,7 +231,20 @@ def measure(
         if r["lost"] == "1" and float(r["capture_s"]) >= start and r["dropped"] == "0"
     }
     cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (t1 - t0)
-    return {
+    extra: dict[str, Any] = {}
+    if pty is not None:
+        fired = [r for r in rows if r.get("trigger")]
+        deadline = time.monotonic() + 10.0  # the last bytes may still be on their way
+        while len(pty.arrived) < len(fired) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pty.close()
+        late = [(a - float(r["capture_s"])) * 1000.0 for a, r in zip(pty.arrived, fired)
+                if float(r["capture_s"]) >= start]  # fmt: skip
+        out = record["runs"][-1]["triggers"]["outputs"]["port"]
+        extra = {"serial_ms": pct(late), "serial_writes": len(pty.arrived),
+                 "serial_expected": len(fired), "serial_errors": out["errors"],
+                 "serial_sent_ms_sink": {"p50": out["sent_p50_ms"], "p95": out["sent_p95_ms"]}}  # fmt: skip
+    return {**extra,
         "fps": fps, "targets": len(boxes), "frames": len(kept), "tracked": len(tracked),
         "dropped_pct": round(100.0 * (len(kept) - len(tracked)) / max(1, len(kept)), 2),
         "dropped_pct_all": round(100.0 * summary.dropped / max(1, summary.captured), 2),
@@ -184,16 +258,20 @@ def measure(
 
 
 def table(results: list[dict[str, Any]]) -> str:
+    serial = any("serial_ms" in r for r in results)
     head = ("| fps | targets | frames | dropped % | lost % | pose p50 / p95 / p99 ms | "
-            "publish p50 / p95 / p99 ms | CPU cores | load avg |\n"
-            "|---|---|---|---|---|---|---|---|---|\n")  # fmt: skip
+            "publish p50 / p95 / p99 ms | " + ("serial p50 / p95 / p99 ms | " if serial else "")
+            + "CPU cores | load avg |\n|---|---|---|---|---|---|---|"
+            + ("---|" if serial else "") + "---|---|\n")  # fmt: skip
     lines = []
     for r in results:
         p, q = r["pose_ms"], r["publish_ms"]
+        s = r.get("serial_ms")
+        cell = f"{s['p50']} / {s['p95']} / {s['p99']} | " if s else ""
         lines.append(f"| {r['fps']:g} | {r['targets']} | {r['frames']} | {r['dropped_pct']} | "
                      f"{r.get('lost_pct', '-')} | "
                      f"{p['p50']} / {p['p95']} / {p['p99']} | {q['p50']} / {q['p95']} / "
-                     f"{q['p99']} | {r['cpu_cores']} | {r['loadavg_before']} -> "
+                     f"{q['p99']} | {cell}{r['cpu_cores']} | {r['loadavg_before']} -> "
                      f"{r['loadavg_after']} |")  # fmt: skip
     return head + "\n".join(lines) + "\n"
 
@@ -266,6 +344,8 @@ def main() -> int:
         default="bounce",
         help="forward then backward (no jump), or forward only (a jump every 6 s)",
     )
+    p.add_argument("--serial", action="store_true",
+                   help="a trigger on every frame to a pty: capture -> serial written")  # fmt: skip
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
@@ -304,7 +384,7 @@ def main() -> int:
         for fps in a.fps:
             for n in a.targets:
                 clip, boxes = clips[n]
-                r = measure(clip, boxes, fps, a.seconds, a.warmup)
+                r = measure(clip, boxes, fps, a.seconds, a.warmup, a.serial)
                 results.append(r)
                 print(
                     f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
@@ -316,6 +396,7 @@ def main() -> int:
         "seconds": a.seconds,
         "warmup": a.warmup,
         "loop": a.loop,
+        "serial": a.serial,
         "results": results,
     }
     write_json(a.json, out)

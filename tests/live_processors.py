@@ -105,3 +105,19 @@ class InterruptAt:
 
     def close(self) -> None:
         pass
+
+
+class Poses:
+    """Keeps (frame number, keypoints per target) of every call (``--predict`` tests)."""
+
+    instances: ClassVar[list[Poses]] = []
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, list]] = []
+        Poses.instances.append(self)
+
+    def process(self, result, frame) -> None:
+        self.calls.append((result.frame_index, [t.keypoints.copy() for t in result]))
+
+    def close(self) -> None:
+        pass

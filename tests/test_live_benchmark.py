@@ -12,7 +12,7 @@ from .support import ROOT
 def test_latency_json_fields(tmp_path):
     out, md = tmp_path / "latency.json", tmp_path / "latency.md"
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "latency.py"), "--fps", "25",
-                        "--targets", "2", "--seconds", "1.5", "--warmup", "0.5",
+                        "--targets", "2", "--seconds", "1.5", "--warmup", "0.5", "--serial",
                         "--json", str(out), "--md", str(md)],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
@@ -24,6 +24,9 @@ def test_latency_json_fields(tmp_path):
     assert res["publish_ms"]["p95"] >= res["pose_ms"]["p50"] > 0
     assert res["datagrams"] == res["datagrams_expected"] > 0  # every frame reached the socket
     assert "| 25 | 2 |" in md.read_text()
+    # --serial: every tracked frame fired the rule; every write reached the pty's far end
+    assert res["serial_writes"] == res["serial_expected"] > 0 and res["serial_errors"] == 0
+    assert res["serial_ms"]["p50"] >= res["pose_ms"]["p50"] * 0.5 > 0
 
 
 def test_soak_samples_rss(tmp_path):
@@ -34,6 +37,17 @@ def test_soak_samples_rss(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(out.read_text())["soak"]
     assert s["frames"] == 60 and s["samples"] and s["rss_mb_max"] >= s["rss_mb_after_warmup"] > 0
+
+
+def test_the_closed_loop_tables_are_the_results_files():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    page = (root / "docs" / "closed-loop.md").read_text(encoding="utf-8")
+    for name in ("latency_serial.md", "predict_flies.md"):
+        table = page.split(f"<!-- {name} -->\n", 1)[1].split(f"\n<!-- /{name} -->")[0]
+        results = (root / "benchmarks" / "results" / name).read_text(encoding="utf-8")
+        assert table.strip() == results.strip(), name
 
 
 def test_the_docs_latency_table_is_the_results_file():

@@ -31,7 +31,6 @@ from steptrack.live.triggers import SEPARATOR, evaluate_tracks
 
 from .live_support import BOXES, CLIP, read_rows
 
-
 FRAMES = 100
 PCUTOFF = 0.9  # above many of the clip's wing scores: masked points must never fire
 WAIT_S = 120.0  # start-up waits this long at most for the SUB and the inlet (a loaded CI)

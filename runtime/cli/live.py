@@ -117,8 +117,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--predict-model",
         choices=["velocity", "kalman"],
-        default="velocity",
-        help="constant velocity of the last two poses, or a Kalman filter (velocity)",
+        default="kalman",
+        help="a constant-velocity Kalman filter per keypoint, or the last two poses' "
+        "velocity (kalman)",
     )
     parser.add_argument(
         "--serve", metavar="[HOST:]PORT", help="status page (binds 127.0.0.1 unless HOST is given)"

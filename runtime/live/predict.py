@@ -39,10 +39,12 @@ class PredictConfig:
     """``--predict-ms`` / ``--predict auto`` and the model (module doc)."""
 
     horizon_ms: float | None = None  # None: auto (capture -> now, on every frame)
-    model: str = "velocity"
+    model: str = "kalman"
     max_gap_s: float = 0.25
-    q: float = 2.0e5  # px^2/s^3: the Kalman filter's white acceleration
-    r: float = 4.0  # px^2: its measurement noise
+    # the Kalman filter's white acceleration (px^2/s^3) and measurement noise (px^2): the
+    # least error at +40 ms on the fly labels' training frames (benchmarks/predict.py)
+    q: float = 1.0e3
+    r: float = 16.0
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
