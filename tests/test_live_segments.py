@@ -39,7 +39,9 @@ def test_rows_are_on_disk_within_a_second_and_segments_rotate(tmp_path):
             break
         threading.Event().wait(0.02)
     assert len(lines) == 1 + 3 * 2
-    assert lines[3].split(",")[0] == "1" and lines[3].endswith(",1,0,nan,nan")  # dropped
+    assert lines[3].split(",")[0] == "1" and lines[3].endswith(
+        ",1,0,nan,nan,"
+    )  # dropped; no trigger
     assert lines[1].split(",")[9] == "1"  # a frame that came without an image: decode_failed
     clock.stamp = Stamp(3, 10.5, 1.8e9 + 10.5)  # 10 s later: a new segment
     seg.write(3, None, None)
@@ -63,3 +65,16 @@ def test_a_killed_runs_partial_is_cut_to_whole_frames(tmp_path):
     assert recover_partials(tmp_path, 2) == []  # only the segments a run record lists
     (done,) = recover_partials(tmp_path, 2, [part.name[: -len(".partial")]])
     assert list(read_tracks(done).frames) == [0, 1, 2]
+
+
+def test_segments_with_and_without_the_trigger_column_read(tmp_path):
+    """Segments of older versions end at publish_ms; newer ones add trigger: both read."""
+    from steptrack.io.tracks import header
+
+    live = ["utc", "capture_s", "pts_s", "dropped", "gap", "pose_ms", "publish_ms"]
+    row = "0,a,1,2,3,4,0.9,0,0,0,0,0,5,6,0.8,7,8,0.7,2027-01-15T08:00:00.040Z,0.04,nan,0,0,1,2"
+    for name, cols, tail in (("old", live, ""), ("new", [*live, "trigger"], ",zone;close")):
+        p = tmp_path / f"{name}.tracks.csv"
+        p.write_text(",".join(header(NAMES) + cols) + "\n" + row + tail + "\n")
+        t = read_tracks(p)
+        assert t.keypoint_names == NAMES and t.keypoints[0, 0, 1].tolist() == [7.0, 8.0, 0.7]

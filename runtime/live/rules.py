@@ -26,6 +26,7 @@ Every error is one line naming the file and the key (``rules[1].inside.rect: ...
 from __future__ import annotations
 
 import math
+import os
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -162,7 +163,7 @@ class Rules:
                                       f"{', '.join(ids)})")  # fmt: skip
 
 
-def load_rules(path: str | Path) -> Rules:
+def load_rules(path: str | os.PathLike[str]) -> Rules:
     """Read and check a rules TOML file.
 
     Raises:
