@@ -236,3 +236,23 @@ def test_a_keypoint_the_model_lacks_is_refused_before_the_run(tmp_path):
     with pytest.raises(steptrack.ConfigError, match=r"rules\[0\]\.point: no keypoint 'nose'"):
         run_live(opts)
     assert not (tmp_path / "o").exists()
+
+
+def test_the_command_line_options_reach_the_run(tmp_path, capsys):
+    from steptrack.cli import build_parser
+    from steptrack.cli.live import options_from
+
+    rules = tmp_path / "rules.toml"
+    rules.write_text('[[rules]]\nname = "z"\npoint = "head"\ninside = { rect = [0, 0, 9, 9] }\n')
+    parser = build_parser(["live"])
+    base = ["live", str(CLIP), "--boxes", str(BOXES), "--out", str(tmp_path / "o")]
+    o = options_from(parser.parse_args([*base, "--triggers", str(rules), "--predict", "auto"]))
+    assert o.triggers == rules and o.predict.horizon_ms is None and o.predict.model == "kalman"
+    o = options_from(parser.parse_args([*base, "--publish", "udp://127.0.0.1:9", "--predict-ms",
+                                        "30", "--predict-model", "velocity"]))  # fmt: skip
+    assert (o.predict.horizon_ms, o.predict.model, o.triggers) == (30.0, "velocity", None)
+    code = cli_main([*base, "--predict-ms", "30"])  # nothing would see the prediction
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "--triggers, --publish" in err
+    with pytest.raises(SystemExit):  # one or the other
+        parser.parse_args([*base, "--predict-ms", "30", "--predict", "auto"])

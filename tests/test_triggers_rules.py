@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from steptrack.errors import ConfigError, MissingDependencyError
+from steptrack.errors import ConfigError, InputError, MissingDependencyError
 from steptrack.live.outputs import Firing, SerialOutput, check_outputs
 from steptrack.live.rules import Region, parse_rules
 from steptrack.live.triggers import Pose, Trigger, pose_of
@@ -169,7 +169,7 @@ def test_a_missing_port_or_extra_is_one_line(monkeypatch):
     r = rules(ZONE, "[outputs.ard]\nserial = '/dev/steptrack-no-such-port'\n")
     from steptrack.live.outputs import open_outputs
 
-    with pytest.raises(Exception, match="cannot open serial port /dev/steptrack-no-such-port"):
+    with pytest.raises(InputError, match="cannot open serial port /dev/steptrack-no-such-port"):
         open_outputs(r)
     real = builtins.__import__
 

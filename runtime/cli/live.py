@@ -214,6 +214,10 @@ def options_from(args: argparse.Namespace) -> object:
     if args.predict_ms is not None or args.predict:
         from ..live.predict import PredictConfig
 
+        if not (triggers or args.publish or args.processor):
+            raise InputError("--predict-ms / --predict moves the pose that --triggers, "
+                             "--publish and --processor see (the rows keep the measured "
+                             "one): give one of them")  # fmt: skip
         predict = PredictConfig(args.predict_ms, args.predict_model)
     auto_seconds = parse_duration(args.init_seconds, "--init-seconds")
     snapshot_s = parse_duration(args.snapshot_every, "--snapshot-every")
