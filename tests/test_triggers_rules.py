@@ -62,6 +62,8 @@ ZONE = '[[rules]]\nname = "z"\npoint = "a:head"\ninside = { rect = [0, 0, 10, 10
         ("[outputs.x]\nserial = '/dev/null'\nzmq = 'tcp://a:1'\n" + ZONE, "outputs.x: give exactly"),
         ("[outputs.x]\nserial = '/dev/null'\nbaud = 'fast'\n" + ZONE, "outputs.x.baud"),
         ("[outputs.x]\nzmq = 'http://a:1'\n" + ZONE, "outputs.x.zmq"),
+        ("[outputs.x]\nzmq = 'tcp://a:1'\nconnect = true\nwait_s = 5\n" + ZONE,
+         "outputs.x.wait_s"),
         ("[outputs.x]\nlsl = 's'\ntopic = 't'\n" + ZONE, "outputs.x.topic: unknown key"),
         ("", "rules: no [[rules]]"),
         ("[[rules]\n", "not valid TOML"),

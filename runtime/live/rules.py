@@ -247,6 +247,9 @@ def _output(name: str, v: Any, source: str) -> OutputSpec:
             raise ConfigError(f"{key}.{k}: expected a string")
     if "connect" in settings and not isinstance(settings["connect"], bool):
         raise ConfigError(f"{key}.connect: expected true or false")
+    if kind == "zmq" and settings.get("connect") and settings.get("wait_s", 0) > 0:
+        raise ConfigError(f"{key}.wait_s: waits for a subscriber of a bound socket only "
+                          "(connect = false)")  # fmt: skip
     if kind == "zmq" and not re.fullmatch(r"(tcp|ipc|inproc)://.+", address):
         raise ConfigError(f"{key}.zmq: expected tcp://HOST:PORT (or ipc://PATH), got {address!r}")
     return OutputSpec(name, kind, address, settings)
