@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "batch": ("batch", "track many videos on a Dask cluster (needs steptrack[batch])"),
     "demo": ("demo", "track the bundled sample clip (writes a tracks CSV and an overlay)"),
     "models": ("models", "list the shipped model bundles"),
+    "cameras": ("cameras", "list the cameras steptrack live can open (OpenCV, GenICam)"),
     "info": ("info", "describe a model bundle"),
     "eval": ("eval", "score a model on labelled frames, or a tracks CSV against ground truth"),
     "boxes": ("boxes", "boxes JSON for --boxes from labelled frames (the training box rule)"),

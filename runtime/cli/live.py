@@ -1,6 +1,7 @@
 """``steptrack live SOURCE --boxes FILE --out DIR``: track a camera or stream as it runs.
 
-SOURCE is a camera index or device (``0``, ``/dev/video0``), a stream URL (rtsp://,
+SOURCE is a camera index or device (``0``, ``/dev/video0``), a GenICam camera
+(``genicam:``, ``genicam:ID``, ``genicam:serial=SERIAL``: docs/cameras.md), a stream URL (rtsp://,
 http://, udp://, tcp://) or a video file (``--realtime`` paces it at its frame rate). Rows go
 to ``DIR/<UTC start>.tracks.csv`` segments; Ctrl-C, SIGTERM or SIGHUP ends the run after the
 frame in hand, with the open segment finished (exit 0). See :mod:`steptrack.live`.
@@ -13,6 +14,7 @@ import re
 from pathlib import Path
 
 from ..errors import InputError
+from .camera_args import add_camera_arguments, camera_opener
 from .common import log_level, option_names
 from .tracker_args import add_settings, option_of_setting, settings_of
 
@@ -32,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "source",
         metavar="SOURCE",
-        help="camera index or device, stream URL, or video file (--realtime)",
+        help="camera index or device, genicam:[ID|serial=SERIAL], stream URL, or video "
+        "file (--realtime)",
     )
     init = parser.add_argument_group("targets (one of)")
     init.add_argument(
@@ -145,6 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="how often the targets are snapshotted for --resume (5s)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    add_camera_arguments(parser)
 
 
 def options_from(args: argparse.Namespace) -> object:
@@ -219,6 +223,7 @@ def options_from(args: argparse.Namespace) -> object:
                              "--publish and --processor see (the rows keep the measured "
                              "one): give one of them")  # fmt: skip
         predict = PredictConfig(args.predict_ms, args.predict_model)
+    opener = camera_opener(args, args.source)  # a genicam: source's settings
     auto_seconds = parse_duration(args.init_seconds, "--init-seconds")
     snapshot_s = parse_duration(args.snapshot_every, "--snapshot-every")
     with option_names(option_of_setting()):  # a bad tracker setting is named as its option
@@ -231,6 +236,7 @@ def options_from(args: argparse.Namespace) -> object:
             auto_seconds=auto_seconds, snapshot_s=snapshot_s, quiet=args.quiet,
             record_video=args.record_video, wait_for_source=args.wait_for_source,
             settings=settings_of(args), triggers=triggers, predict=predict,
+            **({"opener": opener} if opener else {}),
         )  # fmt: skip
 
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from ..errors import InputError
 from .clock import REAL_CLOCK, Clock
+from .genicam import is_genicam
 
 log = logging.getLogger(__name__)
 
@@ -101,8 +102,9 @@ class CaptureConfig:
 
 
 def source_kind(source: str) -> str:
-    """``"camera"`` (an index or /dev/video*), ``"stream"`` (a URL) or ``"file"``."""
-    if source.isdigit() or source.startswith("/dev/video"):
+    """``"camera"`` (an index, /dev/video* or ``genicam:...``), ``"stream"`` (a URL) or
+    ``"file"``."""
+    if source.isdigit() or source.startswith("/dev/video") or is_genicam(source):
         return "camera"
     if source.lower().startswith(STREAM_SCHEMES):
         return "stream"
@@ -113,6 +115,10 @@ def open_capture(source: str, timeout_s: float) -> Any:
     """An opened ``cv2.VideoCapture`` for ``source`` (streams through FFmpeg), or None."""
     import cv2
 
+    if is_genicam(source):  # as the camera has it set (the CLI passes a GenicamOpener)
+        from .genicam import open_genicam
+
+        return open_genicam(source, timeout_s)
     kind = source_kind(source)
     ms = int(timeout_s * 1000)
     params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms]
@@ -259,6 +265,8 @@ class Capture:
         self.fps = config.fps
         self.width = self.height = 0
         self.captured = self.dropped = self.gap_frames = self.reconnects = 0
+        self.lost = 0  # frames a GenICam camera or its network lost (dropped rows too)
+        self.genicam = is_genicam(self.source)
         self.t0 = math.nan  # monotonic time of the first frame
         self.missing_image: np.ndarray | None = None  # of the frame last given by missing()
 
@@ -321,6 +329,7 @@ class Capture:
         import cv2
 
         index, paced_from, last_good = self.first_index, math.nan, self.clock.monotonic()
+        last_utc = self.clock.time()
         try:
             while not self._stop.is_set() and not self._expired():
                 if self.config.realtime and self.kind == "file":
@@ -332,6 +341,8 @@ class Capture:
                         break
                 ok, frame = cap.read()
                 now, utc = self.clock.monotonic(), self.clock.time()
+                if ok and frame is None:  # a triggered GenICam camera waiting (still there)
+                    continue
                 if not ok or frame is None:
                     cap.release()
                     if self.kind == "file" and self.config.loop and index > self.first_index:
@@ -347,7 +358,9 @@ class Capture:
                 if math.isnan(self.t0):
                     self.t0 = now
                     index = self._first_number(index, utc)
-                last_good = now
+                if self.genicam and cap.lost:  # frame ids the camera or network lost
+                    index = self._lose(index, cap.lost, last_good, last_utc, now, utc)
+                last_good, last_utc = now, utc
                 pts = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
                 self._put(Stamp(index, now, utc, pts if math.isfinite(pts) else math.nan), frame)
                 index += 1
@@ -392,6 +405,21 @@ class Capture:
                 break
             wait = min(longest, wait * 2)
         return None, index
+
+    def _lose(self, index: int, n: int, mono0: float, utc0: float, mono1: float,
+              utc1: float) -> int:  # fmt: skip
+        """Number ``n`` frames a camera lost before the one that came at ``mono1`` as dropped
+        frames from ``index`` (times between the frames around them, no timestamp of the
+        camera's); the next free number."""
+        with self._cond:
+            self.lost += n
+            for k in range(1, n + 1):
+                f = k / (n + 1)
+                if len(self._ledger) < MAX_LEDGER:
+                    self._ledger[index] = Stamp(index, mono0 + f * (mono1 - mono0),
+                                                utc0 + f * (utc1 - utc0), dropped=True)  # fmt: skip
+                index += 1
+        return index
 
     def _put(self, stamp: Stamp, frame: np.ndarray) -> None:
         with self._cond:
