@@ -33,6 +33,7 @@ nav:
       - Many videos: batch.md
       - Live tracking: live.md
       - Closed loop: closed-loop.md
+      - Cameras: cameras.md
       - Shipped models: models.md
       - Benchmarks: benchmarks.md
       - Rigs: rigs.md

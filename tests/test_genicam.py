@@ -267,3 +267,33 @@ def test_camera_restart_gives_gap_rows_and_tracking_goes_on(need_aravis, request
     assert gaps and all(x["pts_s"] in ("", "nan") for x in gaps)
     after = rows[int(gaps[-1]["frame"]) + 1 :]
     assert sum(not math.isnan(float(x["x1"])) for x in after) >= 10  # boxes, not nan
+
+
+def test_software_and_line_triggers(need_aravis, request, tmp_path):
+    from steptrack.live.genicam import GenicamOpener
+
+    cam = fake_camera(request, tmp_path)
+    source = f"genicam:Aravis-Fake-{cam.serial}"
+    sw = GenicamOpener(CameraSettings(frame_rate=20.0, trigger="software", roi=(0, 0, 64, 48)))
+    cap = sw(source, 5.0)
+    try:
+        assert (cap.camera.get_string("TriggerMode"), cap.camera.get_string("TriggerSource")) \
+            == ("On", "Software")  # fmt: skip
+        frames = []
+        while len(frames) < 5:  # each read triggers one frame
+            ok, f = cap.read()
+            assert ok
+            if f is not None:
+                frames.append(cap.pts_ms)
+        assert np.all(np.diff(frames) > 0)
+    finally:
+        cap.release()
+    line = GenicamOpener(CameraSettings(trigger="Line0", roi=(0, 0, 64, 48)))(source, 5.0)
+    try:
+        assert line.camera.get_string("TriggerSource") == "Line0"
+        # no pulse on the line: reads come back empty, the camera still counted as there
+        assert [line.read() for _ in range(3)] == [(True, None)] * 3
+    finally:
+        line.release()
+    with pytest.raises(InputError, match="TriggerSource Line7 is not offered"):
+        GenicamOpener(CameraSettings(trigger="Line7"))(source, 5.0)

@@ -8,6 +8,7 @@ cameras are the ones Aravis discovers (needs ``steptrack[genicam]``, docs/camera
 from __future__ import annotations
 
 import argparse
+import functools
 import glob
 import sys
 import threading
@@ -53,13 +54,13 @@ def _probe(source: str | int) -> str | None:
 
 def opencv_cameras(timeout_s: float) -> list[str]:
     """One line per OpenCV camera that opens (or does not answer in time)."""
-    devices: list[str | int] = sorted(glob.glob("/dev/video*"),
-                                      key=lambda p: (len(p), p))  # fmt: skip
+    found = sorted(glob.glob("/dev/video*"), key=lambda p: (len(p), p))
+    devices: list[str | int] = list(found)
     if not devices and not sys.platform.startswith("linux"):
         devices = list(range(MAX_INDEX))
     lines = []
     for dev in devices:
-        done, size = _within(lambda d=dev: _probe(d), timeout_s)
+        done, size = _within(functools.partial(_probe, dev), timeout_s)
         index = str(dev).removeprefix("/dev/video")
         if not done:
             lines.append(f"{dev}  (did not answer within {timeout_s:g} s: busy or stuck)")

@@ -132,9 +132,9 @@ class CameraSettings:
             raise ConfigError("camera trigger software needs a frame_rate (the rate "
                               "steptrack triggers at)")  # fmt: skip
         object.__setattr__(self, "features", dict(self.features))
-        for k, v in self.features.items():
-            if not isinstance(v, bool | int | float | str):
-                raise ConfigError(f"camera feature {k}: a bool, number or string, got {v!r}")
+        for k, value in self.features.items():
+            if not isinstance(value, bool | int | float | str):
+                raise ConfigError(f"camera feature {k}: a bool, number or string, got {value!r}")
 
     def replace(self, **changes: Any) -> CameraSettings:
         """These settings with ``changes`` over them (None values ignored)."""
@@ -183,12 +183,12 @@ def load_settings(path: str | Path) -> CameraSettings:
 def aravis() -> Any:
     """The Aravis module through PyGObject (MissingDependencyError naming the extra)."""
     try:
-        import gi  # type: ignore[import-not-found, import-untyped, unused-ignore]
+        import gi
     except ImportError:
         raise MissingDependencyError("pygobject", "genicam", "a GenICam camera") from None
     try:
         gi.require_version("Aravis", "0.8")
-        from gi.repository import Aravis  # type: ignore[import-not-found, unused-ignore]
+        from gi.repository import Aravis
     except (ImportError, ValueError):
         raise InputError("a GenICam camera needs Aravis 0.8's introspection data: apt-get "
                          "install gir1.2-aravis-0.8 (docs/cameras.md)") from None  # fmt: skip
