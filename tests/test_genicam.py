@@ -8,6 +8,7 @@ Aravis and PyGObject (.ci/install-system-deps, the dev extra): there a missing o
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import math
 import os
@@ -15,6 +16,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -92,9 +94,30 @@ class FakeCamera:
         return cam.get_frame_rate(), cam.get_exposure_time(), tuple(cam.get_region())
 
 
+#: GigE Vision's control port (3956) on 127.0.0.1 holds one fake camera at a time: test runs
+#: on one machine (two CI checkouts side by side) take turns through this lock.
+CAMERA_LOCK = Path(tempfile.gettempdir()) / "steptrack-fake-gv-camera.lock"
+
+
+def _take_camera_lock(request, timeout: float = 600.0) -> None:
+    fd = os.open(CAMERA_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            break
+        except BlockingIOError:
+            if time.monotonic() > deadline:
+                os.close(fd)
+                pytest.fail(f"another test run held {CAMERA_LOCK} for {timeout:.0f} s")
+            time.sleep(0.2)
+    request.addfinalizer(lambda: os.close(fd))  # closing releases the lock
+
+
 def fake_camera(request, tmp_path, lost_per_mille: int = 0):
+    _take_camera_lock(request)
     cam = FakeCamera(f"ST{os.getpid() % 10000}", tmp_path / "fake.log", lost_per_mille)
-    request.addfinalizer(cam.kill)
+    request.addfinalizer(cam.kill)  # finalizers run last-in first-out: killed, then unlocked
     cam.start()
     return cam
 
