@@ -20,6 +20,7 @@ from ..release import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     "track": ("track", "track targets through a video from first-frame boxes"),
     "live": ("live", "track a camera or network stream as it runs (segments, UDP, status page)"),
+    "grab": ("grab", "write one frame of a camera, stream or video file as a PNG"),
     "batch": ("batch", "track many videos on a Dask cluster (needs steptrack[batch])"),
     "demo": ("demo", "track the bundled sample clip (writes a tracks CSV and an overlay)"),
     "models": ("models", "list the shipped model bundles"),

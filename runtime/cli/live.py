@@ -44,10 +44,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     init.add_argument("--boxes", metavar="FILE", help="boxes JSON or CSV (as steptrack track)")
     init.add_argument(
         "--init",
-        choices=["auto"],
-        help="watch a static camera --init-seconds, then box the animals",
+        choices=["auto", "page"],
+        help="auto: watch a static camera --init-seconds, then box the animals; page: draw "
+        "the boxes on the live frame on the status page (--serve; a token is printed)",
     )
-    init.add_argument("--targets", type=int, metavar="N", help="number of animals (--init auto)")
+    init.add_argument(
+        "--targets", type=int, metavar="N", help="number of animals (--init auto; --init page)"
+    )
     init.add_argument(
         "--resume",
         action="store_true",
@@ -144,6 +147,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="T",
         help="how often the targets are snapshotted for --resume (5s)",
     )
+    parser.add_argument(
+        "--no-box-check",
+        action="store_true",
+        help="start even when a given box holds no animal on the first frame (refused by "
+        "default: stale boxes)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
 
@@ -154,10 +163,15 @@ def options_from(args: argparse.Namespace) -> object:
 
     given = sum(bool(v) for v in (args.box, args.boxes, args.init))
     if given > 1 or (given == 0 and not args.resume):
-        raise InputError("give one of --box, --boxes or --init auto (with --resume: used "
+        raise InputError("give one of --box, --boxes or --init auto|page (with --resume: used "
                          "when there is no run to resume), or --resume alone")  # fmt: skip
-    if args.init and (args.targets is None or args.targets < 1):
+    if args.init == "auto" and (args.targets is None or args.targets < 1):
         raise InputError("--init auto needs --targets N (N >= 1)")
+    if args.init == "page" and args.serve is None:
+        raise InputError("--init page needs --serve [HOST:]PORT (the page the boxes are "
+                         "drawn on)")  # fmt: skip
+    if args.init == "page" and args.targets is not None and args.targets < 1:
+        raise InputError("--init page --targets N: N >= 1")
     boxes: list[BoxSpec] = []
     if args.boxes:
         boxes = load_boxes_file(args.boxes)
@@ -169,7 +183,7 @@ def options_from(args: argparse.Namespace) -> object:
     from ..live.run import MAX_QUEUE, MIN_SEGMENT_S
 
     check_target_count(len(boxes), args.boxes or "--box")
-    if args.init:
+    if args.init and args.targets is not None:
         check_target_count(args.targets, "--targets")
     if not 1 <= args.queue <= MAX_QUEUE:
         raise InputError(f"--queue must be between 1 and {MAX_QUEUE} frames, got {args.queue}")
@@ -227,7 +241,9 @@ def options_from(args: argparse.Namespace) -> object:
             precision=args.precision, threads=args.threads, capture=capture,
             segment_s=segment_s, publish=tuple(args.publish),
             processors=tuple(args.processor), serve=args.serve, dlc=args.dlc, slp=args.slp,
-            resume=args.resume, auto_targets=args.targets if args.init else None,
+            resume=args.resume, auto_targets=args.targets if args.init == "auto" else None,
+            page=args.init == "page", page_targets=args.targets if args.init == "page" else None,
+            check_boxes=not args.no_box_check,
             auto_seconds=auto_seconds, snapshot_s=snapshot_s, quiet=args.quiet,
             record_video=args.record_video, wait_for_source=args.wait_for_source,
             settings=settings_of(args), triggers=triggers, predict=predict,

@@ -436,6 +436,15 @@ class Capture:
             self._cond.notify_all()  # a reader waiting for room (drop="none")
             return item
 
+    def unget(self, item: tuple[Stamp, np.ndarray]) -> None:
+        """Give a frame :meth:`get` gave back: the next :meth:`get` returns it, and it waits
+        for the consumer as a first frame does (``--init page``: the frame the boxes were
+        drawn on starts the run)."""
+        with self._cond:
+            self._queue.appendleft(item)
+            self._delivered = False
+            self._cond.notify_all()
+
     def dropped_after(self, index: int) -> list[int]:
         """The dropped frames numbered ``index`` or later that have not had their row."""
         with self._cond:

@@ -55,7 +55,7 @@ from .publish import ProcessorSink, UdpPublisher, load_processor
 from .recorder import KEEP_DROPPED, VideoRecorder, check_codec, recover_videos
 from .segments import SegmentedTracks, last_row, recover_partials
 from .snapshot import STATE_FILE, ResumedTracker, SnapshotSink, load_state
-from .startcheck import StartCheck
+from .startcheck import BoxCheck, StartCheck
 from .status import StatusBoard, StatusServer, parse_serve
 from .timing import FrameClock
 from .triggers import TriggerSink, make_trigger_sink
@@ -92,6 +92,9 @@ class LiveOptions:
     resume: bool = False
     auto_targets: int | None = None  # --init auto --targets N: find the animals first
     auto_seconds: float = 10.0  # how long auto-init watches the scene
+    page: bool = False  # --init page: the boxes are drawn on the status page (needs serve)
+    page_targets: int | None = None  # --init page --targets N: that many boxes
+    check_boxes: bool = True  # given boxes that hold no animal on the first frame: refused
     snapshot_s: float = 5.0
     quiet: bool = False
     record_video: bool = False  # an MP4 beside each segment, frame k = row frame k
@@ -131,6 +134,7 @@ class Live:
     recorder: VideoRecorder | None = None
     start: StartCheck | None = None  # targets lost at start
     triggers: TriggerSink | None = None  # --triggers: its counters go to live.json
+    server: StatusServer | None = None  # --init page: the page's server, up already
 
 
 def _last_frame_of(paths: Sequence[Path]) -> int:
@@ -214,18 +218,28 @@ def build(options: LiveOptions) -> Live:
     bundle, tracker = _load_tracker(o, out)
     start = _starting_point(o, out, bundle, tracker)
     capture = _open_capture(o, start)
+    server = None
     if o.auto_targets and not start.resuming:
         _find_targets(capture, o, bundle, start)
-    source = LiveSource(capture)
-    clock = FrameClock(source, clock=o.clock)
-    extras = _extras(o, out, bundle, start)
-    hooks = _RecordHooks(out / RECORD, start.record, extras)
-    made = _make_sinks(o, out, bundle, tracker, source, clock, start, hooks)
+    elif o.page and not start.resuming:
+        server = _pick_on_page(capture, o, start)
+    try:
+        source = LiveSource(capture)
+        clock = FrameClock(source, clock=o.clock)
+        extras = _extras(o, out, bundle, start)
+        hooks = _RecordHooks(out / RECORD, start.record, extras)
+        made = _make_sinks(o, out, bundle, tracker, source, clock, start, hooks)
+    except BaseException:
+        if server is not None:
+            server.stop()
+            capture.join()
+        raise
     # live.json is written by run_live once the status server listens: a start that fails
     # leaves the folder as it found it.
     return Live(o, bundle, source, start.tracker, made.sinks, start.boxes, start.ids, clock,
                 made.segments, made.board, start.record, extras, start.resuming,
-                made.recorder, start=made.start, triggers=made.triggers)  # fmt: skip
+                made.recorder, start=made.start, triggers=made.triggers,
+                server=server)  # fmt: skip
 
 
 def _load_tracker(o: LiveOptions, out: Path) -> tuple[Bundle, Tracker]:
@@ -264,7 +278,7 @@ def _starting_point(o: LiveOptions, out: Path, bundle: Bundle, tracker: Tracker)
     """
     old = read_live_record(out)  # checked by claim_live_folder: a live run's, or none
     started = old is not None and (out / STATE_FILE).exists()
-    if o.resume and (old is not None or not (o.boxes or o.auto_targets)):
+    if o.resume and (old is not None or not (o.boxes or o.auto_targets or o.page)):
         start = _resumed(out, old, started, tracker)
     else:
         start = _fresh(o, out, old, started, bundle, tracker)
@@ -335,9 +349,9 @@ def _fresh(
     if started:
         raise InputError(f"{out} holds a live run already: --resume to continue it, or "
                          "choose another --out")  # fmt: skip
-    if not o.boxes and not o.auto_targets:
+    if not o.boxes and not o.auto_targets and not o.page:
         raise InputError("live needs --boxes (or --box) for the first frame, --init auto "
-                         "--targets N, or --resume")  # fmt: skip
+                         "--targets N, --init page, or --resume")  # fmt: skip
     ids, first = [b.target_id for b in o.boxes], 0
     boxes = np.stack([b.box for b in o.boxes]) if o.boxes else np.zeros((0, 4))
     kept: list[str] = []
@@ -388,6 +402,33 @@ def _find_targets(capture: Capture, o: LiveOptions, bundle: Bundle, start: _Star
     start.ids = [str(i) for i in range(len(boxes))]
     start.boxes = boxes
     start.record.update(ids=start.ids, boxes=boxes.tolist(), init="auto")
+
+
+def _pick_on_page(capture: Capture, o: LiveOptions, start: _Start) -> StatusServer:
+    """``--init page``: serve the page, print its address and token, wait for the boxes
+    drawn there (:mod:`steptrack.live.picker`); they go to ``start`` and its record, and
+    the server, still up, is the run's (the capture is joined and the server stopped when
+    this fails)."""
+    from .picker import BoxPicker, pick_boxes
+
+    picker = BoxPicker(o.source, o.page_targets)
+    server = StatusServer(picker, *parse_serve(o.serve or ""))
+    host, port = str(server.address[0]), int(server.address[1])
+    url = f"http://{f'[{host}]' if ':' in host else host}:{port}/"
+    log.warning("draw the boxes on %s#token=%s (the page asks for token %s)", url,
+                picker.token, picker.token)  # fmt: skip
+    try:
+        capture.start()
+        stamp, _, boxes = pick_boxes(capture, picker)
+    except BaseException:
+        capture.join()
+        server.stop()
+        raise
+    start.ids = [str(i) for i in range(len(boxes))]
+    start.boxes = boxes
+    start.record.update(ids=start.ids, boxes=boxes.tolist(), init="page",
+                        init_frame=stamp.index)  # fmt: skip
+    return server
 
 
 def _extras(o: LiveOptions, out: Path, bundle: Bundle, start: _Start) -> Extras | None:
@@ -458,14 +499,16 @@ def _make_sinks(
     start: _Start,
     hooks: _RecordHooks,
 ) -> _Sinks:
-    """Every sink, in order: the clock, the triggers, publishers, processors (these three
-    under the predictor with ``--predict``), the start check, the status board, the
-    segments, the video recorder, the snapshots."""
+    """Every sink, in order: the clock, the first-frame box check, the triggers,
+    publishers, processors (these three under the predictor with ``--predict``), the start
+    check, the status board, the segments, the video recorder, the snapshots."""
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
     segments = SegmentedTracks(out, bundle.spec.keypoints, start.ids, clock, o.segment_s,
                                tracker.config.pcutoff, on_finished=hooks.finished,
                                on_started=hooks.started_segment)  # fmt: skip
     sinks: list[Sink] = [clock]
+    if o.check_boxes and not start.resuming and (o.boxes or o.page):  # before any output
+        sinks.append(BoxCheck(tracker, tracker.config.lost_threshold))
     pcutoff = tracker.config.pcutoff
     told: list[Sink] = [UdpPublisher(url, clock) for url in o.publish]
     told += [ProcessorSink(load_processor(p), p) for p in o.processors]
@@ -562,11 +605,15 @@ def check_options(options: LiveOptions) -> None:
 
     Raises:
         InputError: too many targets, a segment under :data:`MIN_SEGMENT_S`, a queue over
-            :data:`MAX_QUEUE`.
+            :data:`MAX_QUEUE`, ``page`` without ``serve``.
     """
     o = options
+    check_target_count(o.page_targets or 0, "--targets")
     check_target_count(o.auto_targets or len(o.boxes), "--targets" if o.auto_targets else
                        "--boxes")  # fmt: skip
+    if o.page and o.serve is None:
+        raise InputError("--init page needs --serve [HOST:]PORT (the page the boxes are "
+                         "drawn on)")  # fmt: skip
     if not o.segment_s >= MIN_SEGMENT_S:
         raise InputError(
             f"--segment {o.segment_s:g}s: segments are at least {MIN_SEGMENT_S:g} "
@@ -700,7 +747,8 @@ def _run_live(options: LiveOptions) -> LiveSummary:
                                 reuse.release_unused()
                         try:
                             if serve is not None and live.board is not None:
-                                server = StatusServer(live.board, *serve)
+                                server = live.server or StatusServer(live.board, *serve)
+                                server.board = live.board  # (--init page: the picker's)
                                 start.callback(server.stop)
                             write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
                         except BaseException:

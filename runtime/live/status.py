@@ -5,6 +5,10 @@
 each target's state, disk free, uptime, the open segment, the video recorder's queue and
 repeated frames) and shows ``/frame.jpg``, the latest overlay frame (redrawn at most twice a
 second). It binds 127.0.0.1 unless a host is given.
+
+With ``--init page`` the same page first shows the source's frames for drawing the boxes
+(:mod:`steptrack.live.picker`: the board is a :class:`~steptrack.live.picker.BoxPicker`
+until they are POSTed, then the run's :class:`StatusBoard`; the server stays up between).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,36 +31,76 @@ from ..results import FrameResult
 from .publish import state_of
 from .timing import FrameClock
 
+if TYPE_CHECKING:
+    from .picker import BoxPicker
+
 log = logging.getLogger(__name__)
 
 PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>steptrack live</title>
 <style>body{font-family:sans-serif;margin:1em;background:#111;color:#eee}
-img{max-width:60vw;border:1px solid #444}td{padding:2px 10px}
+img{max-width:60vw;border:1px solid #444;display:block}td{padding:2px 10px}
+#stage{position:relative;align-self:flex-start}#draw{position:absolute;left:0;top:0;cursor:crosshair}
 .lost{color:#f66}.tracked{color:#6f6}.reacquired{color:#fc6}.warn{color:#f66}
 .reconnecting,.stalled,.ended{color:#f66}.open{color:#6f6}</style></head>
 <body><h2>steptrack live: <span id="source"></span>
 <span id="source_state"></span> <span id="age"></span></h2>
-<div style="display:flex;gap:2em"><img id="frame" src="/frame.jpg" alt="latest frame">
-<div><table id="stats"></table><h3>targets</h3><table id="targets"></table></div></div>
+<div id="pick" hidden><p>Drag a box around each animal on the frame (it stops refreshing
+while you draw), then start tracking. <span id="want"></span></p>
+<label>token <input id="token" size="28" autocomplete="off"></label>
+<button id="undo">undo</button> <button id="clear">clear</button>
+<button id="go">start tracking</button> <span id="pickmsg" class="warn"></span></div>
+<div style="display:flex;gap:2em"><div id="stage"><img id="frame" src="/frame.jpg" alt="latest frame">
+<canvas id="draw" hidden></canvas></div>
+<div><ol id="drawn"></ol><table id="stats"></table><h3>targets</h3><table id="targets"></table></div></div>
 <script>
 const rows=[["source_state","source"],["last_frame_age_s","last frame s ago"],["fps","FPS"],
 ["pose_p50_ms","capture-pose p50 ms"],["pose_p95_ms","p95 ms"],
 ["pose_p99_ms","p99 ms"],["publish_p95_ms","capture-publish p95 ms"],["frames","frames"],
 ["dropped","dropped"],["dropped_pct","dropped %"],["gap_frames","gap frames"],["reconnects","reconnects"],
 ["video_queue","video queued"],["video_repeated","video repeated"],["disk_free_gb","disk free GB"],["uptime_s","uptime s"],["segment","segment"]];
+const $=id=>document.getElementById(id),img=$('frame'),cv=$('draw');
+let picking=false,frozen=false,shown=null,boxes=[],drag=null;
+$('token').value=new URLSearchParams(location.hash.slice(1)).get('token')||'';
 function cell(tr,text,cls,id){const td=document.createElement('td');td.textContent=String(text??'-');
 if(cls)td.className=cls;if(id)td.id=id;tr.appendChild(td);}
-function table(id,items,fill){const t=document.getElementById(id);t.replaceChildren();
+function table(id,items,fill){const t=$(id);t.replaceChildren();
 for(const it of items){const tr=document.createElement('tr');fill(tr,it);t.appendChild(tr);}}
+function scale(){return img.clientWidth?img.naturalWidth/img.clientWidth:1;}
+function at(e){const r=cv.getBoundingClientRect(),k=scale();
+return [Math.round((e.clientX-r.left)*k),Math.round((e.clientY-r.top)*k)];}
+function redraw(){cv.width=img.clientWidth;cv.height=img.clientHeight;const g=cv.getContext('2d'),k=scale();
+g.lineWidth=2;g.font='14px sans-serif';const all=drag?[...boxes,drag.box]:boxes;
+all.forEach((b,i)=>{g.strokeStyle=g.fillStyle=i<boxes.length?'#6f6':'#fc6';
+g.strokeRect(b[0]/k,b[1]/k,b[2]/k,b[3]/k);if(i<boxes.length)g.fillText(String(i),b[0]/k+3,b[1]/k+15);});
+const ol=$('drawn');ol.replaceChildren();ol.start=0;for(const b of boxes){const li=document.createElement('li');
+li.textContent=b.join(', ');ol.appendChild(li);}}
+cv.addEventListener('mousedown',e=>{if(!picking)return;e.preventDefault();frozen=true;
+const p=at(e);drag={p,box:[p[0],p[1],0,0]};redraw();});
+window.addEventListener('mousemove',e=>{if(!drag)return;const q=at(e),p=drag.p;
+drag.box=[Math.min(p[0],q[0]),Math.min(p[1],q[1]),Math.abs(q[0]-p[0]),Math.abs(q[1]-p[1])];redraw();});
+window.addEventListener('mouseup',e=>{if(!drag)return;const b=drag.box;drag=null;
+if(b[2]>=2&&b[3]>=2)boxes.push(b);redraw();});
+$('undo').onclick=()=>{boxes.pop();redraw();};
+$('clear').onclick=()=>{boxes=[];frozen=false;$('pickmsg').textContent='';redraw();};
+$('go').onclick=async()=>{const r=await fetch('/boxes',{method:'POST',headers:{'Content-Type':'application/json'},
+body:JSON.stringify({token:$('token').value.trim(),frame:shown,boxes})});const a=await r.json();
+if(r.ok){picking=false;$('pickmsg').textContent='';$('pick').hidden=true;cv.hidden=true;return;}
+$('pickmsg').textContent=a.error;if(r.status===409)frozen=false;};
+async function preview(){const r=await fetch('/frame.jpg?t='+Date.now());if(!r.ok)return;
+const n=Number(r.headers.get('X-Frame')),url=URL.createObjectURL(await r.blob());
+await new Promise(ok=>{img.onload=img.onerror=ok;img.src=url;});shown=n;redraw();}
 async function tick(){try{const s=await (await fetch('/status')).json();
-document.getElementById('source').textContent=s.source;
-const st=document.getElementById('source_state');st.textContent='('+s.source_state+')';st.className=s.source_state;
-document.getElementById('age').textContent=s.last_frame_age_s==null?'':'last frame '+s.last_frame_age_s+' s ago';
+$('source').textContent=s.source;
+const st=$('source_state');st.textContent='('+s.source_state+')';st.className=s.source_state;
+$('age').textContent=s.last_frame_age_s==null?'':'last frame '+s.last_frame_age_s+' s ago';
 table('stats',rows,(tr,[k,n])=>{cell(tr,n);cell(tr,s[k],k==='source_state'?s[k]:'','v-'+k);});
 table('targets',s.targets,(tr,t)=>{cell(tr,t.id);cell(tr,t.state,t.state);cell(tr,t.box_score);
 cell(tr,t.lost_at_start?'lost at start: check its identity':'',t.lost_at_start?'warn':'');});
-document.getElementById('frame').src='/frame.jpg?t='+Date.now();}catch(e){}}
+picking=!!s.picking;$('pick').hidden=!picking;cv.hidden=!picking;
+if(picking){$('want').textContent=s.targets_wanted?s.targets_wanted+' box(es) wanted.':'';
+if(!frozen&&s.shown_frame!==shown)await preview();}
+else img.src='/frame.jpg?t='+Date.now();}catch(e){}}
 tick();setInterval(tick,1000);
 </script></body></html>
 """
@@ -64,7 +108,8 @@ tick();setInterval(tick,1000);
 STALL_S = 2.0  # no frame for this long (and at least 5 frame times): the source is "reconnecting"
 TIMEOUT_S = 10.0  # a connection idle this long is closed
 MAX_CONNECTIONS = 16  # connections served at once; more are closed at once
-MAX_REQUEST = 16384  # bytes of request line and headers; more: 431
+MAX_REQUEST = 16384  # bytes of request line, headers and body; more: 431
+MAX_BODY = 8192  # bytes of a POST body (the boxes of --init page); more: 413
 LOCAL_NAMES = ("localhost", "127.0.0.1", "::1", "localhost.localdomain", "ip6-localhost")
 
 
@@ -197,7 +242,13 @@ class _Limited:
         return line
 
     def read(self, size: int = -1) -> bytes:
-        return b""  # GET only: a body is never read
+        if size < 0:
+            return b""  # a body is read by its Content-Length only
+        data = self.raw.read(min(size, self.left + 1))
+        self.left -= len(data)
+        if self.left < 0:
+            raise _TooLarge
+        return data
 
     def close(self) -> None:
         self.raw.close()
@@ -276,13 +327,16 @@ class StatusServer:
 
     def __init__(
         self,
-        board: StatusBoard,
+        board: StatusBoard | BoxPicker,
         host: str,
         port: int,
         timeout: float = TIMEOUT_S,
         max_connections: int = MAX_CONNECTIONS,
     ) -> None:
-        board_, names, idle_s = board, allowed_hosts(host), timeout
+        self.board: StatusBoard | BoxPicker = (
+            board  # what is served: a StatusBoard, or a picker (module doc)
+        )
+        owner, names, idle_s = self, allowed_hosts(host), timeout
 
         class Handler(BaseHTTPRequestHandler):
             timeout = idle_s  # the socket's: an idle client is dropped
@@ -303,20 +357,52 @@ class StatusServer:
                 if not host_ok(self.headers.get("Host"), names):
                     self.send_error(421, "Misdirected Request: unknown Host")
                     return
-                path = self.path.split("?", 1)[0]
+                board_, path = owner.board, self.path.split("?", 1)[0]
+                extra: dict[str, str] = {}
                 if path == "/status":
                     body, kind = json.dumps(board_.status()).encode(), "application/json"
                 elif path == "/frame.jpg" and board_.jpeg:
                     body, kind = board_.jpeg, "image/jpeg"
+                    shown = getattr(board_, "jpeg_frame", None)  # the picker's: its number
+                    if shown is not None:
+                        extra["X-Frame"] = str(shown)
                 elif path in ("/", "/index.html"):
                     body, kind = PAGE.encode(), "text/html; charset=utf-8"
                 else:
                     self.send_error(404)
                     return
-                self.send_response(200)
+                self._send(200, body, kind, extra)
+
+            def do_POST(self) -> None:  # noqa: N802 - the http.server name
+                """``POST /boxes`` while a picker waits for them; 404 otherwise."""
+                if not host_ok(self.headers.get("Host"), names):
+                    self.send_error(421, "Misdirected Request: unknown Host")
+                    return
+                length = self.headers.get("Content-Length", "")
+                if not length.isdigit() or int(length) > MAX_BODY:
+                    self.send_error(411 if not length.isdigit() else 413)
+                    return
+                body = self.rfile.read(int(length))
+                post = getattr(owner.board, "post", None)
+                if post is None:
+                    code, answer = (
+                        404,
+                        {
+                            "error": "not waiting for boxes (live was not started "
+                            "with --init page, or its run has started)"
+                        },
+                    )
+                else:
+                    code, answer = post(self.path.split("?", 1)[0], body)
+                self._send(code, json.dumps(answer).encode(), "application/json")
+
+            def _send(self, code: int, body: bytes, kind: str, extra: Any = None) -> None:
+                self.send_response(code)
                 self.send_header("Content-Type", kind)
                 self.send_header("Content-Length", str(len(body)))
                 self.send_header("Cache-Control", "no-store")
+                for k, v in (extra or {}).items():
+                    self.send_header(k, v)
                 self.end_headers()
                 self.wfile.write(body)
 

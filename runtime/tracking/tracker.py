@@ -244,6 +244,10 @@ class Tracker:
         self.cache: Arrays = {}
         self.stats = Stats()
         self.frame_index = -1
+        # the network's box scores and xyxy boxes on the init frame, in the given boxes
+        # (the live start check: a box holding no animal); the rows keep 1.0 there
+        self.init_scores: tuple[float, ...] = ()
+        self.init_boxes: tuple[np.ndarray, ...] = ()
         self._border: float | tuple[float, ...] = 0.0
         self._size: tuple[int, int] | None = None  # (height, width): init's, or rescale()'s
 
@@ -324,10 +328,14 @@ class Tracker:
         # Keypoints on the init frame come from a second pass with the real memory.
         out = self._frame(frame, crops)
         g = self.spec.geometry
-        results = []
+        results, scores, found = [], [], []
         for i, (st, crop, b) in enumerate(zip(self.states, crops, xyxy)):
-            kps = decode_target(out, i, crop, g).keypoints
-            results.append(TargetResult(st.target_id, b.copy(), 1.0, kps, True, False))
+            est = decode_target(out, i, crop, g)
+            scores.append(float(est.box_score))
+            found.append(est.box_xyxy)
+            results.append(TargetResult(st.target_id, b.copy(), 1.0, est.keypoints, True, False))
+        self.init_scores = tuple(scores)
+        self.init_boxes = tuple(found)
         return FrameResult(0, tuple(results))
 
     def reinit(self, frame: np.ndarray, boxes: Mapping[str, Any]) -> None:
