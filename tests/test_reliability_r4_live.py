@@ -60,24 +60,10 @@ def test_target_whose_first_box_holds_no_fly_is_lost_at_start(tmp_path):
     boxes.append({"id": "ghost", "box": [5.0, 5.0, 60.0, 60.0]})
     (tmp_path / "boxes.json").write_text(json.dumps(boxes))
     out, port = tmp_path / "run", free_port()
-    cmd = [
-        sys.executable,
-        "-m",
-        "steptrack.cli",
-        "live",
-        str(CLIP),
-        "--boxes",
-        str(tmp_path / "boxes.json"),
-        "--out",
-        str(out),
-        "--quiet",
-        "--drop",
-        "none",
-        "--loop",
-        "--serve",
-        str(port),
-        "--no-box-check",
-    ]  # fmt: skip  (refused otherwise)
+    # (--no-box-check: the ghost box is refused on the first frame otherwise)
+    cmd = [sys.executable, "-m", "steptrack.cli", "live", str(CLIP), "--boxes",
+           str(tmp_path / "boxes.json"), "--out", str(out), "--quiet", "--drop", "none",
+           "--loop", "--serve", str(port), "--no-box-check"]  # fmt: skip
     p = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
     try:
         deadline, targets = time.monotonic() + 120, []
