@@ -18,7 +18,6 @@ import json
 import logging
 import secrets
 import threading
-import time
 from collections import OrderedDict
 from typing import Any
 
@@ -28,6 +27,7 @@ from ..checks import check_target_count, validate_boxes
 from ..errors import InputError
 from ..io.redact import redact
 from .capture import Capture, Stamp
+from .clock import REAL_CLOCK, Clock
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +40,9 @@ class BoxPicker:
 
     def __init__(
         self, label: str, n_targets: int | None, token: str | None = None,
-        image_every_s: float = 0.5,
+        image_every_s: float = 0.5, clock: Clock = REAL_CLOCK,
     ) -> None:  # fmt: skip
-        self.label, self.n_targets = redact(label), n_targets
+        self.label, self.n_targets, self.clock = redact(label), n_targets, clock
         self.token = token or secrets.token_urlsafe(18)
         self.image_every_s = image_every_s
         self.jpeg: bytes = b""
@@ -50,13 +50,13 @@ class BoxPicker:
         self.kept: OrderedDict[int, tuple[Stamp, np.ndarray]] = OrderedDict()
         self.picked: tuple[Stamp, np.ndarray, np.ndarray] | None = None  # frame, (T, 4) xywh
         self.event = threading.Event()  # set when boxes were accepted
-        self.started = time.monotonic()
+        self.started = clock.monotonic()
         self._drawn = -np.inf
         self._lock = threading.Lock()
 
     def offer(self, stamp: Stamp, frame: np.ndarray, force: bool = False) -> None:
         """A frame from the source: shown (and kept) when the last one is old enough."""
-        now = time.monotonic()
+        now = self.clock.monotonic()  # the capture's (its stamps): a test's fake one
         if not force and now - self._drawn < self.image_every_s:
             return
         import cv2
@@ -82,7 +82,7 @@ class BoxPicker:
         return {"source": self.label, "source_state": "waiting for boxes",
                 "picking": self.picked is None, "targets_wanted": self.n_targets,
                 "shown_frame": shown, "frame_size": size, "targets": [],
-                "uptime_s": round(time.monotonic() - self.started, 1)}  # fmt: skip
+                "uptime_s": round(self.clock.monotonic() - self.started, 1)}  # fmt: skip
 
     def post(self, path: str, body: bytes) -> tuple[int, dict[str, Any]]:
         """``POST /boxes``: (HTTP status, JSON answer); 403 without the token."""

@@ -411,7 +411,7 @@ def _pick_on_page(capture: Capture, o: LiveOptions, start: _Start) -> StatusServ
     this fails)."""
     from .picker import BoxPicker, pick_boxes
 
-    picker = BoxPicker(o.source, o.page_targets)
+    picker = BoxPicker(o.source, o.page_targets, clock=o.clock)
     server = StatusServer(picker, *parse_serve(o.serve or ""))
     host, port = str(server.address[0]), int(server.address[1])
     url = f"http://{f'[{host}]' if ':' in host else host}:{port}/"
