@@ -125,6 +125,8 @@ def _argv(command: str, out: Path, tmp_path: Path, clip: Path) -> list[str]:
             str(out),
             "--quiet",
         ]
+    if command == "grab":
+        return ["grab", str(clip), str(out)]
     if command == "eval":
         return ["eval", str(tmp_path / "no.csv"), str(tmp_path / "no.slp"), "--json", str(out)]
     if command == "boxes":
@@ -147,7 +149,8 @@ def _argv(command: str, out: Path, tmp_path: Path, clip: Path) -> list[str]:
     raise AssertionError(command)
 
 
-FILE_COMMANDS = {"track": "x.csv", "track-video-out": "x.mp4", "eval": "x.json", "boxes": "x.json"}
+FILE_COMMANDS = {"track": "x.csv", "track-video-out": "x.mp4", "eval": "x.json", "boxes": "x.json",
+                 "grab": "x.png"}  # fmt: skip
 FOLDER_COMMANDS = {
     "analyze": "speed.csv",
     "train": "config.toml",
