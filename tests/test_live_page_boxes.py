@@ -27,6 +27,7 @@ from .live_support import BOXES, CLIP, ROOT
 
 # every column but the times (UTC, capture clock, latencies), which differ between runs
 TIMES = {"utc", "capture_s", "pose_ms", "publish_ms"}
+EMPTY = [150, 330, 128, 84]  # a box on the clip's empty floor
 
 
 def live(out: Path, *args: str) -> subprocess.Popen:
@@ -97,8 +98,17 @@ def test_boxes_drawn_on_the_page_start_the_run_boxes_would(tmp_path):
                 "const r=document.getElementById('draw').getBoundingClientRect(),"
                 "i=document.getElementById('frame');return [r.left,r.top,i.naturalWidth/i.clientWidth]"
             )
-            for x, y, w, h in want:  # image pixels -> the page's
-                b.drag((left + x / k, top + y / k), (left + (x + w) / k, top + (y + h) / k))
+
+            def draw(boxes) -> None:
+                for x, y, w, h in boxes:  # image pixels -> the page's
+                    b.drag((left + x / k, top + y / k), (left + (x + w) / k, top + (y + h) / k))
+
+            draw([want[0], EMPTY])  # fly1's box on empty floor: refused, drawn again
+            b.click("#go")
+            msg = b.wait("return document.getElementById('pickmsg').textContent")
+            assert "box(es) 1 (box score 0." in msg and "hold no animal" in msg, msg
+            b.click("#clear")
+            draw(want)
             drawn = b.run("return document.getElementById('drawn').children.length")
             assert drawn == 2
             b.click("#go")

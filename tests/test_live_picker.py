@@ -10,7 +10,7 @@ import json
 import threading
 
 import numpy as np
-from steptrack.live.capture import Capture, CaptureConfig, LiveSource
+from steptrack.live.capture import Capture, CaptureConfig, LiveSource, Stamp
 from steptrack.live.picker import BoxPicker, pick_boxes
 
 from .live_clock import FakeCam, FakeClock, Gate
@@ -59,3 +59,18 @@ def test_boxes_start_the_run_on_the_frame_they_were_drawn_on():
     assert tracked[0] == shown and shown < tracked[1] <= 40
     assert tracked[1:] == list(range(tracked[1], 60))
     assert all(f[0, 0, 0] == i for i, f in seen if f is not None)
+
+
+def test_boxes_the_check_refuses_are_drawn_again():
+    """422 with the check's words; the picker still waits, the next boxes are taken."""
+    clock = FakeClock()
+    wrong = {(10, 10, 20, 20)}
+    picker = BoxPicker("0", None, token="t", clock=clock,
+                       check=lambda f, b: "box 0 holds no animal"
+                       if {tuple(map(int, x)) for x in b} & wrong else None)  # fmt: skip
+    picker.offer(Stamp(0, 0.0, 0.0), np.zeros((64, 80, 3), np.uint8))
+    code, answer = post(picker, token="t", frame=0, boxes=[[10, 10, 20, 20]])
+    assert (code, answer["error"]) == (422, "box 0 holds no animal")
+    assert picker.picked is None and not picker.event.is_set()
+    assert post(picker, token="t", frame=0, boxes=[[40, 30, 20, 20]])[0] == 200
+    assert picker.event.is_set() and picker.picked[2].tolist() == [[40, 30, 20, 20]]

@@ -6,7 +6,8 @@ has no time) and waits for ``POST /boxes`` with ``{"token", "frame", "boxes": [[
 h], ...]}``: the boxes, in the pixels of the frame the page showed and named. The token is
 made at start and printed (stderr) with the page's address: a request without it, or with
 another, is refused (403), so only the person at the station (or behind its SSH tunnel)
-starts the run. The run then starts on that frame (the tracker is initialised on it, its
+starts the run; boxes that hold no animal are refused (422: drawn again) by the check
+``steptrack live --boxes`` makes on its first frame (:mod:`steptrack.live.startcheck`). The run then starts on that frame (the tracker is initialised on it, its
 rows come first) and goes on with the frames captured after it; the frames before it are
 ``gap`` rows, as the frames ``--init auto`` watched are, so frame numbers stay true to time.
 """
@@ -19,6 +20,7 @@ import logging
 import secrets
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -36,13 +38,17 @@ KEEP = 8  # frames shown on the page kept for a POST that names one (4 s at 2 a 
 
 class BoxPicker:
     """What the page shows while a run waits for its boxes (a status board), and the POSTed
-    boxes (:meth:`post`). ``n_targets``: the number of boxes wanted (None: any, >= 1)."""
+    boxes (:meth:`post`). ``n_targets``: the number of boxes wanted (None: any, >= 1);
+    ``check(frame, boxes)``: what is wrong with boxes that are boxes, else None (the
+    first-frame check: :func:`steptrack.live.startcheck.holds_no_animal`)."""
 
     def __init__(
         self, label: str, n_targets: int | None, token: str | None = None,
         image_every_s: float = 0.5, clock: Clock = REAL_CLOCK,
+        check: Callable[[np.ndarray, np.ndarray], str | None] | None = None,
     ) -> None:  # fmt: skip
         self.label, self.n_targets, self.clock = redact(label), n_targets, clock
+        self.check = check
         self.token = token or secrets.token_urlsafe(18)
         self.image_every_s = image_every_s
         self.jpeg: bytes = b""
@@ -109,6 +115,9 @@ class BoxPicker:
                 boxes = self._boxes(data.get("boxes"), image)
             except InputError as e:
                 return 400, {"error": str(e)}
+            wrong = self.check(image, boxes) if self.check is not None else None
+            if wrong is not None:
+                return 422, {"error": wrong}
             self.picked = (stamp, image, boxes)
         self.event.set()
         log.info("status page: %d box(es) drawn on frame %d", len(boxes), frame)

@@ -222,7 +222,7 @@ def build(options: LiveOptions) -> Live:
     if o.auto_targets and not start.resuming:
         _find_targets(capture, o, bundle, start)
     elif o.page and not start.resuming:
-        server = _pick_on_page(capture, o, start)
+        server = _pick_on_page(capture, o, start, tracker)
     try:
         source = LiveSource(capture)
         clock = FrameClock(source, clock=o.clock)
@@ -404,14 +404,21 @@ def _find_targets(capture: Capture, o: LiveOptions, bundle: Bundle, start: _Star
     start.record.update(ids=start.ids, boxes=boxes.tolist(), init="auto")
 
 
-def _pick_on_page(capture: Capture, o: LiveOptions, start: _Start) -> StatusServer:
+def _pick_on_page(
+    capture: Capture, o: LiveOptions, start: _Start, tracker: Tracker
+) -> StatusServer:
     """``--init page``: serve the page, print its address and token, wait for the boxes
-    drawn there (:mod:`steptrack.live.picker`); they go to ``start`` and its record, and
-    the server, still up, is the run's (the capture is joined and the server stopped when
-    this fails)."""
+    drawn there (:mod:`steptrack.live.picker`; checked on their frame by ``tracker``, as
+    the first frame's boxes are); they go to ``start`` and its record, and the server,
+    still up, is the run's (the capture is joined and the server stopped when this fails)."""
     from .picker import BoxPicker, pick_boxes
+    from .startcheck import holds_no_animal
 
-    picker = BoxPicker(o.source, o.page_targets, clock=o.clock)
+    def check(frame: np.ndarray, boxes: np.ndarray) -> str | None:
+        return holds_no_animal(tracker, frame, boxes)  # (the run initialises it again)
+
+    picker = BoxPicker(o.source, o.page_targets, clock=o.clock,
+                       check=check if o.check_boxes else None)  # fmt: skip
     server = StatusServer(picker, *parse_serve(o.serve or ""))
     host, port = str(server.address[0]), int(server.address[1])
     url = f"http://{f'[{host}]' if ':' in host else host}:{port}/"

@@ -81,6 +81,21 @@ def empty_boxes(
     return bad
 
 
+def holds_no_animal(tracker: Any, frame: np.ndarray, boxes_xywh: np.ndarray) -> str | None:
+    """What is wrong with these boxes on ``frame`` (``tracker`` is initialised on it, as a
+    run's first frame would initialise it), or None when each holds an animal: the check
+    of the boxes drawn on the status page, before the run starts."""
+    result = tracker.init(frame, boxes_xywh)
+    ids = [t.target_id for t in result.targets]
+    given = np.stack([t.box_xyxy for t in result.targets])
+    scores = tracker.init_scores
+    bad = empty_boxes(ids, given, scores, tracker.init_boxes, tracker.config.lost_threshold)
+    if not bad:
+        return None
+    which = ", ".join(f"{t} (box score {scores[ids.index(t)]:.2f})" for t in bad)
+    return f"box(es) {which} hold no animal: draw them again, around an animal"
+
+
 class BoxCheck:
     """The first frame's boxes must hold animals, else the run ends before any row (module
     doc); ``tracker`` is the run's :class:`steptrack.Tracker` (its ``init_scores`` and
