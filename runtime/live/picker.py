@@ -108,7 +108,7 @@ class BoxPicker:
             if self.picked is not None:
                 return 409, {"error": "the boxes were given already: the run has started"}
             frame = data.get("frame")
-            if not isinstance(frame, int) or frame not in self.kept:
+            if isinstance(frame, bool) or not isinstance(frame, int) or frame not in self.kept:
                 return 409, {"error": f"frame {frame} is no longer held: draw on the new frame"}
             stamp, image = self.kept[frame]
             try:
@@ -131,7 +131,9 @@ class BoxPicker:
         if self.n_targets is not None and len(value) != self.n_targets:
             raise InputError(f"{len(value)} box(es) drawn, {self.n_targets} wanted (--targets)")
         if not all(
-            isinstance(b, list) and all(isinstance(v, (int, float)) for v in b) for b in value
+            isinstance(b, list)
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in b)
+            for b in value
         ):
             raise InputError("boxes must be [x, y, w, h] numbers")
         h, w = image.shape[:2]
