@@ -2,6 +2,7 @@
 
     python benchmarks/report.py flies     [--precision fp32 int8] [--out benchmarks/results]
     python benchmarks/report.py openfield [--precision fp32 int8] [--out benchmarks/results]
+    python benchmarks/report.py flies4    [--precision fp32 int8] [--out benchmarks/results]
 
 STEP: every target initialised from its labelled box on the first validation frame only,
 then tracked to the end. STEP*: the same network top-down, cropping from each frame's
@@ -9,6 +10,9 @@ labelled box (the paper's setting with per-frame boxes). Boxes follow the bundle
 keypoint-extent rule. Tracks are written as tidy CSVs and scored with the same code as
 ``steptrack eval``; the OP_T curves go into a PNG. Openfield validation sequences are
 rendered from the held-out images (every 10th) with a fixed seed under --work.
+``flies4`` scores the ``flies`` bundle on the four-fly clip of the validation frames
+(benchmarks/groups_clip.py: each frame blended with the split's time-reversed frames
+rotated by 180 degrees), its SLEAP labels written under ``.cache/groups``.
 """
 
 from __future__ import annotations
@@ -38,15 +42,19 @@ OPENFIELD_CSV = DATA / "openfield" / "labeled-data" / "m4s1" / "CollectedData_Pr
 
 
 def track_sequence(bundle, frames, init_boxes, ids, gt_boxes, precision, csv_path, topdown):
-    """Track one sequence (list of frames) and write its CSV; returns seconds per frame."""
+    """Track one sequence (an iterable of (frame number, frame)) and write its CSV; returns
+    seconds per frame and the tracker's stats."""
     tr = Tracker(bundle, threads=2, precision=precision)
     names = bundle.spec.keypoints
+    frames = iter(frames)
     with TracksWriter(csv_path, names) as w:
-        res = tr.init(frames[0][1], init_boxes, ids=ids)
-        w.write(frames[0][0], res, ids)
+        fi0, f0 = next(frames)
+        res = tr.init(f0, init_boxes, ids=ids)
+        w.write(fi0, res, ids)
         t0 = time.perf_counter()
         last = np.asarray(init_boxes, dtype=np.float64)
-        for k, (fi, f) in enumerate(frames[1:], start=1):
+        k = 0
+        for k, (fi, f) in enumerate(frames, start=1):
             if topdown:
                 g = gt_boxes[k]
                 ok = np.all(np.isfinite(g), axis=1)
@@ -55,7 +63,7 @@ def track_sequence(bundle, frames, init_boxes, ids, gt_boxes, precision, csv_pat
             else:
                 res = tr.step(f)
             w.write(fi, res, ids)
-        dt = (time.perf_counter() - t0) / max(1, len(frames) - 1)
+        dt = (time.perf_counter() - t0) / max(1, k)
     return dt, tr.stats
 
 
@@ -88,26 +96,55 @@ def flies(bundle, precision: str, out: Path) -> dict:
             for inst in lf.instances:
                 kp[tracks.index(inst.track)] = inst.keypoints
         gt.append(rule_boxes(kp, bundle.spec.box_rule))
+    return score_clip(
+        bundle, lambda: frames, gt, tracks, FLY_SLP, (start, stop), "flies", precision, out
+    )
+
+
+def score_clip(bundle, frames, gt, tracks, labels, span, name, precision, out: Path) -> dict:
+    """STEP and STEP* on one labelled clip (``frames()`` gives its (number, frame) pairs):
+    tracks CSVs and scores written as ``<name>_<mode>_<precision>.*`` under ``out``."""
     result = {}
     for mode in ("step", "step_star"):
-        csv = out / f"flies_{mode}_{precision}.csv"
+        csv = out / f"{name}_{mode}_{precision}.csv"
         dt, st = track_sequence(
-            bundle, frames, gt[0], tracks, gt, precision, csv, topdown=(mode == "step_star")
+            bundle, frames(), gt[0], tracks, gt, precision, csv, topdown=(mode == "step_star")
         )
         ev = evaluate_files(
             csv,
-            FLY_SLP,
+            labels,
             targets={t: t for t in tracks},
             model=str(bundle.path),
-            frames=(start, stop),
+            frames=span,
         )
         ev["speed"] = {
-            "ms_per_frame_2_targets": 1000 * dt,
+            f"ms_per_frame_{len(tracks)}_targets": 1000 * dt,
             "memory_update_rate": st.memory_target_updates / max(1, st.target_frames),
         }
-        write_json(ev, out / f"flies_{mode}_{precision}.json")
+        write_json(ev, out / f"{name}_{mode}_{precision}.json")
         result[mode] = ev
     return result
+
+
+def flies4(bundle, precision: str, out: Path) -> dict:
+    """The four-fly clip of the validation frames (benchmarks/groups_clip.py)."""
+    import groups_clip as G
+
+    split = G.SPLITS["val"]
+    folder = G.write(split)
+    kp = G.keypoints(split)
+    gt = [rule_boxes(k, bundle.spec.box_rule) for k in kp]
+    return score_clip(
+        bundle,
+        lambda: enumerate(G.frames(split)),
+        gt,
+        list(G.TRACKS),
+        folder / "labels.slp",
+        (0, len(split)),
+        "flies4",
+        precision,
+        out,
+    )
 
 
 def openfield(bundle, precision: str, out: Path, work: Path) -> dict:
@@ -203,7 +240,7 @@ def plot_op(results: dict, path: Path, title: str) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("bundle", choices=["flies", "openfield"], help="which validation set")
+    p.add_argument("bundle", choices=["flies", "openfield", "flies4"], help="which validation set")
     p.add_argument(
         "--model",
         default=None,
@@ -216,9 +253,11 @@ def main(argv=None) -> int:
         "--write-metrics", action="store_true", help="record the results in the bundle's model.json"
     )
     a = p.parse_args(argv)
+    if a.write_metrics and a.bundle == "flies4":
+        p.error("--write-metrics records the flies validation, not flies4")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    bundle = steptrack.load(a.model or a.bundle)
+    bundle = steptrack.load(a.model or ("flies" if a.bundle == "flies4" else a.bundle))
     curves = {}
     summary = {
         "bundle": a.bundle,
@@ -226,11 +265,10 @@ def main(argv=None) -> int:
         "results": {},
     }
     for prec in a.precision:
-        r = (
-            flies(bundle, prec, out)
-            if a.bundle == "flies"
-            else openfield(bundle, prec, out, Path(a.work))
-        )
+        if a.bundle == "openfield":
+            r = openfield(bundle, prec, out, Path(a.work))
+        else:
+            r = (flies if a.bundle == "flies" else flies4)(bundle, prec, out)
         summary["results"][prec] = {
             m: r[m]["overall"] | ({"speed": r[m].get("speed")} if "speed" in r[m] else {})
             for m in r
