@@ -18,6 +18,11 @@ to the rows whose ``trigger`` column names the rule. The first ``--warmup`` seco
 system time over the wall time, in cores. The load average before and after each run is
 recorded: the machine is shared.
 
+``--clip groups``: 4 and 8 targets on the four-fly clip of the validation frames
+(benchmarks/groups_clip.py, 1024 x 1024, 600 frames, boxes from its labels): 4 = the clip,
+8 = the clip beside itself rotated by 180 degrees (2048 x 1024). The clip plays forward
+only (24 s: a run of up to 24 s, warm-up included, never wraps).
+
 ``--soak``: one looping run of ``--frames`` frames paced at ``--soak-fps`` (25; 0:
 unpaced), drop-oldest queue (``--soak-drop none``: every frame tracked), 5 min segments,
 UDP on, ``--soak-targets`` flies; RSS sampled every ``--sample-s`` seconds; growth after
@@ -25,6 +30,7 @@ warm-up (the first 10% of the run).
 
     python benchmarks/latency.py --json benchmarks/results/latency.json \
         --md benchmarks/results/latency.md
+    python benchmarks/latency.py --clip groups --targets 4 8 --json OUT --md OUT
     python benchmarks/latency.py --soak --frames 100000 --json benchmarks/results/latency_soak.json
     python benchmarks/latency.py --fps 25 --targets 1 2 --serial \
         --json benchmarks/results/latency_serial.json --md benchmarks/results/latency_serial.md
@@ -105,6 +111,30 @@ def loop_clips(
             [*specs, *right],
         )
     return clips
+
+
+def group_clips(folder: Path) -> dict[int, tuple[Path, list[BoxSpec]]]:
+    """The four-fly clip (4 targets) and it beside itself rotated (8), with first-frame boxes."""
+    import cv2
+    import groups_clip as G
+    from steptrack.geometry import xyxy_to_xywh
+    from steptrack.io.video import VideoReader
+
+    split = G.SPLITS["val"]
+    four = G.write(split) / "clip.mp4"
+    first = G.boxes(G.keypoints(split))[0]
+    w, h = 1024, 1024
+    rot = np.stack([w - 1 - first[:, 2], h - 1 - first[:, 3], w - 1 - first[:, 0],
+                    h - 1 - first[:, 1]], axis=1) + [w, 0, w, 0]  # fmt: skip
+    specs = [BoxSpec(f"fly{i}", xyxy_to_xywh(b)) for i, b in enumerate([*first, *rot])]
+    eight = folder / "eight_flies.mp4"
+    out = cv2.VideoWriter(str(eight), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (2 * w, h))
+    with VideoReader(four) as reader:
+        for _, f in reader:
+            if f is not None:
+                out.write(np.hstack([f, cv2.rotate(f, cv2.ROTATE_180)]))
+    out.release()
+    return {4: (four, specs[:4]), 8: (eight, specs)}
 
 
 class Listener:
@@ -334,7 +364,13 @@ def soak(
 def main() -> int:
     p = parser(__doc__)
     p.add_argument("--fps", type=float, nargs="+", default=[25.0, 30.0])
-    p.add_argument("--targets", type=int, nargs="+", default=[1, 2, 4], choices=[1, 2, 4])
+    p.add_argument("--targets", type=int, nargs="+", default=None, choices=[1, 2, 4, 8])
+    p.add_argument(
+        "--clip",
+        choices=["demo", "groups"],
+        default="demo",
+        help="the demo clip (1, 2, 4 targets) or the four-fly clip (4, 8 targets)",
+    )
     p.add_argument("--seconds", type=float, default=20.0, help="measured seconds per run")
     p.add_argument("--warmup", type=float, default=3.0, help="seconds left out at the start")
     p.add_argument("--md", metavar="OUT", help="also write the table as Markdown")
@@ -378,11 +414,19 @@ def main() -> int:
             f"{s['rss_mb_after_warmup']} -> {s['rss_mb_end']} MB (max {s['rss_mb_max']})"
         )
         return 0
+    counts = {"demo": [1, 2, 4], "groups": [4, 8]}[a.clip]
+    targets = a.targets or counts
+    if any(n not in counts for n in targets):
+        p.error(f"--clip {a.clip} has {', '.join(map(str, counts))} targets")
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        clips = loop_clips(Path(tmp), 4 in a.targets, bounce=a.loop == "bounce")
+        clips = (
+            group_clips(Path(tmp))
+            if a.clip == "groups"
+            else loop_clips(Path(tmp), 4 in targets, bounce=a.loop == "bounce")
+        )
         for fps in a.fps:
-            for n in a.targets:
+            for n in targets:
                 clip, boxes = clips[n]
                 r = measure(clip, boxes, fps, a.seconds, a.warmup, a.serial)
                 results.append(r)
@@ -395,7 +439,8 @@ def main() -> int:
         "machine": machine(),
         "seconds": a.seconds,
         "warmup": a.warmup,
-        "loop": a.loop,
+        "loop": a.loop if a.clip == "demo" else "forward (24 s clip)",
+        "clip": a.clip,
         "serial": a.serial,
         "results": results,
     }

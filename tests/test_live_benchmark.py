@@ -29,6 +29,13 @@ def test_latency_json_fields(tmp_path):
     assert res["serial_ms"]["p50"] >= res["pose_ms"]["p50"] * 0.5 > 0
 
 
+def test_groups_clip_has_four_and_eight_targets_only():
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "latency.py"), "--clip",
+                        "groups", "--targets", "2"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)  # fmt: skip
+    assert r.returncode == 2 and "--clip groups has 4, 8 targets" in r.stderr
+
+
 def test_soak_samples_rss(tmp_path):
     out = tmp_path / "soak.json"
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "latency.py"), "--soak",
