@@ -203,3 +203,48 @@ def decode(
         kps[:, 1] = ks // 2 + ks * ky + off[j, 1, ky, kx] * crop_size
     kps[:, 2] = np.clip(flat[j, am], 0.0, 1.0)
     return Decoded(box, float(np.clip(bgm[iy, ix], 0.0, 1.0)), kps)
+
+
+def decode_batch(
+    bgm: np.ndarray,
+    ltrb: np.ndarray,
+    kgm: np.ndarray,
+    kom: np.ndarray,
+    stride: int,
+    crop_size: int,
+    kp_decoder: str = "offset",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`decode` of N targets in one vectorised pass, the same numbers row by row.
+
+    Args: :func:`decode`'s maps with a leading target axis N.
+
+    Returns:
+        crop-space boxes (N, 4), box scores (N,) and keypoints (N, K, 3).
+    """
+    if kp_decoder not in KP_DECODERS:
+        raise ValueError(f"unknown keypoint decoder {kp_decoder!r}")
+    n, h, w = bgm.shape
+    s2 = stride // 2
+    rows = np.arange(n)
+    am_box = np.argmax(bgm.reshape(n, h * w), axis=1)
+    iy, ix = am_box // w, am_box % w
+    cx, cy = s2 + stride * ix, s2 + stride * iy
+    lt = ltrb[rows, :, iy, ix].astype(np.float64) * crop_size  # (N, 4): l, t, r, b
+    boxes = np.stack([cx - lt[:, 0], cy - lt[:, 1], cx + lt[:, 2], cy + lt[:, 3]], axis=1)
+    scores = np.clip(bgm.reshape(n, h * w)[rows, am_box], 0.0, 1.0)
+    k, kh, kw = kgm.shape[1:]
+    ks = crop_size // kw
+    rk = n * k  # one row per (target, keypoint): decode's per-keypoint work, stacked
+    flat = kgm.reshape(rk, kh * kw)
+    am = np.argmax(flat, axis=1)
+    ky, kx = am // kw, am % kw
+    off = kom.reshape(rk, 2, kh, kw)
+    j = np.arange(rk)
+    kps = np.zeros((rk, 3))
+    if kp_decoder == "vote":
+        kps[:, :2] = vote_keypoints(kgm.reshape(rk, kh, kw), off, ky, kx, ks, crop_size)
+    else:
+        kps[:, 0] = ks // 2 + ks * kx + off[j, 0, ky, kx] * crop_size
+        kps[:, 1] = ks // 2 + ks * ky + off[j, 1, ky, kx] * crop_size
+    kps[:, 2] = np.clip(flat[j, am], 0.0, 1.0)
+    return boxes, scores, kps.reshape(n, k, 3)

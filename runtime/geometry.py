@@ -121,9 +121,15 @@ def search_crop(
 
 
 def warp_crop(
-    image: np.ndarray, crop: Crop, border_value: float | tuple[float, ...] = 0.0
+    image: np.ndarray,
+    crop: Crop,
+    border_value: float | tuple[float, ...] = 0.0,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sample ``crop`` from ``image`` (H, W[, C] uint8) as float32; outside is ``border_value``.
+
+    ``out``: a C-contiguous float32 (S, S[, C]) array to write the crop into (a row of a
+    batch), returned; by default a new array.
 
     The crop is resampled in float, not rounded back to uint8: a sub-pixel change of the
     crop then changes the pixels continuously, which keeps the tracking loop numerically
@@ -142,17 +148,24 @@ def warp_crop(
     x1 = min(int(np.ceil(ox + n / s)) + 3, w)
     y1 = min(int(np.ceil(oy + n / s)) + 3, h)
     shape = (n, n) + image.shape[2:]
-    if x0 >= x1 or y0 >= y1:  # the crop lies wholly outside the image
+    if out is None:
         out = np.empty(shape, np.float32)
+    elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float32 {shape} array, got {out.shape}")
+    if x0 >= x1 or y0 >= y1:  # the crop lies wholly outside the image
         out[...] = border[: out.shape[-1]] if out.ndim == 3 else border[0]
         return out
     patch = image[y0:y1, x0:x1].astype(np.float32)
     m = np.array([[s, 0.0, s * (x0 - ox)], [0.0, s, s * (y0 - oy)]], dtype=np.float64)
-    return cv2.warpAffine(
+    res = cv2.warpAffine(
         patch,
         m,
         (n, n),
+        dst=out,
         flags=cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=border,
     )
+    if res is not out:  # OpenCV wrote elsewhere (it should not for a matching dst)
+        out[...] = res
+    return out

@@ -8,6 +8,7 @@ from steptrack.encoding import (
     box_ltrb_map,
     cell_centers,
     decode,
+    decode_batch,
     gaussian_map,
     keypoint_gaussian_maps,
     keypoint_offset_map,
@@ -138,3 +139,28 @@ def test_decode_scores_clipped():
     np.testing.assert_allclose(d.keypoints[0, :2], [24, 24])
     d2 = decode(-bgm, ltrb, kgm, kom, stride, s)
     assert d2.box_score == 0.0
+
+
+@pytest.mark.parametrize("kp_decoder", ["offset", "vote"])
+def test_decode_batch_is_decode_row_by_row(kp_decoder):
+    """Every row of the batched decoding equals decode() of that target exactly, ties,
+    border maxima, negative and all-zero keypoint maps included."""
+    rng = np.random.default_rng(3)
+    n, k, h, h2 = 5, 4, 12, 24
+    bgm = rng.random((n, h, h)).astype(np.float32)
+    bgm[1] = 0.5  # a tie everywhere: the first cell, as np.argmax
+    bgm[2, 0, h - 1] = 2.0  # a border maximum, score clipped
+    ltrb = rng.random((n, 4, h, h)).astype(np.float32) * 0.3
+    kgm = rng.normal(size=(n, k, h2, h2)).astype(np.float32)
+    kgm[3, 1] = 0.0  # vote weights sum to 0: the maximum's own prediction
+    kgm[4, 2] = -1.0  # negative everywhere: clipped weights, score 0
+    kgm[0, 0, 0, 0] = 9.0  # a corner maximum (neighbours outside the map)
+    kom = rng.normal(size=(n, 2 * k, h2, h2)).astype(np.float32) * 0.05
+    boxes, scores, kps = decode_batch(bgm, ltrb, kgm, kom, 16, 192, kp_decoder)
+    for i in range(n):
+        d = decode(bgm[i], ltrb[i], kgm[i], kom[i], 16, 192, kp_decoder)
+        assert np.array_equal(boxes[i], d.box_xyxy)
+        assert float(scores[i]) == d.box_score
+        assert np.array_equal(kps[i], d.keypoints)
+    with pytest.raises(ValueError):
+        decode_batch(bgm, ltrb, kgm, kom, 16, 192, "nearest")

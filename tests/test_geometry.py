@@ -181,3 +181,21 @@ def test_xyxy_center_size():
     c, s = xyxy_center_size(np.array([10.0, 20.0, 50.0, 80.0]))
     np.testing.assert_allclose(c, [30, 50])
     np.testing.assert_allclose(s, [40, 60])
+
+
+def test_warp_crop_into_a_batch_row_is_the_same_crop():
+    """out=: the crop is written into the given row (wholly outside too), equal to a new one."""
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    crops = [
+        search_crop(np.array([30.3, 20.7]), np.array([14.0, 9.0]), 2.0, 24),
+        search_crop(np.array([2.0, 58.0]), np.array([20.0, 20.0]), 2.0, 24),  # over a corner
+        search_crop(np.array([500.0, 500.0]), np.array([10.0, 10.0]), 2.0, 24),  # outside
+    ]
+    batch = np.full((3, 24, 24, 3), -1.0, np.float32)
+    for c, row in zip(crops, batch):
+        assert warp_crop(img, c, (1.0, 2.0, 3.0), out=row) is row
+    for c, row in zip(crops, batch):
+        assert np.array_equal(row, warp_crop(img, c, (1.0, 2.0, 3.0)))
+    with pytest.raises(ValueError):
+        warp_crop(img, crops[0], out=np.zeros((24, 24, 3), np.float64))

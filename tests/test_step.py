@@ -20,6 +20,7 @@ from steptrack.tracking.step import (
     advance,
     crowded,
     decode_target,
+    decode_targets,
     mask_box_cells,
     plan_crop,
     resolve_collisions,
@@ -462,3 +463,29 @@ def test_snap_region_is_reexported_and_pure():
     out, _ = snap_region(c, np.array([5.0, 5.0]))
     np.testing.assert_array_equal(c, [10.4, 20.6])
     np.testing.assert_array_equal(out, [10, 21])
+
+
+def test_decode_targets_is_decode_target_per_row():
+    """The batched first decoding gives decode_target's estimates exactly (extra search rows
+    after the targets' are left alone; a given anchor is kept)."""
+    rng = np.random.default_rng(5)
+    g = CropGeometry(crop_size=192, stride=16, kp_stride=8, kp_decoder="vote")
+    n, k = 3, 4
+    out = {
+        "bgm": rng.random((n + 2, 12, 12)).astype(np.float32),
+        "ltrb": rng.random((n + 2, 4, 12, 12)).astype(np.float32) * 0.3,
+        "kgm": rng.random((n + 2, k, 24, 24)).astype(np.float32),
+        "kom": rng.normal(size=(n + 2, 2 * k, 24, 24)).astype(np.float32) * 0.05,
+    }
+    crops = [
+        search_crop(np.array([100.0 + 50 * i, 80.0]), np.array([40.0, 30.0]), 2.0, 192)
+        for i in range(n)
+    ]
+    anchors = [None, np.array([1.0, 2.0, 3.0, 4.0]), None]
+    got = decode_targets(out, crops, g, anchors)
+    for i, (c, a) in enumerate(zip(crops, anchors)):
+        want = decode_target(out, i, c, g, anchor=a)
+        assert np.array_equal(got[i].box_xyxy, want.box_xyxy)
+        assert got[i].box_score == want.box_score
+        assert np.array_equal(got[i].keypoints, want.keypoints)
+        assert np.array_equal(got[i].anchor_xyxy, want.anchor_xyxy)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..encoding import box_ltrb_map, cell_centers, decode, gaussian_map
+from ..encoding import box_ltrb_map, cell_centers, decode, decode_batch, gaussian_map
 from ..geometry import Crop, box_iou, center_size_to_xyxy, search_crop, xyxy_center_size
 from ..model.spec import CropGeometry
 from ..tracker_config import TrackerConfig
@@ -120,11 +120,8 @@ def overlap_movers(boxes_xyxy: np.ndarray, prev_centers: np.ndarray, thr: float)
     centers = (boxes_xyxy[:, :2] + boxes_xyxy[:, 2:]) / 2
     moved = np.linalg.norm(centers - prev_centers, axis=1)
     ious = box_iou(boxes_xyxy[:, None], boxes_xyxy[None])
-    for i in range(n):
-        for j in range(n):
-            if i != j and ious[i, j] > thr and moved[i] > moved[j]:
-                hold[i] = True
-    return hold
+    np.fill_diagonal(ious, 0.0)  # pairs i != j only
+    return np.any((ious > thr) & (moved[:, None] > moved[None, :]), axis=1)
 
 
 def overlap_blocked(boxes_xyxy: np.ndarray, i: int, thr: float) -> bool:
@@ -310,6 +307,36 @@ def decode_target(
     return Estimate(box, d.box_score, kps, box if anchor is None else anchor)
 
 
+def decode_targets(
+    out: Mapping[str, np.ndarray],
+    crops: Sequence[Crop],
+    geometry: CropGeometry,
+    anchors: Sequence[np.ndarray | None],
+) -> list[Estimate]:
+    """:func:`decode_target` of rows 0..N-1 (no masks) in one vectorised pass: the same
+    estimates, with the per-target work of the decoding done once for all targets."""
+    n = len(crops)
+    if n == 1:  # one target: the batched pass would only add its reshapes
+        return [decode_target(out, 0, crops[0], geometry, anchor=anchors[0])]
+    boxes, scores, kps = decode_batch(
+        out["bgm"][:n],
+        out["ltrb"][:n],
+        out["kgm"][:n],
+        out["kom"][:n],
+        geometry.stride,
+        geometry.crop_size,
+        geometry.kp_decoder,
+    )
+    scale = np.array([c.scale for c in crops], dtype=np.float64)[:, None, None]
+    origin = np.array([c.origin for c in crops], dtype=np.float64)[:, None, :]
+    boxes = (boxes.reshape(n, 2, 2) / scale + origin).reshape(n, 4)
+    kps[:, :, :2] = kps[:, :, :2] / scale + origin
+    return [
+        Estimate(boxes[i], float(scores[i]), kps[i], boxes[i] if a is None else a)
+        for i, a in enumerate(anchors)
+    ]
+
+
 def contact_claims(
     boxes_xyxy: np.ndarray, holders: Sequence[bool], searching: Sequence[bool], cfg: TrackerConfig
 ) -> list[list[Claim]]:
@@ -393,16 +420,17 @@ def resolve_collisions(
     hold = np.zeros(len(boxes), dtype=bool)
     if cfg.hold_on_overlap and not top_down:
         hold = overlap_movers(boxes, prev_centers, cfg.overlap_block_iou)
+    ious = box_iou(boxes[:, None], boxes[None])  # every pair once (overlap_blocked per row)
+    np.fill_diagonal(ious, -1.0)
+    blocked = np.max(np.maximum(ious, 0.0), axis=1) > cfg.overlap_block_iou
     resolved = []
     for i, est in enumerate(estimates):
         if hold[i]:
             # Look again outside the target it collapsed onto (the one that stayed).
-            ious = box_iou(boxes[i][None], boxes)
-            ious[i] = -1.0
-            est = decode_target(out, i, crops[i], geometry, exclude=boxes[int(np.argmax(ious))])
+            est = decode_target(out, i, crops[i], geometry, exclude=boxes[int(np.argmax(ious[i]))])
         resolved.append(
             dataclasses.replace(
-                est, hold=bool(hold[i]), blocked=overlap_blocked(boxes, i, cfg.overlap_block_iou)
+                est, hold=bool(hold[i]), blocked=bool(blocked[i]) and len(boxes) > 1
             )
         )
     return resolved

@@ -44,6 +44,7 @@ from .step import (
     contact_claims,
     crowded,
     decode_target,
+    decode_targets,
     memory_slot,
     overlap_blocked,
     overlap_movers,
@@ -268,7 +269,10 @@ class Tracker:
     ) -> Arrays:
         """Run the frame graph on the crops, with the cache of all targets or of ``rows``."""
         t0 = time.perf_counter()
-        batch = np.stack([warp_crop(frame, c, self._border) for c in crops])
+        n = crops[0].size if crops else 0
+        batch = np.empty((len(crops), n, n, frame.shape[2]), np.float32)
+        for c, dst in zip(crops, batch):
+            warp_crop(frame, c, self._border, out=dst)  # into the batch: no per-crop copy
         t0 = self.stats.add("crop", t0)
         cache = self.cache if rows is None else {k: v[list(rows)] for k, v in self.cache.items()}
         out = self.runner.frame(batch, cache)
@@ -385,9 +389,7 @@ class Tracker:
         rows = [*range(n), *plan.owners] if plan.crops else None
         out = self._frame(frame, [*crops, *plan.crops], rows=rows)
         t0 = time.perf_counter()
-        estimates = [
-            decode_target(out, i, c, g, anchor=b) for i, (c, b) in enumerate(zip(crops, given))
-        ]
+        estimates = decode_targets(out, crops, g, given)
         estimates, held = self._claims(estimates, searching, out, crops, top_down)
         prev = np.stack([st.center for st in self.states])
         estimates = resolve_collisions(estimates, prev, out, crops, g, cfg, top_down=top_down)
