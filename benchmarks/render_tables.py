@@ -274,6 +274,128 @@ def profile_table(results: Path) -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
+def groups_table(results: Path) -> str:
+    """The shipped flies on the four-fly clip, per animal: flies4_step*_fp32.json."""
+    step = _load(results, "flies4_step_fp32.json")
+    star = {t["gt"]: t for t in _load(results, "flies4_step_star_fp32.json")["targets"]}
+    star["all"] = _load(results, "flies4_step_star_fp32.json")["overall"]
+    rows = []
+    for t in [*step["targets"], step["overall"]]:
+        rows.append(
+            [
+                f"`{t['gt']}`",
+                _f(t["pdj@0.05"]),
+                _f(_leg_mean(t)),
+                str(t["swap_frames"]),
+                str(t["lost_frames"]),
+                str(t["id_switches"]),
+                _f(star[t["gt"]]["pdj@0.05"]),
+            ]
+        )
+    return _table(
+        [
+            "animal",
+            "STEP PDJ@0.05",
+            "leg tips",
+            "swap frames",
+            "lost frames",
+            "ID switches",
+            "STEP* PDJ@0.05",
+        ],
+        rows,
+    )
+
+
+def _leg_mean(t: dict) -> float:
+    return sum(t["per_keypoint"][k]["pdj@0.05"] for k in LEG_TIPS) / len(LEG_TIPS)
+
+
+def target_cost_table(results: Path) -> str:
+    """ms per frame by target count, before and after: target_cost_flies.json."""
+    d = _load(results, "target_cost_flies.json")
+    old, new = d["summary"]["old"], d["summary"]["new"]
+    rows = []
+    for n, r in d["ratio_new_over_old"].items():
+        a, b = old["ms_per_frame"][n], new["ms_per_frame"][n]
+        rows.append(
+            [
+                n,
+                f"{a['total']:.1f} -> {b['total']:.1f}",
+                f"{a['frame_graph']:.1f} -> {b['frame_graph']:.1f}",
+                f"{a['memory_graph']:.1f} -> {b['memory_graph']:.1f}",
+                f"{a['crop']:.2f} -> {b['crop']:.2f}",
+                f"{a['postprocess']:.2f} -> {b['postprocess']:.2f}",
+                f"{a['python']:.2f} -> {b['python']:.2f}",
+                f"{r['total']:.3f}",
+                f"{r['cpu']:.3f}",
+                f"{r['python']:.3f}",
+            ]
+        )
+    mo, mn = old["marginal_ms_per_target"], new["marginal_ms_per_target"]
+    rows.append(
+        [
+            "marginal",
+            f"{mo['total']:.1f} -> {mn['total']:.1f}",
+            f"{mo['frame_graph']:.1f} -> {mn['frame_graph']:.1f}",
+            f"{mo['memory_graph']:.1f} -> {mn['memory_graph']:.1f}",
+            f"{mo['crop']:.2f} -> {mn['crop']:.2f}",
+            f"{mo['postprocess']:.2f} -> {mn['postprocess']:.2f}",
+            f"{mo['python']:.2f} -> {mn['python']:.2f}",
+            "",
+            "",
+            "",
+        ]
+    )
+    lo, hi = d["loadavg_before"][0], d["loadavg_after"][0]
+    head = [
+        "targets",
+        "ms/frame",
+        "frame graph",
+        "memory graph",
+        "crop",
+        "postprocess",
+        "python",
+        "after/before (wall)",
+        "(CPU time)",
+        "(python)",
+    ]
+    note = (
+        f"`target_cost_flies.json`: before = `{d['baseline']}`, after = this tree; "
+        f"{d['pairs']} process pairs, alternating; medians; load average {lo:.1f} -> {hi:.1f}.\n\n"
+    )
+    return note + _table(head, rows)
+
+
+def target_stages_table(results: Path) -> str:
+    """Old vs new decoding and crop sampling, one process: target_cost_flies_stages.json."""
+    d = _load(results, "target_cost_flies_stages.json")
+    rows = []
+    for n, r in d["stages"].items():
+        rows.append(
+            [n]
+            + [
+                f"{r[k]['old_ms']:.2f} -> {r[k]['new_ms']:.2f} ({r[k]['ratio_new_over_old']:.2f}x)"
+                for k in ("decode", "crop")
+            ]
+        )
+    lo, hi = d["loadavg_before"][0], d["loadavg_after"][0]
+    note = f"`target_cost_flies_stages.json`, load average {lo:.1f} -> {hi:.1f}:\n\n"
+    return note + _table(["targets", "decoding ms/frame", "crop sampling ms/frame"], rows)
+
+
+def frame_calls_table(results: Path) -> str:
+    """The frame graph on N crops in one call vs calls of fewer: target_cost_flies_chunks.json."""
+    d = _load(results, "target_cost_flies_chunks.json")
+    rows = [
+        [n, c, f"{v['ms']:.1f}", f"{v['ratio_to_one_call']:.3f}"]
+        for n, r in d["chunks"].items()
+        for c, v in r.items()
+    ]
+    lo, hi = d["loadavg_before"][0], d["loadavg_after"][0]
+    note = f"`target_cost_flies_chunks.json`, load average {lo:.1f} -> {hi:.1f}:\n\n"
+    return note + _table(["crops", "crops per call", "ms", "x one call"], rows)
+
+
 def tables() -> dict[str, Callable[[Path], str]]:
     """Every table a page can hold, by the name in its marker."""
     return {
@@ -285,6 +407,10 @@ def tables() -> dict[str, Callable[[Path], str]]:
         "compare": compare_table,
         "roofline": roofline_table,
         "graph-profile": profile_table,
+        "groups": groups_table,
+        "target-cost": target_cost_table,
+        "target-stages": target_stages_table,
+        "frame-calls": frame_calls_table,
     }
 
 
