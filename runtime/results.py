@@ -20,6 +20,7 @@ class TargetResult:
     lost: bool
     reacquired: bool = False  # left the lost state on this frame by the wide search
     contested: bool = False  # its decoding slid onto another target's animal and was refused
+    reused: bool = False  # still: the outputs of its last computed frame (tracking/change.py)
 
 
 @dataclass(frozen=True)

@@ -143,6 +143,31 @@ class TrackerConfig:
     confirm_frames: int = setting(2, kind=int, low=1)  # confident frames before a take-back
     refuse_drift: bool = setting(True, kind=bool)  # a decoding past the midpoint to a holder
     min_size_ratio: float = setting(0.1, low=0.0, high=1.0, low_open=True)  # sides >= x search
+    reuse: bool = setting(
+        False,
+        kind=bool,
+        cli=True,
+        help="a still target (nothing in its crop moved beyond the video's noise) reuses its "
+        "last computed outputs instead of running the network (docs/tracking.md)",
+    )
+    reuse_threshold: float = setting(
+        8.0,
+        low=0.0,
+        high=1000.0,
+        low_open=True,
+        cli=True,
+        metavar="K",
+        help="still: no crop cell changed by more than K times the video's noise level",
+    )
+    reuse_max: int = setting(
+        4,
+        kind=int,
+        low=1,
+        high=1000,
+        cli=True,
+        metavar="N",
+        help="recompute a still target at least every N+1 frames",
+    )
 
     def __new__(cls, *args: Any, **kwargs: Any) -> TrackerConfig:
         _known(kwargs)  # a former setting (release.MOVED_SETTINGS): one line naming its place

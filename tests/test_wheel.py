@@ -43,6 +43,7 @@ BASE_COLUMNS = [
     "decode_failed",
     "reacquired",
     "contested",
+    "reused",
 ]
 DATA_SUFFIXES = {
     ".mp4", ".avi", ".mov", ".slp", ".h5", ".hdf5", ".csv", ".pt", ".pth", ".ckpt",

@@ -73,7 +73,7 @@ def test_csv_round_trip(tmp_path):
     assert lines[0] == ",".join(header(KP))
     assert lines[0].startswith(
         "frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired,contested,"
-        "head_x,head_y,head_score"
+        "reused,head_x,head_y,head_score"
     )
     assert len(lines) == 1 + 6 * 2
     t = read_tracks(out)
@@ -306,3 +306,27 @@ def test_overlay_sink_draws_failed_frames_and_abort_removes(tmp_path):
     sink.write(0, frame, res)
     sink.abort()
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("p")) == []
+
+
+def test_reused_flag_round_trips_and_files_before_it_read_as_zero(tmp_path):
+    import dataclasses
+
+    out = tmp_path / "t.csv"
+    with TracksWriter(out, KP) as w:
+        for f in range(3):
+            a, b = _result(f, np.random.default_rng(f)).targets
+            w.write(f, FrameResult(f, (a, dataclasses.replace(b, reused=f > 0))), IDS)
+    lines = out.read_text().splitlines()
+    assert [line.split(",")[12] for line in lines] == ["reused", "0", "0", "0", "1", "0", "1"]
+    t = read_tracks(out)
+    assert t.reused.tolist() == [[False, False], [False, True], [False, True]]
+    # a file of the version before ``reused`` (it ended at ``contested``): read as 0
+    cut = lines[0].split(",").index("reused")
+    old = tmp_path / "old.csv"
+    old.write_text(
+        "\n".join(",".join(v for i, v in enumerate(line.split(",")) if i != cut) for line in lines)
+        + "\n"
+    )
+    t_old = read_tracks(old)
+    assert not t_old.reused.any() and t_old.contested.tolist() == t.contested.tolist()
+    np.testing.assert_array_equal(t_old.keypoints, t.keypoints)

@@ -1,7 +1,7 @@
 """The tidy tracks CSV: one row per frame and target (see notes/CONTRACTS.md).
 
 Columns: ``frame,target,x1,y1,x2,y2,box_score,lost,memory_update,decode_failed,reacquired,
-contested``, then
+contested,reused``, then
 ``<kp>_x,<kp>_y,<kp>_score`` per keypoint. Missing values are written as ``nan``.
 ``TracksWriter`` writes ``<path>.partial`` and renames it to ``path`` only when the run
 finished, so a final file is never partial; a failed write (a full disk) is a one-line
@@ -42,9 +42,10 @@ BASE_COLUMNS = (
     "decode_failed",
     "reacquired",
     "contested",
+    "reused",
 )
 #: Absent from files of older versions (read as 0).
-OPTIONAL_COLUMNS = ("decode_failed", "reacquired", "contested")
+OPTIONAL_COLUMNS = ("decode_failed", "reacquired", "contested", "reused")
 NAN_TEXT = "nan"
 
 
@@ -72,6 +73,7 @@ class Row:
     contested: bool = (
         False  # its decoding slid onto another target's animal (steptrack.tracking.drift)
     )
+    reused: bool = False  # still: its last computed frame's outputs (steptrack.tracking.change)
 
 
 def rows_for(
@@ -129,6 +131,7 @@ def rows_for(
                 keypoints=kp,
                 reacquired=bool(getattr(t, "reacquired", False)),
                 contested=bool(getattr(t, "contested", False)),
+                reused=bool(getattr(t, "reused", False)),
             )
         )
     return rows
@@ -154,6 +157,7 @@ def format_row(row: Row) -> str:
         "1" if row.decode_failed else "0",
         "1" if row.reacquired else "0",
         "1" if row.contested else "0",
+        "1" if row.reused else "0",
     ]
     for x, y, s in row.keypoints:
         parts += [_f(x, "%.3f"), _f(y, "%.3f"), _f(s, "%.4f")]

@@ -1,8 +1,8 @@
 """Read a tidy tracks CSV (the format of :mod:`steptrack.io.tracks`) into arrays.
 
 Missing values may be ``nan`` (as written), empty fields or ``NaN``; files of older versions
-without the ``decode_failed`` / ``reacquired`` / ``contested`` columns read with those flags
-all false.
+without the ``decode_failed`` / ``reacquired`` / ``contested`` / ``reused`` columns read with
+those flags all false.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ class Tracks:
     decode_failed: np.ndarray  # (F, T) bool
     reacquired: np.ndarray  # (F, T) bool: left the lost state by the wide search
     contested: np.ndarray  # (F, T) bool: a decoding refused for sliding onto a held animal
+    reused: np.ndarray  # (F, T) bool: the outputs of its last computed frame (still)
     keypoints: np.ndarray  # (F, T, K, 3) x, y, score
     keypoint_names: tuple[str, ...]
 
@@ -159,6 +160,7 @@ def _read_tracks(p: Path) -> Tracks:
     dfail = np.zeros((nf, nt), dtype=bool)
     reacq = np.zeros((nf, nt), dtype=bool)
     cont = np.zeros((nf, nt), dtype=bool)
+    reuse = np.zeros((nf, nt), dtype=bool)
     kps = np.full((nf, nt, k, 3), np.nan)
     if n_rows:
         fi = np.array([fpos[fr] for fr in frame_list])
@@ -169,7 +171,13 @@ def _read_tracks(p: Path) -> Tracks:
         flag_cols = base[7:]
         lost[fi, ti] = flags[:, flag_cols.index("lost")] != 0
         mem[fi, ti] = flags[:, flag_cols.index("memory_update")] != 0
-        for name, arr in (("decode_failed", dfail), ("reacquired", reacq), ("contested", cont)):
+        optional = (
+            ("decode_failed", dfail),
+            ("reacquired", reacq),
+            ("contested", cont),
+            ("reused", reuse),
+        )
+        for name, arr in optional:
             if name in flag_cols:
                 arr[fi, ti] = flags[:, flag_cols.index(name)] != 0
         kps[fi, ti] = values[:, 5:].reshape(n_rows, k, 3)
@@ -183,6 +191,7 @@ def _read_tracks(p: Path) -> Tracks:
         decode_failed=dfail,
         reacquired=reacq,
         contested=cont,
+        reused=reuse,
         keypoints=kps,
         keypoint_names=tuple(names),
     )

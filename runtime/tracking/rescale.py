@@ -42,7 +42,8 @@ def rescale_box(box_xyxy: np.ndarray, ratio: np.ndarray) -> np.ndarray:
 
 def rescale_state(state: TargetState, ratio: np.ndarray) -> TargetState:
     """``state`` on a frame scaled by ``ratio``: centres and sizes (current and last confident)
-    and a lost target's candidate box mapped; memory, counters and the sweep cursor kept."""
+    and a lost target's candidate box mapped; memory, counters and the sweep cursor kept; the
+    still-target reference dropped (its crop is in the old pixels)."""
     r = np.asarray(ratio, np.float64)
     search = state.search
     if search is not None and search.candidate is not None:
@@ -57,4 +58,5 @@ def rescale_state(state: TargetState, ratio: np.ndarray) -> TargetState:
         last_good_center=rescale_points(state.last_good_center, r),
         last_good_size=np.asarray(state.last_good_size, np.float64) * r,
         search=search,
+        reference=None,
     )

@@ -18,6 +18,7 @@ from ..encoding import box_ltrb_map, cell_centers, decode, gaussian_map
 from ..geometry import Crop, box_iou, center_size_to_xyxy, search_crop, xyxy_center_size
 from ..model.spec import CropGeometry
 from ..tracker_config import TrackerConfig
+from .change import Reference
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,6 +63,7 @@ class TargetState:
     frames_since_update: int = 0
     updates: int = 0  # memory updates by the confidence rule since init
     search: Search | None = None  # while lost (and re-acquisition is on)
+    reference: Reference | None = None  # last computed frame a still one may reuse (change.py)
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,6 +6,8 @@ targets) and keeps one :class:`~steptrack.tracking.step.TargetState` per target;
 one step between the graph calls is the pure functions of :mod:`steptrack.tracking.step` (plan,
 decode, close-contact claims, collisions, update rule, advance) and, while a target is
 lost, of :mod:`steptrack.tracking.reacquire` (its search crops ride in the same batched call).
+A still target (``TrackerConfig.reuse``) skips the frame graph and reuses the outputs of its
+last computed frame (:mod:`steptrack.tracking.change`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,19 @@ from ..model.bundle import Bundle
 from ..model.spec import ModelSpec
 from ..results import FrameResult, TargetResult
 from ..tracker_config import TrackerConfig
+from .change import (
+    Reference,
+    background_level,
+    change_level,
+    crop_box,
+    crop_thumbnail,
+    crops_overlap,
+    difference,
+    may_reuse,
+    splice,
+    still,
+    update_noise,
+)
 from .drift import refuse_drift
 from .reacquire import (
     SearchPlan,
@@ -127,6 +142,7 @@ class Stats:
     reacquired: int = 0  # targets taken back by the wide search
     contested: int = 0  # target frames refused for sliding onto a held animal (tracking/drift.py)
     search_seconds: float = 0.0  # time of those steps, whole (ms per lost frame)
+    reused: int = 0  # target frames that reused their last computed outputs (tracking/change.py)
 
     def add(self, key: str, t0: float) -> float:
         """Add the time since ``t0`` to ``key``; returns now (the next stage's start)."""
@@ -148,6 +164,7 @@ class TrackerState:
         frame_size: (height, width) of the frames the boxes are in.
         border: the colour outside the image in crops (the init frame's mean, BGR).
         targets: one state per target, in the tracker's order.
+        noise: the change test's noise level so far (:mod:`steptrack.tracking.change`).
     """
 
     model: str
@@ -155,6 +172,7 @@ class TrackerState:
     frame_size: tuple[int, int]
     border: tuple[float, ...]
     targets: tuple[TargetState, ...]
+    noise: float | None = None
 
 
 def target_ids(ids: Sequence[Any] | None, n: int) -> list[str]:
@@ -250,6 +268,7 @@ class Tracker:
         self.init_boxes: tuple[np.ndarray, ...] = ()
         self._border: float | tuple[float, ...] = 0.0
         self._size: tuple[int, int] | None = None  # (height, width): init's, or rescale()'s
+        self._noise: float | None = None  # the change test's noise level (tracking/change.py)
 
     # ------------------------------------------------------------- graphs
     def _run_memory(self, idx: Sequence[int], memories: Sequence[tuple[MemorySlot, ...]]) -> None:
@@ -322,6 +341,7 @@ class Tracker:
         self._size = (h, w)
         self.stats = Stats()
         self.frame_index = 0
+        self._noise = None
         xyxy = xywh_to_xyxy(boxes)
         self.cache = self.runner.zero_cache(len(boxes))
         crops, self.states = self._start(frame, range(len(boxes)), names, xyxy, [0] * len(boxes))
@@ -388,11 +408,20 @@ class Tracker:
             for st, b, c in zip(self.states, given, crowded(self.states))
         ]
         plan = self._plan_search(frame, searching) if searching else SearchPlan()
+        reused = self._still(frame, crops, top_down)
+        crops = [reused[i].crop if i in reused else c for i, c in enumerate(crops)]
         if cfg.full_recompute:
             self._run_memory(range(n), [st.memory for st in self.states])
-        rows = [*range(n), *plan.owners] if plan.crops else None
-        out = self._frame(frame, [*crops, *plan.crops], rows=rows)
+        if reused:
+            computed = [i for i in range(n) if i not in reused]
+            sub = [*(crops[i] for i in computed), *plan.crops]
+            raw = self._frame(frame, sub, rows=[*computed, *plan.owners]) if sub else {}
+            out = splice(raw, computed, {i: r.outputs for i, r in reused.items()}, n)
+        else:
+            rows = [*range(n), *plan.owners] if plan.crops else None
+            out = self._frame(frame, [*crops, *plan.crops], rows=rows)
         t0 = time.perf_counter()
+        apart = self._apart(crops, top_down)
         estimates = [
             decode_target(out, i, c, g, anchor=b) for i, (c, b) in enumerate(zip(crops, given))
         ]
@@ -429,8 +458,17 @@ class Tracker:
             if update_due(st, est, cfg):
                 slot = memory_slot(out["feat"][row], crop, est.anchor_xyxy, g)
                 to_update.append(i)
-            self.states[i] = new = advance(st, est, slot, cfg)
+            new = advance(st, est, slot, cfg)
             reacquired = oc is not None and oc.reacquired
+            ref = None
+            if (apart[i] and slot is None and not new.lost and not reacquired and oc is None
+                    and not (est.hold or est.blocked or est.contested)):  # fmt: skip
+                ref = (
+                    dataclasses.replace(reused[i], reuses=reused[i].reuses + 1)
+                    if i in reused
+                    else self._reference(frame, crop, out, row, est)
+                )
+            self.states[i] = new = dataclasses.replace(new, reference=ref)
             self.stats.reacquired += int(reacquired)
             self.stats.contested += int(est.contested)
             results.append(
@@ -443,6 +481,7 @@ class Tracker:
                     new.lost,
                     reacquired,
                     est.contested,
+                    i in reused,
                 )
             )
         results = self._report_lost(results)
@@ -452,11 +491,77 @@ class Tracker:
             self._run_memory(to_update, [self.states[i].memory for i in to_update])
         self.stats.frames += 1
         self.stats.target_frames += n
+        self.stats.reused += len(reused)
         if searching:
             self.stats.search_frames += 1
             self.stats.search_crops += len(plan.crops)
             self.stats.search_seconds += time.perf_counter() - t_step
         return FrameResult(self.frame_index, tuple(results))
+
+    def _still(
+        self, frame: np.ndarray, crops: Sequence[Crop], top_down: bool
+    ) -> dict[int, Reference]:
+        """The targets that reuse their reference on this frame, by the rules and the change
+        test of :mod:`steptrack.tracking.change`; this frame's background updates the noise."""
+        cfg = self.config
+        if not cfg.reuse or top_down or cfg.full_recompute:
+            return {}
+        t0 = time.perf_counter()
+        refs = [st.reference for st in self.states]
+        overlaps = crops_overlap(
+            [[crop_box(c), *([crop_box(r.crop)] if r else [])] for c, r in zip(crops, refs)]
+        )
+        changes, samples = {}, []
+        for i, (st, r) in enumerate(zip(self.states, refs)):
+            if r is not None and not st.lost:
+                d = difference(crop_thumbnail(frame, r.crop, self._border), r.thumb)
+                changes[i] = change_level(d)
+                samples.append(background_level(d))
+        noise = self._noise
+        if samples:
+            self._noise = update_noise(noise, float(np.median(samples)))
+        chosen = {}
+        for i, change in changes.items():
+            st, r = self.states[i], refs[i]
+            assert r is not None
+            due = should_update_memory(
+                r.box_score,
+                r.kp_scores,
+                cfg.tau,
+                st.frames_since_update + 1,
+                cfg.min_update_interval,
+            )
+            rules = may_reuse(
+                has_reference=True,
+                reuses=r.reuses,
+                max_reuses=cfg.reuse_max,
+                lost=st.lost,
+                overlaps=overlaps[i],
+                update_due=due,
+            )
+            if rules and still(change, noise, cfg.reuse_threshold):
+                chosen[i] = r
+        self.stats.add("crop", t0)
+        return chosen
+
+    def _apart(self, crops: Sequence[Crop], top_down: bool) -> list[bool]:
+        """Per target: may this frame become its reference (reuse on, its crop apart)?"""
+        cfg = self.config
+        if not cfg.reuse or top_down or cfg.full_recompute:
+            return [False] * len(crops)
+        return [not o for o in crops_overlap([[crop_box(c)] for c in crops])]
+
+    def _reference(
+        self, frame: np.ndarray, crop: Crop, out: Arrays, row: int, est: Estimate
+    ) -> Reference:
+        """This frame's crop and outputs of one target, for still frames to reuse."""
+        return Reference(
+            crop,
+            crop_thumbnail(frame, crop, self._border),
+            {k: v[row].copy() for k, v in out.items()},
+            float(est.box_score),
+            est.keypoints[:, 2].copy(),
+        )
 
     def _report_lost(self, results: list[TargetResult]) -> list[TargetResult]:
         """Lost targets' rows, never on a tracked target's animal (:func:`lost_report`)."""
@@ -576,7 +681,7 @@ class Tracker:
             raise InputError("Tracker.snapshot() called before init()")
         border = tuple(float(v) for v in np.atleast_1d(self._border))
         return TrackerState(
-            self.spec.name, self.frame_index, self._size, border, tuple(self.states)
+            self.spec.name, self.frame_index, self._size, border, tuple(self.states), self._noise
         )
 
     def restore(self, state: TrackerState) -> None:
@@ -598,13 +703,14 @@ class Tracker:
         self.stats = Stats()
         self.frame_index = int(state.frame_index)
         self.states = list(state.targets)
+        self._noise = state.noise
         self.cache = self.runner.zero_cache(len(self.states))
         self._run_memory(range(len(self.states)), [st.memory for st in self.states])
 
     def reset(self) -> None:
         """Forget all targets."""
         self.states, self.cache, self.frame_index = [], {}, -1
-        self._size = None
+        self._size, self._noise = None, None
 
     def __enter__(self) -> Tracker:
         return self
