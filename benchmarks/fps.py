@@ -2,7 +2,8 @@
 
     python benchmarks/fps.py [--model NAME_OR_DIR] [--video PATH [--boxes FILE | --box X,Y,W,H ...]]
                              [--synthetic] [--frames N] [--targets N [N ...]] [--threads N]
-                             [--precision fp32 [int8]] [--repeats R] [--full] [--json OUT]
+                             [--precision fp32 [int8]] [--repeats R] [--full] [--reuse on|off]
+                             [--json OUT]
 
 By default it tracks the shipped demo clip (``steptrack.data``: runtime/data/demo_flies.mp4,
 150 frames of two real flies, with demo_flies_boxes.json), so the targets are tracked, not
@@ -25,6 +26,9 @@ Each section prints FPS (frames/s), target-frames/s, ms per frame, the cached/fu
 (of the medians; also of frames per CPU-second of the process, which a loaded machine
 disturbs less than wall time), the fraction of target-frames lost and the fraction of frames with a
 memory update: medians over repeats. Then the GFLOP per graph call.
+``--reuse on|off``: the change test (``TrackerConfig.reuse``: a still target reuses its last
+computed outputs) on or off in the cached variant (default: the bundle's setting; full
+recompute never reuses); the fraction of target-frames reused is printed.
 --full adds the long sections (on the clip's own targets, without side-by-side copies):
   sequential N targets as N single-target trackers stepped one after another
   reacquire  N targets batched with re-acquisition (and close-contact claims) on vs off,
@@ -133,10 +137,11 @@ def sections_frames(frames, boxes, counts, copies: bool):
     return out
 
 
-def track_pass(runner, spec, frames, boxes, full: bool) -> dict:
+def track_pass(runner, spec, frames, boxes, full: bool, reuse: bool | None = None) -> dict:
     """One pass: init on frame 0, step through the rest (timed); counts from its results.
-    ``runner`` was loaded with its threads (the runner's option, not a tracker setting)."""
-    tr = Tracker(runner, TrackerConfig.from_spec(spec, full_recompute=full))
+    ``runner`` was loaded with its threads (the runner's option, not a tracker setting);
+    ``reuse``: the change test on or off (None: the bundle's setting)."""
+    tr = Tracker(runner, TrackerConfig.from_spec(spec, full_recompute=full, reuse=reuse))
     tr.init(frames[0], boxes)
     lost = updated = update_frames = 0
     t, cpu = time.perf_counter(), time.process_time()
@@ -155,6 +160,7 @@ def track_pass(runner, spec, frames, boxes, full: bool) -> dict:
         "lost": lost / (steps * n),
         "memory_frames": update_frames / steps,
         "memory_targets": updated / (steps * n),
+        "reused": tr.stats.reused / (steps * n),
         "stats": tr.stats,
     }
 
@@ -162,11 +168,11 @@ def track_pass(runner, spec, frames, boxes, full: bool) -> dict:
 def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
     """Both variants, a warm-up pass each, then --repeats passes each, alternating."""
     for full in (False, True):
-        track_pass(runner, spec, frames[: min(len(frames), 10)], boxes, full)
+        track_pass(runner, spec, frames[: min(len(frames), 10)], boxes, full, args.reuse_on)
     runs: dict[str, list[dict]] = {v: [] for v in VARIANTS}
     for k in range(args.repeats):
         for v in VARIANTS if k % 2 == 0 else VARIANTS[::-1]:
-            runs[v].append(track_pass(runner, spec, frames, boxes, v == "full"))
+            runs[v].append(track_pass(runner, spec, frames, boxes, v == "full", args.reuse_on))
     n, out = len(boxes), {}
     for v, rs in runs.items():
         fps = statistics.median(r["fps"] for r in rs)
@@ -180,6 +186,7 @@ def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
             "lost_fraction": statistics.median(r["lost"] for r in rs),
             "memory_update_fraction": statistics.median(r["memory_frames"] for r in rs),
             "memory_target_update_fraction": statistics.median(r["memory_targets"] for r in rs),
+            "reused_fraction": statistics.median(r["reused"] for r in rs),
             "stages_ms_per_frame": stage_ms(st, st.frames),
         }
     out["cached_over_full"] = out["cached"]["fps"] / out["full"]["fps"]
@@ -372,7 +379,8 @@ def bench_precision(bundle, sections, native, args) -> dict:
             f" cached/full {s['cached_over_full']:.2f}x (CPU time {s['cached_over_full_cpu']:.2f}x);"
             f" lost {100 * c['lost_fraction']:.1f}% "
             f"of target-frames, memory updates on {100 * c['memory_update_fraction']:.0f}% of "
-            f"frames; load {s['load_average']:.1f}"
+            f"frames, reused {100 * c['reused_fraction']:.1f}% of target-frames; "
+            f"load {s['load_average']:.1f}"
         )
     first = out["sections"][str(min(sections))]
     out.update(
@@ -502,12 +510,20 @@ def main(argv=None) -> int:
     )
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument(
+        "--reuse",
+        choices=["on", "off"],
+        default=None,
+        help="the change test (a still target reuses its last outputs) in the cached "
+        "variant; default: the bundle's setting",
+    )
+    p.add_argument(
         "--full",
         action="store_true",
         help="also the long sections: sequential targets, re-acquisition costs, "
         "reader-thread variants",
     )
     args = p.parse_args(argv)
+    args.reuse_on = None if args.reuse is None else args.reuse == "on"
     if args.synthetic and (args.video or args.boxes or args.box):
         p.error("--synthetic takes no --video, --boxes or --box")
     if args.boxes and not args.video:
@@ -566,6 +582,7 @@ def main(argv=None) -> int:
         "threads": args.threads,
         "repeats": args.repeats,
         "full": args.full,
+        "reuse": args.reuse or "bundle",
         **machine(),
         "load_average_start": la,
         "decode_ms_per_frame": decode_ms,

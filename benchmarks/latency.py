@@ -16,7 +16,9 @@ that arrival minus the frame's capture time (the same monotonic clock), matched 
 to the rows whose ``trigger`` column names the rule. The first ``--warmup`` seconds
 (model start, first frames) are left out of the numbers. CPU is this process's user +
 system time over the wall time, in cores. The load average before and after each run is
-recorded: the machine is shared.
+recorded: the machine is shared. ``--reuse on|off``: the change test (``TrackerConfig.reuse``:
+a still target reuses its last computed outputs) on or off (default: the bundle's setting);
+``reused %`` is the share of tracked target-frames that reused.
 
 ``--soak``: one looping run of ``--frames`` frames paced at ``--soak-fps`` (25; 0:
 unpaced), drop-oldest queue (``--soak-drop none``: every frame tracked), 5 min segments,
@@ -196,8 +198,10 @@ def measure(
     seconds: float,
     warmup: float,
     serial: bool = False,
+    settings: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """One paced run; latencies and drops from its rows after the warm-up."""
+    """One paced run (``settings``: tracker settings); latencies and drops from its rows
+    after the warm-up."""
     with tempfile.TemporaryDirectory() as tmp:
         udp = Listener()
         pty = rules = None
@@ -210,6 +214,7 @@ def measure(
             capture=CaptureConfig(realtime=True, loop=True, pace_fps=fps, queue_size=2,
                                   duration_s=seconds + warmup),
             publish=(udp.url,), segment_s=3600.0, triggers=rules,
+            settings=dict(settings or {}),
         )  # fmt: skip
         load0 = os.getloadavg()[0]
         r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
@@ -231,6 +236,9 @@ def measure(
         if r["lost"] == "1" and float(r["capture_s"]) >= start and r["dropped"] == "0"
     }
     cpu = (r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime) / (t1 - t0)
+    frame_set = {r["frame"] for r in tracked}
+    target_rows = [r for r in all_rows if r["frame"] in frame_set]
+    reused = sum(r.get("reused") == "1" for r in target_rows)
     extra: dict[str, Any] = {}
     if pty is not None:
         fired = [r for r in rows if r.get("trigger")]
@@ -249,6 +257,7 @@ def measure(
         "dropped_pct": round(100.0 * (len(kept) - len(tracked)) / max(1, len(kept)), 2),
         "dropped_pct_all": round(100.0 * summary.dropped / max(1, summary.captured), 2),
         "lost_pct": round(100.0 * len(lost) / max(1, len(tracked)), 2),
+        "reused_pct": round(100.0 * reused / max(1, len(target_rows)), 2),
         "pose_ms": pct([float(r["pose_ms"]) for r in tracked]),
         "publish_ms": pct([float(r["publish_ms"]) for r in tracked]),
         "datagrams": udp.received, "datagrams_expected": summary.stats.frames,
@@ -346,6 +355,12 @@ def main() -> int:
     )
     p.add_argument("--serial", action="store_true",
                    help="a trigger on every frame to a pty: capture -> serial written")  # fmt: skip
+    p.add_argument(
+        "--reuse",
+        choices=["on", "off"],
+        default=None,
+        help="the change test (a still target reuses its last outputs); default: the bundle's",
+    )
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
@@ -378,17 +393,19 @@ def main() -> int:
             f"{s['rss_mb_after_warmup']} -> {s['rss_mb_end']} MB (max {s['rss_mb_max']})"
         )
         return 0
+    settings = {} if a.reuse is None else {"reuse": a.reuse == "on"}
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         clips = loop_clips(Path(tmp), 4 in a.targets, bounce=a.loop == "bounce")
         for fps in a.fps:
             for n in a.targets:
                 clip, boxes = clips[n]
-                r = measure(clip, boxes, fps, a.seconds, a.warmup, a.serial)
+                r = measure(clip, boxes, fps, a.seconds, a.warmup, a.serial, settings)
                 results.append(r)
                 print(
                     f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
-                    f"{r['pose_ms']['p95']} ms, CPU {r['cpu_cores']}",
+                    f"{r['pose_ms']['p95']} ms, CPU {r['cpu_cores']}, reused "
+                    f"{r['reused_pct']}%",
                     file=sys.stderr,
                 )
     out = {
@@ -397,6 +414,7 @@ def main() -> int:
         "warmup": a.warmup,
         "loop": a.loop,
         "serial": a.serial,
+        "reuse": a.reuse or "bundle",
         "results": results,
     }
     write_json(a.json, out)

@@ -31,9 +31,12 @@ from .scripted import CONFIDENT, LOST, Look, ScriptedRunner
 
 def test_thumbnail_is_the_grey_block_mean():
     px = np.zeros((8, 8, 3), np.float32)
-    px[:4, :4] = (30.0, 60.0, 90.0)  # grey 60 in the top-left block
-    px[4:, 4:, 0] = 12.0  # grey 4 in the bottom-right block
-    np.testing.assert_allclose(thumbnail(px, side=2), [[60.0, 0.0], [0.0, 4.0]])
+    px[:4, :4] = 60.0  # grey 60 in the top-left block
+    px[4:, 4:, 0] = 100.0  # blue 100 in the bottom-right block: grey 11.4 (BGR weights)
+    px[4:6, 4:6, 1] = 100.0  # and a quarter of it green 100: + 58.7 / 4
+    np.testing.assert_allclose(
+        thumbnail(px, side=2), [[60.0, 0.0], [0.0, 11.4 + 58.7 / 4]], rtol=1e-5
+    )
     assert thumbnail(np.full((6, 6), 7, np.uint8), side=3).tolist() == [[7.0] * 3] * 3
 
 

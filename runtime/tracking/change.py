@@ -66,9 +66,10 @@ class Reference:
 
 
 def thumbnail(pixels: np.ndarray, side: int = THUMB_SIDE) -> np.ndarray:
-    """(side, side) float32 grey block means of a crop's (S, S[, 3]) pixels."""
+    """(side, side) float32 grey (BGR weighted as OpenCV does) block means of a crop's
+    (S, S[, 3]) pixels."""
     p = np.asarray(pixels, dtype=np.float32)
-    grey = p.mean(axis=2) if p.ndim == 3 else p
+    grey = cv2.cvtColor(p, cv2.COLOR_BGR2GRAY) if p.ndim == 3 else p
     return cv2.resize(grey, (side, side), interpolation=cv2.INTER_AREA)
 
 

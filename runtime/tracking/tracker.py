@@ -511,26 +511,14 @@ class Tracker:
         overlaps = crops_overlap(
             [[crop_box(c), *([crop_box(r.crop)] if r else [])] for c, r in zip(crops, refs)]
         )
-        changes, samples = {}, []
+        noise, chosen, samples = self._noise, {}, []
         for i, (st, r) in enumerate(zip(self.states, refs)):
-            if r is not None and not st.lost:
-                d = difference(crop_thumbnail(frame, r.crop, self._border), r.thumb)
-                changes[i] = change_level(d)
-                samples.append(background_level(d))
-        noise = self._noise
-        if samples:
-            self._noise = update_noise(noise, float(np.median(samples)))
-        chosen = {}
-        for i, change in changes.items():
-            st, r = self.states[i], refs[i]
-            assert r is not None
+            if r is None:
+                continue
             due = should_update_memory(
-                r.box_score,
-                r.kp_scores,
-                cfg.tau,
-                st.frames_since_update + 1,
+                r.box_score, r.kp_scores, cfg.tau, st.frames_since_update + 1,
                 cfg.min_update_interval,
-            )
+            )  # fmt: skip
             rules = may_reuse(
                 has_reference=True,
                 reuses=r.reuses,
@@ -539,8 +527,13 @@ class Tracker:
                 overlaps=overlaps[i],
                 update_due=due,
             )
-            if rules and still(change, noise, cfg.reuse_threshold):
-                chosen[i] = r
+            if rules or (noise is None and not st.lost):  # the test (or a first noise sample)
+                d = difference(crop_thumbnail(frame, r.crop, self._border), r.thumb)
+                samples.append(background_level(d))
+                if rules and still(change_level(d), noise, cfg.reuse_threshold):
+                    chosen[i] = r
+        if samples:
+            self._noise = update_noise(noise, float(np.median(samples)))
         self.stats.add("crop", t0)
         return chosen
 
