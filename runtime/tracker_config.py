@@ -144,7 +144,7 @@ class TrackerConfig:
     refuse_drift: bool = setting(True, kind=bool)  # a decoding past the midpoint to a holder
     min_size_ratio: float = setting(0.1, low=0.0, high=1.0, low_open=True)  # sides >= x search
     reuse: bool = setting(
-        False,
+        True,
         kind=bool,
         cli=True,
         help="a still target (nothing in its crop moved beyond the video's noise) reuses its "

@@ -162,3 +162,34 @@ def test_decoder_choice_bundle_differs_only_in_its_decoder():
         assert b.path == bundle.path and b.spec.geometry.kp_decoder == dec
         same = dataclasses.replace(b.spec.geometry, kp_decoder=bundle.spec.geometry.kp_decoder)
         assert dataclasses.replace(b.spec, geometry=same) == bundle.spec
+
+
+def test_fps_reuse_switch_reports_the_reused_fraction(tmp_path):
+    d, lines = _fps(tmp_path, "--reuse", "on", "--targets", "1")
+    assert d["reuse"] == "on" and "reused" in lines[2] and "% of target-frames" in lines[2]
+    s = d["precision"]["fp32"]["sections"]["1"]
+    assert 0 <= s["cached"]["reused_fraction"] <= 1 and s["full"]["reused_fraction"] == 0
+    d, lines = _fps(tmp_path, "--reuse", "off", "--targets", "1")
+    assert (
+        d["reuse"] == "off"
+        and d["precision"]["fp32"]["sections"]["1"]["cached"]["reused_fraction"] == 0
+    )
+
+
+def test_reuse_benchmark_on_the_frozen_clip(tmp_path):
+    """The demo clip's first frame held: most target-frames reuse, the reused keypoints are
+    the on tracker's own, and the JSON says what was measured."""
+    out = tmp_path / "reuse.json"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "reuse.py"), "--clips", "frozen",
+         "--json", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = json.loads(out.read_text())
+    c = d["clips"]["frozen"]
+    assert c["frames"] == 99 and c["targets"] == 2 and d["survey"] is None
+    # memory updates every 5th frame: the frame after one is computed, the 3 between reuse
+    assert 0.5 < c["reused_fraction"] < 0.7
+    assert c["fps_on"] > 0 and c["fps_off"] > 0 and c["reused_keypoint_px_vs_off"]["count"] > 0
+    assert r.stdout.startswith("frozen: 99 frames x 2 targets, reused ")

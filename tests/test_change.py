@@ -288,3 +288,28 @@ def test_reinit_and_rescale_drop_the_reference():
     tr.rescale(320, 240)  # same size: still dropped (its crop is in the old pixels)
     assert all(st.reference is None for st in tr.states)
     assert not any(t.reused for t in tr.step(_frame()))
+
+
+def test_the_settings_reach_the_command_line_and_the_run_record(tmp_path, monkeypatch, capsys):
+    import steptrack.model.bundle
+    from steptrack import cli
+
+    from .reliability_support import fake_bundle, install_fakes, write_clip
+
+    made = install_fakes(monkeypatch.setattr, tmp_path / ".bundles")
+    bundle = fake_bundle(tmp_path / ".bundles" / "blk", "blk")
+    monkeypatch.setattr(steptrack.model.bundle, "load", lambda name: bundle)
+    monkeypatch.chdir(tmp_path)
+    clip = write_clip(tmp_path / "c.avi", 6)
+    common = ["track", str(clip), "--model", "blk", "--box", "10,10,30,20", "--max-frames", "4"]
+    common.append("--quiet")
+    assert cli.main([*common, "--reuse-threshold", "0", "--out", "bad.csv"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--reuse-threshold must be between 0 and 1000" in err
+    assert not (tmp_path / "bad.csv").exists()
+    assert cli.main([*common, "--no-reuse", "--reuse-max", "3", "--out", "t.csv"]) == 0
+    job = made[-1].job
+    assert (job.config.reuse, job.config.reuse_max) == (False, 3)
+    assert job.record["tracker"]["reuse"] is False and job.record["tracker"]["reuse_max"] == 3
+    assert cli.main([*common, "--out", "u.csv"]) == 0
+    assert made[-1].job.record["tracker"]["reuse"] is TrackerConfig().reuse

@@ -183,11 +183,13 @@ def test_every_cli_setting_is_an_option_with_its_help():
     for name, s in settings().items():
         assert (name in opts) == s.cli, name
         if s.cli:
-            assert opts[name].help == s.help and opts[name].option_strings == [
-                "--" + name.replace("_", "-")
-            ]
+            flag = "--" + name.replace("_", "-")
+            both = [flag, "--no-" + flag[2:]] if s.kind is bool else [flag]  # --reuse/--no-reuse
+            assert opts[name].help == s.help and opts[name].option_strings == both
     args = parser.parse_args(["v.mp4", "--box", "1,1,5,5", "--tau", "0.4"])
-    assert args.tau == 0.4 and args.pcutoff is None
+    assert args.tau == 0.4 and args.pcutoff is None and args.reuse is None
+    args = parser.parse_args(["v.mp4", "--box", "1,1,5,5", "--no-reuse", "--reuse-max", "2"])
+    assert args.reuse is False and args.reuse_max == 2
 
 
 def test_argparse_only_in_the_command_layer():

@@ -316,7 +316,9 @@ def test_min_update_interval_spaces_the_updates():
 
 
 def test_unconfident_frames_do_not_update():
-    tr, r = _tracker()
+    # the scripted network answers differently on the same still frame: no change test
+    # (which would reuse the last outputs there: tests/test_change.py)
+    tr, r = _tracker(reuse=False)
     for look, lost in ((UNSURE_BOX, False), (UNSURE_KPS, False), (LOST, True)):
         r.show(look, look)
         res = tr.step(FRAME)
@@ -328,7 +330,7 @@ def test_unconfident_frames_do_not_update():
 
 
 def test_update_flags_follow_the_rule_on_the_reported_scores():
-    tr, r = _tracker(min_update_interval=2)
+    tr, r = _tracker(min_update_interval=2, reuse=False)  # a still frame, changing answers
     looks = [
         CONFIDENT,
         UNSURE_BOX,
