@@ -72,7 +72,7 @@ def test_segments_with_and_without_the_trigger_column_read(tmp_path):
     from steptrack.io.tracks import header
 
     live = ["utc", "capture_s", "pts_s", "dropped", "gap", "pose_ms", "publish_ms"]
-    row = "0,a,1,2,3,4,0.9,0,0,0,0,0,5,6,0.8,7,8,0.7,2027-01-15T08:00:00.040Z,0.04,nan,0,0,1,2"
+    row = "0,a,1,2,3,4,0.9,0,0,0,0,0,0,5,6,0.8,7,8,0.7,2027-01-15T08:00:00.040Z,0.04,nan,0,0,1,2"
     for name, cols, tail in (("old", live, ""), ("new", [*live, "trigger"], ",zone;close")):
         p = tmp_path / f"{name}.tracks.csv"
         p.write_text(",".join(header(NAMES) + cols) + "\n" + row + tail + "\n")
