@@ -44,7 +44,7 @@ from typing import Any
 import cv2
 import numpy as np
 import steptrack
-from _common import FLY_SLP, FLY_VIDEO, machine, parser, write_json
+from _common import FLY_SLP, FLY_VIDEO, ROOT, machine, parser, write_json
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh
 from steptrack.io.tracks import TracksWriter
 from steptrack.model.session import load_runner
@@ -284,7 +284,7 @@ def main(argv=None) -> int:
     cfg = Tracker(runner, reuse=True, **settings).config
     report: dict[str, Any] = {
         **machine(),
-        "model": str(bundle.path),
+        "model": os.path.relpath(bundle.path, ROOT),
         "threads": a.threads,
         "reuse_threshold": cfg.reuse_threshold,
         "reuse_max": cfg.reuse_max,
