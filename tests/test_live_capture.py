@@ -148,6 +148,30 @@ def test_realtime_paces_a_file_at_its_frame_rate():
     assert len(clock.waits) == 21  # one per read after the first (the last finds the end)
 
 
+def test_a_slow_first_read_is_no_burst_and_the_duration_counts_from_the_first_frame():
+    # a decoder that takes 0.5 s to give its first frame (a loaded machine): pacing and the
+    # duration count from that frame, so 1 s at 64 fps is frames 0-64, 1/64 s apart (as the
+    # loop test's 0.5 s at 32 fps is 17; before: the 32 frames "due" during the slow read
+    # came at once, 97 in all)
+    clock = FakeClock()
+
+    class SlowStart(FakeCam):
+        def read(self):
+            if self.i == 0:
+                clock.advance(0.5)
+            return super().read()
+
+    cap = Capture(
+        "x.mp4",
+        CaptureConfig(queue_size=256, realtime=True, duration_s=1.0),
+        clock=clock,
+        opener=lambda s, t: SlowStart(clock, 500, period=0.0),
+    )
+    monos = [st.mono for _, _, st in drain(LiveSource(cap))]
+    assert len(monos) == 65
+    assert monos == pytest.approx([monos[0] + i / 64 for i in range(65)], abs=1e-9)
+
+
 def test_stop_ends_the_iteration_and_a_source_that_never_opens_is_one_line():
     cap, gate, _ = gated(CaptureConfig(queue_size=4), 10**6)
     src, got = LiveSource(cap), []

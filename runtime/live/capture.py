@@ -332,9 +332,7 @@ class Capture:
         last_utc = self.clock.time()
         try:
             while not self._stop.is_set() and not self._expired():
-                if self.config.realtime and self.kind == "file":
-                    if math.isnan(paced_from):
-                        paced_from = self.clock.monotonic()
+                if self.config.realtime and self.kind == "file" and not math.isnan(paced_from):
                     rate = self.config.pace_fps or self.fps
                     wait = paced_from + (index - self.first_index) / rate - self.clock.monotonic()
                     if wait > 0 and self.clock.wait(self._stop, wait):
@@ -356,7 +354,9 @@ class Capture:
                         return
                     continue
                 if math.isnan(self.t0):
-                    self.t0 = now
+                    # pacing and --duration both count from the first frame: a slow first
+                    # read (a decoder opening on a loaded machine) is no burst of frames
+                    self.t0 = paced_from = now
                     index = self._first_number(index, utc)
                 if self.genicam and cap.lost:  # frame ids the camera or network lost
                     index = self._lose(index, cap.lost, last_good, last_utc, now, utc)
