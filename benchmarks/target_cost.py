@@ -8,7 +8,7 @@ Frames: the four-fly clip of the training frames (benchmarks/groups_clip.py) bes
 targets track the first N flies on the same frames, so only the target count changes.
 Each round tracks every count once (in the order 1, 2, 4, 8) after a warm-up round;
 figures are medians over rounds. A frame's time is split into the tracker's stages
-(:class:`steptrack.tracking.tracker.Stats`): crop (sampling the crops), frame graph,
+(:class:`steptrack.tracking.state.Stats`): crop (sampling the crops), frame graph,
 memory graph, and postprocess (decode, close-contact claims, collisions, drift, update
 rule); ``python`` is the step's wall time less the two graph calls. The marginal cost
 of a target is the least-squares slope of ms per frame over the target count. ``cpu`` is

@@ -184,7 +184,7 @@ def options_from(args: argparse.Namespace) -> object:
             BoxSpec(str(i), parse_box(b.split(","), f"--box {b}")) for i, b in enumerate(args.box)
         ]
     from ..checks import check_target_count
-    from ..live.run import MAX_QUEUE, MIN_SEGMENT_S
+    from ..live.options import MAX_QUEUE, MIN_SEGMENT_S
 
     check_target_count(len(boxes), args.boxes or "--box")
     if args.init and args.targets is not None:

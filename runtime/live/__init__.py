@@ -9,9 +9,10 @@ for ``--resume``.
 from __future__ import annotations
 
 from .capture import Capture, CaptureConfig, LiveSource, Stamp
+from .options import LiveOptions
 from .publish import Processor, UdpPublisher, load_processor
 from .recorder import VideoRecorder
-from .run import LiveOptions, LiveSummary, build, run_live
+from .run import LiveSummary, build, run_live
 
 __all__ = [
     "Capture",

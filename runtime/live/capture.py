@@ -34,6 +34,9 @@ import numpy as np
 from ..errors import InputError
 from .clock import REAL_CLOCK, Clock
 from .genicam import is_genicam
+from .signals import STOP_SIGNALS as STOP_SIGNALS  # (there now: importable from here too)
+from .signals import handling
+from .signals import stop_signals as stop_signals
 
 log = logging.getLogger(__name__)
 
@@ -139,14 +142,6 @@ def open_capture(source: str, timeout_s: float) -> Any:
 
 
 Opener = Callable[[str, float], Any]
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # each ends a run in order
-
-
-def stop_signals() -> tuple[signal.Signals, ...]:
-    """The :data:`STOP_SIGNALS` this process has not been told to ignore: a run started by
-    ``nohup`` (SIGHUP ignored) or as a shell's background job (SIGINT ignored) keeps
-    ignoring them, as its user asked."""
-    return tuple(s for s in STOP_SIGNALS if signal.getsignal(s) != signal.SIG_IGN)
 
 
 class SourceStopped(Exception):
@@ -185,13 +180,11 @@ def wait_open(
         why.append(signal.Signals(signum).name)
         stop.set()
 
-    main = threading.current_thread() is threading.main_thread()
-    old = {s: signal.signal(s, handler) for s in stop_signals()} if main else {}
-    wait, longest = config.backoff_s
-    began, tries = clock.monotonic(), 1
-    log.warning("%s: cannot open this %s; trying again (every %.2g s up to %.2g s) until it "
-                "opens or the run is stopped", source, kind, wait, longest)  # fmt: skip
-    try:
+    with handling(handler):
+        wait, longest = config.backoff_s
+        began, tries = clock.monotonic(), 1
+        log.warning("%s: cannot open this %s; trying again (every %.2g s up to %.2g s) until "
+                    "it opens or the run is stopped", source, kind, wait, longest)  # fmt: skip
         while not clock.wait(stop, wait):
             tries += 1
             cap = opener(source, config.open_timeout_s)
@@ -200,9 +193,6 @@ def wait_open(
                             clock.monotonic() - began, tries)  # fmt: skip
                 return cap
             wait = min(longest, wait * 2)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
     log.warning("%s: stopped while waiting for it to open", source)
     raise SourceStopped(why[0] if why else "stop")
 
@@ -528,27 +518,24 @@ class LiveSource:
         self.current_image = self.capture.missing_image
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray | None]]:
-        main = threading.current_thread() is threading.main_thread()
-        old = {s: signal.signal(s, self._handler) for s in stop_signals()} if main else {}
-        try:
-            if self.capture._thread is None:
-                self.capture.start()
-            nxt: int | None = None  # the first frame (never dropped: it starts the tracker)
-            while True:
-                item = self.capture.get()
-                if item is None:  # the frames dropped after the last one queued
-                    for i in self.capture.dropped_after(-1 if nxt is None else nxt):
+        with handling(self._handler):
+            try:
+                if self.capture._thread is None:
+                    self.capture.start()
+                nxt: int | None = None  # the first frame (never dropped: it starts the tracker)
+                while True:
+                    item = self.capture.get()
+                    if item is None:  # the frames dropped after the last one queued
+                        for i in self.capture.dropped_after(-1 if nxt is None else nxt):
+                            self._skip(i)
+                            yield i, None
+                        return
+                    stamp, frame = item
+                    nxt = self.capture.start_index if nxt is None else nxt
+                    for i in range(nxt, stamp.index):
                         self._skip(i)
                         yield i, None
-                    return
-                stamp, frame = item
-                nxt = self.capture.start_index if nxt is None else nxt
-                for i in range(nxt, stamp.index):
-                    self._skip(i)
-                    yield i, None
-                self.current, self.current_image, nxt = stamp, None, stamp.index + 1
-                yield stamp.index, frame
-        finally:
-            self.capture.join()
-            for s, h in old.items():
-                signal.signal(s, h)
+                    self.current, self.current_image, nxt = stamp, None, stamp.index + 1
+                    yield stamp.index, frame
+            finally:
+                self.capture.join()

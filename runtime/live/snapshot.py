@@ -25,8 +25,9 @@ from ..errors import InputError
 from ..files.atomic import atomic_output
 from ..files.records import LIVE_STATE
 from ..results import FrameResult
+from ..tracking.state import TrackerState
 from ..tracking.step import MemorySlot, TargetState
-from ..tracking.tracker import Tracker, TrackerState
+from ..tracking.tracker import Tracker
 from .timing import FrameClock
 
 log = logging.getLogger(__name__)
