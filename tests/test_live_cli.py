@@ -110,7 +110,9 @@ def test_tracker_options_are_track_s_and_reach_the_tracker(tmp_path):
     for name, s in settings().items():
         if s.cli and name != "threads":  # (live's --threads is its own: the runner's)
             assert opts[name].help == s.help, name
-            assert opts[name].option_strings == ["--" + name.replace("_", "-")]
+            flag = "--" + name.replace("_", "-")
+            negated = ["--no-" + flag[2:]] if s.kind is bool else []  # a switch: both ways
+            assert opts[name].option_strings == [flag, *negated]
     out = tmp_path / "run"
     out.mkdir()
     args = parser.parse_args(["live", str(CLIP), "--boxes", str(BOXES), "--out", str(out),
