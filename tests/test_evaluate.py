@@ -13,7 +13,7 @@ from steptrack.cli import main
 from steptrack.cli.eval import parse_frames, parse_targets
 from steptrack.errors import InputError, ParameterError
 from steptrack.geometry import box_from_keypoints
-from steptrack.io.tracks import header
+from steptrack.io.tracks import BASE_COLUMNS, header
 
 NAN = np.nan
 FLIES = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "flies"
@@ -92,7 +92,8 @@ def _write_tracks(path: Path, names, rows) -> Path:
     """rows: (frame, target, box4, lost, kps (K, 2))."""
     lines = [",".join(header(names))]
     for fr, tid, box, lost, kp in rows:
-        vals = [str(fr), tid, *(f"{v:.3f}" for v in box), "0.9", str(lost), "1", "0", "0", "0"]
+        flags = ["1", *["0"] * (len(BASE_COLUMNS) - 9)]  # memory_update, then the 0 flags
+        vals = [str(fr), tid, *(f"{v:.3f}" for v in box), "0.9", str(lost), *flags]
         for x, y in kp:
             vals += ["nan" if np.isnan(x) else f"{x:.3f}", "nan" if np.isnan(y) else f"{y:.3f}"]
             vals.append("0.9")

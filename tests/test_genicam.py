@@ -36,6 +36,8 @@ from .support import ROOT
 
 FAKE = shutil.which("arv-fake-gv-camera-0.8")
 BOX = "40,30,50,40"
+#: the fake camera's test pattern holds no animal: the first-frame box check would refuse it
+TARGET = ("--box", BOX, "--no-box-check")
 
 
 def _aravis_missing() -> str | None:
@@ -189,7 +191,7 @@ def test_sources_and_settings(tmp_path):
 
 
 def test_camera_options_on_another_source_are_one_line(tmp_path):
-    r = steptrack("live", "0", "--box", BOX, "--out", str(tmp_path / "o"), "--exposure", "5")
+    r = steptrack("live", "0", *TARGET, "--out", str(tmp_path / "o"), "--exposure", "5")
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0, r.stderr
     assert "--exposure: for genicam: sources only" in r.stderr
 
@@ -209,7 +211,7 @@ def test_cameras_lists_the_fake_camera(need_aravis, request, tmp_path):
 def test_live_with_rate_exposure_and_roi(need_aravis, request, tmp_path):
     cam = fake_camera(request, tmp_path)
     out = tmp_path / "run"
-    r = steptrack("live", f"genicam:serial={cam.serial}", "--box", BOX, "--out", str(out),
+    r = steptrack("live", f"genicam:serial={cam.serial}", *TARGET, "--out", str(out),
                   "--frame-rate", "40", "--exposure", "2000", "--roi", "0,0,128,96",
                   "--duration", "3s", "--quiet")  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -224,7 +226,7 @@ def test_live_with_rate_exposure_and_roi(need_aravis, request, tmp_path):
     utc = [x["utc"] for x in rows if x["pts_s"] not in ("", "nan")]
     assert abs(pts[0] - _epoch(utc[0])) < 2.0
     # a refused value: one line naming the feature, nothing written
-    bad = steptrack("live", f"genicam:serial={cam.serial}", "--box", BOX, "--out",
+    bad = steptrack("live", f"genicam:serial={cam.serial}", *TARGET, "--out",
                     str(tmp_path / "bad"), "--exposure", "1e12", "--quiet")  # fmt: skip
     assert bad.returncode == 2 and "ExposureTime" in bad.stderr, bad.stderr
     assert bad.stderr.strip().count("\n") == 0 and not (tmp_path / "bad").exists()
@@ -240,7 +242,7 @@ def test_lost_frame_ids_are_dropped_rows(need_aravis, request, tmp_path):
     # 11 packets a frame at 128x96: 3% of packets lost loses about a quarter of the frames
     cam = fake_camera(request, tmp_path, lost_per_mille=30)
     out = tmp_path / "run"
-    r = steptrack("live", f"genicam:serial={cam.serial}", "--box", BOX, "--out", str(out),
+    r = steptrack("live", f"genicam:serial={cam.serial}", *TARGET, "--out", str(out),
                   "--frame-rate", "25", "--roi", "0,0,128,96", "--duration", "3s")  # fmt: skip
     assert r.returncode == 0, r.stderr
     rows = rows_of(out)
@@ -258,7 +260,7 @@ def test_camera_restart_gives_gap_rows_and_tracking_goes_on(need_aravis, request
     cam = fake_camera(request, tmp_path)
     out, err = tmp_path / "run", tmp_path / "live.err"
     cmd = [sys.executable, "-m", "steptrack.cli", "live", f"genicam:serial={cam.serial}",
-           "--box", BOX, "--out", str(out), "--frame-rate", "25", "--roi", "0,0,128,96"]  # fmt: skip
+           *TARGET, "--out", str(out), "--frame-rate", "25", "--roi", "0,0,128,96"]  # fmt: skip
     with open(err, "w") as e:
         p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=e)
     request.addfinalizer(lambda: p.poll() is None and p.kill())
