@@ -144,11 +144,12 @@ class TrackerConfig:
     refuse_drift: bool = setting(True, kind=bool)  # a decoding past the midpoint to a holder
     min_size_ratio: float = setting(0.1, low=0.0, high=1.0, low_open=True)  # sides >= x search
     reuse: bool = setting(
-        True,
+        False,
         kind=bool,
         cli=True,
         help="a still target (nothing in its crop moved beyond the video's noise) reuses its "
-        "last computed outputs instead of running the network (docs/tracking.md)",
+        "last computed outputs instead of running the network: for animals that rest (off by "
+        "default: the test costs time where they walk; docs/tracking.md)",
     )
     reuse_threshold: float = setting(
         8.0,
