@@ -100,6 +100,14 @@ def test_every_frame_has_its_rows_across_segments(live_run):
         assert p.with_name(p.name.replace(".tracks.csv", ".dlc.csv")).exists()
     record = json.loads((out / "live.json").read_text())
     assert record["segments"] == [p.name for p in segs] and record["ids"] == ["fly0", "fly1"]
+    # the run records its tracker settings and its capture's counters
+    from steptrack.tracker_config import settings
+
+    run = record["runs"][-1]
+    assert set(run["tracker"]) == set(settings()) and run["tracker"]["reuse"] is False
+    dropped = sum(r["dropped"] == "1" for r in rows) // 2
+    assert run["capture"]["dropped"] == dropped and run["capture"]["captured"] == n
+    assert run["capture"]["lost"] == run["capture"]["gap_frames"] == 0
     assert (out / "state.npz").exists()
 
 

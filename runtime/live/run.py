@@ -154,9 +154,13 @@ def _close_all(live: Live) -> None:
 
 
 def _end_record(live: Live, error: StepError | None = None) -> None:
-    """This run's end in the run record: ended_utc, targets lost at start, the error."""
+    """This run's end in the run record: ended_utc, the capture's counters, targets lost at
+    start, the error."""
     run = live.record["runs"][-1]
     run["ended_utc"] = time.time()
+    cap = live.source.capture
+    run["capture"] = {"captured": cap.captured, "dropped": cap.dropped, "lost": cap.lost,
+                      "gap_frames": cap.gap_frames, "reconnects": cap.reconnects}  # fmt: skip
     if live.start is not None and live.start.lost_at_start:
         run["lost_at_start"] = dict(live.start.lost_at_start)
     if live.triggers is not None:

@@ -136,7 +136,9 @@ def _resumed(out: Path, old: dict[str, Any] | None, started: bool, tracker: Trac
     # (no row at all: the numbers from 0 up to the snapshot's are gaps)
     after = last_row([out / n for n in record["segments"]]) or (-1, math.nan)
     first = max(int(meta["frame"]), after[0], int(record.get("last_frame", -1))) + 1
-    record.setdefault("runs", []).append({"started_utc": time.time(), "first_frame": first})
+    record.setdefault("runs", []).append(
+        {"started_utc": time.time(), "first_frame": first, "tracker": tracker.config.values()}
+    )
     videos = recover_videos(out)  # a killed run's video temps (--record-video)
     if videos or "videos" in record:
         record["videos"] = [*record.get("videos", []), *videos]
@@ -182,7 +184,8 @@ def _fresh(
     record = {"record": 1, "steptrack": __version__, "source": redact(o.source),
               "model": {"name": bundle.name, "path": str(bundle.path)},
               "ids": ids, "boxes": boxes.tolist(), "segment_s": o.segment_s,
-              "runs": [{"started_utc": time.time(), "first_frame": first}],
+              "runs": [{"started_utc": time.time(), "first_frame": first,
+                        "tracker": tracker.config.values()}],
               "segments": kept}  # fmt: skip
     return Start(record, ids, boxes, first, False, tracker)
 
