@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 from ..errors import InputError  # noqa: E402
 from ..files.atomic import fsync_path, unique_temp, write_failed  # noqa: E402
 from ..results import FrameResult  # noqa: E402
+from .cvlog import quiet_opencv  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -148,12 +149,8 @@ def letterbox(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 def open_writer(
     path: Path, fourcc: str, fps: float, size: tuple[int, int]
 ) -> cv2.VideoWriter | None:
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:
+    with quiet_opencv():
         w = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*fourcc), float(fps), size)
-    finally:
-        cv2.utils.logging.setLogLevel(level)
     if w.isOpened():
         return w
     w.release()
@@ -168,7 +165,7 @@ def check_video(path: Path, frames: int) -> str | None:
             return "the video file is empty"
     except OSError as e:
         return e.strerror
-    with _quiet():
+    with quiet_opencv():
         cap = cv2.VideoCapture(str(path))
         try:
             if not cap.isOpened():
@@ -187,17 +184,6 @@ def check_video(path: Path, frames: int) -> str | None:
         finally:
             cap.release()
     return None
-
-
-class _quiet:
-    """Silence OpenCV's log while probing a file."""
-
-    def __enter__(self) -> None:
-        self.level = cv2.utils.logging.getLogLevel()
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-
-    def __exit__(self, *exc: object) -> None:
-        cv2.utils.logging.setLogLevel(self.level)
 
 
 class OverlayWriter:

@@ -13,7 +13,6 @@ decoded by :mod:`steptrack.io.images` (``IMAGE_SUFFIXES``, ``is_image``, ``list_
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import os
@@ -31,6 +30,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..errors import InputError  # noqa: E402
+from .cvlog import quiet_opencv  # noqa: E402
 from .images import IMAGE_SUFFIXES, is_image, list_images, open_folder, read_image  # noqa: E402
 
 __all__ = ["IMAGE_SUFFIXES", "VideoReader", "is_image", "list_images", "read_frame", "read_image"]
@@ -42,17 +42,6 @@ log = logging.getLogger(__name__)
 MAX_CONSECUTIVE_FAILURES = 100
 
 _END = object()
-
-
-@contextlib.contextmanager
-def _quiet_opencv() -> Iterator[None]:
-    """Silence OpenCV's own log while probing files."""
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:
-        yield
-    finally:
-        cv2.utils.logging.setLogLevel(level)
 
 
 class VideoReader:
@@ -113,7 +102,7 @@ class VideoReader:
     def _open_file(self) -> None:
         if not os.access(self.path, os.R_OK):
             raise InputError(f"{self.path}: permission denied")
-        with _quiet_opencv():
+        with quiet_opencv():
             cap = cv2.VideoCapture(str(self.path))
         if not cap.isOpened():
             cap.release()

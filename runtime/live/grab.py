@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import InputError
 from ..files.atomic import atomic_output
 from ..files.outputs import OutputKind, claim_output
+from ..io.cvlog import quiet_opencv
 from ..io.redact import redact
 from ..release import __version__
 from .capture import Opener, open_capture, source_kind
@@ -63,15 +64,10 @@ def grab_frame(
     Raises:
         InputError: the source does not open, or gives no frame.
     """
-    import cv2
 
     kind = source_kind(source)
-    level = cv2.utils.logging.getLogLevel()  # OpenCV's own lines off: ours say what failed
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:
+    with quiet_opencv():  # OpenCV's own lines off: ours say what failed
         cap = opener(source, timeout_s)
-    finally:
-        cv2.utils.logging.setLogLevel(level)
     if cap is None:
         raise InputError(f"{redact(source)}: cannot open this {kind}")
     try:

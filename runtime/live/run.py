@@ -18,8 +18,7 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ from ..errors import ProcessorError, StepError
 from ..files.atomic import OutputLock, write_text
 from ..files.outputs import check_live_files, claim_live_folder, remove_made
 from ..files.records import LIVE_RECORD
+from ..io.cvlog import quiet_opencv
 from ..io.redact import install_filter, redact, remove_filter
 from ..model.bundle import Bundle
 from ..tracking.pipeline import RunStats, Sink, SteppingTracker
@@ -186,25 +186,6 @@ def _processor_failed(live: Live, out: Path, error: ProcessorError) -> None:
     write_text(out / RECORD, json.dumps(live.record, indent=1) + "\n")
 
 
-@contextmanager
-def _quiet_opencv() -> Iterator[None]:
-    """OpenCV's own log lines off for the run (a reconnect printed six FFmpeg warnings);
-    the capture logs one line of its own for each failure."""
-    try:
-        import cv2
-
-        logging_ = cv2.utils.logging
-        level = logging_.getLogLevel()
-        logging_.setLogLevel(logging_.LOG_LEVEL_SILENT)
-    except (ImportError, AttributeError):  # pragma: no cover - an OpenCV without it
-        yield
-        return
-    try:
-        yield
-    finally:
-        logging_.setLogLevel(level)
-
-
 def _discard(live: Live) -> None:
     """Undo a built run that never started: sinks aborted, workers stopped, source closed."""
     for sink in live.sinks:
@@ -259,7 +240,7 @@ def _run_live(options: LiveOptions) -> LiveSummary:
     wrote = False
     stopped: str | None = None  # a signal while the source was waited for
     with ExitStack() as outer:
-        outer.enter_context(_quiet_opencv())
+        outer.enter_context(quiet_opencv())
         with terminate_as_interrupt():
             made = claim_live_folder(out)
             try:
