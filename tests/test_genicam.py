@@ -23,14 +23,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from steptrack.errors import ConfigError, InputError
-from steptrack.live.genicam import (
+from steptrack.live.camera_settings import (
     CameraSettings,
     Selector,
     load_settings,
-    lost_between,
     parse_source,
     to_bgr,
 )
+from steptrack.live.genicam import lost_between
 
 from .support import ROOT
 

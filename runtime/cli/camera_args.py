@@ -37,7 +37,8 @@ def _roi(text: str) -> tuple[int, ...]:
 def camera_opener(args: argparse.Namespace, source: str) -> Any:
     """A :class:`~steptrack.live.genicam.GenicamOpener` of the options for a ``genicam:``
     source, None for another source (InputError if camera options were given for it)."""
-    from ..live.genicam import CameraSettings, GenicamOpener, is_genicam, load_settings
+    from ..live.camera_settings import CameraSettings, is_genicam, load_settings
+    from ..live.genicam import GenicamOpener
 
     given = {opt: getattr(args, opt[2:].replace("-", "_"), None) for opt in _OPTIONS}
     given = {k: v for k, v in given.items() if v is not None}

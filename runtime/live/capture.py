@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from .camera_settings import is_genicam
 from .clock import REAL_CLOCK, Clock
-from .genicam import is_genicam
 from .signals import STOP_SIGNALS as STOP_SIGNALS  # (there now: importable from here too)
 from .signals import handling
 from .signals import stop_signals as stop_signals
