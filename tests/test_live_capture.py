@@ -11,7 +11,8 @@ import math
 
 import pytest
 from steptrack.errors import InputError
-from steptrack.live.capture import Capture, CaptureConfig, LiveSource, source_kind
+from steptrack.live.capture import Capture, CaptureConfig, LiveSource
+from steptrack.live.sources import source_kind
 
 from .live_clock import FakeCam, FakeClock, Gate, wait_captured, wait_done
 

@@ -15,7 +15,8 @@ import pytest
 from steptrack.errors import InputError
 from steptrack.io.boxes import load_boxes_file
 from steptrack.live import CaptureConfig, LiveOptions, run_live
-from steptrack.live.capture import Capture, LiveSource, wait_open
+from steptrack.live.capture import Capture, LiveSource
+from steptrack.live.sources import wait_open
 
 from .live_clock import FakeCam, FakeClock
 from .live_support import BOXES, read_rows
@@ -44,7 +45,7 @@ def failing(clock, fails: int, cam, then=None):
 def test_a_stream_down_at_start_is_tried_with_backoff_and_one_line_per_change(caplog):
     clock = FakeClock()
     opener = failing(clock, 7, lambda: FakeCam(clock, 3))
-    with caplog.at_level(logging.WARNING, logger="steptrack.live.capture"):
+    with caplog.at_level(logging.WARNING, logger="steptrack.live.sources"):
         cap = wait_open(STREAM, CaptureConfig(), opener, clock)
     assert isinstance(cap, FakeCam)
     assert clock.waits == [0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 8.0]  # as a mid-run outage

@@ -331,7 +331,7 @@ def describe(camera: Any) -> str:
 
 
 class GenicamOpener:
-    """An :data:`~steptrack.live.capture.Opener` of ``genicam:`` sources with these settings:
+    """An :data:`~steptrack.live.sources.Opener` of ``genicam:`` sources with these settings:
     None when the camera does not answer now (the capture tries again), InputError for a
     value the camera refuses (not worth waiting for)."""
 

@@ -1,6 +1,6 @@
 """``steptrack grab SOURCE frame.png``: one frame of a live source, to see it or draw boxes on.
 
-The source is opened as ``steptrack live`` opens it (:func:`steptrack.live.capture.open_capture`:
+The source is opened as ``steptrack live`` opens it (:func:`steptrack.live.sources.open_capture`:
 a camera index or device, a stream URL, a video file), ``skip`` frames are read and
 dropped (a camera's first frames are often dark while its exposure settles), and the next
 one is written as a PNG, atomically. The PNG carries ``Software`` (``steptrack grab``) and
@@ -23,7 +23,7 @@ from ..files.outputs import OutputKind, claim_output
 from ..io.cvlog import quiet_opencv
 from ..io.redact import redact
 from ..release import __version__
-from .capture import Opener, open_capture, source_kind
+from .sources import Opener, open_capture, source_kind
 
 SOFTWARE = b"steptrack grab"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

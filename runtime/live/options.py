@@ -16,9 +16,10 @@ from ..checks import check_target_count
 from ..errors import InputError, ParameterError
 from ..io.boxes import BoxSpec
 from ..tracker_config import TrackerConfig
-from .capture import CaptureConfig, Opener, open_capture
+from .capture import CaptureConfig
 from .clock import REAL_CLOCK, Clock
 from .predict import PredictConfig
+from .sources import Opener, open_capture
 
 MIN_SEGMENT_S = 1.0  # shorter segments make a file (and rewrite live.json) every frame
 MAX_QUEUE = 64  # frames waiting for the tracker: a 1080p frame is 6 MB, so 64 is ~400 MB

@@ -33,7 +33,7 @@ from ..io.cvlog import quiet_opencv
 from ..io.redact import install_filter, redact, remove_filter
 from ..model.bundle import Bundle
 from ..tracking.pipeline import RunStats, Sink, SteppingTracker
-from .capture import LiveSource, Reusing, SourceStopped, wait_open
+from .capture import LiveSource
 from .extras import Extras as Extras  # (there now: importable from here too)
 from .options import MAX_QUEUE as MAX_QUEUE  # (there now: importable from here too)
 from .options import MIN_SEGMENT_S as MIN_SEGMENT_S
@@ -43,6 +43,7 @@ from .recorder import VideoRecorder
 from .segments import SegmentedTracks
 from .signals import terminate_as_interrupt
 from .sinks import RecordHooks, make_sinks
+from .sources import Reusing, SourceStopped, wait_open
 from .startcheck import StartCheck
 from .startup import (
     find_targets,

@@ -4,7 +4,7 @@ SIGINT, SIGTERM and SIGHUP each end a run in order (:data:`STOP_SIGNALS`), unles
 process was told to ignore one (:func:`stop_signals`). Three parts take them over while
 they run, each with :func:`handling`: the start (:func:`terminate_as_interrupt`: SIGTERM
 and SIGHUP raise, so the start's cleanup runs), the wait for a source that does not open
-(:func:`steptrack.live.capture.wait_open`) and the frames of a run
+(:func:`steptrack.live.sources.wait_open`) and the frames of a run
 (:class:`steptrack.live.capture.LiveSource`). Only the main thread can handle signals:
 elsewhere each leaves them as they are.
 """
