@@ -18,7 +18,9 @@ to the rows whose ``trigger`` column names the rule. The first ``--warmup`` seco
 system time over the wall time, in cores. The load average before and after each run is
 recorded: the machine is shared. ``--reuse on|off``: the change test (``TrackerConfig.reuse``:
 a still target reuses its last computed outputs) on or off (default: the bundle's setting);
-``reused %`` is the share of tracked target-frames that reused.
+``reused %`` is the share of tracked target-frames that reused. ``--split on|off``: several
+targets as slices at once (``LiveOptions.split``, runtime/model/session.py SplitGraph; default
+on, as shipped) or one call for all.
 
 ``--clip groups``: 4 and 8 targets on the four-fly clip of the validation frames
 (benchmarks/groups_clip.py, 1024 x 1024, 600 frames, boxes from its labels): 4 = the clip,
@@ -229,6 +231,7 @@ def measure(
     warmup: float,
     serial: bool = False,
     settings: dict[str, Any] | None = None,
+    split: bool = True,
 ) -> dict[str, Any]:
     """One paced run (``settings``: tracker settings); latencies and drops from its rows
     after the warm-up."""
@@ -244,7 +247,7 @@ def measure(
             capture=CaptureConfig(realtime=True, loop=True, pace_fps=fps, queue_size=2,
                                   duration_s=seconds + warmup),
             publish=(udp.url,), segment_s=3600.0, triggers=rules,
-            settings=dict(settings or {}),
+            settings=dict(settings or {}), split=split,
         )  # fmt: skip
         load0 = os.getloadavg()[0]
         r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
@@ -397,6 +400,12 @@ def main() -> int:
         default=None,
         help="the change test (a still target reuses its last outputs); default: the bundle's",
     )
+    p.add_argument(
+        "--split",
+        choices=["on", "off"],
+        default="on",
+        help="several targets as slices at once (default, as shipped) or one call for all",
+    )
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
@@ -444,7 +453,9 @@ def main() -> int:
         for fps in a.fps:
             for n in targets:
                 clip, boxes = clips[n]
-                r = measure(clip, boxes, fps, a.seconds, a.warmup, a.serial, settings)
+                r = measure(
+                    clip, boxes, fps, a.seconds, a.warmup, a.serial, settings, a.split == "on"
+                )
                 results.append(r)
                 print(
                     f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
@@ -460,6 +471,7 @@ def main() -> int:
         "clip": a.clip,
         "serial": a.serial,
         "reuse": a.reuse or "bundle",
+        "split": a.split,
         "results": results,
     }
     write_json(a.json, out)

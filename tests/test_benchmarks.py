@@ -193,3 +193,18 @@ def test_reuse_benchmark_on_the_frozen_clip(tmp_path):
     assert 0.5 < c["reused_fraction"] < 0.7
     assert c["fps_on"] > 0 and c["fps_off"] > 0 and c["reused_keypoint_px_vs_off"]["count"] > 0
     assert r.stdout.startswith("frozen: 99 frames x 2 targets, reused ")
+
+
+def test_split_cost_compares_like_with_like(tmp_path):
+    """Split on and off track the same bits (checked by the script) and the JSON says so."""
+    out = tmp_path / "split.json"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "split_cost.py"), "--targets", "3",
+         "--repeats", "1", "--frames", "21", "--json", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    row = json.loads(out.read_text())["targets"]["3"]
+    assert row["same_outputs"] is True and row["fps_split"] > 0 and row["fps_whole"] > 0
+    assert len(row["ratios_per_pair"]) == 1
+    assert r.stdout.startswith("3 targets: split ") and "same outputs: True" in r.stdout

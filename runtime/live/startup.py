@@ -61,7 +61,7 @@ def load_tracker(o: LiveOptions, out: Path) -> tuple[Bundle, Tracker]:
     if o.record_video:
         check_codec(out)
     bundle = bundles.load(o.model or bundles.DEFAULT_MODEL)
-    tracker = Tracker(bundle, threads=o.threads, precision=o.precision, **o.settings)
+    tracker = Tracker(bundle, threads=o.threads, precision=o.precision, split=o.split, **o.settings)
     return bundle, tracker
 
 

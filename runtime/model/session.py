@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -55,20 +56,79 @@ class Graph:
         return dict(zip(self.outputs, res))
 
 
+class SplitGraph:
+    """One graph run on a batch of targets as up to ``threads`` slices at once.
+
+    On 2 cores, two one-thread calls on halves of a batch ran faster than one two-thread
+    call on all of it (benchmarks/split_cost.py): onnxruntime's intra-op threads wait for
+    each other at every node, and a target's rows never depend on another's, so the outputs
+    are the same bits. ``k = min(threads, targets)`` slices, each with ``threads // k``
+    threads; a batch of one runs whole on ``whole``.
+    """
+
+    def __init__(self, path: Path, whole: Graph, threads: int) -> None:
+        self.path, self.whole, self.threads = path, whole, threads
+        self._graphs: dict[int, Graph] = {threads: whole}
+        self._pool: ThreadPoolExecutor | None = None
+        self._pid = -1
+
+    def _graph(self, threads: int) -> Graph:
+        """The session with ``threads`` intra-op threads, loaded on first use."""
+        if threads not in self._graphs:
+            self._graphs[threads] = Graph(self.path, threads)
+        return self._graphs[threads]
+
+    def _workers(self) -> ThreadPoolExecutor:
+        """The helper threads, made on first use (and again in a forked child, which has
+        none of its parent's threads)."""
+        if self._pool is None or self._pid != os.getpid():
+            self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="steptrack-ort")
+            self._pid = os.getpid()
+        return self._pool
+
+    def __call__(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        n = len(next(iter(feeds.values())))
+        k = min(self.threads, n)
+        if k < 2:
+            return self.whole(feeds)
+        graph, pool = self._graph(self.threads // k), self._workers()
+        bounds = np.linspace(0, n, k + 1).round().astype(int)
+        slices = [{name: v[a:b] for name, v in feeds.items()} for a, b in zip(bounds, bounds[1:])]
+        pending = [pool.submit(graph, part) for part in slices[1:]]
+        first = graph(slices[0])  # this thread runs one slice itself
+        outs = [first, *(f.result() for f in pending)]
+        return {name: np.concatenate([o[name] for o in outs]) for name in first}
+
+
 class OrtRunner:
     """The two bundle graphs behind the runner interface the Tracker uses; the runner's
     options are ``threads`` (onnxruntime threads, default :func:`default_threads`; the
-    front ends check it: :func:`steptrack.checks.check_threads`) and ``precision``
-    (default: the bundle's)."""
+    front ends check it: :func:`steptrack.checks.check_threads`), ``precision``
+    (default: the bundle's) and ``split`` (several targets run as slices at once,
+    :class:`SplitGraph`; off: one call with ``threads`` threads)."""
 
     def __init__(
-        self, bundle: Bundle, threads: int | None = None, precision: str | None = None
+        self,
+        bundle: Bundle,
+        threads: int | None = None,
+        precision: str | None = None,
+        split: bool = True,
     ) -> None:
         self.spec = bundle.spec
         self.threads = threads or default_threads()
         self.precision = precision or bundle.spec.default_precision
+        self.split = split and self.threads > 1
         self.memory_graph = Graph(bundle.graph("memory", self.precision), self.threads)
         self.frame_graph = Graph(bundle.graph("frame", self.precision), self.threads)
+        self._memory: Graph | SplitGraph = self.memory_graph
+        self._frame: Graph | SplitGraph = self.frame_graph
+        if self.split:
+            self._memory = SplitGraph(
+                bundle.graph("memory", self.precision), self.memory_graph, self.threads
+            )
+            self._frame = SplitGraph(
+                bundle.graph("frame", self.precision), self.frame_graph, self.threads
+            )
         self.cache_names = [n for n in self.frame_graph.inputs if n != "crop"]
         missing = set(self.cache_names) - set(self.memory_graph.outputs)
         if missing:
@@ -77,11 +137,11 @@ class OrtRunner:
     def memory(
         self, mem_feat: np.ndarray, mem_bom: np.ndarray, mem_bgm: np.ndarray
     ) -> dict[str, np.ndarray]:
-        out = self.memory_graph({"mem_feat": mem_feat, "mem_bom": mem_bom, "mem_bgm": mem_bgm})
+        out = self._memory({"mem_feat": mem_feat, "mem_bom": mem_bom, "mem_bgm": mem_bgm})
         return {k: out[k] for k in self.cache_names}
 
     def frame(self, crops: np.ndarray, cache: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return self.frame_graph({"crop": crops, **cache})
+        return self._frame({"crop": crops, **cache})
 
     def zero_cache(self, n: int) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
@@ -92,7 +152,10 @@ class OrtRunner:
 
 
 def load_runner(
-    bundle: Bundle, threads: int | None = None, precision: str | None = None
+    bundle: Bundle,
+    threads: int | None = None,
+    precision: str | None = None,
+    split: bool = True,
 ) -> OrtRunner:
     """A bundle's graphs loaded once and checked against its manifest (shapes, names).
 
@@ -104,7 +167,7 @@ def load_runner(
     """
     from .manifest import check_graphs
 
-    runner = OrtRunner(bundle, threads=threads, precision=precision)
+    runner = OrtRunner(bundle, threads=threads, precision=precision, split=split)
     check_graphs(
         bundle.spec,
         runner.memory_graph.sess,

@@ -166,11 +166,13 @@ class Tracker:
         *,
         threads: int | None = None,
         precision: str | None = None,
+        split: bool | None = None,
         **options: Any,
     ) -> None:
         """Track with loaded graphs (``runner``, e.g. :func:`steptrack.model.session.load_runner`,
         reused across trackers), or load them from a :class:`Bundle` (the runner's options:
-        ``threads`` onnxruntime threads, ``precision``); ``options`` are
+        ``threads`` onnxruntime threads, ``precision``, ``split``: several targets as
+        slices at once, default on, :class:`~steptrack.model.session.SplitGraph`); ``options`` are
         :class:`TrackerConfig` settings applied over ``config`` (default: the bundle's,
         :meth:`TrackerConfig.from_spec`).
 
@@ -180,11 +182,12 @@ class Tracker:
         """
         if runner is None:
             raise ParameterError("runner", "Tracker needs a bundle or a runner ({name})")
-        if threads is not None and not isinstance(runner, Bundle):
-            raise ParameterError(
-                "threads",
-                "{name} goes with a bundle: a loaded runner keeps the threads it was loaded with",
-            )
+        for name, given in (("threads", threads), ("split", split)):
+            if given is not None and not isinstance(runner, Bundle):
+                raise ParameterError(
+                    name,
+                    "{name} goes with a bundle: a loaded runner keeps the one it was loaded with",
+                )
         spec = runner.spec
         config = (
             config.replace(**options)
@@ -194,7 +197,12 @@ class Tracker:
         if isinstance(runner, Bundle):
             from ..model.session import load_runner
 
-            runner = load_runner(runner, threads=check_threads(threads), precision=precision)
+            runner = load_runner(
+                runner,
+                threads=check_threads(threads),
+                precision=precision,
+                split=True if split is None else bool(split),
+            )
         self.runner: Runner = runner
         self.spec = runner.spec
         self.config = config

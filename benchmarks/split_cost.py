@@ -1,0 +1,109 @@
+"""Several targets as slices at once (``OrtRunner(split=True)``) against one call for all.
+
+    python benchmarks/split_cost.py [--targets 2 3 4 8] [--repeats 5] [--threads 2]
+                                    [--json benchmarks/results/split_cost_flies.json]
+
+The shipped demo clip (both flies walk; 100 frames) with 2, 3, 4 and 8 targets (3-8: the
+clip beside itself, twice for 8, as fps.py does), tracked by two runners of the shipped
+bundle in one process: ``split`` on (up to ``--threads`` slices of the batch at once, each
+on its own one-thread session; runtime/model/session.py SplitGraph) and off (one call with
+``--threads`` intra-op threads). A warm-up pass each, then ``--repeats`` passes each,
+alternating which goes first, so a shared machine's load hits both alike. Reported: the
+median FPS of each, their ratio split / whole (wall and per CPU-second), and whether the
+two gave the same boxes and keypoints (they must: no target's rows depend on another's).
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+
+import numpy as np
+import steptrack
+from _common import machine, parser, write_json
+from fps import side_by_side, track_pass, video_frames
+from steptrack.io.boxes import load_boxes_file
+from steptrack.model.session import load_runner
+from steptrack.tracking.tracker import Tracker, TrackerConfig
+
+
+def outputs(runner, spec, frames, boxes) -> np.ndarray:
+    """Every frame's boxes and keypoints of one pass, stacked (for the equality check)."""
+    tr = Tracker(runner, TrackerConfig.from_spec(spec))
+    rows = [tr.init(frames[0], boxes)]
+    rows += [tr.step(f) for f in frames[1:]]
+    return np.array([[np.concatenate([t.box_xyxy, t.keypoints.ravel()]) for t in r] for r in rows])
+
+
+def clip(frames: list, boxes: np.ndarray, n: int) -> tuple[list, np.ndarray]:
+    """The clip with ``n`` targets: copies side by side until there are enough boxes."""
+    while len(boxes) < n:
+        frames, boxes = side_by_side(frames, boxes)
+    return frames, boxes[:n]
+
+
+def main() -> int:
+    p = parser(__doc__)
+    p.add_argument("--targets", type=int, nargs="+", default=[2, 3, 4, 8])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--frames", type=int, default=100)
+    a = p.parse_args()
+    data = os.path.join(os.path.dirname(steptrack.__file__), "data")
+    frames, _ = video_frames(os.path.join(data, "demo_flies.mp4"), a.frames, 0)
+    boxes = np.stack([s.box for s in load_boxes_file(os.path.join(data, "demo_flies_boxes.json"))])
+    bundle = steptrack.load("flies")
+    runners = {
+        split: load_runner(bundle, threads=a.threads, split=split) for split in (True, False)
+    }
+    out: dict = {
+        "machine": machine(),
+        "threads": a.threads,
+        "frames": len(frames),
+        "load_before": os.getloadavg(),
+        "targets": {},
+    }
+    for n in a.targets:
+        fr, bx = clip(frames, boxes.astype(float), n)
+        same = np.array_equal(
+            outputs(runners[True], bundle.spec, fr[:20], bx),
+            outputs(runners[False], bundle.spec, fr[:20], bx),
+            equal_nan=True,
+        )
+        for split in (True, False):
+            track_pass(runners[split], bundle.spec, fr[:10], bx, False)
+        runs: dict[bool, list[dict]] = {True: [], False: []}
+        for k in range(a.repeats):
+            for split in (True, False) if k % 2 == 0 else (False, True):
+                runs[split].append(track_pass(runners[split], bundle.spec, fr, bx, False))
+
+        def med(key: str, split: bool, runs: dict[bool, list[dict]] = runs) -> float:
+            return statistics.median(r[key] for r in runs[split])
+
+        row = {
+            "fps_split": med("fps", True),
+            "fps_whole": med("fps", False),
+            "ratio_split_whole": med("fps", True) / med("fps", False),
+            "cpu_ratio_split_whole": (
+                med("frames_per_cpu_s", True) / med("frames_per_cpu_s", False)
+            ),
+            "ratios_per_pair": [s["fps"] / w["fps"] for s, w in zip(runs[True], runs[False])],
+            "same_outputs": bool(same),
+            "load_average": os.getloadavg()[0],
+        }
+        out["targets"][str(n)] = row
+        print(
+            f"{n} targets: split {row['fps_split']:.1f} FPS, whole {row['fps_whole']:.1f} FPS, "
+            f"split/whole {row['ratio_split_whole']:.3f} (CPU "
+            f"{row['cpu_ratio_split_whole']:.3f}); same outputs: {same}; "
+            f"load {row['load_average']:.2f}",
+            flush=True,
+        )
+    out["load_after"] = os.getloadavg()
+    if a.json:
+        write_json(a.json, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
