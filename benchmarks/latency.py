@@ -19,8 +19,8 @@ system time over the wall time, in cores. The load average before and after each
 recorded: the machine is shared. ``--reuse on|off``: the change test (``TrackerConfig.reuse``:
 a still target reuses its last computed outputs) on or off (default: the bundle's setting);
 ``reused %`` is the share of tracked target-frames that reused. ``--split on|off``: several
-targets as slices at once (``LiveOptions.split``, runtime/model/session.py SplitGraph; default
-on, as shipped) or one call for all.
+targets as slices at once (``LiveOptions.split``, runtime/model/session.py SplitGraph) or one
+call for all (default, as shipped).
 
 ``--clip groups``: 4 and 8 targets on the four-fly clip of the validation frames
 (benchmarks/groups_clip.py, 1024 x 1024, 600 frames, boxes from its labels): 4 = the clip,
@@ -231,7 +231,7 @@ def measure(
     warmup: float,
     serial: bool = False,
     settings: dict[str, Any] | None = None,
-    split: bool = True,
+    split: bool = False,
 ) -> dict[str, Any]:
     """One paced run (``settings``: tracker settings); latencies and drops from its rows
     after the warm-up."""
@@ -403,8 +403,8 @@ def main() -> int:
     p.add_argument(
         "--split",
         choices=["on", "off"],
-        default="on",
-        help="several targets as slices at once (default, as shipped) or one call for all",
+        default="off",
+        help="several targets as slices at once, or one call for all (default, as shipped)",
     )
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")

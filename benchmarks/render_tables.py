@@ -33,7 +33,9 @@ DATA = {
 LEG_TIPS = ("forelegL4", "forelegR4", "midlegL4", "midlegR4", "hindlegL4", "hindlegR4")
 #: The shipped flies bundle (v6.1: v6's weights, the faster export of issue 22) and the file of
 #: its timing against v5 (benchmarks/compare_bundles.py).
-SHIPPED = "v6.1"
+SHIPPED = "v7"
+#: the speed table's bundle: v6.1, whose graph (and speed) the shipped v7 has with other weights
+SPEED_BUNDLE = "v6.1"
 SPEED_RESULT = "fps_flies_v5_vs_v6_1.json"
 
 
@@ -121,10 +123,14 @@ def speed_table(results: Path) -> str:
     d = _load(results, SPEED_RESULT)
     t = d["targets"]
     rows = [
-        [f"`flies` {SHIPPED} (shipped)", _f(t["1"]["fps_new"], 1), _f(t["2"]["fps_new"], 1)],
+        [
+            f"`flies` {SPEED_BUNDLE} (the graph of the shipped {SHIPPED})",
+            _f(t["1"]["fps_new"], 1),
+            _f(t["2"]["fps_new"], 1),
+        ],
         ["`flies` v5", _f(t["1"]["fps_old"], 1), _f(t["2"]["fps_old"], 1)],
         [
-            f"{SHIPPED} / v5",
+            f"{SPEED_BUNDLE} / v5",
             _f(t["1"]["ratio_new_over_old"], 3),
             _f(t["2"]["ratio_new_over_old"], 3),
         ],
@@ -162,7 +168,8 @@ def keypoints_table(results: Path) -> str:
 
 
 def history_table(results: Path) -> str:
-    """The flies candidates behind v5 and v6 (validation frames 2400-2999, STEP and STEP*)."""
+    """The flies candidates behind v5 and v6, then the shipped bundle (validation frames
+    2400-2999, STEP and STEP*)."""
     v4 = _load(results, "flies_v4_candidate.json")
     v5 = _load(results, "flies_v5_candidates.json")
     rows = [["v2", "-", _f(v5["v2_leg_tip_mean_pdj@0.05"]), "-", "-"]]
@@ -181,6 +188,16 @@ def history_table(results: Path) -> str:
         for name, c in v6.items()
         if name.startswith("v6")
     ]
+    shipped = _load(results, "flies_step_fp32.json")["overall"]
+    tips = sum(shipped["per_keypoint"][k]["pdj@0.05"] for k in LEG_TIPS) / len(LEG_TIPS)
+    shipped_star = _load(results, "flies_step_star_fp32.json")["overall"]
+    runs.append(
+        (
+            f"{SHIPPED} shipped",
+            {**shipped, "leg_tip_mean_pdj@0.05": tips},
+            shipped_star,
+        )
+    )
     for name, step, star in runs:
         rows.append(
             [
@@ -396,6 +413,61 @@ def frame_calls_table(results: Path) -> str:
     return note + _table(["crops", "crops per call", "ms", "x one call"], rows)
 
 
+def split_cost_table(results: Path) -> str:
+    """Targets as slices at once vs one call, alternating passes: split_cost_flies.json."""
+    d = _load(results, "split_cost_flies.json")
+    g = _load(results, "split_cost_graph_flies.json")
+    rows = [
+        [
+            n,
+            _f(g["crops"][n]["whole_over_split"]) if n in g["crops"] else "-",
+            f"{r['fps_split']:.1f}",
+            f"{r['fps_whole']:.1f}",
+            f"{r['ratio_split_whole']:.3f}",
+            f"{min(r['ratios_per_pair']):.2f}-{max(r['ratios_per_pair']):.2f}",
+            f"{r['cpu_ratio_split_whole']:.3f}",
+            "yes" if r["same_outputs"] else "**no**",
+        ]
+        for n, r in d["targets"].items()
+    ]
+    lo, hi = d["load_before"][0], d["load_after"][0]
+    glo, ghi = g["load_before"][0], g["load_after"][0]
+    note = (
+        f"`split_cost_flies.json`: {d['frames']} frames, {d['threads']} threads, "
+        f"load average {lo:.1f} -> {hi:.1f}; the graph alone: `split_cost_graph_flies.json`, "
+        f"{g['calls']} calls each, load average {glo:.1f} -> {ghi:.1f}:\n\n"
+    )
+    head = ["targets", "graph alone: one call / split", "split FPS", "one call FPS"]
+    head += ["split / one call", "per pass"]
+    return note + _table([*head, "CPU ratio", "same outputs"], rows)
+
+
+def swap_kinds_table(results: Path) -> str:
+    """The rig renderings' swap frames by kind and the memory rule on merged boxes:
+    swap_kinds_flies.json (benchmarks/swap_kinds.py)."""
+    d = _load(results, "swap_kinds_flies.json")
+    rows = []
+    for stem, k in d["renderings"].items():
+        name, frames = stem.rsplit("_", 1)
+        rows.append(
+            [
+                name,
+                frames,
+                str(k["swap_rows"]),
+                str(k["on_lost_rows"]),
+                f"{k['on_tracked_rows']} ({k['tracked_and_merged']})",
+                str(k["merged_rows"]),
+                str(k["merged_while_another_is_lost"]),
+                f"{k['memory_updates_from_merged']} of {k['memory_updates']}",
+                f"{k['median_score_merged']:.2f} / {k['median_score_other_tracked']:.2f}",
+            ]
+        )
+    head = ["rendering", "frames", "swap rows", "on lost rows", "on tracked rows (merged)"]
+    head += ["merged rows", "... another lost", "memory updates from merged", "box score"]
+    note = f"`swap_kinds_flies.json` ({d['model']}; merged: long side > {d['merged_ratio']} x the label box's):\n\n"
+    return note + _table(head, rows)
+
+
 def tables() -> dict[str, Callable[[Path], str]]:
     """Every table a page can hold, by the name in its marker."""
     return {
@@ -411,6 +483,8 @@ def tables() -> dict[str, Callable[[Path], str]]:
         "target-cost": target_cost_table,
         "target-stages": target_stages_table,
         "frame-calls": frame_calls_table,
+        "split-cost": split_cost_table,
+        "swap-kinds": swap_kinds_table,
     }
 
 

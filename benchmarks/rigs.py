@@ -97,6 +97,8 @@ def track(
         "keypoints": np.stack([[t.keypoints for t in r.targets] for r in res]),
         "lost": np.array([[t.lost for t in r.targets] for r in res]),
         "contested": np.array([[t.contested for t in r.targets] for r in res]),
+        "updated": np.array([[t.memory_updated for t in r.targets] for r in res]),
+        "scores": np.array([[t.box_score for t in r.targets] for r in res]),
         "ms_per_frame": 1000 * dt,
         "reacquired": tr.stats.reacquired,
     }
@@ -154,6 +156,8 @@ def run_rendering(
             lost=t["lost"],
             gt_boxes=gt_xyxy,
             contested=t["contested"],
+            updated=t["updated"],
+            scores=t["scores"],
             frames=np.arange(frames.start, frames.stop),
         )
     body = np.nanmedian(np.linalg.norm(gt_kp[:, :, 0] - gt_kp[:, :, 2], axis=-1))
@@ -275,7 +279,8 @@ def main(argv=None) -> int:
         "--tracks",
         default=None,
         metavar="DIR",
-        help="also save each rendering's boxes, lost flags and label boxes (.npz)",
+        help="also save each rendering's boxes, lost flags, memory updates, box scores and "
+        "label boxes (.npz; benchmarks/swap_kinds.py reads them)",
     )
     p.add_argument(
         "--doc",

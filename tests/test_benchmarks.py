@@ -208,3 +208,37 @@ def test_split_cost_compares_like_with_like(tmp_path):
     assert row["same_outputs"] is True and row["fps_split"] > 0 and row["fps_whole"] > 0
     assert len(row["ratios_per_pair"]) == 1
     assert r.stdout.startswith("3 targets: split ") and "same outputs: True" in r.stdout
+
+
+def test_swap_kinds_on_a_hand_made_case():
+    """benchmarks/swap_kinds.py: a lost row's swap, a merged tracked box's swap, and the
+    memory updates and scores of merged rows, counted by hand."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from swap_kinds import kinds
+
+    gt = np.array([[[0, 0, 10, 10], [20, 0, 30, 10]]] * 3, float)  # two animals, 3 frames
+    boxes = gt.copy()
+    boxes[1, 0] = [12, 0, 30, 10]  # frame 1: track 0 on animal 1 (long side 18 > 13): merged
+    boxes[2, 1] = [0, 0, 10, 10]  # frame 2: track 1 on animal 0, lost
+    lost = np.zeros((3, 2), bool)
+    lost[2, 1] = True
+    updated = np.zeros((3, 2), bool)
+    updated[0] = True
+    scores = np.array([[0.9, 0.8], [0.5, 0.7], [0.6, 0.1]])
+    k = kinds(boxes, lost, gt, updated, scores)
+    assert (k["swap_frames"], k["swap_rows"], k["on_lost_rows"], k["on_tracked_rows"]) == (
+        2,
+        2,
+        1,
+        1,
+    )
+    assert (k["tracked_and_merged"], k["merged_rows"], k["merged_while_another_is_lost"]) == (
+        1,
+        1,
+        0,
+    )
+    assert (k["memory_updates_from_merged"], k["memory_updates"], k["lost_rows"]) == (0, 2, 1)
+    # other tracked rows: 0.9, 0.8 (frame 0), 0.7 (frame 1), 0.6 (frame 2)
+    assert k["median_score_merged"] == 0.5 and k["median_score_other_tracked"] == 0.75

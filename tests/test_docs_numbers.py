@@ -92,9 +92,18 @@ def test_readme_frame_by_frame_example_runs(tmp_path, monkeypatch, capsys):
 
 
 def test_the_accuracy_table_shows_idf1_once_a_summary_has_it(tmp_path):
-    assert "IDF1" not in render_tables.accuracy_table(render_tables.RESULTS)  # none recorded
+    assert "| IDF1 | ID switches |" in render_tables.accuracy_table(render_tables.RESULTS)
     results = tmp_path / "results"
     shutil.copytree(render_tables.RESULTS, results)
+    for name in ("flies", "openfield"):  # as written before identity metrics existed
+        path = results / f"{name}_summary.json"
+        d = json.loads(path.read_text())
+        for res in d["results"].values():
+            for r in res.values():
+                r.pop("idf1", None)
+                r.pop("id_switches", None)
+        path.write_text(json.dumps(d))
+    assert "IDF1" not in render_tables.accuracy_table(results)  # none recorded: no columns
     summary = results / "flies_summary.json"
     d = json.loads(summary.read_text())
     d["results"]["fp32"]["step"].update({"idf1": 0.987, "id_switches": 2})

@@ -240,10 +240,13 @@ def test_threads_is_the_runners_option_not_a_tracker_setting(monkeypatch):
     monkeypatch.setattr(
         session,
         "load_runner",
-        lambda bundle, threads=None, precision=None: (
-            seen.append((threads, precision)) or ScriptedRunner()
+        lambda bundle, threads=None, precision=None, split=False: (
+            seen.append((threads, precision, split)) or ScriptedRunner()
         ),
     )
     bundle = steptrack.load("flies")
     steptrack.Tracker(bundle, threads=3, precision="fp32")
-    assert seen == [(3, "fp32")]
+    steptrack.Tracker(bundle, threads=2, split=True)
+    assert seen == [(3, "fp32", False), (2, None, True)]
+    with pytest.raises(ParameterError, match="split goes with a bundle"):
+        steptrack.Tracker(ScriptedRunner(), split=True)

@@ -59,11 +59,11 @@ class Graph:
 class SplitGraph:
     """One graph run on a batch of targets as up to ``threads`` slices at once.
 
-    On 2 cores, two one-thread calls on halves of a batch ran faster than one two-thread
-    call on all of it (benchmarks/split_cost.py): onnxruntime's intra-op threads wait for
-    each other at every node, and a target's rows never depend on another's, so the outputs
-    are the same bits. ``k = min(threads, targets)`` slices, each with ``threads // k``
-    threads; a batch of one runs whole on ``whole``.
+    A target's rows never depend on another's, so the outputs are the same bits as one call.
+    ``k = min(threads, targets)`` slices, each with ``threads // k`` threads; a batch of one
+    runs whole on ``whole``. Off by default: on 2 cores the frame graph alone ran 1.05-1.12x
+    faster as two one-thread calls on halves of a batch, but tracking did not
+    (benchmarks/split_cost.py, split_cost_flies.json: 0.84-1.00x for 2-8 targets).
     """
 
     def __init__(self, path: Path, whole: Graph, threads: int) -> None:
@@ -105,14 +105,14 @@ class OrtRunner:
     options are ``threads`` (onnxruntime threads, default :func:`default_threads`; the
     front ends check it: :func:`steptrack.checks.check_threads`), ``precision``
     (default: the bundle's) and ``split`` (several targets run as slices at once,
-    :class:`SplitGraph`; off: one call with ``threads`` threads)."""
+    :class:`SplitGraph`; off, the default: one call with ``threads`` threads)."""
 
     def __init__(
         self,
         bundle: Bundle,
         threads: int | None = None,
         precision: str | None = None,
-        split: bool = True,
+        split: bool = False,
     ) -> None:
         self.spec = bundle.spec
         self.threads = threads or default_threads()
@@ -155,7 +155,7 @@ def load_runner(
     bundle: Bundle,
     threads: int | None = None,
     precision: str | None = None,
-    split: bool = True,
+    split: bool = False,
 ) -> OrtRunner:
     """A bundle's graphs loaded once and checked against its manifest (shapes, names).
 

@@ -172,7 +172,7 @@ class Tracker:
         """Track with loaded graphs (``runner``, e.g. :func:`steptrack.model.session.load_runner`,
         reused across trackers), or load them from a :class:`Bundle` (the runner's options:
         ``threads`` onnxruntime threads, ``precision``, ``split``: several targets as
-        slices at once, default on, :class:`~steptrack.model.session.SplitGraph`); ``options`` are
+        slices at once, default off, :class:`~steptrack.model.session.SplitGraph`); ``options`` are
         :class:`TrackerConfig` settings applied over ``config`` (default: the bundle's,
         :meth:`TrackerConfig.from_spec`).
 
@@ -201,7 +201,7 @@ class Tracker:
                 runner,
                 threads=check_threads(threads),
                 precision=precision,
-                split=True if split is None else bool(split),
+                split=bool(split),
             )
         self.runner: Runner = runner
         self.spec = runner.spec
