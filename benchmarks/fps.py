@@ -165,6 +165,23 @@ def track_pass(runner, spec, frames, boxes, full: bool, reuse: bool | None = Non
     }
 
 
+def on_off_passes(run, repeats: int) -> dict[bool, list[dict]]:
+    """``run(True)`` and ``run(False)``: a warm-up each, then ``repeats`` each, alternating
+    which goes first, so a shared machine's load hits both alike."""
+    for on in (True, False):
+        run(on)
+    runs: dict[bool, list[dict]] = {True: [], False: []}
+    for k in range(repeats):
+        for on in (True, False) if k % 2 == 0 else (False, True):
+            runs[on].append(run(on))
+    return runs
+
+
+def median_of(runs: dict[bool, list[dict]], key: str, on: bool) -> float:
+    """The median of ``key`` over the passes of one variant of :func:`on_off_passes`."""
+    return statistics.median(r[key] for r in runs[on])
+
+
 def cached_vs_full(runner, spec, frames, boxes, args) -> dict:
     """Both variants, a warm-up pass each, then --repeats passes each, alternating."""
     for full in (False, True):

@@ -14,12 +14,11 @@ animals, where it saves nothing.
 from __future__ import annotations
 
 import os
-import statistics
 
 import numpy as np
 import steptrack
 from _common import machine, parser, write_json
-from fps import sections_frames, track_pass, video_frames
+from fps import median_of, on_off_passes, sections_frames, track_pass, video_frames
 from steptrack.io.boxes import load_boxes_file
 from steptrack.model.session import load_runner
 
@@ -36,15 +35,17 @@ def main() -> int:
     runner = load_runner(bundle, threads=a.threads)
     out: dict = {"machine": machine(), "load_before": os.getloadavg(), "targets": {}}
     for n, (fr, bx, _) in sections_frames(frames, boxes.astype(float), [1, 2, 4], True).items():
-        for reuse in (True, False):
-            track_pass(runner, bundle.spec, fr[:10], bx, False, reuse)
-        runs: dict[bool, list[dict]] = {True: [], False: []}
-        for k in range(a.repeats):
-            for reuse in (True, False) if k % 2 == 0 else (False, True):
-                runs[reuse].append(track_pass(runner, bundle.spec, fr, bx, False, reuse))
+        warm = {True: False, False: False}
+
+        def one(reuse: bool, fr=fr, bx=bx, warm=warm) -> dict:
+            frames = fr if warm[reuse] else fr[:10]  # the first pass of each: a short warm-up
+            warm[reuse] = True
+            return track_pass(runner, bundle.spec, frames, bx, False, reuse)
+
+        runs = on_off_passes(one, a.repeats)
 
         def med(key: str, reuse: bool, runs: dict[bool, list[dict]] = runs) -> float:
-            return statistics.median(r[key] for r in runs[reuse])
+            return median_of(runs, key, reuse)
 
         row = {
             "fps_on": med("fps", True),

@@ -27,7 +27,7 @@ import time
 import numpy as np
 import steptrack
 from _common import machine, parser, write_json
-from fps import side_by_side, track_pass, video_frames
+from fps import median_of, on_off_passes, side_by_side, track_pass, video_frames
 from steptrack.io.boxes import load_boxes_file
 from steptrack.model.session import load_runner
 from steptrack.tracking.tracker import Tracker, TrackerConfig
@@ -123,15 +123,17 @@ def main() -> int:
             outputs(runners[False], bundle.spec, fr[:20], bx),
             equal_nan=True,
         )
-        for split in (True, False):
-            track_pass(runners[split], bundle.spec, fr[:10], bx, False)
-        runs: dict[bool, list[dict]] = {True: [], False: []}
-        for k in range(a.repeats):
-            for split in (True, False) if k % 2 == 0 else (False, True):
-                runs[split].append(track_pass(runners[split], bundle.spec, fr, bx, False))
+        warm = {True: False, False: False}
+
+        def one(split: bool, fr=fr, bx=bx, warm=warm) -> dict:
+            frames = fr if warm[split] else fr[:10]  # the first pass of each: a short warm-up
+            warm[split] = True
+            return track_pass(runners[split], bundle.spec, frames, bx, False)
+
+        runs = on_off_passes(one, a.repeats)
 
         def med(key: str, split: bool, runs: dict[bool, list[dict]] = runs) -> float:
-            return statistics.median(r[key] for r in runs[split])
+            return median_of(runs, key, split)
 
         row = {
             "fps_split": med("fps", True),
