@@ -19,8 +19,10 @@ system time over the wall time, in cores. The load average before and after each
 recorded: the machine is shared. ``--reuse on|off``: the change test (``TrackerConfig.reuse``:
 a still target reuses its last computed outputs) on or off (default: the bundle's setting);
 ``reused %`` is the share of tracked target-frames that reused. ``--split on|off``: several
-targets as slices at once (``LiveOptions.split``, runtime/model/session.py SplitGraph) or one
-call for all (default, as shipped).
+targets as slices at once (``LiveOptions.split``, runtime/model/session.py SplitGraph; the
+default, as ``steptrack live`` runs) or one call for all; ``both`` alternates them. ``--repeat N`` runs every row
+N times (with ``both``: off then on, on then off, ...), a series in which this shared
+machine's drift shows.
 
 ``--clip groups``: 4 and 8 targets on the four-fly clip of the validation frames
 (benchmarks/groups_clip.py, 1024 x 1024, 600 frames, boxes from its labels): 4 = the clip,
@@ -231,7 +233,7 @@ def measure(
     warmup: float,
     serial: bool = False,
     settings: dict[str, Any] | None = None,
-    split: bool = False,
+    split: bool = True,
 ) -> dict[str, Any]:
     """One paced run (``settings``: tracker settings); latencies and drops from its rows
     after the warm-up."""
@@ -301,16 +303,19 @@ def measure(
 
 def table(results: list[dict[str, Any]]) -> str:
     serial = any("serial_ms" in r for r in results)
-    head = ("| fps | targets | frames | dropped % | lost % | pose p50 / p95 / p99 ms | "
+    series = any("run" in r for r in results)  # --repeat / --split both: which run
+    head = (("| run | split " if series else "")
+            + "| fps | targets | frames | dropped % | lost % | pose p50 / p95 / p99 ms | "
             "publish p50 / p95 / p99 ms | " + ("serial p50 / p95 / p99 ms | " if serial else "")
-            + "CPU cores | load avg |\n|---|---|---|---|---|---|---|"
+            + "CPU cores | load avg |\n" + ("|---|---" if series else "") + "|---|---|---|---|---|---|---|"
             + ("---|" if serial else "") + "---|---|\n")  # fmt: skip
     lines = []
     for r in results:
         p, q = r["pose_ms"], r["publish_ms"]
         s = r.get("serial_ms")
         cell = f"{s['p50']} / {s['p95']} / {s['p99']} | " if s else ""
-        lines.append(f"| {r['fps']:g} | {r['targets']} | {r['frames']} | {r['dropped_pct']} | "
+        lines.append((f"| {r['run']} | {r['split']} " if series else "")
+                     + f"| {r['fps']:g} | {r['targets']} | {r['frames']} | {r['dropped_pct']} | "
                      f"{r.get('lost_pct', '-')} | "
                      f"{p['p50']} / {p['p95']} / {p['p99']} | {q['p50']} / {q['p95']} / "
                      f"{q['p99']} | {cell}{r['cpu_cores']} | {r['loadavg_before']} -> "
@@ -402,10 +407,12 @@ def main() -> int:
     )
     p.add_argument(
         "--split",
-        choices=["on", "off"],
-        default="off",
-        help="several targets as slices at once, or one call for all (default, as shipped)",
+        choices=["on", "off", "both"],
+        default="on",
+        help="several targets as slices at once (default, as steptrack live runs), or one "
+        "call for all; both: alternate them",
     )
+    p.add_argument("--repeat", type=int, default=1, help="runs of every row (a series)")
     p.add_argument("--soak", action="store_true", help="one long looping run, RSS over time")
     p.add_argument("--frames", type=int, default=100_000, help="frames of the soak run")
     p.add_argument("--sample-s", type=float, default=10.0, help="RSS sampling period (soak)")
@@ -450,19 +457,25 @@ def main() -> int:
             if a.clip == "groups"
             else loop_clips(Path(tmp), 4 in targets, bounce=a.loop == "bounce")
         )
+        splits = ["off", "on"] if a.split == "both" else [a.split]
         for fps in a.fps:
             for n in targets:
                 clip, boxes = clips[n]
-                r = measure(
-                    clip, boxes, fps, a.seconds, a.warmup, a.serial, settings, a.split == "on"
-                )
-                results.append(r)
-                print(
-                    f"{fps:g} fps, {n} target(s): dropped {r['dropped_pct']}%, pose p95 "
-                    f"{r['pose_ms']['p95']} ms, CPU {r['cpu_cores']}, reused "
-                    f"{r['reused_pct']}%",
-                    file=sys.stderr,
-                )
+                for k in range(a.repeat):
+                    for split in splits if k % 2 == 0 else splits[::-1]:
+                        r = measure(
+                            clip, boxes, fps, a.seconds, a.warmup, a.serial, settings,
+                            split == "on",
+                        )  # fmt: skip
+                        if a.repeat > 1 or len(splits) > 1:
+                            r = {**r, "split": split, "run": k + 1}
+                        results.append(r)
+                        print(
+                            f"{fps:g} fps, {n} target(s), split {split}: dropped "
+                            f"{r['dropped_pct']}%, pose p95 {r['pose_ms']['p95']} ms, CPU "
+                            f"{r['cpu_cores']}, reused {r['reused_pct']}%",
+                            file=sys.stderr,
+                        )
     out = {
         "machine": machine(),
         "seconds": a.seconds,
@@ -472,6 +485,7 @@ def main() -> int:
         "serial": a.serial,
         "reuse": a.reuse or "bundle",
         "split": a.split,
+        "repeat": a.repeat,
         "results": results,
     }
     write_json(a.json, out)

@@ -199,15 +199,15 @@ def test_split_cost_compares_like_with_like(tmp_path):
     """Split on and off track the same bits (checked by the script) and the JSON says so."""
     out = tmp_path / "split.json"
     r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "split_cost.py"), "--targets", "3",
+        [sys.executable, str(ROOT / "benchmarks" / "split_cost.py"), "--targets", "2",
          "--repeats", "1", "--frames", "21", "--json", str(out)],
         capture_output=True, text=True, cwd=ROOT, timeout=600,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
-    row = json.loads(out.read_text())["targets"]["3"]
+    row = json.loads(out.read_text())["targets"]["2"]
     assert row["same_outputs"] is True and row["fps_split"] > 0 and row["fps_whole"] > 0
     assert len(row["ratios_per_pair"]) == 1
-    assert r.stdout.startswith("3 targets: split ") and "same outputs: True" in r.stdout
+    assert r.stdout.startswith("2 targets: split ") and "same outputs: True" in r.stdout
 
 
 def test_swap_kinds_on_a_hand_made_case():

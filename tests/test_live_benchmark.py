@@ -62,6 +62,11 @@ def test_the_docs_latency_table_is_the_results_file():
 
     root = Path(__file__).resolve().parents[1]
     page = (root / "docs" / "live.md").read_text(encoding="utf-8")
-    table = page.split("<!-- latency_quiet.md -->\n", 1)[1].split("\n<!-- /latency_quiet.md -->")[0]
-    results = (root / "benchmarks" / "results" / "latency_quiet.md").read_text(encoding="utf-8")
-    assert table.strip() == results.strip()
+    for name in (
+        "latency_quiet.md",
+        "latency_quiet_4flies_series.md",
+        "latency_quiet_2flies_series.md",
+    ):
+        table = page.split(f"<!-- {name} -->\n", 1)[1].split(f"\n<!-- /{name} -->")[0]
+        results = (root / "benchmarks" / "results" / name).read_text(encoding="utf-8")
+        assert table.strip() == results.strip(), name

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import steptrack
-from steptrack.model.session import SplitGraph, load_runner
+from steptrack.model.session import SplitGraph, load_runner, slice_count
 from steptrack.tracking.tracker import Tracker
 
 from .support import FLY_VIDEO, fly_boxes_xywh, read_frames
@@ -20,13 +20,13 @@ def bundle():
 
 
 @pytest.fixture(scope="module")
-def three_targets(shared_data, fly_labels):
-    """The clip beside itself with three of its four flies: slices of two and one."""
+def four_targets(shared_data, fly_labels):
+    """The clip beside itself with its four flies: two slices of two on 2 threads."""
     frames = read_frames(FLY_VIDEO, START, FRAMES)
     boxes = fly_boxes_xywh(fly_labels, START)
     w = frames[0].shape[1]
     wide = [np.hstack([f, f]) for f in frames]
-    return wide, np.concatenate([boxes, boxes[:1] + [w, 0, 0, 0]])
+    return wide, np.concatenate([boxes, boxes + [w, 0, 0, 0]])
 
 
 def track(runner, frames, boxes) -> np.ndarray:
@@ -36,15 +36,21 @@ def track(runner, frames, boxes) -> np.ndarray:
     return np.array([[np.concatenate([t.box_xyxy, t.keypoints.ravel()]) for t in r] for r in rows])
 
 
-def test_split_tracks_the_same_bits_as_one_call(bundle, three_targets):
+def test_split_tracks_the_same_bits_as_one_call(bundle, four_targets):
     split = load_runner(bundle, threads=2, split=True)
     whole = load_runner(bundle, threads=2, split=False)
     assert isinstance(split._frame, SplitGraph) and not isinstance(whole._frame, SplitGraph)
-    a, b = track(split, *three_targets), track(whole, *three_targets)
+    a, b = track(split, *four_targets), track(whole, *four_targets)
     assert np.isfinite(a[..., :4]).all()
     np.testing.assert_array_equal(a, b)
-    # the slices ran on one-thread sessions (2 slices of 2 threads' worth)
+    # the slices ran on the one-thread session (2 slices of 2 targets, 1 thread each)
     assert set(split._frame._graphs) == {1, 2}
+
+
+def test_slices_are_equal_or_none():
+    assert [slice_count(n, 2) for n in range(1, 9)] == [1, 2, 1, 2, 1, 2, 1, 2]
+    assert [slice_count(n, 4) for n in (2, 3, 4, 6, 8, 9)] == [2, 3, 4, 3, 4, 3]
+    assert slice_count(5, 1) == 1
 
 
 def test_slices_follow_threads_and_targets(bundle):

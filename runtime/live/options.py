@@ -40,7 +40,7 @@ class LiveOptions:
     model: str | None = None
     precision: str | None = None
     threads: int | None = None
-    split: bool = False  # several targets as slices at once (steptrack.model.session.SplitGraph)
+    split: bool = True  # several targets as slices at once (steptrack.model.session.SplitGraph)
     capture: CaptureConfig = field(default_factory=CaptureConfig)
     segment_s: float = 3600.0
     publish: tuple[str, ...] = ()  # udp://HOST:PORT

@@ -56,14 +56,26 @@ class Graph:
         return dict(zip(self.outputs, res))
 
 
+def slice_count(targets: int, threads: int) -> int:
+    """How many slices :class:`SplitGraph` runs a batch of ``targets`` as: the largest count
+    of at least 2, at most ``threads``, that divides the batch evenly (uneven slices leave a
+    thread idle: 3 targets as 2 + 1 tracked at 0.84x of one call); 1 (whole) if none."""
+    for k in range(min(threads, targets), 1, -1):
+        if targets % k == 0:
+            return k
+    return 1
+
+
 class SplitGraph:
-    """One graph run on a batch of targets as up to ``threads`` slices at once.
+    """One graph run on a batch of targets as equal slices at once.
 
     A target's rows never depend on another's, so the outputs are the same bits as one call.
-    ``k = min(threads, targets)`` slices, each with ``threads // k`` threads; a batch of one
-    runs whole on ``whole``. Off by default: on 2 cores the frame graph alone ran 1.05-1.12x
-    faster as two one-thread calls on halves of a batch, but tracking did not
-    (benchmarks/split_cost.py, split_cost_flies.json: 0.84-1.00x for 2-8 targets).
+    :func:`slice_count` slices, each with ``threads // slices`` intra-op threads; a batch
+    that does not divide runs whole on ``whole``. Measured on 2 cores
+    (benchmarks/split_cost.py, benchmarks/latency.py --split both): offline tracking gained
+    no more than the run-to-run noise (0.97-1.12x for 2, 4 and 8 targets), but live, where
+    the reader thread decodes on the same cores, 4 flies at 25 fps kept up far more often; so ``steptrack live`` splits
+    (``LiveOptions.split``) and a :class:`~steptrack.Tracker` does not unless asked.
     """
 
     def __init__(self, path: Path, whole: Graph, threads: int) -> None:
@@ -88,12 +100,12 @@ class SplitGraph:
 
     def __call__(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         n = len(next(iter(feeds.values())))
-        k = min(self.threads, n)
+        k = slice_count(n, self.threads)
         if k < 2:
             return self.whole(feeds)
         graph, pool = self._graph(self.threads // k), self._workers()
-        bounds = np.linspace(0, n, k + 1).round().astype(int)
-        slices = [{name: v[a:b] for name, v in feeds.items()} for a, b in zip(bounds, bounds[1:])]
+        m = n // k
+        slices = [{name: v[i * m : (i + 1) * m] for name, v in feeds.items()} for i in range(k)]
         pending = [pool.submit(graph, part) for part in slices[1:]]
         first = graph(slices[0])  # this thread runs one slice itself
         outs = [first, *(f.result() for f in pending)]
