@@ -165,11 +165,12 @@ def track_pass(runner, spec, frames, boxes, full: bool, reuse: bool | None = Non
     }
 
 
-def on_off_passes(run, repeats: int) -> dict[bool, list[dict]]:
-    """``run(True)`` and ``run(False)``: a warm-up each, then ``repeats`` each, alternating
-    which goes first, so a shared machine's load hits both alike."""
+def on_off_passes(run, repeats: int, warm_up=None) -> dict[bool, list[dict]]:
+    """``run(True)`` and ``run(False)``: a warm-up each (``warm_up(on)``, default ``run``),
+    then ``repeats`` each, alternating which goes first, so a shared machine's load hits
+    both alike."""
     for on in (True, False):
-        run(on)
+        (warm_up or run)(on)
     runs: dict[bool, list[dict]] = {True: [], False: []}
     for k in range(repeats):
         for on in (True, False) if k % 2 == 0 else (False, True):
@@ -177,9 +178,20 @@ def on_off_passes(run, repeats: int) -> dict[bool, list[dict]]:
     return runs
 
 
-def median_of(runs: dict[bool, list[dict]], key: str, on: bool) -> float:
-    """The median of ``key`` over the passes of one variant of :func:`on_off_passes`."""
-    return statistics.median(r[key] for r in runs[on])
+def on_off_speed(runs: dict[bool, list[dict]]) -> dict[str, float | list[float]]:
+    """Median FPS of each variant of :func:`on_off_passes`, their ratio on / off in wall
+    time and per CPU-second, and the ratio of each pair of passes."""
+
+    def med(key: str, on: bool) -> float:
+        return statistics.median(r[key] for r in runs[on])
+
+    return {
+        "fps_on": med("fps", True),
+        "fps_off": med("fps", False),
+        "ratio": med("fps", True) / med("fps", False),
+        "cpu_ratio": med("frames_per_cpu_s", True) / med("frames_per_cpu_s", False),
+        "ratios_per_pair": [a["fps"] / b["fps"] for a, b in zip(runs[True], runs[False])],
+    }
 
 
 def cached_vs_full(runner, spec, frames, boxes, args) -> dict:

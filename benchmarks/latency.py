@@ -20,9 +20,9 @@ recorded: the machine is shared. ``--reuse on|off``: the change test (``TrackerC
 a still target reuses its last computed outputs) on or off (default: the bundle's setting);
 ``reused %`` is the share of tracked target-frames that reused. ``--split on|off``: several
 targets as slices at once (``LiveOptions.split``, runtime/model/session.py SplitGraph; the
-default, as ``steptrack live`` runs) or one call for all; ``both`` alternates them. ``--repeat N`` runs every row
-N times (with ``both``: off then on, on then off, ...), a series in which this shared
-machine's drift shows.
+default, as ``steptrack live`` runs) or one call for all; ``both`` alternates them.
+``--repeat N`` runs every row N times (with ``both``: off then on, on then off, ...), a
+series in which this shared machine's drift shows.
 
 ``--clip groups``: 4 and 8 targets on the four-fly clip of the validation frames
 (benchmarks/groups_clip.py, 1024 x 1024, 600 frames, boxes from its labels): 4 = the clip,
@@ -307,7 +307,8 @@ def table(results: list[dict[str, Any]]) -> str:
     head = (("| run | split " if series else "")
             + "| fps | targets | frames | dropped % | lost % | pose p50 / p95 / p99 ms | "
             "publish p50 / p95 / p99 ms | " + ("serial p50 / p95 / p99 ms | " if serial else "")
-            + "CPU cores | load avg |\n" + ("|---|---" if series else "") + "|---|---|---|---|---|---|---|"
+            + "CPU cores | load avg |\n" + ("|---|---" if series else "")
+            + "|---|---|---|---|---|---|---|"
             + ("---|" if serial else "") + "---|---|\n")  # fmt: skip
     lines = []
     for r in results:

@@ -464,7 +464,10 @@ def swap_kinds_table(results: Path) -> str:
         )
     head = ["rendering", "frames", "swap rows", "on lost rows", "on tracked rows (merged)"]
     head += ["merged rows", "... another lost", "memory updates from merged", "box score"]
-    note = f"`swap_kinds_flies.json` ({d['model']}; merged: long side > {d['merged_ratio']} x the label box's):\n\n"
+    note = (
+        f"`swap_kinds_flies.json` ({d['model']}; merged: long side > {d['merged_ratio']} x "
+        "the label box's):\n\n"
+    )
     return note + _table(head, rows)
 
 

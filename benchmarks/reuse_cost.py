@@ -18,7 +18,7 @@ import os
 import numpy as np
 import steptrack
 from _common import machine, parser, write_json
-from fps import median_of, on_off_passes, sections_frames, track_pass, video_frames
+from fps import on_off_passes, on_off_speed, sections_frames, track_pass, video_frames
 from steptrack.io.boxes import load_boxes_file
 from steptrack.model.session import load_runner
 
@@ -35,23 +35,19 @@ def main() -> int:
     runner = load_runner(bundle, threads=a.threads)
     out: dict = {"machine": machine(), "load_before": os.getloadavg(), "targets": {}}
     for n, (fr, bx, _) in sections_frames(frames, boxes.astype(float), [1, 2, 4], True).items():
-        warm = {True: False, False: False}
-
-        def one(reuse: bool, fr=fr, bx=bx, warm=warm) -> dict:
-            frames = fr if warm[reuse] else fr[:10]  # the first pass of each: a short warm-up
-            warm[reuse] = True
-            return track_pass(runner, bundle.spec, frames, bx, False, reuse)
-
-        runs = on_off_passes(one, a.repeats)
-
-        def med(key: str, reuse: bool, runs: dict[bool, list[dict]] = runs) -> float:
-            return median_of(runs, key, reuse)
-
+        runs = on_off_passes(
+            lambda reuse, fr=fr, bx=bx: track_pass(runner, bundle.spec, fr, bx, False, reuse),
+            a.repeats,
+            warm_up=lambda reuse, fr=fr, bx=bx: track_pass(
+                runner, bundle.spec, fr[:10], bx, False, reuse
+            ),
+        )
+        speed = on_off_speed(runs)
         row = {
-            "fps_on": med("fps", True),
-            "fps_off": med("fps", False),
-            "ratio_on_off": med("fps", True) / med("fps", False),
-            "cpu_ratio_on_off": med("frames_per_cpu_s", True) / med("frames_per_cpu_s", False),
+            "fps_on": speed["fps_on"],
+            "fps_off": speed["fps_off"],
+            "ratio_on_off": speed["ratio"],
+            "cpu_ratio_on_off": speed["cpu_ratio"],
             "reused_fraction": runs[True][0]["reused"],
             "load_average": os.getloadavg()[0],
         }

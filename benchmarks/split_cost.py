@@ -27,7 +27,7 @@ import time
 import numpy as np
 import steptrack
 from _common import machine, parser, write_json
-from fps import median_of, on_off_passes, side_by_side, track_pass, video_frames
+from fps import on_off_passes, on_off_speed, side_by_side, track_pass, video_frames
 from steptrack.io.boxes import load_boxes_file
 from steptrack.model.session import load_runner
 from steptrack.tracking.tracker import Tracker, TrackerConfig
@@ -123,26 +123,20 @@ def main() -> int:
             outputs(runners[False], bundle.spec, fr[:20], bx),
             equal_nan=True,
         )
-        warm = {True: False, False: False}
-
-        def one(split: bool, fr=fr, bx=bx, warm=warm) -> dict:
-            frames = fr if warm[split] else fr[:10]  # the first pass of each: a short warm-up
-            warm[split] = True
-            return track_pass(runners[split], bundle.spec, frames, bx, False)
-
-        runs = on_off_passes(one, a.repeats)
-
-        def med(key: str, split: bool, runs: dict[bool, list[dict]] = runs) -> float:
-            return median_of(runs, key, split)
-
-        row = {
-            "fps_split": med("fps", True),
-            "fps_whole": med("fps", False),
-            "ratio_split_whole": med("fps", True) / med("fps", False),
-            "cpu_ratio_split_whole": (
-                med("frames_per_cpu_s", True) / med("frames_per_cpu_s", False)
+        runs = on_off_passes(
+            lambda split, fr=fr, bx=bx: track_pass(runners[split], bundle.spec, fr, bx, False),
+            a.repeats,
+            warm_up=lambda split, fr=fr, bx=bx: track_pass(
+                runners[split], bundle.spec, fr[:10], bx, False
             ),
-            "ratios_per_pair": [s["fps"] / w["fps"] for s, w in zip(runs[True], runs[False])],
+        )
+        speed = on_off_speed(runs)
+        row = {
+            "fps_split": speed["fps_on"],
+            "fps_whole": speed["fps_off"],
+            "ratio_split_whole": speed["ratio"],
+            "cpu_ratio_split_whole": speed["cpu_ratio"],
+            "ratios_per_pair": speed["ratios_per_pair"],
             "same_outputs": bool(same),
             "load_average": os.getloadavg()[0],
         }

@@ -46,28 +46,28 @@ def kinds(
     score of merged and of other tracked rows."""
     t = boxes.shape[1]
     swaps = identity_swaps(boxes, gt, list(range(t)))
-    merged = long_side(boxes) > MERGED * long_side(gt)
+    tracked = ~lost
+    merged = tracked & (long_side(boxes) > MERGED * long_side(gt))  # tracked rows only
     others_lost = np.stack([np.delete(lost, i, axis=1).any(axis=1) for i in range(t)], 1)
     out: dict[str, float] = {
         "swap_frames": int(swaps.any(axis=1).sum()),
         "swap_rows": int(swaps.sum()),
         "on_lost_rows": int((swaps & lost).sum()),
-        "on_tracked_rows": int((swaps & ~lost).sum()),
-        "tracked_and_merged": int((swaps & ~lost & merged).sum()),
-        "merged_rows": int((merged & ~lost).sum()),
-        "merged_while_another_is_lost": int((merged & ~lost & others_lost).sum()),
+        "on_tracked_rows": int((swaps & tracked).sum()),
+        "tracked_and_merged": int((swaps & merged).sum()),
+        "merged_rows": int(merged.sum()),
+        "merged_while_another_is_lost": int((merged & others_lost).sum()),
         "lost_rows": int(lost.sum()),
     }
     if updated is not None and scores is not None:
-        other = ~lost & ~merged
-        out["memory_updates_from_merged"] = int((updated & merged & ~lost).sum())
+
+        def median(rows: np.ndarray) -> float:
+            return float(np.median(scores[rows])) if rows.any() else float("nan")
+
+        out["memory_updates_from_merged"] = int((updated & merged).sum())
         out["memory_updates"] = int(updated.sum())
-        out["median_score_merged"] = (
-            float(np.median(scores[merged & ~lost])) if (merged & ~lost).any() else float("nan")
-        )
-        out["median_score_other_tracked"] = (
-            float(np.median(scores[other])) if other.any() else float("nan")
-        )
+        out["median_score_merged"] = median(merged)
+        out["median_score_other_tracked"] = median(tracked & ~merged)
     return out
 
 
@@ -92,7 +92,8 @@ def main() -> int:
             + (
                 f"; memory updates from merged rows {k['memory_updates_from_merged']} of "
                 f"{k['memory_updates']}; median box score merged "
-                f"{k['median_score_merged']:.2f}, other tracked {k['median_score_other_tracked']:.2f}"
+                f"{k['median_score_merged']:.2f}, other tracked "
+                f"{k['median_score_other_tracked']:.2f}"
                 if "memory_updates" in k
                 else ""
             )

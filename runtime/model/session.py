@@ -28,6 +28,7 @@ class Graph:
     """One ONNX graph: named float/uint8 inputs in, a dict of named outputs back."""
 
     def __init__(self, path: Path, threads: int) -> None:
+        self.path = path
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
@@ -74,12 +75,13 @@ class SplitGraph:
     that does not divide runs whole on ``whole``. Measured on 2 cores
     (benchmarks/split_cost.py, benchmarks/latency.py --split both): offline tracking gained
     no more than the run-to-run noise (0.97-1.12x for 2, 4 and 8 targets), but live, where
-    the reader thread decodes on the same cores, 4 flies at 25 fps kept up far more often; so ``steptrack live`` splits
-    (``LiveOptions.split``) and a :class:`~steptrack.Tracker` does not unless asked.
+    the reader thread decodes on the same cores, 4 flies at 25 fps kept up far more often;
+    so ``steptrack live`` splits (``LiveOptions.split``) and a :class:`~steptrack.Tracker`
+    does not unless asked.
     """
 
-    def __init__(self, path: Path, whole: Graph, threads: int) -> None:
-        self.path, self.whole, self.threads = path, whole, threads
+    def __init__(self, whole: Graph, threads: int) -> None:
+        self.whole, self.threads = whole, threads
         self._graphs: dict[int, Graph] = {threads: whole}
         self._pool: ThreadPoolExecutor | None = None
         self._pid = -1
@@ -87,7 +89,7 @@ class SplitGraph:
     def _graph(self, threads: int) -> Graph:
         """The session with ``threads`` intra-op threads, loaded on first use."""
         if threads not in self._graphs:
-            self._graphs[threads] = Graph(self.path, threads)
+            self._graphs[threads] = Graph(self.whole.path, threads)
         return self._graphs[threads]
 
     def _workers(self) -> ThreadPoolExecutor:
@@ -135,12 +137,8 @@ class OrtRunner:
         self._memory: Graph | SplitGraph = self.memory_graph
         self._frame: Graph | SplitGraph = self.frame_graph
         if self.split:
-            self._memory = SplitGraph(
-                bundle.graph("memory", self.precision), self.memory_graph, self.threads
-            )
-            self._frame = SplitGraph(
-                bundle.graph("frame", self.precision), self.frame_graph, self.threads
-            )
+            self._memory = SplitGraph(self.memory_graph, self.threads)
+            self._frame = SplitGraph(self.frame_graph, self.threads)
         self.cache_names = [n for n in self.frame_graph.inputs if n != "crop"]
         missing = set(self.cache_names) - set(self.memory_graph.outputs)
         if missing:

@@ -172,9 +172,9 @@ class Tracker:
         """Track with loaded graphs (``runner``, e.g. :func:`steptrack.model.session.load_runner`,
         reused across trackers), or load them from a :class:`Bundle` (the runner's options:
         ``threads`` onnxruntime threads, ``precision``, ``split``: several targets as
-        slices at once, default off, :class:`~steptrack.model.session.SplitGraph`); ``options`` are
-        :class:`TrackerConfig` settings applied over ``config`` (default: the bundle's,
-        :meth:`TrackerConfig.from_spec`).
+        slices at once, default off, :class:`~steptrack.model.session.SplitGraph`);
+        ``options`` are :class:`TrackerConfig` settings applied over ``config`` (default:
+        the bundle's, :meth:`TrackerConfig.from_spec`).
 
         Raises:
             ParameterError: a setting or ``threads`` out of its range, an unknown setting,
