@@ -36,11 +36,12 @@ from .clock import REAL_CLOCK, Clock
 from .signals import STOP_SIGNALS as STOP_SIGNALS  # (there now: importable from here too)
 from .signals import handling
 from .signals import stop_signals as stop_signals
+from .sources import DROP_POLICIES as DROP_POLICIES  # (there now: importable from here too)
+from .sources import CaptureConfig as CaptureConfig
 from .sources import Opener, open_capture, source_kind
 
 log = logging.getLogger(__name__)
 
-DROP_POLICIES = ("oldest", "newest", "none")
 MAX_LEDGER = 1_000_000  # stamps of dropped frames waiting for their rows (a bound, never hit)
 
 
@@ -54,52 +55,6 @@ class Stamp:
     pts: float = math.nan  # the source's timestamp (s), NaN when it gives none
     dropped: bool = False  # captured, then dropped because tracking was behind
     gap: bool = False  # never captured: the source was down (numbered by time)
-
-
-@dataclass(frozen=True)
-class CaptureConfig:
-    """How a source is read.
-
-    Attributes:
-        queue_size: frames waiting for the tracker at most (>= 1).
-        drop: ``"oldest"`` drops the longest-waiting frame when the queue is full,
-            ``"newest"`` the frame just captured, ``"none"`` makes the reader wait (a
-            file, or a TCP sender that waits too: every frame is tracked, late).
-        realtime: pace a video file at its frame rate (a rehearsal of a camera).
-        loop: start a video file again at its end (soak runs).
-        duration_s: stop after this many seconds of capture (None: until stopped).
-        reconnect: reopen a camera or stream that fails (files end instead).
-        backoff_s: first and longest wait between reopening tries.
-        open_timeout_s: how long one open or read of a stream may block.
-        fps: the frame rate to assume when the source reports none (gaps, pacing).
-        pace_fps: with ``realtime``, pace at this rate instead of the file's (benchmarks).
-        max_frames: stop after capturing this many frames (None: no limit).
-        keep_dropped: keep the images of up to this many dropped frames until their rows
-            are written (``--record-video`` writes them; 0: keep none). Keeping one costs
-            the reader a dict insert (the image is the one it already holds, not a copy).
-    """
-
-    queue_size: int = 2
-    drop: str = "oldest"
-    realtime: bool = False
-    loop: bool = False
-    duration_s: float | None = None
-    reconnect: bool = True
-    backoff_s: tuple[float, float] = (0.25, 8.0)
-    open_timeout_s: float = 5.0
-    fps: float = 25.0
-    pace_fps: float | None = None
-    max_frames: int | None = None
-    keep_dropped: int = 0
-
-    def __post_init__(self) -> None:
-        if self.queue_size < 1:
-            raise InputError(f"queue size must be >= 1, got {self.queue_size}")
-        if self.drop not in DROP_POLICIES:
-            raise InputError(f"drop policy must be one of {', '.join(DROP_POLICIES)}, "
-                             f"got {self.drop!r}")  # fmt: skip
-        if self.duration_s is not None and not self.duration_s > 0:
-            raise InputError(f"duration must be > 0 s, got {self.duration_s}")
 
 
 class Capture:

@@ -1,6 +1,7 @@
-"""Opening a live source: what kind it is, the OpenCV (or GenICam) capture of it, and waiting
-for a camera or stream that is down at start (:func:`wait_open`, with the capture's backoff).
-:class:`~steptrack.live.capture.Capture` reads what these open.
+"""Opening a live source: what kind it is, how it is read (:class:`CaptureConfig`), the
+OpenCV (or GenICam) capture of it, and waiting for a camera or stream that is down at start
+(:func:`wait_open`, with the capture's backoff). :class:`~steptrack.live.capture.Capture`
+reads what these open.
 """
 
 from __future__ import annotations
@@ -10,20 +11,66 @@ import os
 import signal
 import threading
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 from ..errors import InputError
 from .camera_settings import is_genicam
 from .clock import REAL_CLOCK, Clock
 from .signals import handling
 
-if TYPE_CHECKING:
-    from .capture import CaptureConfig
-
 log = logging.getLogger(__name__)
+
+DROP_POLICIES = ("oldest", "newest", "none")
 
 STREAM_SCHEMES = ("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://", "rtmp://",
                   "srt://")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """How a source is read.
+
+    Attributes:
+        queue_size: frames waiting for the tracker at most (>= 1).
+        drop: ``"oldest"`` drops the longest-waiting frame when the queue is full,
+            ``"newest"`` the frame just captured, ``"none"`` makes the reader wait (a
+            file, or a TCP sender that waits too: every frame is tracked, late).
+        realtime: pace a video file at its frame rate (a rehearsal of a camera).
+        loop: start a video file again at its end (soak runs).
+        duration_s: stop after this many seconds of capture (None: until stopped).
+        reconnect: reopen a camera or stream that fails (files end instead).
+        backoff_s: first and longest wait between reopening tries.
+        open_timeout_s: how long one open or read of a stream may block.
+        fps: the frame rate to assume when the source reports none (gaps, pacing).
+        pace_fps: with ``realtime``, pace at this rate instead of the file's (benchmarks).
+        max_frames: stop after capturing this many frames (None: no limit).
+        keep_dropped: keep the images of up to this many dropped frames until their rows
+            are written (``--record-video`` writes them; 0: keep none). Keeping one costs
+            the reader a dict insert (the image is the one it already holds, not a copy).
+    """
+
+    queue_size: int = 2
+    drop: str = "oldest"
+    realtime: bool = False
+    loop: bool = False
+    duration_s: float | None = None
+    reconnect: bool = True
+    backoff_s: tuple[float, float] = (0.25, 8.0)
+    open_timeout_s: float = 5.0
+    fps: float = 25.0
+    pace_fps: float | None = None
+    max_frames: int | None = None
+    keep_dropped: int = 0
+
+    def __post_init__(self) -> None:
+        if self.queue_size < 1:
+            raise InputError(f"queue size must be >= 1, got {self.queue_size}")
+        if self.drop not in DROP_POLICIES:
+            raise InputError(f"drop policy must be one of {', '.join(DROP_POLICIES)}, "
+                             f"got {self.drop!r}")  # fmt: skip
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise InputError(f"duration must be > 0 s, got {self.duration_s}")
 
 
 def source_kind(source: str) -> str:
