@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import fcntl
 import io
+import json
 import math
 import os
 import shutil
@@ -216,6 +217,10 @@ def test_live_with_rate_exposure_and_roi(need_aravis, request, tmp_path):
                   "--duration", "3s", "--quiet")  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert cam.read_back() == (40.0, 2000.0, (0, 0, 128, 96))
+    # what the camera was set to, read back from it, is in the run record
+    camera = json.loads((out / "live.json").read_text())["runs"][-1]["camera"]
+    for part in (f"serial {cam.serial}", "128x96+0+0", "40 fps", "exposure 2000 us"):
+        assert part in camera, camera
     rows = rows_of(out)
     assert [int(x["frame"]) for x in rows] == list(range(len(rows)))  # one row per frame
     pts = np.array([float(x["pts_s"]) for x in rows if x["pts_s"] not in ("", "nan")])

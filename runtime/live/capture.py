@@ -101,6 +101,7 @@ class Capture:
         self.width = self.height = 0
         self.captured = self.dropped = self.gap_frames = self.reconnects = 0
         self.lost = 0  # frames a GenICam camera or its network lost (dropped rows too)
+        self.camera: str | None = None  # what an opened GenICam camera is set to (read back)
         self.genicam = is_genicam(self.source)
         self.t0 = math.nan  # monotonic time of the first frame
         self.missing_image: np.ndarray | None = None  # of the frame last given by missing()
@@ -126,6 +127,7 @@ class Capture:
     def _remember(self, cap: Any) -> None:
         import cv2
 
+        self.camera = getattr(cap, "description", None)
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         if self.config.realtime and self.config.pace_fps:
             self.fps = self.config.pace_fps  # frames are numbered at the paced rate
@@ -231,6 +233,7 @@ class Capture:
             cap = self.opener(self.source, self.config.open_timeout_s)
             if cap is not None:
                 self.reconnects += 1
+                self.camera = getattr(cap, "description", self.camera)
                 missing = max(0, round((self.clock.monotonic() - lost_at) * self.fps) - 1)
                 self.gap_frames += missing
                 log.warning("%s: reopened after %.1f s (%d frame(s) marked as a gap)",

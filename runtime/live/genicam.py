@@ -205,6 +205,7 @@ class GenicamCapture:
         arv = aravis()
         for _ in range(N_BUFFERS):
             self.stream.push_buffer(arv.Buffer.new_allocate(payload))
+        self.description = describe(camera)  # what it is set to, read back (status, live.json)
         self.lost = 0  # frame ids missing before the frame read last
         self.incomplete = 0  # frames that came with packets missing (their ids are lost)
         self.pts_ms = math.nan
@@ -352,8 +353,8 @@ class GenicamOpener:
             return None
         try:
             apply_settings(camera, self.settings)
-            log.info("%s: %s", source, describe(camera))
             cap = GenicamCapture(camera, self.settings, timeout_s, source)
+            log.info("%s: %s", source, cap.description)
         except Exception as e:
             if isinstance(e, InputError) and not self.opened:
                 raise

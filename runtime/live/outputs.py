@@ -15,15 +15,19 @@ queue to add latency); a failed send raises, and the trigger sink counts it.
 - ``lsl = "steptrack"`` (the stream name; ``stream_type`` "Markers", ``source_id``
   "steptrack-NAME", ``wait_s`` 0): an irregular-rate string marker stream, one sample
   per firing (the payload as text), stamped with the frame's capture time on LSL's clock.
-  Needs ``steptrack[lsl]`` (pylsl, which ships liblsl in its wheel).
+  Needs ``steptrack[lsl]`` (pylsl, which ships liblsl in its wheel). liblsl logs INFO
+  lines to stderr by default; unless the station has an ``lsl_api.cfg`` of its own
+  (:data:`LSL_CONFIGS`), which then decides, it is told to log warnings and errors only.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 from ..errors import InputError, MissingDependencyError
@@ -131,6 +135,28 @@ class ZmqOutput:
         self.ctx.term()
 
 
+#: where liblsl looks for its configuration (after $LSLAPICFG): a station's own file wins
+LSL_CONFIGS = ("lsl_api.cfg", "~/lsl_api/lsl_api.cfg", "/etc/lsl_api/lsl_api.cfg")
+LSL_QUIET = "[log]\nlevel = -1\n"  # liblsl's levels: -2 errors, -1 warnings, 0 info
+
+
+def lsl_config_file() -> Path | None:
+    """The configuration file liblsl will read ($LSLAPICFG, then :data:`LSL_CONFIGS`), if any."""
+    named = os.environ.get("LSLAPICFG")
+    paths = [Path(named)] if named else []
+    paths += [Path(p).expanduser().absolute() for p in LSL_CONFIGS]
+    return next((p for p in paths if p.is_file()), None)
+
+
+def quiet_liblsl(pylsl: Any) -> bool:
+    """Ask liblsl for warnings and errors only, where no configuration file of the station's
+    says otherwise; True if asked. It takes effect only before liblsl's first use."""
+    if lsl_config_file() is not None or not hasattr(pylsl, "set_config_content"):
+        return False
+    pylsl.set_config_content(LSL_QUIET)
+    return True
+
+
 class LslOutput:
     """A Lab Streaming Layer string marker outlet (module doc)."""
 
@@ -141,6 +167,7 @@ class LslOutput:
             raise MissingDependencyError("pylsl", "lsl", f"{_where(spec)} (LSL)") from None
         except RuntimeError as e:  # the wheel's liblsl does not load on this machine
             raise InputError(f"{_where(spec)}: pylsl cannot load liblsl ({e})") from None
+        quiet_liblsl(pylsl)
         s = spec.settings
         self.clock = pylsl.local_clock
         info = pylsl.StreamInfo(spec.address, str(s.get("stream_type", "Markers")), 1,

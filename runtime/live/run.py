@@ -99,6 +99,9 @@ def build(options: LiveOptions) -> Live:
     bundle, tracker = load_tracker(o, out)
     start = starting_point(o, out, bundle, tracker)
     capture = open_capture_at(o, start)
+    camera = getattr(capture, "camera", None)  # a GenICam camera's settings, read back
+    if camera is not None:
+        start.record["runs"][-1]["camera"] = camera
     server = None
     if o.auto_targets and not start.resuming:
         find_targets(capture, o, bundle, start)

@@ -115,6 +115,7 @@ def make_sinks(
         board = StatusBoard(clock, source, out, bundle.spec.skeleton, label=o.source,
                             start=check)  # fmt: skip
         board.segments = segments
+        board.triggers = triggers
         sinks.append(board)
     sinks.append(segments)
     recorder = None

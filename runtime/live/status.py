@@ -3,7 +3,8 @@
 ``/`` is a small page for the person at the station (or behind an SSH tunnel) that polls
 ``/status`` (JSON: FPS, capture -> pose and -> publish p50/p95/p99, dropped and gap frames,
 each target's state, disk free, uptime, the open segment, the video recorder's queue and
-repeated frames) and shows ``/frame.jpg``, the latest overlay frame (redrawn at most twice a
+repeated frames, a GenICam camera's lost frame ids and settings, the trigger rules' and
+outputs' counters) and shows ``/frame.jpg``, the latest overlay frame (redrawn at most twice a
 second). It binds 127.0.0.1 unless a host is given.
 
 With ``--init page`` the same page first shows the source's frames for drawing the boxes
@@ -52,12 +53,14 @@ while you draw), then start tracking. <span id="want"></span></p>
 <button id="go">start tracking</button> <span id="pickmsg" class="warn"></span></div>
 <div style="display:flex;gap:2em"><div id="stage"><img id="frame" src="/frame.jpg" alt="latest frame">
 <canvas id="draw" hidden></canvas></div>
-<div><ol id="drawn"></ol><table id="stats"></table><h3>targets</h3><table id="targets"></table></div></div>
+<div><ol id="drawn"></ol><table id="stats"></table><h3>targets</h3><table id="targets"></table>
+<div id="trig" hidden><h3>triggers</h3><table id="rules"></table><table id="outputs"></table></div></div></div>
 <script>
 const rows=[["source_state","source"],["last_frame_age_s","last frame s ago"],["fps","FPS"],
 ["pose_p50_ms","capture-pose p50 ms"],["pose_p95_ms","p95 ms"],
 ["pose_p99_ms","p99 ms"],["publish_p95_ms","capture-publish p95 ms"],["frames","frames"],
 ["dropped","dropped"],["dropped_pct","dropped %"],["gap_frames","gap frames"],["reconnects","reconnects"],
+["camera_lost","camera lost frames"],["camera","camera"],
 ["video_queue","video queued"],["video_repeated","video repeated"],["disk_free_gb","disk free GB"],["uptime_s","uptime s"],["segment","segment"]];
 const $=id=>document.getElementById(id),img=$('frame'),cv=$('draw');
 let picking=false,frozen=false,shown=null,boxes=[],drag=null;
@@ -94,7 +97,12 @@ async function tick(){try{const s=await (await fetch('/status')).json();
 $('source').textContent=s.source;
 const st=$('source_state');st.textContent='('+s.source_state+')';st.className=s.source_state;
 $('age').textContent=s.last_frame_age_s==null?'':'last frame '+s.last_frame_age_s+' s ago';
-table('stats',rows,(tr,[k,n])=>{cell(tr,n);cell(tr,s[k],k==='source_state'?s[k]:'','v-'+k);});
+table('stats',rows.filter(([k])=>k!=='camera'||s.camera),(tr,[k,n])=>{cell(tr,n);
+cell(tr,s[k],k==='source_state'?s[k]:'','v-'+k);});const tg=s.triggers;$('trig').hidden=!tg;
+if(tg){table('rules',Object.entries(tg.rules),(tr,[n,c])=>{cell(tr,n);cell(tr,'fired '+c.fired,'','r-'+n);
+cell(tr,'suppressed '+c.suppressed);});table('outputs',Object.entries(tg.outputs),(tr,[n,c])=>{
+cell(tr,n);cell(tr,'sent '+c.sent,'','o-'+n);cell(tr,'errors '+c.errors,c.errors?'warn':'');
+cell(tr,'capture-sent p95 '+(c.sent_p95_ms??'-')+' ms');});}
 table('targets',s.targets,(tr,t)=>{cell(tr,t.id);cell(tr,t.state,t.state);cell(tr,t.box_score);
 cell(tr,t.lost_at_start?'lost at start: check its identity':'',t.lost_at_start?'warn':'');});
 picking=!!s.picking;$('pick').hidden=!picking;cv.hidden=!picking;
@@ -145,6 +153,7 @@ class StatusBoard:
         self.targets: list[dict[str, Any]] = []
         self.segments: Any = None  # the run's SegmentedTracks (its open segment is shown)
         self.recorder: Any = None  # the run's VideoRecorder (--record-video)
+        self.triggers: Any = None  # the run's TriggerSink (--triggers): its counters are shown
         self._drawn = 0.0
         self._lock = threading.Lock()
 
@@ -212,6 +221,8 @@ class StatusBoard:
         cap = getattr(self.source, "capture", None)
         out["reconnects"] = getattr(cap, "reconnects", 0)
         out["captured"] = getattr(cap, "captured", 0)
+        out["camera_lost"] = getattr(cap, "lost", 0)  # frame ids a GenICam camera lost
+        out["camera"] = getattr(cap, "camera", None)  # its settings, read back
         out["disk_free_gb"] = round(shutil.disk_usage(self.out_dir).free / 1e9, 2)
         out["uptime_s"] = round(time.monotonic() - self.started, 1)
         with self._lock:
@@ -221,6 +232,8 @@ class StatusBoard:
         out["segments_finished"] = len(getattr(self.segments, "finished", ()))
         if self.recorder is not None:
             out.update(self.recorder.status())
+        if self.triggers is not None:
+            out["triggers"] = self.triggers.status()
         return out
 
 
