@@ -5,6 +5,8 @@ stops a reuse, what the batched call holds, snapshot/restore) and over the real 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from steptrack.errors import ParameterError
@@ -313,3 +315,28 @@ def test_the_settings_reach_the_command_line_and_the_run_record(tmp_path, monkey
     assert job.record["tracker"]["reuse"] is False and job.record["tracker"]["reuse_max"] == 3
     assert cli.main([*common, "--out", "u.csv"]) == 0
     assert made[-1].job.record["tracker"]["reuse"] is TrackerConfig().reuse
+
+
+def test_a_job_counts_its_reused_target_frames(tmp_path):
+    """``steptrack.track`` on the demo clip's first frame held (nothing moves): the summary's
+    ``reused`` is the tracks CSV's reused rows, and there are some."""
+    import csv
+
+    import cv2
+    import steptrack
+    from steptrack.io.boxes import load_boxes_file
+
+    data = Path(steptrack.__file__).parent / "data"
+    ok, first = cv2.VideoCapture(str(data / "demo_flies.mp4")).read()
+    assert ok
+    video = tmp_path / "frozen.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25, first.shape[1::-1])
+    for _ in range(12):
+        w.write(first)
+    w.release()
+    boxes = {s.target_id: s.box for s in load_boxes_file(data / "demo_flies_boxes.json")}
+    out = tmp_path / "frozen.csv"
+    summary = steptrack.track(video, boxes, out=out, reuse=True, threads=1)
+    with open(out, newline="") as f:
+        rows = [r for r in csv.DictReader(r for r in f if not r.startswith("#"))]
+    assert summary.reused == sum(r["reused"] == "1" for r in rows) > 0

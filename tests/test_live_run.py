@@ -158,6 +158,7 @@ def test_one_datagram_per_frame_with_capture_to_publish_latency(live_run):
         assert [t["id"] for t in m["targets"]] == ["fly0", "fly1"]
         t0 = m["targets"][0]
         assert len(t0["keypoints"]) == 13 and t0["state"] in ("tracked", "lost", "reacquired")
+        assert t0["reused"] is (r["reused"] == "1")
         assert t0["box"][0] == pytest.approx(float(r["x1"]), abs=2e-3)
 
 

@@ -212,13 +212,14 @@ def _abort(overlay: Sink | None, tracks: Sink | None) -> None:
 
 def _summary(tracks: Any, written: list[Any], n_targets: int, s: RunStats) -> RunSummary:
     return RunSummary(tracks, tuple(written), "done", s.frames, n_targets, s.seconds,
-                      s.updates, s.lost, s.reacquired, s.failed)  # fmt: skip
+                      s.updates, s.lost, s.reacquired, s.failed, s.reused)  # fmt: skip
 
 
 def _log_summary(s: RunSummary, target_frames: int) -> None:
     rate = s.updates / target_frames if target_frames else 0.0
+    reused = f"; reused {s.reused} target-frames (change test)" if s.reused else ""
     log.info("%d frames x %d targets in %.1f s (%.1f FPS); memory updates %.1f%%; "
-             "lost %d target-frames; re-acquired %d time(s); %d frame(s) failed to decode",
+             "lost %d target-frames; re-acquired %d time(s); %d frame(s) failed to decode%s",
              s.frames, s.targets, s.seconds, s.fps, 100.0 * rate, s.lost, s.reacquired,
-             s.failed)  # fmt: skip
+             s.failed, reused)  # fmt: skip
     log.info("wrote %s", ", ".join(map(str, s.written)))

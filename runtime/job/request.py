@@ -167,7 +167,8 @@ class RunSummary:
             files were written) or ``"complete"`` (resumed a finished run: nothing to do).
         frames: frames read (decode failures included); targets: the target count.
         seconds: tracking time; updates, lost, reacquired: target-frame counts; failed:
-            frames that failed to decode.
+            frames that failed to decode; reused: target-frames the change test gave their
+            last computed outputs.
     """
 
     tracks: Path
@@ -180,6 +181,7 @@ class RunSummary:
     lost: int = 0
     reacquired: int = 0
     failed: int = 0
+    reused: int = 0
 
     @property
     def fps(self) -> float:

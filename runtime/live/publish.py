@@ -7,8 +7,9 @@ source's frame number in ``result.frame_index``. ``--processor module:Class`` (o
 with no arguments. :class:`UdpPublisher` sends one JSON datagram per frame (stdlib only):
 ``{"frame", "capture_utc", "capture_mono", "pts", "dropped", "gap", "pose_ms",
 "publish_ms", "targets": [{"id", "box": [x1, y1, x2, y2], "box_score", "keypoints":
-[[x, y, score], ...], "state": "tracked" | "lost" | "reacquired"}]}``; ``publish_ms`` is the
-capture -> send time of that datagram.
+[[x, y, score], ...], "state": "tracked" | "lost" | "reacquired", "reused"}]}``
+(``reused``: true where the change test gave the target its last computed frame's outputs);
+``publish_ms`` is the capture -> send time of that datagram.
 """
 
 from __future__ import annotations
@@ -164,7 +165,7 @@ def message(clock: FrameClock, frame_index: int, result: FrameResult | None) -> 
     targets = [] if result is None else [
         {"id": t.target_id, "box": [_num(v) for v in t.box_xyxy], "box_score": _num(t.box_score),
          "keypoints": [[_num(v) for v in kp] for kp in np.asarray(t.keypoints)],
-         "state": state_of(t)}
+         "state": state_of(t), "reused": bool(getattr(t, "reused", False))}
         for t in result.targets
     ]  # fmt: skip
     return {"frame": frame_index, "capture_utc": round(st.utc, 6), "capture_mono": round(st.mono, 6),

@@ -98,6 +98,7 @@ class RunStats:
     updates: int = 0
     lost: int = 0
     reacquired: int = 0  # lost targets taken back by the wide search
+    reused: int = 0  # target-frames given their last computed outputs (the change test)
     seconds: float = 0.0
     last_index: int | None = None
     reinit_unreached: list[int] = field(default_factory=list)  # frames never reached
@@ -116,6 +117,7 @@ class RunStats:
             self.updates += int(bool(t.memory_updated))
             self.lost += int(bool(t.lost))
             self.reacquired += int(bool(getattr(t, "reacquired", False)))
+            self.reused += int(bool(getattr(t, "reused", False)))
 
 
 @contextmanager
