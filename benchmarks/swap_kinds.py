@@ -12,7 +12,7 @@ and those on a *tracked* row; a tracked swap is *merged* when the box's long sid
 frames exceeded 1.3 times its median over the 30 frames before, so a box that much longer
 than its animal covers more than one). Also the frames on which a target's box is merged
 while another target is lost (the inflated box then masks the lost one's animal: lost
-targets are denied every holder's box, steptrack.tracking.step.contact_claims).
+targets are denied every holder's box, steptrack.tracking.contact.contact_claims).
 """
 
 from __future__ import annotations

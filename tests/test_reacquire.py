@@ -1,5 +1,5 @@
 """Re-acquisition of lost targets (steptrack.tracking.reacquire) and close-contact claims
-(steptrack.tracking.step.contact_claims): the search schedule, candidate scoring and assignment as
+(steptrack.tracking.contact.contact_claims): the search schedule, candidate scoring and assignment as
 pure functions, and the Tracker driven by the scripted runner (no network)."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 from steptrack.geometry import Crop, xyxy_center_size
+from steptrack.tracking.contact import contact_claims, resolve_claims
 from steptrack.tracking.reacquire import (
     SearchPlan,
     assign,
@@ -26,9 +27,7 @@ from steptrack.tracking.step import (
     Search,
     TargetState,
     TrackerConfig,
-    contact_claims,
     decode_target,
-    resolve_claims,
 )
 from steptrack.tracking.tracker import Tracker
 

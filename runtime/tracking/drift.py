@@ -1,7 +1,7 @@
 """A tracked target never slides onto an animal another target holds (pure functions).
 
 Two rules already keep targets apart: touching holders split the overlap of their boxes
-(:func:`steptrack.tracking.step.contact_claims`), and of two targets collapsed onto one animal the
+(:func:`steptrack.tracking.contact.contact_claims`), and of two targets collapsed onto one animal the
 one that moved further holds still (:func:`steptrack.tracking.step.resolve_collisions`). Neither
 catches a target whose decoding slides toward its neighbour while the boxes still overlap
 little -- on a small or blurred animal the target model scores the neighbour nearly as high

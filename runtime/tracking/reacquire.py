@@ -17,7 +17,7 @@ All lost targets share one budget of ``cfg.search_budget`` crops per frame, so t
 a lost frame is bounded and a sweep is spread over frames (:func:`sweep_frames`). A frame
 with nobody lost plans nothing.
 
-Every search crop is decoded with every holder's box masked (:func:`steptrack.tracking.step.
+Every search crop is decoded with every holder's box masked (:func:`steptrack.tracking.contact.
 contact_claims`): an animal another target holds is never taken. A decoding scoring at
 least the lost threshold is a *sighting*; the sightings of all lost targets are grouped by
 animal and assigned one animal per target by their own scores (:func:`assign`). The assigned

@@ -1,8 +1,8 @@
 """One tracking step as pure functions over a small per-target state (docs/architecture.md §3).
 
 A step for N targets reads: :func:`plan_crop` for each target, one batched frame-graph call
-(the Tracker's), :func:`decode_target` for each target, :func:`resolve_collisions` across
-targets, then :func:`update_due` and :func:`advance` for each target. Nothing here runs a
+(the Tracker's), :func:`decode_target` for each target, the close-contact claims of
+:mod:`steptrack.tracking.contact`, :func:`resolve_collisions` across targets, then :func:`update_due` and :func:`advance` for each target. Nothing here runs a
 network or keeps state between calls: each function takes its inputs and returns new values.
 """
 
@@ -337,68 +337,6 @@ def decode_targets(
         Estimate(boxes[i], float(scores[i]), kps[i], boxes[i] if a is None else a)
         for i, a in enumerate(anchors)
     ]
-
-
-def contact_claims(
-    boxes_xyxy: np.ndarray, holders: Sequence[bool], searching: Sequence[bool], cfg: TrackerConfig
-) -> list[list[Claim]]:
-    """Per target, the claims of the others to mask from its score maps on this frame.
-
-    Only holders (targets on an animal: not lost, not searching) claim. Two holders whose
-    boxes touch (0 < IoU <= ``cfg.overlap_block_iou``: close contact, not yet a collapse,
-    which :func:`resolve_collisions` settles) split the overlap: each loses the cells of the
-    other's box nearer the other's centre, so a keypoint or box peak on the neighbour's body
-    is not taken. A searching (lost) target, whose box here is its last confident one, is
-    denied every holder's whole box (it must not take an animal another holds), split the
-    same way where the two touch (it was lost in close contact, beside its neighbour).
-    Without ``cfg.claims``: no claims.
-    """
-    n = len(boxes_xyxy)
-    claims: list[list[Claim]] = [[] for _ in range(n)]
-    if not cfg.claims or n < 2:
-        return claims
-    ious = box_iou(boxes_xyxy[:, None], boxes_xyxy[None])
-    centers = (boxes_xyxy[:, :2] + boxes_xyxy[:, 2:]) / 2
-    for i in range(n):
-        for j in range(n):
-            if i == j or not holders[j]:
-                continue
-            if searching[i]:
-                claims[i].append(Claim(boxes_xyxy[j], centers[j] if ious[i, j] > 0 else None))
-            elif holders[i] and 0.0 < ious[i, j] <= cfg.overlap_block_iou:
-                claims[i].append(Claim(boxes_xyxy[j], centers[j]))
-    return claims
-
-
-def resolve_claims(
-    estimates: Sequence[Estimate],
-    claims: Sequence[Sequence[Claim]],
-    out: Mapping[str, np.ndarray],
-    crops: Sequence[Crop],
-    geometry: CropGeometry,
-    top_down: bool = False,
-    centers: np.ndarray | None = None,
-) -> list[Estimate]:
-    """Decode again every target that has claims (:func:`contact_claims`) with them masked.
-
-    Its own centre (for split claims) is ``centers[i]``, by default that of its first
-    decoding (top-down: of its given box, which it keeps as its anchor).
-    """
-    resolved = []
-    for i, (est, cl) in enumerate(zip(estimates, claims)):
-        if cl:
-            own = (est.anchor_xyxy[:2] + est.anchor_xyxy[2:]) / 2 if centers is None else centers[i]
-            est = decode_target(
-                out,
-                i,
-                crops[i],
-                geometry,
-                claims=cl,
-                own_center=own,
-                anchor=est.anchor_xyxy if top_down else None,
-            )
-        resolved.append(est)
-    return resolved
 
 
 def resolve_collisions(

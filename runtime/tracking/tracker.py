@@ -4,7 +4,8 @@ updates, cached memory between updates, a lost state, batched targets, top-down 
 The :class:`Tracker` is the facade: it validates input, runs the two graphs (batched over
 targets) and keeps one :class:`~steptrack.tracking.step.TargetState` per target; what happens in
 one step between the graph calls is the pure functions of :mod:`steptrack.tracking.step` (plan,
-decode, close-contact claims, collisions, update rule, advance) and, while a target is
+decode, collisions, update rule, advance), of :mod:`steptrack.tracking.contact` (close-contact
+claims, lost targets' rows) and, while a target is
 lost, of :mod:`steptrack.tracking.reacquire` (its search crops ride in the same batched call).
 A still target (``TrackerConfig.reuse``) skips the frame graph and reuses the outputs of its
 last computed frame (:mod:`steptrack.tracking.change`).
@@ -26,37 +27,17 @@ from ..model.bundle import Bundle
 from ..model.spec import ModelSpec
 from ..results import FrameResult, TargetResult
 from ..tracker_config import TrackerConfig
-from .change import (
-    Reference,
-    background_level,
-    change_level,
-    crop_box,
-    crop_thumbnail,
-    crops_overlap,
-    difference,
-    may_reuse,
-    splice,
-    still,
-    update_noise,
-)
+from .change import Reference, crop_box, crops_overlap, splice
+from .contact import close_contact, report_lost
 from .drift import refuse_drift
-from .reacquire import (
-    SearchPlan,
-    found_where_lost,
-    lost_report,
-    plan_search,
-    settle,
-    stay_lost,
-)
+from .reacquire import SearchPlan, plan_search, settle, stay_lost
 from .rescale import rescale_state, size_ratio
 from .state import Stats, TrackerState
 from .step import (
-    Estimate,
     MemorySlot,
     TargetState,
     advance,
     cells_inside,
-    contact_claims,
     crowded,
     decode_target,
     decode_targets,
@@ -65,13 +46,13 @@ from .step import (
     overlap_movers,
     plan_crop,
     region_crop,
-    resolve_claims,
     resolve_collisions,
     should_update_memory,
     snap_region,
     start_state,
     update_due,
 )
+from .still import reference_of, still_targets
 
 __all__ = [
     "MemorySlot",
@@ -375,7 +356,9 @@ class Tracker:
         t0 = time.perf_counter()
         apart = self._apart(crops, top_down)
         estimates = decode_targets(out, crops, g, given)
-        estimates, held = self._claims(estimates, searching, out, crops, top_down)
+        estimates, held = close_contact(
+            self.states, estimates, searching, out, crops, g, cfg, top_down
+        )
         prev = np.stack([st.center for st in self.states])
         estimates = resolve_collisions(estimates, prev, out, crops, g, cfg, top_down=top_down)
         if not top_down:
@@ -416,7 +399,7 @@ class Tracker:
                 ref = (
                     dataclasses.replace(reused[i], reuses=reused[i].reuses + 1)
                     if i in reused
-                    else self._reference(frame, crop, out, row, est)
+                    else reference_of(frame, crop, out, row, est, self._border)
                 )
             self.states[i] = new = dataclasses.replace(new, reference=ref)
             self.stats.reacquired += int(reacquired)
@@ -434,7 +417,7 @@ class Tracker:
                     i in reused,
                 )
             )
-        results = self._report_lost(results)
+        results = report_lost(results, self.states)
         self.stats.add("postprocess", t0)
         self.stats.memory_target_updates += len(to_update)
         if not cfg.full_recompute:
@@ -451,39 +434,15 @@ class Tracker:
     def _still(
         self, frame: np.ndarray, crops: Sequence[Crop], top_down: bool
     ) -> dict[int, Reference]:
-        """The targets that reuse their reference on this frame, by the rules and the change
-        test of :mod:`steptrack.tracking.change`; this frame's background updates the noise."""
+        """The targets that reuse their reference on this frame (:func:`still_targets`);
+        this frame's background updates the noise."""
         cfg = self.config
         if not cfg.reuse or top_down or cfg.full_recompute:
             return {}
         t0 = time.perf_counter()
-        refs = [st.reference for st in self.states]
-        overlaps = crops_overlap(
-            [[crop_box(c), *([crop_box(r.crop)] if r else [])] for c, r in zip(crops, refs)]
+        chosen, self._noise = still_targets(
+            frame, self.states, crops, cfg, self._noise, self._border
         )
-        noise, chosen, samples = self._noise, {}, []
-        for i, (st, r) in enumerate(zip(self.states, refs)):
-            if r is None:
-                continue
-            due = should_update_memory(
-                r.box_score, r.kp_scores, cfg.tau, st.frames_since_update + 1,
-                cfg.min_update_interval,
-            )  # fmt: skip
-            rules = may_reuse(
-                has_reference=True,
-                reuses=r.reuses,
-                max_reuses=cfg.reuse_max,
-                lost=st.lost,
-                overlaps=overlaps[i],
-                update_due=due,
-            )
-            if rules or (noise is None and not st.lost):  # the test (or a first noise sample)
-                d = difference(crop_thumbnail(frame, r.crop, self._border), r.thumb)
-                samples.append(background_level(d))
-                if rules and still(change_level(d), noise, cfg.reuse_threshold):
-                    chosen[i] = r
-        if samples:
-            self._noise = update_noise(noise, float(np.median(samples)))
         self.stats.add("crop", t0)
         return chosen
 
@@ -493,81 +452,6 @@ class Tracker:
         if not cfg.reuse or top_down or cfg.full_recompute:
             return [False] * len(crops)
         return [not o for o in crops_overlap([[crop_box(c)] for c in crops])]
-
-    def _reference(
-        self, frame: np.ndarray, crop: Crop, out: Arrays, row: int, est: Estimate
-    ) -> Reference:
-        """This frame's crop and outputs of one target, for still frames to reuse."""
-        return Reference(
-            crop,
-            crop_thumbnail(frame, crop, self._border),
-            {k: v[row].copy() for k, v in out.items()},
-            float(est.box_score),
-            est.keypoints[:, 2].copy(),
-        )
-
-    def _report_lost(self, results: list[TargetResult]) -> list[TargetResult]:
-        """Lost targets' rows, never on a tracked target's animal (:func:`lost_report`)."""
-        holders = np.array([r.box_xyxy for r in results if not r.lost]).reshape(-1, 4)
-        if not len(holders) or not any(r.lost for r in results):
-            return results
-        out = []
-        for r, st in zip(results, self.states):
-            if r.lost:
-                good = center_size_to_xyxy(st.last_good_center, st.last_good_size)
-                box, kps = lost_report(r.box_xyxy, r.keypoints, good, holders)
-                r = dataclasses.replace(r, box_xyxy=box, keypoints=kps)
-            out.append(r)
-        return out
-
-    def _claims(
-        self,
-        estimates: list[Estimate],
-        searching: list[int],
-        out: Arrays,
-        crops: list[Crop],
-        top_down: bool,
-    ) -> tuple[list[Estimate], np.ndarray]:
-        """Close contact (:func:`~steptrack.tracking.step.contact_claims`), in two passes.
-
-        First the lost targets are decoded again without the holders' cells (their own
-        centre: their last confident one); those found again where they were lost then hold
-        too, and the holders are decoded again without the cells of every holder they touch.
-        Returns the estimates and the boxes of the holders that were not lost.
-        """
-        cfg, g, n = self.config, self.spec.geometry, len(estimates)
-        lost = [i in searching for i in range(n)]
-        holders = [
-            not lost[i] and e.box_score >= cfg.lost_threshold for i, e in enumerate(estimates)
-        ]
-        held = np.array([e.box_xyxy for e, h in zip(estimates, holders) if h]).reshape(-1, 4)
-        boxes = np.stack(
-            [
-                center_size_to_xyxy(st.last_good_center, st.last_good_size)
-                if lost[i]
-                else e.anchor_xyxy
-                for i, (st, e) in enumerate(zip(self.states, estimates))
-            ]
-        )
-        if searching:
-            claims = contact_claims(boxes, holders, lost, cfg)
-            estimates = resolve_claims(
-                estimates,
-                [c if s else [] for c, s in zip(claims, lost)],
-                out,
-                crops,
-                g,
-                top_down,
-                (boxes[:, :2] + boxes[:, 2:]) / 2,
-            )
-            for i in found_where_lost(self.states, searching, estimates, held, cfg):
-                holders[i], boxes[i] = True, estimates[i].anchor_xyxy
-        claims = contact_claims(boxes, holders, [False] * n, cfg)
-        estimates = resolve_claims(
-            estimates, [[] if s else c for c, s in zip(claims, lost)], out, crops, g, top_down
-        )
-        kept = [e.box_xyxy for e, h, s in zip(estimates, holders, lost) if h and not s]
-        return estimates, np.array(kept).reshape(-1, 4)
 
     def _plan_search(self, frame: np.ndarray, searching: list[int]) -> SearchPlan:
         """This frame's search crops for the lost targets (proposals first on a static camera)."""
