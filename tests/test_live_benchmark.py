@@ -66,6 +66,7 @@ def test_the_docs_latency_table_is_the_results_file():
         "latency_quiet.md",
         "latency_quiet_4flies_series.md",
         "latency_quiet_4flies_series_b.md",
+        "latency_quiet_4flies_series_c.md",
         "latency_quiet_2flies_series.md",
     ):
         table = page.split(f"<!-- {name} -->\n", 1)[1].split(f"\n<!-- /{name} -->")[0]
