@@ -471,6 +471,29 @@ def swap_kinds_table(results: Path) -> str:
     return note + _table(head, rows)
 
 
+def lean_variants_table(results: Path) -> str:
+    """Frame-graph ceilings of leaner students, random weights: variants_lean_flies.json."""
+    d = _load(results, "variants_lean_flies.json")
+    rows = [
+        [
+            name,
+            f"{r['ms']:.1f}",
+            f"{r['baseline_ms']:.1f}",
+            f"{r['ratio']:.2f}",
+            f"{1 / r['ratio']:.2f}x",
+            f"{r['gflop']:.2f}",
+        ]  # fmt: skip
+        for name, r in d["rows"].items()
+        if r["change"]
+    ]
+    note = (
+        f"`variants_lean_flies.json`: {d['targets']} targets a call, {d['threads']} threads, "
+        f"load average {d['load_before'][0]:.1f} -> {d['load_after'][0]:.1f}:\n\n"
+    )
+    head = ["variant of the shipped architecture", "ms a call", "shipped, same run", "ratio"]
+    return note + _table([*head, "frame graph speed-up", "GFLOP a target"], rows)
+
+
 def tables() -> dict[str, Callable[[Path], str]]:
     """Every table a page can hold, by the name in its marker."""
     return {
@@ -487,6 +510,7 @@ def tables() -> dict[str, Callable[[Path], str]]:
         "target-stages": target_stages_table,
         "frame-calls": frame_calls_table,
         "split-cost": split_cost_table,
+        "lean-variants": lean_variants_table,
         "swap-kinds": swap_kinds_table,
     }
 

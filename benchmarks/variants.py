@@ -1,16 +1,24 @@
 """Frame-graph cost of architecture and runtime variants, one change at a time.
 
     python benchmarks/variants.py [--threads 2] [--calls 40] [--json OUT]
+    python benchmarks/variants.py --base shipped --targets 4 [--json OUT]
 
-Each variant is the shipped flies architecture with one setting changed, exported with
-random weights (speed does not depend on the weights) and timed in onnxruntime: median ms
-per frame-graph call for one target, plus GFLOP per call. The baseline is rerun in the same
-process so the ratios are comparable on a noisy machine. Needs the [train] extra.
+Each variant is a base architecture with one setting changed, exported with random weights
+(speed does not depend on the weights) and timed in onnxruntime: median ms per frame-graph
+call for ``--targets`` targets, plus GFLOP per call and target. The baseline is rerun right
+after each variant, so the ratios are comparable on a noisy machine. ``--base v3`` (the
+default) is the architecture of the early bundles (crop 224, two encoder layers, keypoints
+at stride 16) with its variants and runtime settings; ``--base shipped`` is the shipped
+``flies`` bundle's architecture (its checkpoint's NetConfig) with the leaner variants a
+faster student could take (smaller crops, narrower towers, no upsampled GMSP, no stride-8
+keypoint path, and their combination): what each would give before any training, i.e. the
+ceiling of its speed-up. Needs the [train] extra.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import statistics
 import sys
@@ -25,10 +33,24 @@ from steptrack.export.network import NetConfig, StepNet
 from steptrack.export.onnx_export import _export_graphs
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import parser, write_json  # noqa: E402
+from _common import machine, parser, write_json  # noqa: E402
 from flops import graph_flops  # noqa: E402
 
 BASE = NetConfig(num_keypoints=13)
+LEANEST = {"crop_size": 160, "kp_tower_width": 32, "gmsp_upsample": 1}
+LEAN: dict[str, dict] = {
+    "shipped": {},
+    "crop 176": {"crop_size": 176},
+    "crop 160": {"crop_size": 160},
+    "keypoint towers 48": {"kp_tower_width": 48},
+    "keypoint towers 32": {"kp_tower_width": 32},
+    "box towers 32": {"tower_width": 32, "kp_tower_width": 64},  # kp 0 would follow it
+    "GMSP x1 (no upsampling)": {"gmsp_upsample": 1},
+    "keypoints at stride 16 (no stride-8 path)": {"kp_stride": 16},
+    "crop 160 + keypoint towers 32 + GMSP x1": LEANEST,
+    "the same + box towers 32": {**LEANEST, "tower_width": 32},
+    "the same + keypoints at stride 16": {**LEANEST, "tower_width": 32, "kp_stride": 16},
+}
 VARIANTS: dict[str, dict] = {
     "baseline (d128, 2 layers, ffn 256, crop 224, towers 64)": {},
     "crop 192": {"crop_size": 192},
@@ -42,6 +64,18 @@ VARIANTS: dict[str, dict] = {
     "towers 128": {"tower_width": 128},
     "gmsp x1 (no upsampling)": {"gmsp_upsample": 1},
 }
+
+
+def shipped_config() -> NetConfig:
+    """The shipped ``flies`` bundle's architecture: its checkpoint's NetConfig (model.json)."""
+    import json
+
+    import steptrack
+
+    manifest = json.loads((steptrack.load("flies").path / "model.json").read_text())
+    model = manifest["provenance"]["config"]["model"]
+    names = {f.name for f in dataclasses.fields(NetConfig)}
+    return NetConfig(**{k: v for k, v in model.items() if k in names})
 
 
 def export_frame(cfg: NetConfig, path: Path) -> None:
@@ -87,28 +121,39 @@ def main(argv=None) -> int:
     p = parser(__doc__)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--calls", type=int, default=40)
+    p.add_argument("--base", choices=["v3", "shipped"], default="v3")
+    p.add_argument("--targets", type=int, default=1, help="targets per frame-graph call")
     a = p.parse_args(argv)
-    rows = {}
+    base, variants = (BASE, VARIANTS) if a.base == "v3" else (shipped_config(), LEAN)
+    rows, load_before = {}, os.getloadavg()
     with tempfile.TemporaryDirectory() as td:
         base_path = Path(td) / "base.onnx"
-        export_frame(BASE, base_path)
-        for name, change in VARIANTS.items():
-            cfg = dataclasses.replace(BASE, **change)
+        export_frame(base, base_path)
+        for name, change in variants.items():
+            cfg = dataclasses.replace(base, **change)
             path = base_path if not change else Path(td) / "v.onnx"
             if change:
                 export_frame(cfg, path)
-            ms = time_graph(path, a.threads, a.calls)
-            base_ms = time_graph(base_path, a.threads, a.calls)  # same-run baseline
+            ms = time_graph(path, a.threads, a.calls, a.targets)
+            base_ms = time_graph(base_path, a.threads, a.calls, a.targets)  # same-run baseline
             rows[name] = {
                 "ms": ms,
                 "baseline_ms": base_ms,
                 "ratio": ms / base_ms,
                 "gflop": graph_flops(path)["total"] / 1e9,
+                "change": change,
             }
             print(
                 f"{name:55s} {ms:6.2f} ms  (baseline {base_ms:5.2f} ms, x{ms / base_ms:.2f}) "
-                f"{rows[name]['gflop']:.2f} GFLOP"
+                f"{rows[name]['gflop']:.2f} GFLOP",
+                flush=True,
             )
+        if a.base == "shipped":
+            write_json(a.json, {"machine": machine(), "threads": a.threads, "targets": a.targets,
+                                "base": a.base, "config": dataclasses.asdict(base),
+                                "load_before": load_before, "load_after": os.getloadavg(),
+                                "rows": rows})  # fmt: skip
+            return 0
         # Runtime settings on the baseline graph.
         for name, kw in {
             "threads 1": {"threads": 1},

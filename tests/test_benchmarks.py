@@ -242,3 +242,29 @@ def test_swap_kinds_on_a_hand_made_case():
     assert (k["memory_updates_from_merged"], k["memory_updates"], k["lost_rows"]) == (0, 2, 1)
     # other tracked rows: 0.9, 0.8 (frame 0), 0.7 (frame 1), 0.6 (frame 2)
     assert k["median_score_merged"] == 0.5 and k["median_score_other_tracked"] == 0.75
+
+
+def test_lean_variants_start_from_the_shipped_architecture():
+    """``variants.py --base shipped``: its base is the shipped bundle's NetConfig and every
+    lean variant changes real NetConfig fields (a typo would time the shipped graph twice)."""
+    import dataclasses
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import variants
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    from steptrack.export.network import NetConfig
+
+    manifest = json.loads((ROOT / "models" / "flies" / "model.json").read_text())
+    model = manifest["provenance"]["config"]["model"]
+    base = variants.shipped_config()
+    assert (base.crop_size, base.kp_stride, base.num_layers) == (
+        model["crop_size"],
+        model["kp_stride"],
+        model["num_layers"],
+    )
+    names = {f.name for f in dataclasses.fields(NetConfig)}
+    for change in variants.LEAN.values():
+        assert set(change) <= names
+        assert all(getattr(base, k) != v for k, v in change.items())
