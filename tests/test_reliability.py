@@ -576,7 +576,7 @@ def _write_one(path) -> None:
 
 def test_isolated_writer_failures_are_one_line_errors(tmp_path):
     from steptrack.errors import OutputError
-    from steptrack.files.atomic import isolated
+    from steptrack.files.isolated import isolated
 
     with pytest.raises(OutputError, match=r"x\.slp: cannot write \(the writer crashed \(signal"):
         isolated(_crash, tmp_path / "x.slp")
@@ -590,7 +590,7 @@ def test_isolated_writer_failures_are_one_line_errors(tmp_path):
 def test_temps_of_dead_runs_are_removed_under_the_lock(tmp_path):
     import subprocess
 
-    from steptrack.files.atomic import OutputLock
+    from steptrack.files.locks import OutputLock
 
     dead = subprocess.Popen(["true"])
     dead.wait()

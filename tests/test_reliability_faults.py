@@ -117,7 +117,7 @@ def test_d3_a_stale_lock_of_a_dead_process_is_taken_over(clip, reference, tmp_pa
 
 
 def test_d3_a_live_lock_holder_is_named(clip, tmp_path):
-    from steptrack.files.atomic import OutputLock
+    from steptrack.files.locks import OutputLock
 
     with OutputLock(tmp_path / "t.csv"):
         r = run_child(clip, "--model", "fake", *BOXES, "--out", "t.csv", "--quiet", cwd=tmp_path)

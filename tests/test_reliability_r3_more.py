@@ -73,7 +73,7 @@ def test_d11_a_duplicate_manifest_column_is_refused(tmp_path):
 
 def test_d12_a_second_batch_on_one_out_is_refused(tmp_path, capsys):
     pytest.importorskip("distributed")
-    from steptrack.files.atomic import OutputLock
+    from steptrack.files.locks import OutputLock
 
     vx = tmp_path / "vx"
     vx.mkdir()

@@ -323,7 +323,7 @@ def test_1_a_stale_steptrack_lock_is_taken_over(fake, clip, tmp_path):
 
 
 def test_1_the_lock_api_refuses_links_and_foreign_content(tmp_path):
-    from steptrack.files.atomic import OutputLock, parse_lock
+    from steptrack.files.locks import OutputLock, parse_lock
 
     (tmp_path / "a.lock").symlink_to(tmp_path / "nowhere")  # dangling: O_CREAT would make it
     with pytest.raises(OutputError, match="symbolic link"):
@@ -653,7 +653,7 @@ def test_14_a_failed_start_removes_only_a_folder_it_made(tmp_path, capsys):
 
 
 def test_14_the_busy_lock_message_names_the_real_lock_file(tmp_path, capsys):
-    from steptrack.files.atomic import OutputLock
+    from steptrack.files.locks import OutputLock
 
     out = tmp_path / "run"
     out.mkdir()

@@ -75,7 +75,7 @@ def test_writer_child_ends_with_its_parent(tmp_path, sig):
     pid_file = tmp_path / "child.pid"
     code = textwrap.dedent(f"""
         import functools
-        from steptrack.files.atomic import isolated
+        from steptrack.files.isolated import isolated
         from tests.r4_writers import block
         isolated(functools.partial(block, {str(pid_file)!r}), {str(tmp_path / "x.h5")!r})
     """)

@@ -24,7 +24,7 @@ from types import ModuleType
 from typing import Any
 
 from ..errors import InputError, MissingDependencyError, OutputError
-from ..files.atomic import OutputLock
+from ..files.locks import OutputLock
 from ..files.outputs import SUMMARY, claim_container, claim_output, claim_tracks_outputs
 from ..files.records import partial_path, run_record_path
 from ..tracking.pipeline import sigterm_as_interrupt

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, MissingDependencyError
-from ..files.atomic import atomic_output, isolated
+from ..files.atomic import atomic_output
+from ..files.isolated import isolated
 
 log = logging.getLogger(__name__)
 

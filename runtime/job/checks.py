@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError, ParameterError
-from ..files.atomic import lock_path
+from ..files.locks import lock_path
 from ..files.outputs import claim_tracks_outputs
 from ..files.records import done_record_path, frame_record_path, run_record_path
 from ..io.boxes import BoxSpec, load_boxes_file, load_reinit_file

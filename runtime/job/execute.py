@@ -1,7 +1,7 @@
 """Run a :class:`~steptrack.job.TrackJob`: plan it, lock its outputs, resume, track, write.
 
 :func:`run` is the whole job behind ``steptrack track``, ``batch`` and ``demo``. Every
-output is locked for the run (``<output>.lock``, :class:`~steptrack.files.atomic.OutputLock`):
+output is locked for the run (``<output>.lock``, :class:`~steptrack.files.locks.OutputLock`):
 a second run on one of them is refused. Rows stream to ``<out>.partial`` beside a run
 record ``<out>.partial.json``; when every frame is tracked the overlay is checked, an image
 folder's frame record (``<out stem>.frames.json``) is written, the overlay and then the CSV
@@ -23,7 +23,7 @@ from contextlib import ExitStack
 from typing import TYPE_CHECKING, Any
 
 from ..errors import InputError, OutputError, ParameterError, StepError
-from ..files.atomic import OutputLock
+from ..files.locks import OutputLock
 from ..io.tracks import partial_path
 from ..io.video import VideoReader
 from ..tracking.pipeline import RunStats, Sink, SteppingTracker

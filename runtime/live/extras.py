@@ -21,7 +21,7 @@ log = logging.getLogger(__name__)
 
 class Extras:
     """DLC / SLEAP files of finished segments, written by one worker thread (each file in a
-    fresh child process: :func:`steptrack.files.atomic.isolated`)."""
+    fresh child process: :func:`steptrack.files.isolated.isolated`)."""
 
     def __init__(self, bundle: Bundle, options: LiveOptions, video: str) -> None:
         self.bundle, self.options, self.video = bundle, options, video
@@ -66,7 +66,7 @@ class Extras:
 
     def stop(self) -> None:
         """Drop what is queued, kill and reap the writer child, end the worker."""
-        from ..files.atomic import stop_children
+        from ..files.isolated import stop_children
 
         with self.jobs.mutex:
             self.jobs.queue.clear()

@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProcessorError, StepError
-from ..files.atomic import OutputLock, write_text
+from ..files.atomic import write_text
+from ..files.locks import OutputLock
 from ..files.outputs import check_live_files, claim_live_folder, remove_made
 from ..files.records import LIVE_RECORD
 from ..io.cvlog import quiet_opencv
