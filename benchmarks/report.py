@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import steptrack
-from steptrack.analysis.evaluation import evaluate_files
+from steptrack.analysis.eval_files import evaluate_files
 from steptrack.analysis.report import format_table, write_json
 from steptrack.files.atomic import write_text
 from steptrack.geometry import box_from_keypoints, xyxy_to_xywh

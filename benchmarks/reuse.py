@@ -194,7 +194,7 @@ def survey(bundle, runner) -> dict[str, Any]:
 
 def accuracy(csv: Path, ids: list[str], model: str, frames: tuple[int, int]) -> dict[str, Any]:
     """STEP PDJ@0.05, the leg-tip mean and swap frames of one tracks CSV on the labels."""
-    from steptrack.analysis.evaluation import evaluate_files
+    from steptrack.analysis.eval_files import evaluate_files
 
     ev = evaluate_files(csv, FLY_SLP, targets={t: t for t in ids}, model=model, frames=frames)
     o = ev["overall"]

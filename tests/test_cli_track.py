@@ -641,7 +641,7 @@ def test_image_subset_run_is_evaluated_by_file_name(tmp_path):
     the project's labels matches rows by the frame record's names (CSV frame 1 is img0050,
     not the project's second image), with the numbers of a by-position match against labels
     of that folder alone."""
-    from steptrack.analysis.evaluation import evaluate_files
+    from steptrack.analysis.eval_files import evaluate_files
 
     m4s1 = Path("/work/shared/data/openfield/labeled-data/m4s1")
     labels = m4s1 / "CollectedData_Pranav.csv"

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from steptrack.analysis import eval_files as F
 from steptrack.analysis import evaluation as E
 from steptrack.cli import main
 from steptrack.cli.eval import parse_frames, parse_targets
@@ -131,7 +132,7 @@ def test_files_image_folder_frames_by_position(tmp_path: Path):
     # extra keypoint column not in the ground truth is ignored
     names = ["nose", "tail"]
     tr = _write_tracks(tmp_path / "t.csv", names, rows)
-    res = E.evaluate_files(tr, gt)
+    res = F.evaluate_files(tr, gt)
     assert res["frames_evaluated"] == 2
     assert (res["first_frame"], res["last_frame"]) == (1, 3)
     d = res["targets"][0]
@@ -139,7 +140,7 @@ def test_files_image_folder_frames_by_position(tmp_path: Path):
     assert d["mse"] == pytest.approx(25 / 4)
     assert d["per_keypoint"]["nose"]["mean_px"] == pytest.approx(2.5)
     # --frames 2: keeps frame 3 only
-    res = E.evaluate_files(tr, gt, frames=(2, None))
+    res = F.evaluate_files(tr, gt, frames=(2, None))
     assert res["frames_evaluated"] == 1 and res["first_frame"] == 3
 
 
@@ -158,7 +159,7 @@ def test_files_model_sigmas_and_box_rule(tmp_path: Path):
     (bundle / "model.json").write_text(spec.to_json())
     kp = np.array([[10.0, 10.0], [50.0, 30.0]])
     tr = _write_tracks(tmp_path / "t.csv", ["nose", "tail"], [(1, "a", [9, 9, 51, 31], 0, kp)])
-    res = E.evaluate_files(tr, gt, model=str(bundle))
+    res = F.evaluate_files(tr, gt, model=str(bundle))
     assert res["sigmas"] == [0.1, 0.2]  # matched by name
     assert res["overall"]["mean_iou"] == pytest.approx(1.0)  # gt box: extent + 1 px
 
@@ -168,20 +169,20 @@ def test_files_errors(tmp_path: Path):
     kp = np.array([[10.0, 10.0], [50.0, 30.0]])
     tr = _write_tracks(tmp_path / "t.csv", ["snout", "tailbase"], [(1, "a", [0, 0, 9, 9], 0, kp)])
     with pytest.raises(InputError, match="no keypoint names in common"):
-        E.evaluate_files(tr, gt)
+        F.evaluate_files(tr, gt)
     tr = _write_tracks(tmp_path / "u.csv", ["nose", "tail"], [(1, "a", [0, 0, 9, 9], 0, kp)])
     # errors about a parameter's value name the parameter, never a command-line option
     with pytest.raises(ParameterError, match="^targets: no ground-truth track") as e:
-        E.evaluate_files(tr, gt, targets={"a": "nobody"})
+        F.evaluate_files(tr, gt, targets={"a": "nobody"})
     assert e.value.parameter == "targets"
     assert e.value.named("--targets").startswith("--targets: no ground-truth track")
     with pytest.raises(ParameterError, match="^targets: no track 'b'"):
-        E.evaluate_files(tr, gt, targets={"b": "animal"})
+        F.evaluate_files(tr, gt, targets={"b": "animal"})
     with pytest.raises(ParameterError, match="no labelled frame .* and frames 2:None$") as e:
-        E.evaluate_files(tr, gt, frames=(2, None))
+        F.evaluate_files(tr, gt, frames=(2, None))
     assert e.value.parameter == "frames"
     with pytest.raises(ParameterError, match="matches source 'zzz'") as e:
-        E.evaluate_files(tr, gt, source="zzz")
+        F.evaluate_files(tr, gt, source="zzz")
     assert e.value.parameter == "source"
     with pytest.raises(InputError, match="--targets"):
         parse_targets("track_0:fly0")

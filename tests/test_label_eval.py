@@ -171,7 +171,7 @@ def test_boxes_clipped_to_the_image_with_a_warning(tmp_path, caplog):
 
 @pytest.mark.usefixtures("shared_data")
 def test_tracks_csv_from_other_images_is_refused(tmp_path):
-    from steptrack.analysis.evaluation import evaluate_files
+    from steptrack.analysis.eval_files import evaluate_files
     from steptrack.errors import InputError
     from steptrack.io.frame_record import write_frame_record
     from steptrack.io.video import list_images

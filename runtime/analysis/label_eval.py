@@ -385,7 +385,7 @@ def evaluate_labels(
     """
     from ..labels.readers import read_labels
     from ..model import bundle as bundles
-    from .evaluation import load_spec
+    from .eval_files import load_spec
 
     try:
         bundle = bundles.load(str(model))

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--frame must be >= 0, got {args.frame}")
     rule = None
     if args.model:
-        from ..analysis.evaluation import load_spec
+        from ..analysis.eval_files import load_spec
 
         rule = load_spec(args.model).box_rule
     pose = read_labels(args.labels)

@@ -4,7 +4,7 @@
   labelled frames of that split, matched by source name
   (:func:`steptrack.analysis.label_eval.evaluate_labels`);
 * ``steptrack eval TRACKS.csv LABELS``: a tracks CSV from ``steptrack track`` scored
-  against the labels (:func:`steptrack.analysis.evaluation.evaluate_files`).
+  against the labels (:func:`steptrack.analysis.eval_files.evaluate_files`).
 
 This module parses the options and prints the tables of :mod:`steptrack.analysis.report`.
 """
@@ -166,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         if args.images:
             text += f"\nwrote the drawn images to {args.images}"
     else:
-        from ..analysis.evaluation import evaluate_files
+        from ..analysis.eval_files import evaluate_files
 
         if args.images or args.split_file or args.split != "test":
             raise InputError("--split, --split-file and --images go with eval LABELS --model")
