@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
 import subprocess
 import time
@@ -54,9 +55,10 @@ def board(tmp_path):
     for i, x in enumerate([50.0, 60.0, 150.0, 70.0]):  # frame 2: the head is outside
         clock.stamp = SimpleNamespace(mono=time.monotonic(), utc=time.time())
         sink.write(i, None, _frame(i, x))
-    got = b""
-    while got.count(b"\n") < 3:
-        got += os.read(master, 64)
+    got, deadline = b"", time.monotonic() + 30
+    while got.count(b"\n") < 3 and time.monotonic() < deadline:
+        if select.select([master], [], [], 1.0)[0]:
+            got += os.read(master, 64)
     assert got == b"Z\nZ\nZ\n"
     cap = SimpleNamespace(_done=False, reconnects=0, captured=40, lost=7, camera=CAMERA)
     source = SimpleNamespace(path="genicam:serial=ST42", capture=cap, fps=40.0, stopped_by=None)
