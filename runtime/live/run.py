@@ -166,6 +166,8 @@ def _end_record(live: Live, error: StepError | None = None) -> None:
     cap = live.source.capture
     run["capture"] = {"captured": cap.captured, "dropped": cap.dropped, "lost": cap.lost,
                       "gap_frames": cap.gap_frames, "reconnects": cap.reconnects}  # fmt: skip
+    if getattr(cap, "camera", None) is not None:  # after a reconnect: the camera opened last
+        run["camera"] = cap.camera
     if live.start is not None and live.start.lost_at_start:
         run["lost_at_start"] = dict(live.start.lost_at_start)
     if live.triggers is not None:
