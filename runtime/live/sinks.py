@@ -20,6 +20,7 @@ from ..tracking.pipeline import Sink
 from ..tracking.tracker import Tracker
 from .capture import LiveSource
 from .extras import Extras
+from .keepup import KeepUpCheck
 from .options import LiveOptions
 from .predict import PredictingSinks, Predictor
 from .publish import ProcessorSink, UdpPublisher, load_processor
@@ -90,7 +91,7 @@ def make_sinks(
 ) -> Sinks:
     """Every sink, in order: the clock, the first-frame box check, the triggers,
     publishers, processors (these three under the predictor with ``--predict``), the start
-    check, the status board, the segments, the video recorder, the snapshots."""
+    check, the keep-up check, the status board, the segments, the video recorder, the snapshots."""
     # as steptrack track: the bundle's pcutoff (TrackerConfig.from_spec) unless one is given
     segments = SegmentedTracks(out, bundle.spec.keypoints, start.ids, clock, o.segment_s,
                                tracker.config.pcutoff, on_finished=hooks.finished,
@@ -110,6 +111,7 @@ def make_sinks(
     sinks += told
     check = StartCheck()
     sinks.append(check)
+    sinks.append(KeepUpCheck(source.capture, tracker))
     board = None
     if o.serve is not None:
         board = StatusBoard(clock, source, out, bundle.spec.skeleton, label=o.source,

@@ -12,9 +12,10 @@ it a tracked target is called lost, so the box would be a target lost on its fir
 centred inside the given box (an empty box beside an animal finds that animal, outside it).
 Boxes drawn by hand are tighter, looser or off-centre next to the training box rule, so
 the found box's overlap with the given one is not asked. Measured on the flies training
-frames (0-2399, every 60th; one box at a time; ``benchmarks/box_check.py``): all 320 good boxes pass (80
-label boxes, and each shrunk to 0.6x, grown to 1.5x and moved by 20% of its size; box
-scores 0.38-0.98), 39 of 160 boxes of the same sizes placed away from both flies pass.
+frames (0-2399, every 60th; one box at a time; ``benchmarks/box_check.py``, flies v7): all
+320 good boxes pass (80 label boxes, and each shrunk to 0.6x, grown to 1.5x and moved by 20%
+of its size; box scores 0.37-0.99), 45 of 160 boxes of the same sizes placed away from both
+flies pass.
 """
 
 from __future__ import annotations
