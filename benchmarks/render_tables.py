@@ -494,6 +494,25 @@ def lean_variants_table(results: Path) -> str:
     return note + _table([*head, "frame graph speed-up", "GFLOP a target"], rows)
 
 
+def score_reliability_table(results: Path) -> str:
+    """What the shipped flies scores say: flies_score_reliability.json (steptrack eval)."""
+    d = _load(results, "flies_score_reliability.json")
+    rel = d["overall"]["score_reliability"]
+    rows = [
+        [
+            f"{b['lo']:.1f}-{b['hi']:.1f}",
+            str(b["keypoints"]),
+            "-" if b["hit_share"] is None else f"{100 * b['hit_share']:.1f}",
+        ]  # fmt: skip
+        for b in rel["bins"]
+    ]
+    note = (
+        f"`flies_score_reliability.json`: {rel['keypoints']} scored keypoints of "
+        f"{d['frames_evaluated']} validation frames (both flies), AUROC {rel['auroc']:.3f}:\n\n"
+    )
+    return note + _table(["keypoint score", "keypoints", f"PDJ@{rel['pdj']:.2f} hits %"], rows)
+
+
 def tables() -> dict[str, Callable[[Path], str]]:
     """Every table a page can hold, by the name in its marker."""
     return {
@@ -511,6 +530,7 @@ def tables() -> dict[str, Callable[[Path], str]]:
         "frame-calls": frame_calls_table,
         "split-cost": split_cost_table,
         "lean-variants": lean_variants_table,
+        "score-reliability": score_reliability_table,
         "swap-kinds": swap_kinds_table,
     }
 

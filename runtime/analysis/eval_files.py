@@ -210,7 +210,7 @@ def evaluate_files(
     F, T = len(ef), len(tr.target_ids)
     K = len(common)
     pb = np.full((F, T, 4), np.nan)
-    pk = np.full((F, T, K, 2), np.nan)
+    pk = np.full((F, T, K, 3), np.nan)  # x, y and the score
     lost = np.zeros((F, T), bool)
     absent = 0
     for i, f in enumerate(ef):
@@ -219,7 +219,7 @@ def evaluate_files(
             absent += 1
             continue
         pb[i] = tr.boxes[row]
-        pk[i] = tr.keypoints[row][:, ti, :2]
+        pk[i] = tr.keypoints[row][:, ti, :3]
         lost[i] = tr.lost[row]
     if absent:
         log.warning("%d labelled frames have no row in the tracks CSV: scored as lost", absent)

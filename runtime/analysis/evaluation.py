@@ -146,7 +146,9 @@ def evaluate_arrays(
 
     Args:
         pred_boxes: ``(F, T, 4)`` xyxy track boxes, NaN where the tracker gave none.
-        pred_keypoints: ``(F, T, K, 2|3)`` predicted keypoints (a score column is ignored).
+        pred_keypoints: ``(F, T, K, 2|3)`` predicted keypoints; a third column (their
+            scores) gives ``overall["score_reliability"]``: what the scores say of a
+            keypoint being a PDJ@0.05 hit (:func:`score_reliability`).
         gt_boxes: ``(F, G, 4)`` xyxy ground-truth boxes, NaN where a target is not labelled
             on a frame (that frame is then not evaluated for it).
         gt_keypoints: ``(F, G, K, 2)`` ground-truth keypoints, NaN = not visible.
@@ -169,7 +171,8 @@ def evaluate_arrays(
         to score are NaN.
     """
     pb = np.asarray(pred_boxes, dtype=np.float64)
-    pk = np.asarray(pred_keypoints, dtype=np.float64)[..., :2]
+    raw = np.asarray(pred_keypoints, dtype=np.float64)
+    pk, ps = raw[..., :2], (raw[..., 2] if raw.shape[-1] > 2 else None)
     gb = np.asarray(gt_boxes, dtype=np.float64)
     gk = np.asarray(gt_keypoints, dtype=np.float64)[..., :2]
     F, T = pb.shape[:2]
@@ -196,6 +199,7 @@ def evaluate_arrays(
 
     per: list[dict[str, Any]] = []
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("pb", "pk", "gb", "gk", "lost", "sw")}
+    pooled_scores: list[np.ndarray] = []
     for t, g in enumerate(assignment):
         if g < 0:
             continue
@@ -210,6 +214,8 @@ def evaluate_arrays(
         )
         for key, v in zip(pooled, parts):
             pooled[key].append(v)
+        if ps is not None:
+            pooled_scores.append(ps[rows, t])
         d = _pair_metrics(*parts, sig, names)
         d = {"target": tids[t], "gt": gids[g], **d}
         per.append(d)
@@ -224,6 +230,9 @@ def evaluate_arrays(
         "gt": "all",
         **_pair_metrics(c_pb, c_pk, c_gb, c_gk, c_lost, c_sw, sig, names),
     }
+    if ps is not None:
+        c_ps = np.concatenate(pooled_scores) if pooled_scores else np.zeros((0, K))
+        overall["score_reliability"] = score_reliability(c_ps, c_pk, c_gk, c_gb)
     thr = M.DEFAULT_OP_THRESHOLDS
     for d in [*per, overall]:
         d["op_curve"] = d.pop("_op_curve").tolist()
@@ -250,6 +259,28 @@ def evaluate_arrays(
         "frames_evaluated": len(fr),
         "first_frame": fr[0] if fr else None,
         "last_frame": fr[-1] if fr else None,
+    }
+
+
+#: the PDJ threshold a keypoint must meet to count as a hit in :func:`score_reliability`
+RELIABILITY_PDJ = 0.05
+
+
+def score_reliability(
+    scores: np.ndarray, pred_kp: np.ndarray, gt_kp: np.ndarray, gt_boxes: np.ndarray
+) -> dict[str, Any]:
+    """What the keypoint scores say: of the scored keypoints (visible in the ground truth),
+    per score bin the share that were PDJ@0.05 hits, and the AUROC of the score as a hit
+    detector. A keypoint without a position (lost, or masked by ``pcutoff``) with a score is
+    a miss with that score. ``scores`` (N, K), ``pred_kp``/``gt_kp`` (N, K, 2), ``gt_boxes``
+    (N, 4)."""
+    hit, scored = M.pdj_masks(pred_kp, gt_kp, gt_boxes, RELIABILITY_PDJ)
+    s, h = np.asarray(scores, dtype=np.float64)[scored], hit[scored]
+    return {
+        "pdj": RELIABILITY_PDJ,
+        "keypoints": int(np.isfinite(s).sum()),
+        "auroc": M.score_auroc(s, h),
+        "bins": M.score_bins(s, h),
     }
 
 

@@ -115,16 +115,73 @@ def box_diagonal(box_xyxy: np.ndarray) -> np.ndarray:
     return np.hypot(b[..., 2] - b[..., 0], b[..., 3] - b[..., 1])
 
 
-def pdj_hits(
+def pdj_masks(
     pred: np.ndarray, gt: np.ndarray, gt_box_xyxy: np.ndarray, thr: float
-) -> tuple[int, int]:
-    """(hits, visible) counts behind :func:`pdj`, for pooling across calls."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """(hit, scored) boolean arrays ``(..., K)`` behind :func:`pdj`: a keypoint is scored
+    where it is visible and its ground-truth box has a diagonal; hit where it is also
+    predicted within ``thr`` times that diagonal."""
     diag = box_diagonal(gt_box_xyxy)[..., None]
     d = keypoint_distances(pred, gt)
     vis = visible(gt) & np.isfinite(diag) & np.broadcast_to(diag > 0, d.shape)
     with np.errstate(invalid="ignore"):
         hit = vis & np.isfinite(d) & (d <= thr * diag)
+    return hit, vis
+
+
+def pdj_hits(
+    pred: np.ndarray, gt: np.ndarray, gt_box_xyxy: np.ndarray, thr: float
+) -> tuple[int, int]:
+    """(hits, visible) counts behind :func:`pdj`, for pooling across calls."""
+    hit, vis = pdj_masks(pred, gt, gt_box_xyxy, thr)
     return int(hit.sum()), int(vis.sum())
+
+
+#: score bins of :func:`score_bins` (the last one closed: a score of 1.0 is in it)
+SCORE_EDGES: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+
+
+def score_bins(
+    scores: np.ndarray, hits: np.ndarray, edges: tuple[float, ...] = SCORE_EDGES
+) -> list[dict[str, float | int]]:
+    """What a keypoint score says: per score bin ``[lo, hi)`` (the last ``[lo, hi]``), the
+    keypoints in it and the share of them that were hits (NaN for an empty bin).
+
+    ``scores`` and ``hits`` are aligned 1-D arrays of scored keypoints; NaN scores are left
+    out."""
+    s = np.asarray(scores, dtype=np.float64).ravel()
+    h = np.asarray(hits, dtype=bool).ravel()
+    keep = np.isfinite(s)
+    s, h = s[keep], h[keep]
+    out: list[dict[str, float | int]] = []
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        last = i == len(edges) - 2
+        inside = (s >= lo) & ((s <= hi) if last else (s < hi))
+        n = int(inside.sum())
+        out.append({"lo": lo, "hi": hi, "keypoints": n,
+                    "hit_share": float(h[inside].mean()) if n else float("nan")})  # fmt: skip
+    return out
+
+
+def score_auroc(scores: np.ndarray, hits: np.ndarray) -> float:
+    """The chance that a hit keypoint scores higher than a missed one (ties count half):
+    the area under the ROC curve of the score as a hit detector; NaN without both kinds."""
+    s = np.asarray(scores, dtype=np.float64).ravel()
+    h = np.asarray(hits, dtype=bool).ravel()
+    keep = np.isfinite(s)
+    s, h = s[keep], h[keep]
+    n_hit, n_miss = int(h.sum()), int((~h).sum())
+    if not n_hit or not n_miss:
+        return float("nan")
+    order = np.argsort(s, kind="mergesort")
+    ranks = np.empty(len(s), dtype=np.float64)
+    sorted_s = s[order]
+    # average ranks of tied scores (1-based)
+    _, first, counts = np.unique(sorted_s, return_index=True, return_counts=True)
+    avg = first + (counts + 1) / 2.0
+    ranks[order] = np.repeat(avg, counts)
+    u = ranks[h].sum() - n_hit * (n_hit + 1) / 2.0
+    return float(u / (n_hit * n_miss))
 
 
 def pdj(pred: np.ndarray, gt: np.ndarray, gt_box_xyxy: np.ndarray, thr: float) -> float:

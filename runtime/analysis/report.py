@@ -99,12 +99,29 @@ def format_table(result: Mapping[str, Any]) -> str:
     out += ["", "per-keypoint error, all targets (px):"]
     pk = result["overall"]["per_keypoint"]
     out += keypoint_table(pk)
+    if result["overall"].get("score_reliability"):
+        out += ["", *reliability_lines(result["overall"]["score_reliability"])]
     um = [t for t, g in result["matching"].items() if g is None]
     if um:
         out.append(f"tracks without ground truth (not scored): {', '.join(um)}")
     if result.get("unmatched_gt"):
         out.append(f"ground-truth tracks without a track: {', '.join(result['unmatched_gt'])}")
     return "\n".join(out)
+
+
+def reliability_lines(rel: Mapping[str, Any]) -> list[str]:
+    """Lines on what the keypoint scores say (``evaluation.score_reliability``)."""
+    out = [
+        f"keypoint score against PDJ@{rel['pdj']:.2f} hits, all targets: "
+        f"AUROC {_fmt(float('nan') if rel['auroc'] is None else float(rel['auroc']))} "
+        f"over {rel['keypoints']} scored keypoints",
+        f"{'score':<9}  {'keypoints':>9}  {'hit %':>6}",
+    ]
+    for b in rel["bins"]:
+        share = float("nan") if b["hit_share"] is None else float(b["hit_share"])
+        out.append(f"{b['lo']:.1f}-{b['hi']:.1f}".ljust(9) + f"  {b['keypoints']:>9}  "
+                   f"{_fmt(share, pct=True):>6}")  # fmt: skip
+    return out
 
 
 def identity_lines(ident: Mapping[str, Any]) -> list[str]:
