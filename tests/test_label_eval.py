@@ -112,11 +112,14 @@ def test_eval_cli_images_json_and_errors(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "per-keypoint error, test, top-down" in r.stdout and "RMSE" in r.stdout
+    assert "keypoint score against PDJ@0.05 hits, all targets: AUROC" in r.stdout
     assert sorted(p.name for p in out.iterdir()) == sorted(
         n.replace(".png", "") + ".png" for n in TEST
     )
     d = json.loads((tmp_path / "e.json").read_text())
     assert d["results"]["test"]["images"][0]["source"] in TEST
+    rel = d["results"]["test"]["top_down"]["score_reliability"]
+    assert rel["keypoints"] == sum(b["keypoints"] for b in rel["bins"]) > 0
     r = _cli("eval", OPENFIELD, "--model", "openfield")  # the shipped bundle records no split
     assert r.returncode == 2 and "--split all" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1

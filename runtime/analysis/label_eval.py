@@ -61,7 +61,7 @@ class _Pool:
 
     def add(self, pb, pk, gb, gk, lost=False) -> None:
         self.pb.append(np.asarray(pb, np.float64))
-        self.pk.append(np.asarray(pk, np.float64)[:, :2])
+        self.pk.append(np.asarray(pk, np.float64)[:, :3])  # x, y and the score
         self.gb.append(np.asarray(gb, np.float64))
         self.gk.append(np.asarray(gk, np.float64))
         self.lost.append(bool(lost))

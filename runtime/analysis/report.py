@@ -204,4 +204,10 @@ def format_label_table(result: Mapping[str, Any]) -> str:
                     f"per-keypoint error, {side}, {label} (px):",
                     *keypoint_table(r[setting]["per_keypoint"]),
                 ]
+            if setting in r and r[setting].get("score_reliability"):
+                out += [
+                    "",
+                    f"{side}, {label}:",
+                    *reliability_lines(r[setting]["score_reliability"]),
+                ]
     return "\n".join(out)
