@@ -66,3 +66,14 @@ def test_falling_behind_is_said_once_with_the_windows_numbers(caplog):
     assert "the queue dropped 20 of 100 frames (20.0%)" in text, text
     assert "took 48 ms a frame against 40 ms between frames at 25 fps" in text
     assert "tracking 4 target(s)" in text
+    # the last whole window, as the status page shows it
+    assert check.status() == {"recent_frames": 100, "recent_dropped_pct": 20.0, "tracking_ms": 48.0}
+
+
+def test_the_start_up_window_is_shown_but_not_judged(caplog):
+    run = _Run()
+    check = KeepUpCheck(run.capture, run.tracker, window=100)
+    assert check.status() == {}
+    with caplog.at_level(logging.WARNING, logger="steptrack.live.keepup"):
+        run.frames(check, 150, drop_every=2, ms=60.0)
+    assert not caplog.records and check.status()["recent_dropped_pct"] == 50.0

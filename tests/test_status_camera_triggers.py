@@ -64,6 +64,8 @@ def board(tmp_path):
     source = SimpleNamespace(path="genicam:serial=ST42", capture=cap, fps=40.0, stopped_by=None)
     b = StatusBoard(clock, source, tmp_path, label="genicam:serial=ST42")  # type: ignore[arg-type]
     b.triggers = sink
+    b.keepup = SimpleNamespace(status=lambda: {"recent_frames": 250, "recent_dropped_pct": 3.2,
+                                               "tracking_ms": 41.5})  # fmt: skip
     yield b
     sink.close()
     os.close(master)
@@ -73,6 +75,7 @@ def board(tmp_path):
 def test_status_json_has_camera_and_trigger_counters(board):
     s = board.status()
     assert s["camera_lost"] == 7 and s["camera"] == CAMERA
+    assert (s["recent_dropped_pct"], s["tracking_ms"]) == (3.2, 41.5)
     assert s["triggers"]["rules"] == {"zone": {"fired": 3, "suppressed": 0}}
     out = s["triggers"]["outputs"]["arduino"]
     assert out["sent"] == 3 and out["errors"] == 0 and out["sent_p95_ms"] >= 0
@@ -107,3 +110,4 @@ def test_the_page_shows_camera_and_triggers(board):
     assert f'id="v-camera">{CAMERA}<' in dom
     assert 'id="r-zone">fired 3<' in dom
     assert 'id="o-arduino">sent 3<' in dom and ">errors 0<" in dom
+    assert 'id="v-recent_dropped_pct">3.2<' in dom and 'id="v-tracking_ms">41.5<' in dom

@@ -7,7 +7,8 @@ at the end: :class:`KeepUpCheck` (a sink) counts the frames the queue dropped in
 :data:`WINDOW` captured frames, after the first window (start-up: the model's first calls
 are slow), and warns once when a window dropped more than :data:`DROP_WARN` of its frames,
 with the tracker's own time a frame against the frame period. The bar is the groups-live
-one: at most 2% of the frames dropped.
+one: at most 2% of the frames dropped. The last whole window's numbers are also on the
+status page (``recent_dropped_pct``, ``tracking_ms``: the headroom against the frame period).
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ class KeepUpCheck:
     def __init__(self, capture: Any, tracker: Any = None, window: int = WINDOW) -> None:
         self.capture, self.tracker, self.window = capture, tracker, window
         self.warned = False
+        # the last whole window: its frames, the share the queue dropped, tracking ms a frame
+        self.recent: dict[str, float | int | None] = {}
         self._mark: tuple[int, int, float, int] | None = None  # window start
         self._skipped = False  # the first window (start-up) is over
 
@@ -67,26 +70,32 @@ class KeepUpCheck:
         return int(self.capture.captured), int(self.capture.dropped), busy, steps
 
     def write(self, frame_index: int, frame: Any, result: Any) -> None:
-        if self.warned:
-            return
         now = self._now()
         if self._mark is None:
             self._mark = now
             return
         if now[0] - self._mark[0] < self.window:
             return
-        if not self._skipped:  # the first window ends: the next one is judged
-            self._skipped, self._mark = True, now
-            return
         (c0, d0, b0, s0), (c1, d1, b1, s1) = self._mark, now
         ms = 1000.0 * (b1 - b0) / (s1 - s0) if s1 > s0 else math.nan
+        self._mark = now
+        self.recent = {"recent_frames": c1 - c0, "recent_dropped_pct": round(100.0 * (d1 - d0) / (c1 - c0), 2),
+                       "tracking_ms": round(ms, 1) if math.isfinite(ms) else None}  # fmt: skip
+        if not self._skipped:  # the first window (start-up) is shown, not judged
+            self._skipped = True
+            return
+        if self.warned:
+            return
         targets = len(getattr(self.tracker, "states", ()) or ())
         line = behind_line(c1 - c0, d1 - d0, float(self.capture.fps or 0.0), ms, targets,
                            os.getloadavg()[0])  # fmt: skip
-        self._mark = now
         if line is not None:
             log.warning("%s", line)
             self.warned = True
+
+    def status(self) -> dict[str, float | int | None]:
+        """The last whole window, for the status page (empty before the first one ends)."""
+        return dict(self.recent)
 
     def close(self) -> None:
         """Nothing to finish (the end of the run logs its counters)."""

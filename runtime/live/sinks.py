@@ -111,13 +111,15 @@ def make_sinks(
     sinks += told
     check = StartCheck()
     sinks.append(check)
-    sinks.append(KeepUpCheck(source.capture, tracker))
+    keepup = KeepUpCheck(source.capture, tracker)
+    sinks.append(keepup)
     board = None
     if o.serve is not None:
         board = StatusBoard(clock, source, out, bundle.spec.skeleton, label=o.source,
                             start=check)  # fmt: skip
         board.segments = segments
         board.triggers = triggers
+        board.keepup = keepup
         sinks.append(board)
     sinks.append(segments)
     recorder = None

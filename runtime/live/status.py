@@ -61,6 +61,7 @@ const rows=[["source_state","source"],["last_frame_age_s","last frame s ago"],["
 ["pose_p99_ms","p99 ms"],["publish_p95_ms","capture-publish p95 ms"],["frames","frames"],
 ["dropped","dropped"],["dropped_pct","dropped %"],["gap_frames","gap frames"],["reconnects","reconnects"],
 ["camera_lost","camera lost frames"],["camera","camera"],
+["recent_dropped_pct","dropped % (last 250 frames)"],["tracking_ms","tracking ms a frame"],
 ["video_queue","video queued"],["video_repeated","video repeated"],["disk_free_gb","disk free GB"],["uptime_s","uptime s"],["segment","segment"]];
 const $=id=>document.getElementById(id),img=$('frame'),cv=$('draw');
 let picking=false,frozen=false,shown=null,boxes=[],drag=null;
@@ -154,6 +155,7 @@ class StatusBoard:
         self.segments: Any = None  # the run's SegmentedTracks (its open segment is shown)
         self.recorder: Any = None  # the run's VideoRecorder (--record-video)
         self.triggers: Any = None  # the run's TriggerSink (--triggers): its counters are shown
+        self.keepup: Any = None  # the run's KeepUpCheck: the last window's drops and ms a frame
         self._drawn = 0.0
         self._lock = threading.Lock()
 
@@ -234,6 +236,8 @@ class StatusBoard:
             out.update(self.recorder.status())
         if self.triggers is not None:
             out["triggers"] = self.triggers.status()
+        if self.keepup is not None:
+            out.update(self.keepup.status())
         return out
 
 
