@@ -501,7 +501,7 @@ def score_reliability_table(results: Path) -> str:
     rows = [
         [
             f"{b['lo']:.1f}-{b['hi']:.1f}",
-            str(b["keypoints"]),
+            str(b["count"]),
             "-" if b["hit_share"] is None else f"{100 * b['hit_share']:.1f}",
         ]  # fmt: skip
         for b in rel["bins"]

@@ -119,7 +119,7 @@ def test_eval_cli_images_json_and_errors(tmp_path):
     d = json.loads((tmp_path / "e.json").read_text())
     assert d["results"]["test"]["images"][0]["source"] in TEST
     rel = d["results"]["test"]["top_down"]["score_reliability"]
-    assert rel["keypoints"] == sum(b["keypoints"] for b in rel["bins"]) > 0
+    assert rel["keypoints"] == sum(b["count"] for b in rel["bins"]) > 0
     r = _cli("eval", OPENFIELD, "--model", "openfield")  # the shipped bundle records no split
     assert r.returncode == 2 and "--split all" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1

@@ -16,9 +16,9 @@ def test_score_bins_by_hand():
     scores = np.array([0.05, 0.15, 0.15, 1.0, 0.95, np.nan])
     hits = np.array([True, False, True, True, False, True])
     bins = M.score_bins(scores, hits)
-    assert [b["keypoints"] for b in bins] == [1, 2, 0, 0, 0, 0, 0, 0, 0, 2]
+    assert [b["count"] for b in bins] == [1, 2, 0, 0, 0, 0, 0, 0, 0, 2]
     assert bins[0]["hit_share"] == 1.0 and bins[1]["hit_share"] == 0.5
-    assert bins[9] == {"lo": 0.9, "hi": 1.0, "keypoints": 2, "hit_share": 0.5}  # 1.0 is in it
+    assert bins[9] == {"lo": 0.9, "hi": 1.0, "count": 2, "hit_share": 0.5}  # 1.0 is in it
     assert math.isnan(bins[2]["hit_share"])
 
 
@@ -45,7 +45,7 @@ def test_reliability_of_keypoints_by_hand():
     # scored: the three visible keypoints; hit: only the first (1 px off); the masked one
     # (no position, score 0.15) is a miss; the invisible one (score 0.99) is not scored
     assert rel["keypoints"] == 3 and rel["pdj"] == 0.05
-    got = {(b["lo"], b["keypoints"], b["hit_share"]) for b in rel["bins"] if b["keypoints"]}
+    got = {(b["lo"], b["count"], b["hit_share"]) for b in rel["bins"] if b["count"]}
     assert got == {(0.1, 1, 0.0), (0.8, 1, 0.0), (0.9, 1, 1.0)}
     assert rel["auroc"] == 1.0  # the hit outscores both misses
 
@@ -64,3 +64,20 @@ def test_evaluate_arrays_reports_it_when_scores_are_given_and_eval_prints_it():
     text = format_table(res)
     assert "keypoint score against PDJ@0.05 hits, all targets: AUROC 1.00" in text
     assert "0.9-1.0" in text
+
+
+def test_box_score_reliability_by_hand():
+    from steptrack.analysis.evaluation import box_score_reliability
+
+    gt = np.array([[0.0, 0.0, 10.0, 10.0]] * 3)
+    pred = np.array([[0.0, 0.0, 10.0, 10.0], [6.0, 0.0, 16.0, 10.0], [np.nan] * 4])
+    # IoU 1 (hit), 40 / 160 = 0.25 (miss), no box (miss)
+    rel = box_score_reliability(np.array([0.9, 0.3, 0.05]), pred, gt)
+    assert rel["iou"] == 0.5 and rel["boxes"] == 3 and rel["auroc"] == 1.0
+    got = {(b["lo"], b["count"], b["hit_share"]) for b in rel["bins"] if b["count"]}
+    assert got == {(0.0, 1, 0.0), (0.3, 1, 0.0), (0.9, 1, 1.0)}
+    gb = gt[:, None]
+    res = evaluate_arrays(pred[:, None], np.zeros((3, 1, 2, 2)), gb, np.zeros((3, 1, 2, 2)),
+                          assignment=[0], box_scores=np.array([[0.9], [0.3], [0.05]]))  # fmt: skip
+    assert res["overall"]["box_score_reliability"]["auroc"] == 1.0
+    assert "box score against IoU >= 0.5 hits, all targets: AUROC 1.00" in format_table(res)

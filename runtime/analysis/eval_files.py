@@ -212,6 +212,7 @@ def evaluate_files(
     pb = np.full((F, T, 4), np.nan)
     pk = np.full((F, T, K, 3), np.nan)  # x, y and the score
     lost = np.zeros((F, T), bool)
+    box_scores = np.full((F, T), np.nan)
     absent = 0
     for i, f in enumerate(ef):
         row = pos.get(int(f))
@@ -221,6 +222,7 @@ def evaluate_files(
         pb[i] = tr.boxes[row]
         pk[i] = tr.keypoints[row][:, ti, :3]
         lost[i] = tr.lost[row]
+        box_scores[i] = tr.box_score[row]
     if absent:
         log.warning("%d labelled frames have no row in the tracks CSV: scored as lost", absent)
     assignment = None
@@ -252,6 +254,7 @@ def evaluate_files(
         gt_ids=gids,
         frames=ef,
         fps=fps,
+        box_scores=box_scores,
     )
     if assignment is None:
         log.info("matched tracks to ground truth: %s", res["matching"])

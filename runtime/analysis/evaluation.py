@@ -141,6 +141,7 @@ def evaluate_arrays(
     gt_ids: Sequence[str] | None = None,
     frames: Sequence[int] | np.ndarray | None = None,
     fps: float | None = None,
+    box_scores: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Score tracks against ground truth, all arrays aligned on the evaluated frames.
 
@@ -159,6 +160,9 @@ def evaluate_arrays(
         keypoint_names: K names for the per-keypoint table.
         target_ids: T track names; gt_ids: G ground-truth names; frames: F frame numbers.
         fps: video frame rate, for identity switches per hour.
+        box_scores: ``(F, T)`` the tracks' box scores: they give
+            ``overall["box_score_reliability"]`` (what they say of the box overlapping its
+            animal's by IoU >= 0.5, :func:`box_score_reliability`).
 
     Returns:
         ``{"targets": [per-pair dict], "overall": dict, "matching": {track: gt},
@@ -200,6 +204,7 @@ def evaluate_arrays(
     per: list[dict[str, Any]] = []
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("pb", "pk", "gb", "gk", "lost", "sw")}
     pooled_scores: list[np.ndarray] = []
+    pooled_box_scores: list[np.ndarray] = []
     for t, g in enumerate(assignment):
         if g < 0:
             continue
@@ -216,6 +221,8 @@ def evaluate_arrays(
             pooled[key].append(v)
         if ps is not None:
             pooled_scores.append(ps[rows, t])
+        if box_scores is not None:
+            pooled_box_scores.append(np.asarray(box_scores, dtype=np.float64)[rows, t])
         d = _pair_metrics(*parts, sig, names)
         d = {"target": tids[t], "gt": gids[g], **d}
         per.append(d)
@@ -233,6 +240,9 @@ def evaluate_arrays(
     if ps is not None:
         c_ps = np.concatenate(pooled_scores) if pooled_scores else np.zeros((0, K))
         overall["score_reliability"] = score_reliability(c_ps, c_pk, c_gk, c_gb)
+    if box_scores is not None:
+        c_bs = np.concatenate(pooled_box_scores) if pooled_box_scores else np.zeros(0)
+        overall["box_score_reliability"] = box_score_reliability(c_bs, c_pb, c_gb)
     thr = M.DEFAULT_OP_THRESHOLDS
     for d in [*per, overall]:
         d["op_curve"] = d.pop("_op_curve").tolist()
@@ -281,6 +291,26 @@ def score_reliability(
         "keypoints": int(np.isfinite(s).sum()),
         "auroc": M.score_auroc(s, h),
         "bins": M.score_bins(s, h),
+    }
+
+
+#: the IoU a box must reach to count as a hit in :func:`box_score_reliability` (OP@0.5)
+RELIABILITY_IOU = 0.5
+
+
+def box_score_reliability(
+    scores: np.ndarray, pred_boxes: np.ndarray, gt_boxes: np.ndarray
+) -> dict[str, Any]:
+    """What the box scores say: of the labelled boxes, per score bin the share whose track
+    box overlaps the label by IoU >= 0.5, and the AUROC of the score as a hit detector. A
+    frame without a track box is a miss with its score. ``scores`` (N,), boxes (N, 4)."""
+    hit = np.nan_to_num(M.iou(pred_boxes, gt_boxes), nan=0.0) >= RELIABILITY_IOU
+    s = np.asarray(scores, dtype=np.float64)
+    return {
+        "iou": RELIABILITY_IOU,
+        "boxes": int(np.isfinite(s).sum()),
+        "auroc": M.score_auroc(s, hit),
+        "bins": M.score_bins(s, hit),
     }
 
 

@@ -144,11 +144,11 @@ SCORE_EDGES: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0
 def score_bins(
     scores: np.ndarray, hits: np.ndarray, edges: tuple[float, ...] = SCORE_EDGES
 ) -> list[dict[str, float | int]]:
-    """What a keypoint score says: per score bin ``[lo, hi)`` (the last ``[lo, hi]``), the
-    keypoints in it and the share of them that were hits (NaN for an empty bin).
+    """What a score says: per score bin ``[lo, hi)`` (the last ``[lo, hi]``), how many are in
+    it (``count``) and the share of them that were hits (NaN for an empty bin).
 
-    ``scores`` and ``hits`` are aligned 1-D arrays of scored keypoints; NaN scores are left
-    out."""
+    ``scores`` and ``hits`` are aligned arrays (scored keypoints or boxes); NaN scores are
+    left out."""
     s = np.asarray(scores, dtype=np.float64).ravel()
     h = np.asarray(hits, dtype=bool).ravel()
     keep = np.isfinite(s)
@@ -158,7 +158,7 @@ def score_bins(
         last = i == len(edges) - 2
         inside = (s >= lo) & ((s <= hi) if last else (s < hi))
         n = int(inside.sum())
-        out.append({"lo": lo, "hi": hi, "keypoints": n,
+        out.append({"lo": lo, "hi": hi, "count": n,
                     "hit_share": float(h[inside].mean()) if n else float("nan")})  # fmt: skip
     return out
 

@@ -101,6 +101,8 @@ def format_table(result: Mapping[str, Any]) -> str:
     out += keypoint_table(pk)
     if result["overall"].get("score_reliability"):
         out += ["", *reliability_lines(result["overall"]["score_reliability"])]
+    if result["overall"].get("box_score_reliability"):
+        out += ["", *reliability_lines(result["overall"]["box_score_reliability"])]
     um = [t for t, g in result["matching"].items() if g is None]
     if um:
         out.append(f"tracks without ground truth (not scored): {', '.join(um)}")
@@ -110,16 +112,20 @@ def format_table(result: Mapping[str, Any]) -> str:
 
 
 def reliability_lines(rel: Mapping[str, Any]) -> list[str]:
-    """Lines on what the keypoint scores say (``evaluation.score_reliability``)."""
-    out = [
-        f"keypoint score against PDJ@{rel['pdj']:.2f} hits, all targets: "
-        f"AUROC {_fmt(float('nan') if rel['auroc'] is None else float(rel['auroc']))} "
-        f"over {rel['keypoints']} scored keypoints",
-        f"{'score':<9}  {'keypoints':>9}  {'hit %':>6}",
-    ]
+    """Lines on what the keypoint or box scores say (``evaluation.score_reliability``,
+    ``evaluation.box_score_reliability``)."""
+    auroc = _fmt(float("nan") if rel["auroc"] is None else float(rel["auroc"]))
+    if "iou" in rel:
+        head = f"box score against IoU >= {rel['iou']:g} hits, all targets: AUROC {auroc} "
+        head += f"over {rel['boxes']} labelled boxes"
+    else:
+        head = f"keypoint score against PDJ@{rel['pdj']:.2f} hits, all targets: AUROC {auroc} "
+        head += f"over {rel['keypoints']} scored keypoints"
+    what = "boxes" if "iou" in rel else "keypoints"
+    out = [head, f"{'score':<9}  {what:>9}  {'hit %':>6}"]
     for b in rel["bins"]:
         share = float("nan") if b["hit_share"] is None else float(b["hit_share"])
-        out.append(f"{b['lo']:.1f}-{b['hi']:.1f}".ljust(9) + f"  {b['keypoints']:>9}  "
+        out.append(f"{b['lo']:.1f}-{b['hi']:.1f}".ljust(9) + f"  {b['count']:>9}  "
                    f"{_fmt(share, pct=True):>6}")  # fmt: skip
     return out
 
