@@ -12,7 +12,11 @@ and those on a *tracked* row; a tracked swap is *merged* when the box's long sid
 frames exceeded 1.3 times its median over the 30 frames before, so a box that much longer
 than its animal covers more than one). Also the frames on which a target's box is merged
 while another target is lost (the inflated box then masks the lost one's animal: lost
-targets are denied every holder's box, steptrack.tracking.contact.contact_claims).
+targets are denied every holder's box, steptrack.tracking.contact.contact_claims). With
+the box scores, what they still say under each rendering
+(:func:`steptrack.analysis.evaluation.box_score_reliability`: the share of rows whose box
+overlaps its own animal's label box by IoU >= 0.5, for box scores of at least 0.7 and under
+0.4, and the score's AUROC as a detector of such rows).
 """
 
 from __future__ import annotations
@@ -24,9 +28,19 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import parser, write_json  # noqa: E402
+from steptrack.analysis.evaluation import box_score_reliability  # noqa: E402
 from steptrack.analysis.metrics import identity_swaps  # noqa: E402
 
 MERGED = 1.3  # long side over the animal's own label box: more than one animal in the box
+SURE, UNSURE = 0.7, 0.4  # box scores whose rows' hit shares are reported
+
+
+def hit_share(rel: dict, lo: float, hi: float) -> tuple[int, float]:
+    """(rows, share of hits) of the score bins of ``rel`` inside [lo, hi]."""
+    bins = [b for b in rel["bins"] if b["lo"] >= lo - 1e-9 and b["hi"] <= hi + 1e-9]
+    n = sum(b["count"] for b in bins)
+    hits = sum(b["count"] * b["hit_share"] for b in bins if b["count"])
+    return n, (hits / n if n else float("nan"))
 
 
 def long_side(xyxy: np.ndarray) -> np.ndarray:
@@ -68,6 +82,12 @@ def kinds(
         out["memory_updates"] = int(updated.sum())
         out["median_score_merged"] = median(merged)
         out["median_score_other_tracked"] = median(tracked & ~merged)
+    if scores is not None:
+        labelled = np.all(np.isfinite(gt), axis=-1)
+        rel = box_score_reliability(scores[labelled], boxes[labelled], gt[labelled])
+        out["box_score_auroc"] = rel["auroc"]
+        out["rows_sure"], out["hits_sure"] = hit_share(rel, SURE, 1.0)
+        out["rows_unsure"], out["hits_unsure"] = hit_share(rel, 0.0, UNSURE)
     return out
 
 
@@ -95,6 +115,12 @@ def main() -> int:
                 f"{k['median_score_merged']:.2f}, other tracked "
                 f"{k['median_score_other_tracked']:.2f}"
                 if "memory_updates" in k
+                else ""
+            )
+            + (
+                f"; box score >= {SURE}: {k['hits_sure']:.3f} of {k['rows_sure']} rows right, "
+                f"< {UNSURE}: {k['hits_unsure']:.3f} of {k['rows_unsure']}"
+                if "hits_sure" in k
                 else ""
             )
         )

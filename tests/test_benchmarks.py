@@ -242,6 +242,9 @@ def test_swap_kinds_on_a_hand_made_case():
     assert (k["memory_updates_from_merged"], k["memory_updates"], k["lost_rows"]) == (0, 2, 1)
     # other tracked rows: 0.9, 0.8 (frame 0), 0.7 (frame 1), 0.6 (frame 2)
     assert k["median_score_merged"] == 0.5 and k["median_score_other_tracked"] == 0.75
+    # on their own animal (IoU >= 0.5): 0.9, 0.8, 0.7, 0.6; off it: 0.5 (merged), 0.1 (lost)
+    assert (k["rows_sure"], k["hits_sure"], k["rows_unsure"], k["hits_unsure"]) == (3, 1.0, 1, 0.0)
+    assert k["box_score_auroc"] == 1.0
 
 
 def test_lean_variants_start_from_the_shipped_architecture():
