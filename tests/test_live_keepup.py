@@ -19,6 +19,9 @@ def test_the_line_names_the_drops_the_time_a_frame_and_the_period():
     assert "the queue dropped 3 of 100 frames (3.0%)" in line
     assert "tracking 4 target(s) took 46 ms a frame against 40 ms between frames at 25 fps" in line
     assert line.endswith("(load average 2.1)") and "\n" not in line
+    bursts = behind_line(250, 13, 25.0, 26.0, 2, 0.9)  # within the period on average
+    assert bursts is not None and "26 ms a frame on average, within the 40 ms" in bursts
+    assert "in bursts" in bursts and "--queue" in bursts and "fewer targets" not in bursts
     no_time = behind_line(50, 10, 0.0, math.nan, 1, 0.5)
     assert no_time is not None and "took" not in no_time and "between frames" not in no_time
     assert behind_line(0, 0, 25.0, 40.0, 1, 0.0) is None

@@ -29,17 +29,27 @@ def behind_line(
 ) -> str | None:
     """The warning for ``dropped`` of ``captured`` frames dropped by the queue, or None when
     that is at most :data:`DROP_WARN` of them. ``tracking_ms``: the tracker's time a frame
-    (NaN: not known); ``fps``: the source's rate (0: not known); ``load``: load average."""
+    (NaN: not known); ``fps``: the source's rate (0: not known); ``load``: load average.
+    Tracking slower than the frame period on average needs less work a frame; faster on
+    average, the drops came in bursts, and the line says so."""
     if captured < 1 or dropped / captured <= DROP_WARN:
         return None
     line = (
         f"tracking falls behind the source: the queue dropped {dropped} of {captured} "
         f"frames ({100.0 * dropped / captured:.1f}%)"
     )
+    period = 1000.0 / fps if fps > 0 else math.nan
+    if math.isfinite(tracking_ms) and tracking_ms < period:  # enough on average: bursts
+        return line + (
+            f"; tracking {targets} target(s) took {tracking_ms:.0f} ms a frame on average, "
+            f"within the {period:.0f} ms between frames at {fps:g} fps, so the drops came in "
+            "bursts (a lost target's search, other programs on these cores; a larger --queue "
+            f"absorbs short ones; load average {load:.1f})"
+        )
     if math.isfinite(tracking_ms):
         line += f"; tracking {targets} target(s) took {tracking_ms:.0f} ms a frame"
         if fps > 0:
-            line += f" against {1000.0 / fps:.0f} ms between frames at {fps:g} fps"
+            line += f" against {period:.0f} ms between frames at {fps:g} fps"
     return line + (
         "; track fewer targets, lower the frame rate, or give the run more free cores "
         f"(load average {load:.1f})"
