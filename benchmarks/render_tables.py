@@ -462,11 +462,14 @@ def swap_kinds_table(results: Path) -> str:
                 f"{k['median_score_merged']:.2f} / {k['median_score_other_tracked']:.2f}",
                 f"{100 * k['hits_sure']:.1f} ({k['rows_sure']}) / "
                 f"{100 * k['hits_unsure']:.1f} ({k['rows_unsure']})",
+                f"{100 * k['kp_hits_sure']:.1f} ({k['kp_sure']}) / "
+                f"{100 * k['kp_hits_unsure']:.1f} ({k['kp_unsure']})",
             ]
         )
     head = ["rendering", "frames", "swap rows", "on lost rows", "on tracked rows (merged)"]
     head += ["merged rows", "... another lost", "memory updates from merged", "box score"]
     head += ["right boxes %: score >= 0.7 / < 0.4 (rows)"]
+    head += ["PDJ@0.05 keypoints %: score >= 0.7 / < 0.4 (keypoints)"]
     note = (
         f"`swap_kinds_flies.json` ({d['model']}; merged: long side > {d['merged_ratio']} x "
         "the label box's):\n\n"

@@ -158,6 +158,8 @@ def run_rendering(
             contested=t["contested"],
             updated=t["updated"],
             scores=t["scores"],
+            keypoints=t["keypoints"],
+            gt_keypoints=gt_kp,
             frames=np.arange(frames.start, frames.stop),
         )
     body = np.nanmedian(np.linalg.norm(gt_kp[:, :, 0] - gt_kp[:, :, 2], axis=-1))
@@ -279,8 +281,8 @@ def main(argv=None) -> int:
         "--tracks",
         default=None,
         metavar="DIR",
-        help="also save each rendering's boxes, lost flags, memory updates, box scores and "
-        "label boxes (.npz; benchmarks/swap_kinds.py reads them)",
+        help="also save each rendering's boxes, keypoints, lost flags, memory updates, box "
+        "scores and labels (.npz; benchmarks/swap_kinds.py reads them)",
     )
     p.add_argument(
         "--doc",

@@ -16,7 +16,9 @@ targets are denied every holder's box, steptrack.tracking.contact.contact_claims
 the box scores, what they still say under each rendering
 (:func:`steptrack.analysis.evaluation.box_score_reliability`: the share of rows whose box
 overlaps its own animal's label box by IoU >= 0.5, for box scores of at least 0.7 and under
-0.4, and the score's AUROC as a detector of such rows).
+0.4, and the score's AUROC as a detector of such rows); with the keypoints (``rigs.py
+--tracks`` saves them since this script reads them), the same for keypoint scores against
+PDJ@0.05 (:func:`steptrack.analysis.evaluation.score_reliability`).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import parser, write_json  # noqa: E402
-from steptrack.analysis.evaluation import box_score_reliability  # noqa: E402
+from steptrack.analysis.evaluation import box_score_reliability, score_reliability  # noqa: E402
 from steptrack.analysis.metrics import identity_swaps  # noqa: E402
 
 MERGED = 1.3  # long side over the animal's own label box: more than one animal in the box
@@ -54,6 +56,8 @@ def kinds(
     gt: np.ndarray,
     updated: np.ndarray | None = None,
     scores: np.ndarray | None = None,
+    keypoints: np.ndarray | None = None,
+    gt_keypoints: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Swap frames by kind for one rendering (module doc); all arrays (F, T, ...). With the
     memory updates and box scores: the updates made from merged rows, and the median box
@@ -88,6 +92,13 @@ def kinds(
         out["box_score_auroc"] = rel["auroc"]
         out["rows_sure"], out["hits_sure"] = hit_share(rel, SURE, 1.0)
         out["rows_unsure"], out["hits_unsure"] = hit_share(rel, 0.0, UNSURE)
+    if keypoints is not None and gt_keypoints is not None:
+        labelled = np.all(np.isfinite(gt), axis=-1)
+        rel = score_reliability(keypoints[labelled][..., 2], keypoints[labelled][..., :2],
+                                gt_keypoints[labelled], gt[labelled])  # fmt: skip
+        out["kp_score_auroc"] = rel["auroc"]
+        out["kp_sure"], out["kp_hits_sure"] = hit_share(rel, SURE, 1.0)
+        out["kp_unsure"], out["kp_hits_unsure"] = hit_share(rel, 0.0, UNSURE)
     return out
 
 
@@ -103,7 +114,8 @@ def main() -> int:
     for f in files:
         z = np.load(f)
         extra = (z["updated"].astype(bool), z["scores"]) if "updated" in z.files else (None, None)
-        out[f.stem] = k = kinds(z["boxes"], z["lost"].astype(bool), z["gt_boxes"], *extra)
+        kps = (z["keypoints"], z["gt_keypoints"]) if "keypoints" in z.files else (None, None)
+        out[f.stem] = k = kinds(z["boxes"], z["lost"].astype(bool), z["gt_boxes"], *extra, *kps)
         print(
             f"{f.stem}: {k['swap_rows']} swap rows ({k['on_lost_rows']} lost, "
             f"{k['on_tracked_rows']} tracked, {k['tracked_and_merged']} of them merged); "
@@ -121,6 +133,12 @@ def main() -> int:
                 f"; box score >= {SURE}: {k['hits_sure']:.3f} of {k['rows_sure']} rows right, "
                 f"< {UNSURE}: {k['hits_unsure']:.3f} of {k['rows_unsure']}"
                 if "hits_sure" in k
+                else ""
+            )
+            + (
+                f"; keypoint score >= {SURE}: {k['kp_hits_sure']:.3f} of {k['kp_sure']} hits, "
+                f"< {UNSURE}: {k['kp_hits_unsure']:.3f} of {k['kp_unsure']}"
+                if "kp_hits_sure" in k
                 else ""
             )
         )

@@ -245,6 +245,16 @@ def test_swap_kinds_on_a_hand_made_case():
     # on their own animal (IoU >= 0.5): 0.9, 0.8, 0.7, 0.6; off it: 0.5 (merged), 0.1 (lost)
     assert (k["rows_sure"], k["hits_sure"], k["rows_unsure"], k["hits_unsure"]) == (3, 1.0, 1, 0.0)
     assert k["box_score_auroc"] == 1.0
+    # one keypoint an animal, at its box centre; the tracks' keypoints on it (a hit) or 5 px
+    # off (a miss: PDJ@0.05 of a 14.1 px diagonal is 0.7 px), with their scores
+    gt_kp = ((gt[..., :2] + gt[..., 2:]) / 2)[:, :, None]
+    kp = np.concatenate([gt_kp.copy(), np.zeros((3, 2, 1, 1))], -1)
+    kp[..., 2] = np.array([[0.9, 0.8], [0.3, 0.75], [0.2, 0.95]])[..., None]
+    kp[1, 0, 0, 0] += 5  # score 0.3: a miss
+    kp[2, 1, 0, 0] += 5  # score 0.95: a miss
+    k = kinds(boxes, lost, gt, updated, scores, kp, gt_kp)
+    assert (k["kp_sure"], k["kp_hits_sure"]) == (4, 0.75)  # 0.9, 0.8, 0.75 hit; 0.95 missed
+    assert (k["kp_unsure"], k["kp_hits_unsure"]) == (2, 0.5)  # 0.2 hit; 0.3 missed
 
 
 def test_lean_variants_start_from_the_shipped_architecture():
