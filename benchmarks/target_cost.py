@@ -230,7 +230,8 @@ def chunk_ratios(runner, reps: int = 12) -> dict:
 def stage_ratios(runner, frames, boxes, reps: int = 30) -> dict:
     """Old vs new decoding and crop sampling on real outputs, ms per frame and new/old."""
     from steptrack.geometry import warp_crop
-    from steptrack.tracking.step import crowded, decode_target, decode_targets, plan_crop
+    from steptrack.tracking.crops import crowded, plan_crop
+    from steptrack.tracking.step import decode_target, decode_targets
 
     tr = Tracker(runner)
     tr.init(frames[0], boxes)

@@ -10,6 +10,7 @@ import pytest
 from steptrack.errors import ParameterError
 from steptrack.geometry import Crop, search_crop, xywh_to_xyxy
 from steptrack.model.spec import CropGeometry
+from steptrack.tracking.crops import crowded, plan_crop, snap_region
 from steptrack.tracking.step import (
     Candidate,
     Estimate,
@@ -18,14 +19,11 @@ from steptrack.tracking.step import (
     TargetState,
     TrackerConfig,
     advance,
-    crowded,
     decode_target,
     decode_targets,
     mask_box_cells,
-    plan_crop,
     resolve_collisions,
     should_update_memory,
-    snap_region,
     update_due,
 )
 from steptrack.tracking.tracker import Tracker

@@ -54,6 +54,7 @@ import numpy as np
 
 from ..geometry import Crop, box_iou, xyxy_center_size
 from ..model.spec import CropGeometry
+from .crops import region_crop
 from .step import (
     Candidate,
     Claim,
@@ -62,7 +63,6 @@ from .step import (
     TargetState,
     TrackerConfig,
     decode_target,
-    region_crop,
     should_update_memory,
 )
 

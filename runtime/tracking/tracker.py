@@ -29,6 +29,7 @@ from ..results import FrameResult, TargetResult
 from ..tracker_config import TrackerConfig
 from .change import Reference, crop_box, crops_overlap, splice
 from .contact import close_contact, report_lost
+from .crops import crowded, plan_crop, region_crop, snap_region
 from .drift import refuse_drift
 from .reacquire import SearchPlan, plan_search, settle, stay_lost
 from .rescale import rescale_state, size_ratio
@@ -38,17 +39,13 @@ from .step import (
     TargetState,
     advance,
     cells_inside,
-    crowded,
     decode_target,
     decode_targets,
     memory_slot,
     overlap_blocked,
     overlap_movers,
-    plan_crop,
-    region_crop,
     resolve_collisions,
     should_update_memory,
-    snap_region,
     start_state,
     update_due,
 )
