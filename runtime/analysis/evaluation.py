@@ -177,6 +177,7 @@ def evaluate_arrays(
     pb = np.asarray(pred_boxes, dtype=np.float64)
     raw = np.asarray(pred_keypoints, dtype=np.float64)
     pk, ps = raw[..., :2], (raw[..., 2] if raw.shape[-1] > 2 else None)
+    bs = None if box_scores is None else np.asarray(box_scores, dtype=np.float64)
     gb = np.asarray(gt_boxes, dtype=np.float64)
     gk = np.asarray(gt_keypoints, dtype=np.float64)[..., :2]
     F, T = pb.shape[:2]
@@ -221,8 +222,8 @@ def evaluate_arrays(
             pooled[key].append(v)
         if ps is not None:
             pooled_scores.append(ps[rows, t])
-        if box_scores is not None:
-            pooled_box_scores.append(np.asarray(box_scores, dtype=np.float64)[rows, t])
+        if bs is not None:
+            pooled_box_scores.append(bs[rows, t])
         d = _pair_metrics(*parts, sig, names)
         d = {"target": tids[t], "gt": gids[g], **d}
         per.append(d)
@@ -240,7 +241,7 @@ def evaluate_arrays(
     if ps is not None:
         c_ps = np.concatenate(pooled_scores) if pooled_scores else np.zeros((0, K))
         overall["score_reliability"] = score_reliability(c_ps, c_pk, c_gk, c_gb)
-    if box_scores is not None:
+    if bs is not None:
         c_bs = np.concatenate(pooled_box_scores) if pooled_box_scores else np.zeros(0)
         overall["box_score_reliability"] = box_score_reliability(c_bs, c_pb, c_gb)
     thr = M.DEFAULT_OP_THRESHOLDS

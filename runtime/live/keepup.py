@@ -89,8 +89,11 @@ class KeepUpCheck:
         (c0, d0, b0, s0), (c1, d1, b1, s1) = self._mark, now
         ms = 1000.0 * (b1 - b0) / (s1 - s0) if s1 > s0 else math.nan
         self._mark = now
-        self.recent = {"recent_frames": c1 - c0, "recent_dropped_pct": round(100.0 * (d1 - d0) / (c1 - c0), 2),
-                       "tracking_ms": round(ms, 1) if math.isfinite(ms) else None}  # fmt: skip
+        self.recent = {
+            "recent_frames": c1 - c0,
+            "recent_dropped_pct": round(100.0 * (d1 - d0) / (c1 - c0), 2),
+            "tracking_ms": round(ms, 1) if math.isfinite(ms) else None,
+        }
         if not self._skipped:  # the first window (start-up) is shown, not judged
             self._skipped = True
             return
