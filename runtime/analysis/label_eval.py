@@ -397,7 +397,9 @@ def evaluate_labels(
     sides = select_frames(pose, sp, split)
     draw = None
     if images_dir is not None:
-        draw = _image_writer(Path(images_dir), bundle.spec, set(sides) & {"test", "all"})
+        from .label_views import image_writer
+
+        draw = image_writer(Path(images_dir), bundle.spec, set(sides) & {"test", "all"})
     ev = LabelEvaluator(bundle, pose, threads=threads, sequence_frames=sequence_frames, draw=draw)
     spec = bundle.spec
     sig = np.full(len(ev.names), M.DEFAULT_OKS_SIGMA)
@@ -439,30 +441,3 @@ def evaluate_labels(
         "sigmas": sig.tolist(),
         "results": results,
     }
-
-
-def _image_writer(folder: Path, spec, sides: set[str]) -> Callable[..., None]:
-    import cv2
-
-    from .label_views import draw_labels_and_predictions
-
-    folder.mkdir(parents=True, exist_ok=True)
-
-    def draw(side, name, frame, image, result, gt_full) -> None:
-        if side not in sides:
-            return
-        p = Path(name)
-        stem = (
-            p.with_suffix("").as_posix() if is_image(name) else f"{p.as_posix()}_f{int(frame):06d}"
-        )
-        stem = stem.replace("/", "__").replace(".", "_")
-        pred = np.stack([np.asarray(t.keypoints)[:, :2] for t in result.targets])
-        d = M.keypoint_distances(pred, gt_full)
-        err = f"  mean error {np.nanmean(d):.1f} px" if np.isfinite(d).any() else ""
-        img = draw_labels_and_predictions(
-            image, result, gt_full, spec.skeleton, f"{name} [{side}]{err}"
-        )
-        if not cv2.imwrite(str(folder / f"{stem}.png"), img):
-            raise InputError(f"cannot write {folder / stem}.png")
-
-    return draw

@@ -6,21 +6,27 @@ motion: rotation within +-20 degrees, scale 0.8-1.25, translation up to half the
 extent), starting from the image itself, so a tracker can be started from the labelled
 boxes on frame 0 and scored on the following frames. The path is seeded by the image's
 *name*, so the numbers do not depend on the order of the labels.
-:func:`draw_labels_and_predictions` draws one evaluated image for ``eval --images``.
+:func:`draw_labels_and_predictions` draws one evaluated image for ``eval --images``
+(:func:`image_writer` writes them).
 """
 
 from __future__ import annotations
 
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
+from ..errors import InputError
 from ..geometry import box_from_keypoints
+from ..io.images import is_image
 from ..model.spec import BoxRule
 from ..results import FrameResult
 from ..trajectory import affine_points, evaluation_trajectory, points_inside
+from . import metrics as M
 
 LABEL_COLOR = (255, 255, 255)
 ERROR_COLOR = (0, 0, 255)
@@ -136,3 +142,28 @@ def draw_labels_and_predictions(
         cv2.LINE_AA,
     )
     return img
+
+
+def image_writer(folder: Path, spec: Any, sides: set[str]) -> Callable[..., None]:
+    """``eval --images``: a function drawing one evaluated image of the ``sides`` asked for
+    into ``folder`` (labels joined to predictions, the mean error in the title)."""
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def draw(side, name, frame, image, result, gt_full) -> None:
+        if side not in sides:
+            return
+        p = Path(name)
+        stem = (
+            p.with_suffix("").as_posix() if is_image(name) else f"{p.as_posix()}_f{int(frame):06d}"
+        )
+        stem = stem.replace("/", "__").replace(".", "_")
+        pred = np.stack([np.asarray(t.keypoints)[:, :2] for t in result.targets])
+        d = M.keypoint_distances(pred, gt_full)
+        err = f"  mean error {np.nanmean(d):.1f} px" if np.isfinite(d).any() else ""
+        img = draw_labels_and_predictions(
+            image, result, gt_full, spec.skeleton, f"{name} [{side}]{err}"
+        )
+        if not cv2.imwrite(str(folder / f"{stem}.png"), img):
+            raise InputError(f"cannot write {folder / stem}.png")
+
+    return draw
